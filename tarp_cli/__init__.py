@@ -1,0 +1,1 @@
+"""tarp's command-line front end (typer + rich). No algorithms live here."""

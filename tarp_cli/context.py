@@ -1,0 +1,30 @@
+"""Global CLI state: the store URL and verbosity, set by the top-level options."""
+
+import os
+from dataclasses import dataclass
+from typing import Optional
+
+DEFAULT_DB = "sqlite:///runs.db"
+
+
+@dataclass
+class CliState:
+    db_url: str = DEFAULT_DB
+    verbose: bool = False
+    _store: Optional[object] = None
+
+
+state = CliState()
+
+
+def db_url_from_env() -> str:
+    return os.environ.get("TARP_DB", DEFAULT_DB)
+
+
+def get_store():
+    """The experiment store named by --db / TARP_DB, opened (and migrated) once per process."""
+    if state._store is None:
+        from tarp_core.store import Store
+
+        state._store = Store(state.db_url)
+    return state._store

@@ -1,0 +1,87 @@
+"""The `tarp` command: global options, subcommand registration and exit codes.
+
+Exit codes: 0 success, 2 bad input (one line, no traceback unless --verbose), 1 failure.
+"""
+
+import sys
+from typing import Optional
+
+import typer
+
+from tarp_cli.context import db_url_from_env, state
+from tarp_core.errors import BadInput
+
+
+class TarpTyper(typer.Typer):
+    """A Typer app that turns tarp's exceptions into one-line messages and exit codes."""
+
+    def __call__(self, *args, **kwargs):
+        try:
+            return super().__call__(*args, standalone_mode=False, **kwargs)
+        except SystemExit:
+            raise
+        except BadInput as err:
+            _fail(err, code=2)
+        except KeyboardInterrupt:
+            typer.echo("interrupted", err=True)
+            sys.exit(130)
+        except Exception as err:  # noqa: BLE001 - the top level reports every failure
+            import click
+
+            if isinstance(err, click.exceptions.Exit):
+                sys.exit(err.exit_code)
+            if isinstance(err, click.exceptions.Abort):
+                typer.echo("aborted", err=True)
+                sys.exit(1)
+            if isinstance(err, click.ClickException):
+                err.show()
+                sys.exit(err.exit_code)
+            _fail(err, code=1)
+
+
+def _fail(err: Exception, code: int):
+    if state.verbose:
+        import traceback
+
+        traceback.print_exception(err)
+    prefix = "error" if code == 2 else "failed"
+    typer.echo(f"{prefix}: {err}", err=True)
+    sys.exit(code)
+
+
+app = TarpTyper(
+    help="tarp: which image representations make RL efficient in visually cluttered scenes?\n\n"
+    "Pipeline: collect -> pretrain -> transfer -> probe -> report; every step is a run in one store.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+)
+
+
+@app.callback()
+def main_options(
+    db: Optional[str] = typer.Option(
+        None, "--db", help="Experiment store as an SQLAlchemy URL (env TARP_DB; default sqlite:///runs.db)."
+    ),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Show tracebacks for errors."),
+):
+    state.db_url = db or db_url_from_env()
+    state.verbose = verbose
+
+
+def _register():
+    """Each command group lives in its own module; importing it adds its commands to `app`."""
+    import importlib
+
+    for name in ("expert_cmd", "collect_cmd", "datasets_cmd", "pretrain_cmd", "transfer_cmd",
+                 "runs_cmd", "report_cmd", "demo_cmd"):
+        try:
+            module = importlib.import_module(f"tarp_cli.{name}")
+        except ModuleNotFoundError as err:
+            if err.name == f"tarp_cli.{name}":
+                continue  # a command group not built yet
+            raise
+        module.register(app)
+
+
+_register()

@@ -1,0 +1,170 @@
+"""The `dmc` suite: Distracting DMControl walker (stand, walk, walk_back, run).
+
+walk_back is walk with the sign of the horizontal speed inverted (paper appendix A).
+Pixels come from one fast MuJoCo render per agent step (no multisampling, no
+shadows or reflections); the skybox is painted one key colour once, and keyed
+pixels are replaced by the distractor video frame in numpy.
+"""
+
+import collections
+
+import gymnasium as gym
+import numpy as np
+from dm_control import suite as dm_suite
+from dm_control.rl import control
+from dm_control.suite import walker
+from dm_control.utils import rewards
+
+from tarp_core.envs.distractors import KEY_COLOUR, composite, make_distractor
+from tarp_core.envs.registry import Suite
+
+TASKS = ("stand", "walk", "walk_back", "run")
+EPISODE_CONTROL_STEPS = 1000  # dm_control's walker: 25 s at 0.025 s per control step
+
+
+class BackwardWalker(walker.PlanarWalker):
+    """The walk task rewarding speed in the -x direction."""
+
+    def get_reward(self, physics):
+        standing = rewards.tolerance(physics.torso_height(), bounds=(walker._STAND_HEIGHT, float("inf")),
+                                     margin=walker._STAND_HEIGHT / 2)
+        upright = (1 + physics.torso_upright()) / 2
+        stand_reward = (3 * standing + upright) / 4
+        move_reward = rewards.tolerance(-physics.horizontal_velocity(), bounds=(self._move_speed, float("inf")),
+                                        margin=self._move_speed / 2, value_at_margin=0.5, sigmoid="linear")
+        return stand_reward * (5 * move_reward + 1) / 6
+
+
+def load_dm_env(task: str, seed: int) -> control.Environment:
+    """The dm_control environment of one walker task."""
+    if task == "walk_back":
+        physics = walker.Physics.from_xml_string(*walker.get_model_and_assets())
+        return control.Environment(physics, BackwardWalker(move_speed=walker._WALK_SPEED, random=seed),
+                                   time_limit=walker._DEFAULT_TIME_LIMIT, control_timestep=walker._CONTROL_TIMESTEP)
+    return dm_suite.load("walker", task, task_kwargs={"random": seed})
+
+
+def flat_state(observation: collections.OrderedDict) -> np.ndarray:
+    """orientations (14), height (1), velocity (9) as one float32 vector."""
+    return np.concatenate([np.asarray(v, dtype=np.float32).ravel() for v in observation.values()])
+
+
+class WalkerEnv(gym.Env):
+    """Gymnasium view of a walker task with action repeat, frame stacking and distractors."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, task, seed=0, image_size=64, frame_stack=3, action_repeat=2,
+                 distractors="images", observation="pixels", split="train"):
+        if observation not in ("pixels", "state"):
+            raise ValueError(f"observation must be 'pixels' or 'state', not {observation!r}")
+        self.task = task
+        self.observation_kind = observation
+        self.image_size = image_size
+        self.frame_stack = frame_stack
+        self.action_repeat = action_repeat
+        self._env = load_dm_env(task, seed)
+        self._rng = np.random.default_rng(seed)
+        action_spec = self._env.action_spec()
+        self.action_space = gym.spaces.Box(action_spec.minimum.astype(np.float32),
+                                           action_spec.maximum.astype(np.float32), dtype=np.float32)
+        state_dim = sum(int(np.prod(s.shape)) for s in self._env.observation_spec().values())
+        self.state_dim = state_dim
+        if observation == "state":
+            self.observation_space = gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32)
+            self._distractor = None
+        else:
+            self.observation_space = gym.spaces.Box(0, 255, (frame_stack * 3, image_size, image_size), np.uint8)
+            self._distractor = make_distractor(distractors, image_size=image_size, split=split)
+            self._renderer = None
+            self._frames = None
+        self._background_id = -1
+        self._t = 0
+
+    # rendering -------------------------------------------------------------
+    def _make_renderer(self):
+        import mujoco
+
+        model = self._env.physics.model.ptr
+        model.vis.quality.offsamples = 0  # multisampling would blur the colour key's edge
+        model.vis.global_.fovy = model.vis.global_.fovy
+        skybox = [i for i in range(model.ntex) if model.tex_type[i] == mujoco.mjtTexture.mjTEXTURE_SKYBOX]
+        for i in skybox:  # one flat key colour, uploaded once when the context is made
+            adr, size = model.tex_adr[i], model.tex_width[i] * model.tex_height[i] * model.tex_nchannel[i]
+            nch = model.tex_nchannel[i]
+            model.tex_data[adr:adr + size] = np.tile(np.array(KEY_COLOUR[:nch], np.uint8), size // nch)
+        renderer = mujoco.Renderer(model, self.image_size, self.image_size)
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = 0
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 1
+        return renderer
+
+    def _render_frame(self) -> np.ndarray:
+        if self._renderer is None:
+            self._renderer = self._make_renderer()
+        self._renderer.update_scene(self._env.physics.data.ptr, camera=0)
+        frame = self._renderer.render()
+        return composite(frame, self._distractor.frame(self._t))
+
+    def render_frame(self) -> np.ndarray:
+        """The current (H, W, 3) uint8 frame with the distractor composited."""
+        return self._render_frame()
+
+    # gymnasium API -----------------------------------------------------------
+    def _observe(self, time_step, first: bool):
+        state = flat_state(time_step.observation)
+        info = {"state": state, "background_id": self._background_id}
+        if self.observation_kind == "state":
+            return state, info
+        frame = self._render_frame().transpose(2, 0, 1)  # (3, H, W)
+        if first:
+            self._frames = np.repeat(frame[None], self.frame_stack, axis=0)
+        else:
+            self._frames[:-1] = self._frames[1:]
+            self._frames[-1] = frame
+        info["frame"] = frame
+        return self._frames.reshape(-1, self.image_size, self.image_size).copy(), info
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+            self._env.task._random = np.random.RandomState(seed)
+        self._t = 0
+        if self._distractor is not None:
+            self._background_id = self._distractor.reset(self._rng)
+        return self._observe(self._env.reset(), first=True)
+
+    def step(self, action):
+        action = np.asarray(action, dtype=np.float64)
+        reward = 0.0
+        for _ in range(self.action_repeat):
+            time_step = self._env.step(action)
+            reward += time_step.reward or 0.0
+            if time_step.last():
+                break
+        self._t += 1
+        obs, info = self._observe(time_step, first=False)
+        # The walker never terminates; the time limit truncates the episode.
+        return obs, float(reward), False, bool(time_step.last()), info
+
+    def close(self):
+        if getattr(self, "_renderer", None) is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def make_env(task, seed=0, image_size=64, frame_stack=3, action_repeat=2, distractors="images",
+             observation="pixels", split="train"):
+    return WalkerEnv(task, seed=seed, image_size=image_size, frame_stack=frame_stack,
+                     action_repeat=action_repeat, distractors=distractors, observation=observation, split=split)
+
+
+def expert(task):
+    from tarp_core.policies.expert import load_expert
+
+    return load_expert("dmc", task)
+
+
+SUITE = Suite(name="dmc", pretrain_tasks=("stand", "walk", "walk_back"), target_tasks=("run",),
+              image_size=64, frame_stack=3, action_repeat=2, channels=3, make_env=make_env, expert=expert)
