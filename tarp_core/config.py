@@ -1,0 +1,145 @@
+"""Hyperparameter presets: the paper's appendix D values, kept in this one place.
+
+A config is a flat dict of dotted keys (e.g. "sac.batch_size"). `resolve()` layers
+the presets (common -> suite -> method -> size preset) and then the user's
+`--set key=value` overrides, refusing unknown keys, and returns the dict the run
+records in the store.
+"""
+
+import ast
+from typing import Dict, Iterable, Mapping, Optional
+
+from tarp_core.errors import BadInput, unknown
+
+# Pretraining (appendix D, "Hyperparameters for pre-training").
+PRETRAIN_COMMON = {
+    "batch_size": 128,
+    "lr": 1e-4,
+    "hidden": 256,            # per-task MLP heads
+    "latent": 256,            # encoder output size
+    "steps": 20000,
+    "checkpoint_every": 2000,
+    "log_every": 100,
+    "augment.shift": 4,       # random-shift padding in pixels (DrQ-style) applied on the batch
+    "seed": 0,
+}
+
+PRETRAIN_METHOD = {
+    "atc": {
+        "atc.temporal_shift": 3,        # positive = frame t+3 (appendix D)
+        "atc.shift_probability": 1.0,   # random shift always applied
+        "atc.target_tau": 0.01,         # momentum target encoder update
+        "atc.projection": 128,
+        "augment.shift": 4,
+    },
+    "tarp-bc": {
+        "bc.loss": "mse",               # mse | gaussian
+        "bc.sequence": 1,               # >1: an LSTM predicts that many future actions
+        "bc.lstm_hidden": 512,
+        "augment.shift": 0,
+    },
+}
+
+# Downstream SAC (appendix D tables "Common SAC" and "Distracting DMControl and MetaWorld SAC").
+SAC_COMMON = {
+    "sac.lr": 3e-4,
+    "sac.gamma": 0.99,
+    "sac.hidden": 1024,
+    "sac.layers": 2,
+    "sac.tau": 0.005,
+    "sac.target_entropy_scale": 1.0,    # target entropy = -scale * dim(A)
+    "sac.batch_size": 256,
+    "sac.initial_steps": 5000,
+    "sac.buffer_size": 100000,
+    "sac.target_update_interval": 1,
+    "sac.actor_update_interval": 1,
+    "sac.update_every": 1,
+    "sac.initial_temperature": 1.0,
+    "sac.encoder_lr": 3e-4,             # used when the encoder is trained (finetune, scratch)
+}
+
+SAC_SUITE = {
+    "dmc": {"sac.batch_size": 256, "sac.initial_steps": 5000, "sac.initial_temperature": 1.0},
+}
+
+# Size presets: "paper" is appendix D; "small" fits 2 CPU cores (256-wide MLPs, DESIGN.md).
+SAC_SIZE = {
+    "paper": {},
+    "small": {"sac.hidden": 256, "sac.batch_size": 128, "sac.initial_steps": 2000, "sac.initial_temperature": 0.1},
+}
+
+TRANSFER_COMMON = {
+    "steps": 100000,          # environment steps (agent steps x action repeat)
+    "eval_every": 10000,      # environment steps between evaluations
+    "eval_episodes": 5,
+    "size": "small",
+}
+
+# State-based SAC experts (data collection policies).
+EXPERT = {
+    "sac.hidden": 256,
+    "sac.layers": 2,
+    "sac.batch_size": 256,
+    "sac.initial_steps": 5000,
+    "sac.initial_temperature": 0.1,
+    "steps": 300000,
+    "eval_every": 20000,
+    "eval_episodes": 5,
+}
+
+
+def _merge(*layers: Mapping) -> Dict:
+    out: Dict = {}
+    for layer in layers:
+        out.update(layer)
+    return out
+
+
+def parse_overrides(pairs: Iterable[str]) -> Dict:
+    """Parse `key=value` strings; values are Python literals where they parse, else strings."""
+    out = {}
+    for pair in pairs:
+        if "=" not in pair:
+            raise BadInput(f"--set expects key=value, got {pair!r}")
+        key, raw = pair.split("=", 1)
+        try:
+            value = ast.literal_eval(raw)
+        except (ValueError, SyntaxError):
+            value = raw
+        out[key.strip()] = value
+    return out
+
+
+def apply_overrides(config: Dict, overrides: Mapping) -> Dict:
+    """Return config with overrides applied; an unknown key is a BadInput naming the known ones."""
+    config = dict(config)
+    for key, value in overrides.items():
+        if key not in config:
+            raise unknown("hyperparameter", key, sorted(config))
+        old = config[key]
+        if isinstance(old, bool) and not isinstance(value, bool):
+            raise BadInput(f"hyperparameter {key} expects true/false (True or False), got {value!r}")
+        if isinstance(old, (int, float)) and not isinstance(old, bool) and not isinstance(value, (int, float)):
+            raise BadInput(f"hyperparameter {key} expects a number, got {value!r}")
+        if isinstance(old, float) and isinstance(value, int):
+            value = float(value)
+        config[key] = value
+    return config
+
+
+def pretrain_config(method: str, suite: str, overrides: Optional[Mapping] = None) -> Dict:
+    if method not in PRETRAIN_METHOD:
+        raise unknown("method", method, sorted(PRETRAIN_METHOD))
+    base = _merge(PRETRAIN_COMMON, PRETRAIN_METHOD[method], {"method": method, "suite": suite})
+    return apply_overrides(base, overrides or {})
+
+
+def sac_config(suite: str, size: str = "small", overrides: Optional[Mapping] = None) -> Dict:
+    if size not in SAC_SIZE:
+        raise unknown("size preset", size, sorted(SAC_SIZE))
+    base = _merge(SAC_COMMON, SAC_SUITE.get(suite, {}), SAC_SIZE[size], TRANSFER_COMMON, {"size": size})
+    return apply_overrides(base, overrides or {})
+
+
+def expert_config(overrides: Optional[Mapping] = None) -> Dict:
+    return apply_overrides(_merge(SAC_COMMON, EXPERT), overrides or {})
