@@ -82,8 +82,8 @@ EXPERT = {
     "sac.batch_size": 256,
     "sac.initial_steps": 5000,
     "sac.initial_temperature": 0.1,
-    "steps": 300000,
-    "eval_every": 20000,
+    "steps": 200000,
+    "eval_every": 10000,
     "eval_episodes": 5,
 }
 

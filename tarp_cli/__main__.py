@@ -1,0 +1,3 @@
+from tarp_cli.main import app
+
+app()

@@ -1,0 +1,56 @@
+"""Shipped state-based experts: a SAC actor that reads info["state"]."""
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from tarp_core.errors import BadInput
+from tarp_core.rl.networks import BatchedMLP
+
+WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
+
+
+def expert_path(suite: str, task: str) -> Path:
+    return WEIGHTS_DIR / f"{suite}-{task}.pt"
+
+
+class StateActorPolicy:
+    """Deterministic (or Gaussian-noised, clipped) actions of a state-based SAC actor."""
+
+    def __init__(self, payload: dict, name: str):
+        self.name = name
+        self.net = BatchedMLP(1, payload["state_dim"], payload["hidden"], 2 * payload["action_dim"],
+                              payload["layers"])
+        self.net.load_state_dict(payload["actor"])
+        self.net.requires_grad_(False)
+        self.eval_return = payload.get("eval_return")
+
+    def reset(self, seed=None):
+        pass
+
+    def act(self, obs, info):
+        state = torch.as_tensor(np.asarray(info["state"], np.float32)).view(1, 1, -1)
+        mean, _ = self.net(state).chunk(2, dim=-1)
+        return torch.tanh(mean).view(-1).numpy()
+
+
+def load_expert_file(path) -> StateActorPolicy:
+    path = Path(path)
+    if not path.is_file():
+        raise BadInput(f"no expert weights at {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as err:  # noqa: BLE001 - any unreadable file is the same user error
+        raise BadInput(f"{path} is not an expert checkpoint ({err.__class__.__name__})") from None
+    if not isinstance(payload, dict) or "actor" not in payload:
+        raise BadInput(f"{path} is not an expert checkpoint (no 'actor' weights)")
+    return StateActorPolicy(payload, name=f"expert:{path.name}")
+
+
+def load_expert(suite: str, task: str) -> StateActorPolicy:
+    path = expert_path(suite, task)
+    if not path.is_file():
+        raise BadInput(f"no shipped expert for {suite}/{task} (expected {path}); "
+                       f"train one with: tarp expert train --env {suite} --task {task}")
+    return load_expert_file(path)

@@ -1,0 +1,1 @@
+"""Downstream learners (SAC, later PPO and SQIL), replay buffers, evaluation and transfer."""

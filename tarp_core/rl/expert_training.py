@@ -1,0 +1,105 @@
+"""State-based SAC experts, one per task, trained in lockstep in one process.
+
+Each task is one member of a batched SAC (see sac.py), so training four walker
+experts costs little more than training one. Expert weights are a 1-member actor
+that reads `info["state"]`; `tarp_core.policies.expert` loads them.
+"""
+
+import time
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+
+from tarp_core.envs import make
+from tarp_core.progress import ProgressFn, no_progress
+from tarp_core.rl.evaluate import mean_return
+from tarp_core.rl.replay import FeatureReplay
+from tarp_core.rl.sac import SAC
+
+
+def save_expert(path: Path, sac: SAC, member: int, suite: str, task: str, state_dim: int, action_dim: int,
+                config: Dict, eval_return: float, steps: int) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "actor": sac.actor.net.member_state_dict(member),
+        "suite": suite, "task": task, "state_dim": state_dim, "action_dim": action_dim,
+        "hidden": int(config["sac.hidden"]), "layers": int(config["sac.layers"]),
+        "eval_return": float(eval_return), "agent_steps": int(steps), "config": dict(config),
+    }
+    tmp = path.with_suffix(path.suffix + ".partial")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+
+
+def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path, seed: int = 0,
+                  run=None, progress: ProgressFn = no_progress, threads: int = 1) -> Dict[str, Dict]:
+    """Train one SAC expert per task for config["steps"] agent steps; keep each task's best evaluated actor.
+
+    Returns {task: {"path", "eval_return", "agent_steps"}}. Weights land in out_dir/<suite>-<task>.pt.
+    """
+    torch.set_num_threads(threads)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    envs = [make(suite, t, seed=seed + 1000 * i, observation="state") for i, t in enumerate(tasks)]
+    eval_envs = [make(suite, t, seed=seed + 1000 * i + 500, observation="state") for i, t in enumerate(tasks)]
+    m = len(tasks)
+    state_dim = envs[0].observation_space.shape[0]
+    action_dim = envs[0].action_space.shape[0]
+    sac = SAC(state_dim, action_dim, config, members=m)
+    replay = FeatureReplay(int(config["sac.buffer_size"]), m, state_dim, action_dim)
+    gamma = float(config["sac.gamma"])
+    total, initial = int(config["steps"]), int(config["sac.initial_steps"])
+    batch, eval_every = int(config["sac.batch_size"]), int(config["eval_every"])
+    episodes = int(config["eval_episodes"])
+
+    obs = np.stack([env.reset(seed=seed + 7 * i)[0] for i, env in enumerate(envs)])
+    best: Dict[str, Dict] = {}
+    episode_return, recent = np.zeros(m), [[] for _ in range(m)]
+    started = time.time()
+    for step in range(1, total + 1):
+        if step <= initial:
+            action = np.stack([env.action_space.sample() for env in envs]).astype(np.float32)
+        else:
+            action = sac.act(torch.from_numpy(obs)).numpy()
+        next_obs, acting_obs = np.empty_like(obs), np.empty_like(obs)
+        reward, terminated = np.zeros(m, np.float32), np.zeros(m, bool)
+        for i, env in enumerate(envs):
+            o, r, term, trunc, _ = env.step(action[i])
+            next_obs[i], reward[i], terminated[i] = o, r, term  # the transition's true next state
+            episode_return[i] += r
+            if term or trunc:
+                recent[i] = (recent[i] + [episode_return[i]])[-5:]
+                episode_return[i] = 0.0
+                o, _ = env.reset()
+            acting_obs[i] = o
+        replay.add(obs, action, reward, terminated, next_obs)
+        obs = acting_obs
+        if step > initial:
+            obs_b, act_b, rew_b, not_done, next_b = replay.sample(batch, rng)
+            metrics = sac.update(obs_b, act_b, rew_b, gamma * not_done, next_b)
+        if step % eval_every == 0 or step == total:
+            for i, task in enumerate(tasks):
+                ret = mean_return(eval_envs[i], _member_act(sac, i, m), episodes, seed=10_000 + step)
+                if run is not None:
+                    run.log(step, {f"{task}/eval_return": ret})
+                if task not in best or ret >= best[task]["eval_return"]:
+                    path = Path(out_dir) / f"{suite}-{task}.pt"
+                    save_expert(path, sac, i, suite, task, state_dim, action_dim, config, ret, step)
+                    best[task] = {"path": str(path), "eval_return": ret, "agent_steps": step}
+        if step % 1000 == 0 or step == total:
+            fields = {t: float(np.mean(recent[i])) for i, t in enumerate(tasks) if recent[i]}
+            progress("expert " + ",".join(tasks), step, total, **fields)
+            if run is not None and fields:
+                run.log(step, {f"{t}/train_return": v for t, v in fields.items()})
+    return best
+
+
+def _member_act(sac: SAC, member: int, members: int):
+    """A deterministic act(obs, info) for one member (other members see zeros)."""
+    def act(obs, info):
+        full = torch.zeros(members, obs.shape[0])
+        full[member] = torch.from_numpy(np.asarray(obs, np.float32))
+        return sac.act(full, deterministic=True)[member].numpy()
+    return act

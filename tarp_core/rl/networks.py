@@ -1,0 +1,49 @@
+"""Batched MLPs: M independent networks evaluated with one batched matmul per layer.
+
+SAC's twin critics are one BatchedMLP with 2 members, and several agents trained in
+lockstep (e.g. one expert per task) share each layer's `baddbmm`, so the tiny
+networks of state-based SAC pay Python's per-op overhead once, not M times.
+"""
+
+import math
+
+import torch
+from torch import nn
+
+
+class BatchedLinear(nn.Module):
+    def __init__(self, members: int, in_features: int, out_features: int):
+        super().__init__()
+        self.weight = nn.Parameter(torch.empty(members, in_features, out_features))
+        self.bias = nn.Parameter(torch.empty(members, 1, out_features))
+        bound = 1.0 / math.sqrt(in_features)  # nn.Linear's default initialisation, per member
+        nn.init.uniform_(self.weight, -bound, bound)
+        nn.init.uniform_(self.bias, -bound, bound)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:  # (M, B, in) -> (M, B, out)
+        return torch.baddbmm(self.bias, x, self.weight)
+
+
+class BatchedMLP(nn.Module):
+    """`layers` hidden layers of width `hidden` with ReLU, then a linear output, for each member."""
+
+    def __init__(self, members: int, in_features: int, hidden: int, out_features: int, layers: int = 2):
+        super().__init__()
+        sizes = [in_features] + [hidden] * layers + [out_features]
+        self.members = members
+        self.linears = nn.ModuleList(BatchedLinear(members, a, b) for a, b in zip(sizes[:-1], sizes[1:]))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        for i, linear in enumerate(self.linears):
+            x = linear(x)
+            if i < len(self.linears) - 1:
+                x = torch.relu(x)
+        return x
+
+    def matmul_flops(self, batch: int) -> int:
+        """Multiply-add FLOPs of one forward pass of all members at this batch size."""
+        return sum(2 * batch * self.members * l.weight.shape[1] * l.weight.shape[2] for l in self.linears)
+
+    def member_state_dict(self, m: int) -> dict:
+        """The weights of member m alone, as a 1-member BatchedMLP's state dict."""
+        return {k: v[m:m + 1].detach().clone() for k, v in self.state_dict().items()}
