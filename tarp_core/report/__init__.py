@@ -1,0 +1,105 @@
+"""Reports from the experiment store: transfer learning curves, their statistics, plots and tables.
+
+    report = transfer_report(store, suite="dmc", task="run")      # BadInput if nothing matches
+    paths = write_transfer_plots(report, out="reports/")          # one PNG per (suite, task)
+    print(format_markdown(report.rows))
+
+Modules: `curves` (read and align curves), `stats` (bootstrap CI, normalised AUC), `plots` (PNG),
+`tables` (rows and their csv/json/markdown forms).
+"""
+
+import re
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Optional, Sequence
+
+from tarp_core.errors import BadInput
+from tarp_core.report.curves import (EVAL_KEY, CurveGroup, align, collect_transfer_curves,
+                                     describe_filters, parse_run_ids, run_label)
+from tarp_core.report.plots import plot_transfer
+from tarp_core.report.stats import bootstrap_ci, normalised_auc
+from tarp_core.report.tables import (ReportRow, build_rows, describe_status_counts, format_csv,
+                                     format_json, format_markdown, status_counts, table_cells)
+
+DEFAULT_REPORT_DIR = Path("reports")
+
+__all__ = [
+    "TransferReport", "transfer_report", "write_transfer_plots", "plot_path", "EVAL_KEY",
+    "CurveGroup", "ReportRow", "align", "bootstrap_ci", "normalised_auc", "collect_transfer_curves",
+    "parse_run_ids", "run_label", "build_rows", "table_cells", "format_csv", "format_json",
+    "format_markdown", "describe_status_counts",
+]
+
+
+@dataclass
+class TransferReport:
+    groups: list
+    rows: list
+    statuses: Counter
+    filters: dict = field(default_factory=dict)
+
+    @property
+    def pairs(self) -> list:
+        """The (suite, task) pairs that have something to plot, sorted."""
+        return sorted({(r.suite, r.task) for r in self.rows if r.last_step is not None})
+
+    @property
+    def left_out(self) -> Counter:
+        """Matching runs not in the numbers, by status ('no data' for runs without a curve)."""
+        total = Counter()
+        for r in self.rows:
+            total.update(r.left_out)
+        return total
+
+
+def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = None,
+                    run_ids: Optional[Sequence[int]] = None, include_incomplete: bool = False,
+                    **stats_kwargs) -> TransferReport:
+    """Collect, group and summarise transfer runs. BadInput when no run matches the filters, or when
+    runs match but none of the included ones has a learning curve."""
+    groups = collect_transfer_curves(store, suite=suite, task=task, run_ids=run_ids,
+                                     include_incomplete=include_incomplete)
+    filters = describe_filters(suite, task, run_ids, include_incomplete)
+    if not groups:
+        raise BadInput(f"no transfer runs match {describe_filters(suite, task, run_ids)}")
+    rows = build_rows(groups, **stats_kwargs)
+    statuses = status_counts(groups)
+    if all(r.last_step is None for r in rows):
+        hint = "" if include_incomplete else "; --include-incomplete includes unfinished runs"
+        raise BadInput(f"no {EVAL_KEY} curves to report for {filters} "
+                       f"(matching runs: {describe_status_counts(statuses)}){hint}")
+    return TransferReport(groups, rows, statuses,
+                          filters={"suite": suite, "task": task, "runs": list(run_ids) if run_ids else None,
+                                   "include_incomplete": include_incomplete})
+
+
+def _slug(text) -> str:
+    return re.sub(r"[^A-Za-z0-9_.+-]+", "_", str(text)) or "_"
+
+
+def plot_path(out, suite: str, task: str, n_pairs: int = 1) -> Path:
+    """Where the figure of (suite, task) goes: `out` names a .png file (only for a single pair) or a
+    folder; by default reports/transfer-<suite>-<task>.png."""
+    name = f"transfer-{_slug(suite)}-{_slug(task)}.png"
+    if out is None:
+        return DEFAULT_REPORT_DIR / name
+    out = Path(out)
+    if out.suffix.lower() == ".png" and not out.is_dir():
+        if n_pairs > 1:
+            raise BadInput(f"--out {str(out)!r} names one file but the runs cover {n_pairs} (suite, task) "
+                           "pairs; give a folder, or narrow with --suite/--task")
+        return out
+    return out / name
+
+
+def write_transfer_plots(report: TransferReport, out=None, **plot_kwargs) -> list:
+    """One PNG per (suite, task) of the report; returns the paths written."""
+    pairs = report.pairs
+    targets = [plot_path(out, s, t, len(pairs)) for s, t in pairs]  # validate before writing any
+    written = []
+    for (suite, task), target in zip(pairs, targets):
+        path = plot_transfer(report.groups, target, suite, task, **plot_kwargs)
+        if path is not None:
+            written.append(path)
+    return written

@@ -1,0 +1,216 @@
+"""Learning curves of transfer runs, read from the store, grouped by method and aligned across seeds.
+
+A transfer run logs its learning curve as the metric `eval/return` at step = environment steps.
+Curves are grouped by (suite, task, method label); the label is the run's method, with
+" (finetune)" appended when its config says the encoder was finetuned.
+
+Alignment: seeds of one method may have been evaluated at slightly different steps. Each seed is
+linearly interpolated onto the *union* of all seeds' evaluation steps, restricted to the span where
+every seed has data (from the latest first step to the earliest last step). Nothing is extrapolated,
+so a curve and its band are only drawn where all seeds contribute.
+"""
+
+from collections import Counter
+from dataclasses import dataclass, field
+from typing import Iterable, Optional, Sequence
+
+import numpy as np
+
+from tarp_core.errors import BadInput
+
+EVAL_KEY = "eval/return"
+TRANSFER_KIND = "transfer"
+COMPLETED = "completed"
+FINETUNE_SUFFIX = " (finetune)"
+
+# Method families, as the paper's figures group them (and colour them, see plots.py).
+TASK_INDUCED = "task-induced"
+UNSUPERVISED = "unsupervised"
+BASELINE = "baseline"
+OTHER = "other"
+FAMILY_ORDER = (TASK_INDUCED, UNSUPERVISED, BASELINE, OTHER)
+UNSUPERVISED_METHODS = {"atc", "vae", "pred-o", "pred-r+o"}
+BASELINE_METHODS = {"scratch", "oracle", "policy-transfer"}
+
+
+@dataclass
+class SeedCurve:
+    """One run's learning curve: strictly increasing steps and finite values."""
+
+    run_id: int
+    seed: Optional[int]
+    steps: np.ndarray
+    values: np.ndarray
+
+
+@dataclass
+class CurveGroup:
+    """All runs of one method on one (suite, task).
+
+    `curves` holds the included runs that have data; `statuses` counts every matching run of the
+    group, included or not; `excluded` counts those left out because of their status, and
+    `no_data` lists included runs that logged no point of the curve.
+    """
+
+    suite: str
+    task: str
+    label: str
+    method: str
+    finetune: bool = False
+    curves: list = field(default_factory=list)
+    statuses: Counter = field(default_factory=Counter)
+    excluded: Counter = field(default_factory=Counter)
+    no_data: list = field(default_factory=list)
+
+    @property
+    def run_ids(self) -> list:
+        return [c.run_id for c in self.curves]
+
+
+@dataclass
+class AlignedCurves:
+    """Seeds interpolated onto one grid: `values` is (n_seeds, len(grid)); empty grid if no overlap."""
+
+    grid: np.ndarray
+    values: np.ndarray
+
+
+def run_label(method: str, config: Optional[dict]) -> str:
+    """The label a transfer run is grouped and plotted under."""
+    if isinstance(config, dict) and config.get("finetune"):
+        return f"{method}{FINETUNE_SUFFIX}"
+    return method
+
+
+def base_method(label: str) -> str:
+    return label[: -len(FINETUNE_SUFFIX)] if label.endswith(FINETUNE_SUFFIX) else label
+
+
+def method_family(method: str) -> str:
+    """task-induced (tarp-*), unsupervised (atc, vae, pred-*), baseline, or other."""
+    method = base_method(method or "")
+    if method.startswith("tarp"):
+        return TASK_INDUCED
+    if method in UNSUPERVISED_METHODS or method.startswith("pred-"):
+        return UNSUPERVISED
+    if method in BASELINE_METHODS:
+        return BASELINE
+    return OTHER
+
+
+def _label_key(label: str) -> tuple:
+    label = label or ""
+    return (FAMILY_ORDER.index(method_family(label)), base_method(label), label)
+
+
+def legend_order(labels: Sequence[str]) -> list:
+    """Task-induced first, then unsupervised, then baselines, others; alphabetical inside each,
+    a finetuned variant right after its frozen one."""
+    return sorted(labels, key=_label_key)
+
+
+def clean_series(steps, values) -> tuple:
+    """Sorted by step, non-finite values dropped, a step logged twice keeps its last value."""
+    steps = np.asarray(steps, dtype=np.float64).ravel()
+    values = np.asarray(values, dtype=np.float64).ravel()
+    keep = np.isfinite(steps) & np.isfinite(values)
+    steps, values = steps[keep], values[keep]
+    order = np.argsort(steps, kind="stable")
+    steps, values = steps[order], values[order]
+    if steps.size:
+        last_of_each = np.append(steps[1:] != steps[:-1], True)
+        steps, values = steps[last_of_each], values[last_of_each]
+    return steps, values
+
+
+def align(curves: Sequence[SeedCurve]) -> AlignedCurves:
+    """Interpolate every seed onto the union of their steps inside the span all seeds cover."""
+    if not curves:
+        return AlignedCurves(np.empty(0), np.empty((0, 0)))
+    start = max(float(c.steps[0]) for c in curves)
+    end = min(float(c.steps[-1]) for c in curves)
+    if end < start:
+        return AlignedCurves(np.empty(0), np.empty((len(curves), 0)))
+    union = np.unique(np.concatenate([c.steps for c in curves]))
+    grid = union[(union >= start) & (union <= end)]
+    values = np.stack([np.interp(grid, c.steps, c.values) for c in curves])
+    return AlignedCurves(grid, values)
+
+
+def parse_run_ids(text: Optional[str]) -> Optional[list]:
+    """`"1,2,3"` -> [1, 2, 3]; None or blank -> None. Anything else is BadInput."""
+    if text is None or not text.strip():
+        return None
+    ids = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        try:
+            ids.append(int(part))
+        except ValueError:
+            raise BadInput(f"bad run id {part!r} in --runs {text!r}; expected integers like 1,2,3") from None
+    return ids
+
+
+def describe_filters(suite=None, task=None, run_ids=None, include_incomplete=None) -> str:
+    """Human-readable filters, for 'no runs match' messages (status only when given)."""
+    parts = [f"kind={TRANSFER_KIND}"]
+    if suite:
+        parts.append(f"suite={suite}")
+    if task:
+        parts.append(f"task={task}")
+    if run_ids:
+        parts.append("runs=" + ",".join(str(i) for i in run_ids))
+    if include_incomplete is not None:
+        parts.append("status=any" if include_incomplete else f"status={COMPLETED}")
+    return " ".join(parts)
+
+
+def group_runs(records: Iterable, series: dict, include_incomplete: bool = False) -> list:
+    """Group run records and their (steps, values) series into sorted CurveGroups.
+
+    `series` maps run id -> (steps, values); runs missing from it have no data.
+    """
+    groups = {}
+    for rec in sorted(records, key=lambda r: (r.suite or "", r.task or "", r.method or "", r.seed or 0, r.id)):
+        config = rec.config if isinstance(rec.config, dict) else {}
+        label = run_label(rec.method, config)
+        key = (rec.suite, rec.task, label)
+        group = groups.get(key)
+        if group is None:
+            group = groups[key] = CurveGroup(rec.suite, rec.task, label, rec.method,
+                                             finetune=bool(config.get("finetune")))
+        group.statuses[rec.status] += 1
+        if rec.status != COMPLETED and not include_incomplete:
+            group.excluded[rec.status] += 1
+            continue
+        steps, values = clean_series(*series.get(rec.id, ((), ())))
+        if steps.size == 0:
+            group.no_data.append(rec.id)
+            continue
+        group.curves.append(SeedCurve(rec.id, rec.seed, steps, values))
+    return [groups[k] for k in sorted(groups, key=lambda k: (k[0] or "", k[1] or "", _label_key(k[2])))]
+
+
+def collect_transfer_curves(store, suite: Optional[str] = None, task: Optional[str] = None,
+                            run_ids: Optional[Sequence[int]] = None, include_incomplete: bool = False,
+                            key: str = EVAL_KEY) -> list:
+    """Transfer runs matching the filters, as CurveGroups (every status is counted; only completed
+    runs contribute curves unless `include_incomplete`). An empty list means nothing matched.
+
+    Run ids that are not transfer runs in the store are BadInput.
+    """
+    records = store.list_runs(kind=TRANSFER_KIND, suite=suite, task=task,
+                              ids=list(run_ids) if run_ids else None)
+    if run_ids:
+        found = {r.id for r in records}
+        missing = [i for i in run_ids if i not in found]
+        if missing:
+            raise BadInput("no transfer run with id " + ", ".join(str(i) for i in missing)
+                           + f" (filters: {describe_filters(suite, task)})")
+    if not records:
+        return []
+    wanted = [r.id for r in records if include_incomplete or r.status == COMPLETED]
+    series = store.metric_series(wanted, key) if wanted else {}
+    return group_runs(records, series, include_incomplete=include_incomplete)

@@ -1,0 +1,175 @@
+"""Report rows (one per method on a suite/task) and their csv, json, markdown and plain-cell forms.
+
+Per row: seeds, the return at the last step all seeds reached (mean over seeds and a 95% percentile
+bootstrap interval), the area under the curve divided by its step span (so it reads as the
+step-weighted mean return over training; same interval), and the common step span.
+"""
+
+import csv
+import io
+import json
+import math
+from collections import Counter
+from dataclasses import asdict, dataclass, field
+from typing import Optional, Sequence
+
+from tarp_core.report.curves import COMPLETED, CurveGroup, align
+from tarp_core.report.stats import DEFAULT_RESAMPLES, DEFAULT_RNG_SEED, bootstrap_ci, normalised_auc
+
+# Machine-readable field names (csv header, json keys), in order.
+FIELDS = ("suite", "task", "method", "seeds", "first_step", "last_step",
+          "return_last_mean", "return_last_ci_lo", "return_last_ci_hi",
+          "auc_mean_return", "auc_mean_return_ci_lo", "auc_mean_return_ci_hi",
+          "run_ids", "left_out")
+
+# Column titles of the human-readable table (plain text and markdown).
+RETURN_TITLE = "return @ last step (mean [95% CI])"
+AUC_TITLE = "AUC / step span = mean return (mean [95% CI])"
+TABLE_TITLES = ("suite", "task", "method", "seeds", RETURN_TITLE, AUC_TITLE, "env steps")
+LEFT_OUT_TITLE = "runs left out"
+
+
+@dataclass
+class ReportRow:
+    suite: str
+    task: str
+    method: str
+    seeds: int
+    first_step: Optional[int] = None
+    last_step: Optional[int] = None
+    return_last_mean: Optional[float] = None
+    return_last_ci_lo: Optional[float] = None
+    return_last_ci_hi: Optional[float] = None
+    auc_mean_return: Optional[float] = None
+    auc_mean_return_ci_lo: Optional[float] = None
+    auc_mean_return_ci_hi: Optional[float] = None
+    run_ids: list = field(default_factory=list)
+    # status (or "no data") -> number of this group's runs that are not in the numbers
+    left_out: dict = field(default_factory=dict)
+
+
+def _num(x) -> Optional[float]:
+    x = float(x)
+    return None if math.isnan(x) else x
+
+
+def _step(x):
+    """Steps read back as ints when they are whole numbers (they are env step counts)."""
+    x = float(x)
+    return int(x) if x.is_integer() else x
+
+
+def summarise(group: CurveGroup, confidence: float = 0.95, n_resamples: int = DEFAULT_RESAMPLES,
+              seed: int = DEFAULT_RNG_SEED) -> ReportRow:
+    """One row for one method: statistics over the seeds' curves aligned on their common span."""
+    left_out = dict(group.excluded)
+    if group.no_data:
+        left_out["no data"] = len(group.no_data)
+    row = ReportRow(group.suite, group.task, group.label, seeds=len(group.curves),
+                    run_ids=group.run_ids, left_out=left_out)
+    aligned = align(group.curves)
+    if aligned.grid.size == 0:
+        return row  # no curves, or seeds whose step ranges do not overlap
+    row.first_step, row.last_step = _step(aligned.grid[0]), _step(aligned.grid[-1])
+    last = bootstrap_ci(aligned.values[:, -1], confidence, n_resamples, seed)
+    aucs = [normalised_auc(aligned.grid, v) for v in aligned.values]
+    auc = bootstrap_ci(aucs, confidence, n_resamples, seed)
+    row.return_last_mean, row.return_last_ci_lo, row.return_last_ci_hi = map(_num, last)
+    row.auc_mean_return, row.auc_mean_return_ci_lo, row.auc_mean_return_ci_hi = map(_num, auc)
+    return row
+
+
+def build_rows(groups: Sequence[CurveGroup], **kwargs) -> list:
+    return [summarise(g, **kwargs) for g in groups]
+
+
+def status_counts(groups: Sequence[CurveGroup]) -> Counter:
+    """How many matching runs there are in each status, over all groups."""
+    total = Counter()
+    for g in groups:
+        total.update(g.statuses)
+    return total
+
+
+def describe_status_counts(counts: Counter) -> str:
+    """'9 completed, 2 running, 1 failed' (completed first, then by name)."""
+    names = sorted(counts, key=lambda s: (s != COMPLETED, s))
+    return ", ".join(f"{counts[s]} {s}" for s in names)
+
+
+# --- human-readable cells ---
+
+def _fmt(x: Optional[float]) -> str:
+    return "-" if x is None else f"{x:.1f}"
+
+
+def _fmt_ci(mean, lo, hi) -> str:
+    if mean is None:
+        return "-"
+    if lo is None:
+        return f"{mean:.1f}"  # one seed: no interval
+    return f"{mean:.1f} [{lo:.1f}, {hi:.1f}]"
+
+
+def _fmt_steps(x: Optional[float]) -> str:
+    if x is None:
+        return "-"
+    return f"{int(x):,}" if float(x).is_integer() else f"{x:,.1f}"
+
+
+def _fmt_left_out(left_out: dict) -> str:
+    return ", ".join(f"{n} {s}" for s, n in sorted(left_out.items())) or "-"
+
+
+def show_left_out(rows: Sequence[ReportRow]) -> bool:
+    return any(r.left_out for r in rows)
+
+
+def table_cells(rows: Sequence[ReportRow]) -> tuple:
+    """(titles, rows of strings) for a plain table; a 'runs left out' column only when any are."""
+    extra = show_left_out(rows)
+    titles = list(TABLE_TITLES) + ([LEFT_OUT_TITLE] if extra else [])
+    body = []
+    for r in rows:
+        cells = [r.suite or "-", r.task or "-", r.method or "-", str(r.seeds),
+                 _fmt_ci(r.return_last_mean, r.return_last_ci_lo, r.return_last_ci_hi),
+                 _fmt_ci(r.auc_mean_return, r.auc_mean_return_ci_lo, r.auc_mean_return_ci_hi),
+                 _fmt_steps(r.last_step)]
+        if extra:
+            cells.append(_fmt_left_out(r.left_out))
+        body.append(cells)
+    return titles, body
+
+
+# --- machine-readable forms ---
+
+def to_records(rows: Sequence[ReportRow]) -> list:
+    """Rows as JSON-ready dicts (missing numbers are None)."""
+    return [{k: asdict(r)[k] for k in FIELDS} for r in rows]
+
+
+def format_csv(rows: Sequence[ReportRow]) -> str:
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(FIELDS)
+    for rec in to_records(rows):
+        rec["run_ids"] = " ".join(str(i) for i in rec["run_ids"])
+        rec["left_out"] = " ".join(f"{s.replace(' ', '_')}={n}" for s, n in sorted(rec["left_out"].items()))
+        writer.writerow(["" if rec[k] is None else (repr(rec[k]) if isinstance(rec[k], float) else rec[k])
+                         for k in FIELDS])
+    return out.getvalue()
+
+
+def format_json(rows: Sequence[ReportRow], **extra) -> str:
+    """A JSON object: `rows` plus whatever else the caller adds (filters, status counts, plots)."""
+    return json.dumps({**extra, "rows": to_records(rows)}, indent=2, sort_keys=False)
+
+
+def format_markdown(rows: Sequence[ReportRow]) -> str:
+    """A GitHub-flavoured pipe table, ready to paste into docs/results.md."""
+    titles, body = table_cells(rows)
+    numeric = {3, 4, 5, 6}
+    lines = ["| " + " | ".join(titles) + " |",
+             "|" + "|".join("---:" if i in numeric else "---" for i in range(len(titles))) + "|"]
+    lines += ["| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |" for cells in body]
+    return "\n".join(lines) + "\n"
