@@ -1,0 +1,212 @@
+"""Engine set-up and schema migration for the experiment store.
+
+SQLite is tuned for several processes writing at once: WAL journal, a 30 s busy
+timeout, foreign keys on, and transactions that tarp opens itself so that a
+writing transaction takes the write lock at its start (`BEGIN IMMEDIATE`, see
+`write_engine`); without that, a reader that later writes can fail at once with
+"database is locked" instead of waiting.
+
+The schema is created and upgraded only by the Alembic migrations in
+`runs.db-schema/`, run on open. Opening an up-to-date store costs one query.
+"""
+
+import ast
+import os
+from pathlib import Path
+
+from sqlalchemy import create_engine, event, inspect, text
+from sqlalchemy.engine import URL, Engine, make_url
+from sqlalchemy.exc import ArgumentError, DisconnectionError, NoSuchModuleError, SQLAlchemyError
+
+from tarp_core.errors import BadInput, TarpError
+
+BUSY_TIMEOUT_S = 30.0
+_WRITE_OPTION = "tarp_write"
+
+
+def schema_dir() -> Path:
+    """The Alembic script directory: `runs.db-schema/` beside the `tarp_core` package."""
+    import tarp_core
+
+    return Path(tarp_core.__file__).resolve().parents[1] / "runs.db-schema"
+
+
+def display_url(url: URL) -> str:
+    return url.render_as_string(hide_password=True)
+
+
+def parse_url(url) -> URL:
+    """An SQLAlchemy URL, or BadInput saying what a store URL looks like."""
+    try:
+        parsed = make_url(str(url))
+    except ArgumentError:
+        raise BadInput(f"bad store URL {str(url)!r}; expected an SQLAlchemy URL such as "
+                       "sqlite:///runs.db or postgresql://user@host/dbname") from None
+    if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database.startswith("~"):
+        parsed = parsed.set(database=os.path.expanduser(parsed.database))
+    return parsed
+
+
+def create_store_engine(url) -> Engine:
+    """An Engine for `url` with tarp's SQLite settings; BadInput for an unusable URL."""
+    parsed = parse_url(url)
+    is_sqlite = parsed.get_backend_name() == "sqlite"
+    kwargs = {"connect_args": {"timeout": BUSY_TIMEOUT_S}} if is_sqlite else {"pool_pre_ping": True}
+    try:
+        engine = create_engine(parsed, **kwargs)
+    except NoSuchModuleError:
+        raise BadInput(f"bad store URL {display_url(parsed)!r}: unknown database kind "
+                       f"{parsed.drivername!r}; use e.g. sqlite:///runs.db or postgresql://...") from None
+    except ModuleNotFoundError as err:
+        raise BadInput(f"store URL {display_url(parsed)!r} needs the Python package "
+                       f"{err.name!r}; install it to use this database") from None
+    if is_sqlite:
+        _tune_sqlite(engine)
+    _guard_fork(engine)
+    return engine
+
+
+def write_engine(engine: Engine) -> Engine:
+    """The same engine (and pool) whose transactions start by taking the write lock."""
+    return engine.execution_options(**{_WRITE_OPTION: True})
+
+
+def _tune_sqlite(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def on_connect(dbapi_connection, _record):
+        # Stop pysqlite from issuing its own BEGIN (see "begin" below).
+        dbapi_connection.isolation_level = None
+        cursor = dbapi_connection.cursor()
+        cursor.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
+        cursor.execute("PRAGMA journal_mode = WAL")  # no-op on ":memory:"
+        cursor.execute("PRAGMA synchronous = NORMAL")  # durable enough with WAL, much faster
+        cursor.execute("PRAGMA foreign_keys = ON")
+        cursor.close()
+
+    @event.listens_for(engine, "begin")
+    def on_begin(connection):
+        immediate = connection.get_execution_options().get(_WRITE_OPTION, False)
+        connection.exec_driver_sql("BEGIN IMMEDIATE" if immediate else "BEGIN")
+
+
+# Connections a forked child inherited: kept referenced so that they are never closed in the
+# child (closing an SQLite handle copied by fork can disturb the parent's locks and WAL).
+_INHERITED_CONNECTIONS = []
+
+
+def _guard_fork(engine: Engine) -> None:
+    """Never reuse a pooled connection in a forked child (SQLAlchemy's documented recipe)."""
+
+    @event.listens_for(engine, "connect")
+    def on_connect(_dbapi_connection, record):
+        record.info["pid"] = os.getpid()
+
+    @event.listens_for(engine, "checkout")
+    def on_checkout(dbapi_connection, record, proxy):
+        if record.info.get("pid") != os.getpid():
+            _INHERITED_CONNECTIONS.append(dbapi_connection)
+            record.dbapi_connection = proxy.dbapi_connection = None
+            raise DisconnectionError("connection belongs to another process")
+
+
+# ---- migrations -------------------------------------------------------------------------------
+
+_HEADS_CACHE = {}
+
+
+def _alembic_config(connection=None):
+    from alembic.config import Config
+
+    cfg = Config()
+    cfg.set_main_option("script_location", str(schema_dir()).replace("%", "%%"))
+    cfg.set_main_option("path_separator", "os")
+    if connection is not None:
+        cfg.attributes["connection"] = connection
+    return cfg
+
+
+def head_revisions() -> tuple:
+    """The head revision(s) of `runs.db-schema/versions/` (read once per process).
+
+    Read from the files' `revision` / `down_revision` assignments with `ast`, because
+    importing Alembic costs more than the rest of opening an up-to-date store; a test
+    checks this agrees with Alembic's own ScriptDirectory.
+    """
+    if "heads" not in _HEADS_CACHE:
+        versions = schema_dir() / "versions"
+        if not versions.is_dir():
+            raise TarpError(f"the store's migrations are missing: no {versions}; tarp must run from "
+                            "its source tree or an editable install (pip install -e .)")
+        revisions, parents = set(), set()
+        for path in versions.glob("*.py"):
+            fields = _revision_fields(path)
+            if fields.get("revision"):
+                revisions.add(fields["revision"])
+                down = fields.get("down_revision") or ()
+                parents.update((down,) if isinstance(down, str) else down)
+        _HEADS_CACHE["heads"] = tuple(sorted(revisions - parents))
+    return _HEADS_CACHE["heads"]
+
+
+def _revision_fields(path: Path) -> dict:
+    fields = {}
+    for node in ast.parse(path.read_text(encoding="utf-8")).body:
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name):
+            name = node.targets[0].id
+            if name in ("revision", "down_revision"):
+                try:
+                    fields[name] = ast.literal_eval(node.value)
+                except ValueError:
+                    pass
+    return fields
+
+
+def current_revisions(engine: Engine) -> tuple:
+    """The revision(s) recorded in the database; () for an empty database."""
+    with engine.connect() as connection:
+        if not inspect(connection).has_table("alembic_version"):
+            return ()
+        return tuple(sorted(connection.execute(text("SELECT version_num FROM alembic_version")).scalars()))
+
+
+def migrate(engine: Engine) -> None:
+    """Upgrade the database to the head schema; cheap when it is already there.
+
+    Concurrent first opens are safe: the upgrade runs in a transaction that holds the
+    write lock (SQLite) or an advisory lock (PostgreSQL), and Alembic reads the current
+    revision inside it, so the second process finds the work done.
+    """
+    url = display_url(engine.url)
+    heads = head_revisions()
+    try:
+        current = current_revisions(engine)
+    except SQLAlchemyError as err:
+        raise BadInput(f"cannot open store {url}: {_reason(err)}") from None
+    if current == heads:
+        return
+    _refuse_unknown_revisions(current, url)
+    from alembic import command
+
+    try:
+        with write_engine(engine).connect() as connection:
+            with connection.begin():
+                if engine.dialect.name == "postgresql":
+                    connection.execute(text("SELECT pg_advisory_xact_lock(7261000)"))
+                command.upgrade(_alembic_config(connection), "head")
+    except SQLAlchemyError as err:
+        raise BadInput(f"cannot migrate store {url}: {_reason(err)}") from None
+
+
+def _refuse_unknown_revisions(current, url):
+    from alembic.script import ScriptDirectory
+
+    known = {rev.revision for rev in ScriptDirectory.from_config(_alembic_config()).walk_revisions()}
+    unknown = [rev for rev in current if rev not in known]
+    if unknown:
+        raise BadInput(f"store {url} has schema revision {', '.join(unknown)}, which this tarp does not "
+                       "know; it was written by a newer tarp: upgrade tarp to use it")
+
+
+def _reason(err: SQLAlchemyError) -> str:
+    orig = getattr(err, "orig", None)
+    return str(orig if orig is not None else err).strip().splitlines()[0]

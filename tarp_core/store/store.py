@@ -1,0 +1,536 @@
+"""The experiment store: runs, their metrics, datasets and artifacts.
+
+    store = Store("sqlite:///runs.db")
+    with store.run(kind="pretrain", method="atc", suite="dmc", seed=0, config=cfg) as run:
+        run.log(step, {"loss": 0.3})
+
+A run is recorded as running when it starts, and as completed, failed (with the
+error) or interrupted when it ends. Metrics are buffered and written in batches.
+"""
+
+import atexit
+import json
+import math
+import os
+import re
+import socket
+import threading
+import time
+from contextlib import contextmanager
+from datetime import datetime, timezone
+from functools import lru_cache
+from pathlib import Path, PurePath
+from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
+
+import numpy as np
+from sqlalchemy import and_, func, insert, select, update
+
+from tarp_core.errors import BadInput, unknown
+from tarp_core.store.engine import create_store_engine, display_url, migrate, write_engine
+from tarp_core.store.models import Artifact, Dataset, Metric, Run, RunDataset
+from tarp_core.store.records import (FINAL_STATUSES, RUN_KINDS, RUN_STATUSES, SUPERVISIONS,
+                                     ArtifactRecord, DatasetRecord, MetricRow, RunRecord)
+
+RUNS, METRICS, DATASETS = Run.__table__, Metric.__table__, Dataset.__table__
+RUN_DATASETS, ARTIFACTS = RunDataset.__table__, Artifact.__table__
+
+HEARTBEAT_EVERY_S = 10.0
+MAX_KEY_LENGTH = 128
+
+
+def _now() -> datetime:
+    return datetime.now(timezone.utc)
+
+
+class Store:
+    """The experiment store at an SQLAlchemy URL, migrated to the head schema on open.
+
+    `flush_rows` and `flush_seconds` set how metrics are batched: a run's buffer is
+    written when it holds that many rows or when that long has passed since the last
+    write, and always when the run ends.
+    """
+
+    def __init__(self, url: str = "sqlite:///runs.db", *, flush_rows: int = 200,
+                 flush_seconds: float = 5.0):
+        self.url = str(url)
+        self.flush_rows = int(flush_rows)
+        self.flush_seconds = float(flush_seconds)
+        self._engine = create_store_engine(self.url)
+        self._writer = write_engine(self._engine)
+        self.display_url = display_url(self._engine.url)
+        migrate(self._engine)
+
+    # A Store travels to worker processes by its URL and reopens there.
+    def __reduce__(self):
+        return (_reopen, (self.url, self.flush_rows, self.flush_seconds))
+
+    def __repr__(self) -> str:
+        return f"Store({self.display_url!r})"
+
+    def close(self) -> None:
+        self._engine.dispose()
+
+    def __enter__(self) -> "Store":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---- runs -----------------------------------------------------------------------------
+
+    def start_run(self, kind: str, method: Optional[str] = None, suite: Optional[str] = None,
+                  task: Optional[str] = None, seed: Optional[int] = None,
+                  config: Optional[Mapping] = None, parent_id: Optional[int] = None) -> "ActiveRun":
+        """Record a new run as running and return the handle that logs to it."""
+        if kind not in RUN_KINDS:
+            raise unknown("run kind", kind, RUN_KINDS)
+        if seed is not None and not isinstance(seed, (int, np.integer)):
+            raise BadInput(f"seed must be an integer, got {seed!r}")
+        config = normalize_config(config or {})
+        now = _now()
+        with self._writer.begin() as conn:
+            if parent_id is not None:
+                self._require_run(conn, parent_id, what="parent run")
+            run_id = conn.execute(insert(RUNS).values(
+                kind=kind, method=method, suite=suite, task=task,
+                seed=None if seed is None else int(seed), config=config, status="running",
+                created_at=now, started_at=now, heartbeat_at=now, host=socket.gethostname(),
+                code_version=code_version(), parent_id=parent_id)).inserted_primary_key[0]
+        return ActiveRun(self, int(run_id), config)
+
+    @contextmanager
+    def run(self, kind: str, method: Optional[str] = None, suite: Optional[str] = None,
+            task: Optional[str] = None, seed: Optional[int] = None,
+            config: Optional[Mapping] = None, parent_id: Optional[int] = None):
+        """`start_run` as a context manager that records how the run ended."""
+        active = self.start_run(kind, method=method, suite=suite, task=task, seed=seed,
+                                config=config, parent_id=parent_id)
+        with active:
+            yield active
+
+    def get_run(self, run_id: int) -> RunRecord:
+        with self._engine.connect() as conn:
+            return RunRecord.from_row(self._require_run(conn, run_id))
+
+    def list_runs(self, kind: Optional[str] = None, suite: Optional[str] = None,
+                  task: Optional[str] = None, method: Optional[str] = None,
+                  status: Optional[str] = None, ids: Optional[Iterable[int]] = None,
+                  parent_id: Optional[int] = None) -> List[RunRecord]:
+        """Runs matching every filter given, ordered by id."""
+        if kind is not None and kind not in RUN_KINDS:
+            raise unknown("run kind", kind, RUN_KINDS)
+        if status is not None and status not in RUN_STATUSES:
+            raise unknown("run status", status, RUN_STATUSES)
+        query = select(RUNS).order_by(RUNS.c.id)
+        for column, value in (("kind", kind), ("suite", suite), ("task", task), ("method", method),
+                              ("status", status), ("parent_id", parent_id)):
+            if value is not None:
+                query = query.where(RUNS.c[column] == value)
+        if ids is not None:
+            query = query.where(RUNS.c.id.in_([int(i) for i in ids]))
+        with self._engine.connect() as conn:
+            return [RunRecord.from_row(row) for row in conn.execute(query)]
+
+    def find_completed(self, kind: str, method: Optional[str], suite: Optional[str],
+                       task: Optional[str], seed: Optional[int],
+                       config: Mapping) -> Optional[RunRecord]:
+        """The latest completed run with these fields and a JSON-equal config, or None."""
+        wanted = normalize_config(config or {})
+        query = select(RUNS).where(RUNS.c.kind == kind, RUNS.c.status == "completed")
+        for column, value in (("method", method), ("suite", suite), ("task", task), ("seed", seed)):
+            query = query.where(RUNS.c[column].is_(None) if value is None else RUNS.c[column] == value)
+        with self._engine.connect() as conn:
+            rows = conn.execute(query.order_by(RUNS.c.id.desc())).all()
+        # Compared here, not in SQL: JSON equality is not portable across databases.
+        for row in rows:
+            if row.config == wanted:
+                return RunRecord.from_row(row)
+        return None
+
+    # ---- metrics --------------------------------------------------------------------------
+
+    def metrics(self, run_id: int, key: Optional[str] = None) -> List[MetricRow]:
+        """A run's metric rows ordered by step (then key, then order written)."""
+        query = (select(METRICS.c.step, METRICS.c.key, METRICS.c.value, METRICS.c.wall_time)
+                 .where(METRICS.c.run_id == run_id)
+                 .order_by(METRICS.c.step, METRICS.c.key, METRICS.c.id))
+        if key is not None:
+            query = query.where(METRICS.c.key == key)
+        with self._engine.connect() as conn:
+            return [MetricRow(int(r.step), r.key, float(r.value), float(r.wall_time))
+                    for r in conn.execute(query)]
+
+    def metric_series(self, run_ids: Iterable[int], key: str) -> Dict[int, Tuple[np.ndarray, np.ndarray]]:
+        """For each run id, (steps int64, values float64) of one key, sorted by step.
+
+        Every requested run appears; a run that never logged the key has empty arrays.
+        """
+        run_ids = [int(i) for i in run_ids]
+        query = (select(METRICS.c.run_id, METRICS.c.step, METRICS.c.value)
+                 .where(METRICS.c.run_id.in_(run_ids), METRICS.c.key == key)
+                 .order_by(METRICS.c.run_id, METRICS.c.step, METRICS.c.id))
+        grouped: Dict[int, Tuple[list, list]] = {run_id: ([], []) for run_id in run_ids}
+        with self._engine.connect() as conn:
+            for run_id, step, value in conn.execute(query):
+                steps, values = grouped[run_id]
+                steps.append(step)
+                values.append(value)
+        return {run_id: (np.asarray(steps, dtype=np.int64), np.asarray(values, dtype=np.float64))
+                for run_id, (steps, values) in grouped.items()}
+
+    def metric_keys(self, run_id: int) -> List[str]:
+        query = select(METRICS.c.key).where(METRICS.c.run_id == run_id).distinct().order_by(METRICS.c.key)
+        with self._engine.connect() as conn:
+            return list(conn.execute(query).scalars())
+
+    def last_metrics(self, run_id: int) -> Dict[str, MetricRow]:
+        """The row at the highest step of each metric key of a run (the latest written on ties)."""
+        last_step = (select(METRICS.c.key, func.max(METRICS.c.step).label("step"))
+                     .where(METRICS.c.run_id == run_id).group_by(METRICS.c.key).subquery())
+        query = (select(METRICS.c.step, METRICS.c.key, METRICS.c.value, METRICS.c.wall_time)
+                 .join(last_step, and_(METRICS.c.key == last_step.c.key,
+                                       METRICS.c.step == last_step.c.step))
+                 .where(METRICS.c.run_id == run_id).order_by(METRICS.c.key, METRICS.c.id))
+        with self._engine.connect() as conn:
+            return {r.key: MetricRow(int(r.step), r.key, float(r.value), float(r.wall_time))
+                    for r in conn.execute(query)}
+
+    # ---- datasets -------------------------------------------------------------------------
+
+    def register_dataset(self, path, suite: str, task: str, policy: str, episodes: int, steps: int,
+                         size_bytes: int, checksum: str, collect_run_id: Optional[int] = None,
+                         supervision: str = "rewards") -> int:
+        """Insert or update the dataset at `path` (keyed on its absolute path); returns its id.
+
+        Re-registering a file updates its fields; a `collect_run_id` of None keeps the
+        collect run recorded before.
+        """
+        if supervision not in SUPERVISIONS:
+            raise unknown("supervision", supervision, SUPERVISIONS)
+        fields = dict(suite=suite, task=task, policy=policy, episodes=int(episodes), steps=int(steps),
+                      size_bytes=int(size_bytes), checksum=str(checksum), supervision=supervision)
+        if collect_run_id is not None:
+            fields["collect_run_id"] = int(collect_run_id)
+        key = _dataset_path(path)
+        now = _now()
+        with self._writer.begin() as conn:
+            if collect_run_id is not None:
+                self._require_run(conn, collect_run_id, what="collect run")
+            existing = conn.execute(select(DATASETS.c.id).where(DATASETS.c.path == key)).scalar()
+            if existing is not None:
+                conn.execute(update(DATASETS).where(DATASETS.c.id == existing)
+                             .values(updated_at=now, **fields))
+                return int(existing)
+            return int(conn.execute(insert(DATASETS).values(
+                path=key, created_at=now, updated_at=now, **fields)).inserted_primary_key[0])
+
+    def list_datasets(self, suite: Optional[str] = None, task: Optional[str] = None) -> List[DatasetRecord]:
+        query = select(DATASETS).order_by(DATASETS.c.id)
+        if suite is not None:
+            query = query.where(DATASETS.c.suite == suite)
+        if task is not None:
+            query = query.where(DATASETS.c.task == task)
+        with self._engine.connect() as conn:
+            return [DatasetRecord.from_row(row) for row in conn.execute(query)]
+
+    def get_dataset(self, path_or_id: Union[int, str, PurePath]) -> Optional[DatasetRecord]:
+        """The dataset with this id or path, or None.
+
+        An int is an id; a string of digits is an id unless a file of that name exists.
+        """
+        if isinstance(path_or_id, (int, np.integer)) or (
+                isinstance(path_or_id, str) and path_or_id.isdigit() and not os.path.exists(path_or_id)):
+            where = DATASETS.c.id == int(path_or_id)
+        else:
+            where = DATASETS.c.path == _dataset_path(path_or_id)
+        with self._engine.connect() as conn:
+            row = conn.execute(select(DATASETS).where(where)).first()
+        return None if row is None else DatasetRecord.from_row(row)
+
+    def run_datasets(self, run_id: int) -> List[DatasetRecord]:
+        query = (select(DATASETS).join(RUN_DATASETS, RUN_DATASETS.c.dataset_id == DATASETS.c.id)
+                 .where(RUN_DATASETS.c.run_id == run_id).order_by(DATASETS.c.id))
+        with self._engine.connect() as conn:
+            return [DatasetRecord.from_row(row) for row in conn.execute(query)]
+
+    def dataset_runs(self, dataset_id: int) -> List[RunRecord]:
+        """The runs that used a dataset, ordered by id."""
+        query = (select(RUNS).join(RUN_DATASETS, RUN_DATASETS.c.run_id == RUNS.c.id)
+                 .where(RUN_DATASETS.c.dataset_id == dataset_id).order_by(RUNS.c.id))
+        with self._engine.connect() as conn:
+            return [RunRecord.from_row(row) for row in conn.execute(query)]
+
+    # ---- artifacts ------------------------------------------------------------------------
+
+    def artifacts(self, run_id: int, kind: Optional[str] = None) -> List[ArtifactRecord]:
+        query = select(ARTIFACTS).where(ARTIFACTS.c.run_id == run_id).order_by(ARTIFACTS.c.id)
+        if kind is not None:
+            query = query.where(ARTIFACTS.c.kind == kind)
+        with self._engine.connect() as conn:
+            return [ArtifactRecord.from_row(row) for row in conn.execute(query)]
+
+    # ---- internals used by ActiveRun ------------------------------------------------------
+
+    def _require_run(self, conn, run_id, what: str = "run"):
+        row = conn.execute(select(RUNS).where(RUNS.c.id == int(run_id))).first()
+        if row is None:
+            raise BadInput(f"no {what} with id {run_id} in {self.display_url}")
+        return row
+
+    def _write(self):
+        return self._writer.begin()
+
+
+def _reopen(url, flush_rows, flush_seconds) -> Store:
+    return Store(url, flush_rows=flush_rows, flush_seconds=flush_seconds)
+
+
+class ActiveRun:
+    """A running run: logs metrics, records artifacts and datasets, and records its end.
+
+    Used as a context manager (see `Store.run`) it ends as completed on normal exit,
+    failed (with "Type: message") on an exception, or interrupted on KeyboardInterrupt;
+    the exception is re-raised. One thread at a time may log, others may heartbeat.
+    """
+
+    def __init__(self, store: Store, run_id: int, config: dict):
+        self.store = store
+        self.id = run_id
+        self._config = config
+        self._buffer: List[dict] = []
+        self._lock = threading.Lock()
+        self._last_flush = time.monotonic()
+        self._last_heartbeat = time.monotonic()
+        self._pid = os.getpid()
+        self.status = "running"
+        _UNFINISHED[id(self)] = self
+
+    def __repr__(self) -> str:
+        return f"ActiveRun(id={self.id}, status={self.status!r})"
+
+    @property
+    def config(self) -> dict:
+        return dict(self._config)
+
+    def record(self) -> RunRecord:
+        return self.store.get_run(self.id)
+
+    # ---- metrics and liveness -------------------------------------------------------------
+
+    def log(self, step: int, values: Mapping[str, float]) -> None:
+        """Buffer one step's metrics; ValueError for a non-finite or non-numeric value."""
+        self._check_running()
+        step = _as_step(step)
+        wall_time = time.time()
+        rows = [{"run_id": self.id, "step": step, "key": _as_key(key), "value": _as_value(key, value),
+                 "wall_time": wall_time} for key, value in values.items()]
+        with self._lock:
+            self._buffer.extend(rows)
+            due = (len(self._buffer) >= self.store.flush_rows
+                   or time.monotonic() - self._last_flush >= self.store.flush_seconds)
+        beat = time.monotonic() - self._last_heartbeat >= HEARTBEAT_EVERY_S
+        if due or beat:
+            self._flush(heartbeat=beat)
+
+    def flush(self) -> None:
+        """Write buffered metrics now."""
+        self._flush(heartbeat=False)
+
+    def heartbeat(self) -> None:
+        """Record that the run is alive now (buffered metrics are written with it)."""
+        self._check_running()
+        self._flush(heartbeat=True)
+
+    def _flush(self, heartbeat: bool, then=None) -> None:
+        """Write buffered rows (and a heartbeat, and `then(conn)`) in one transaction."""
+        with self._lock:
+            rows, self._buffer = self._buffer, []
+        if not rows and not heartbeat and then is None:
+            return
+        try:
+            with self.store._write() as conn:
+                self._write_rows(conn, rows, heartbeat)
+                if then is not None:
+                    then(conn)
+        except BaseException:
+            with self._lock:  # keep them for the next try (e.g. the final flush)
+                self._buffer[:0] = rows
+            raise
+        self._last_flush = time.monotonic()
+
+    def _write_rows(self, conn, rows, heartbeat):
+        if rows:
+            conn.execute(insert(METRICS), rows)
+        if heartbeat:
+            conn.execute(update(RUNS).where(RUNS.c.id == self.id).values(heartbeat_at=_now()))
+            self._last_heartbeat = time.monotonic()
+
+    # ---- what the run produced and used ---------------------------------------------------
+
+    def set_checkpoint(self, path) -> None:
+        with self.store._write() as conn:
+            conn.execute(update(RUNS).where(RUNS.c.id == self.id)
+                         .values(checkpoint_path=str(Path(path).expanduser().resolve())))
+
+    def add_artifact(self, kind: str, path) -> int:
+        if not kind or not isinstance(kind, str):
+            raise ValueError(f"artifact kind must be a non-empty string, got {kind!r}")
+        with self.store._write() as conn:
+            return int(conn.execute(insert(ARTIFACTS).values(
+                run_id=self.id, kind=kind, path=str(Path(path).expanduser().resolve()),
+                created_at=_now())).inserted_primary_key[0])
+
+    def use_dataset(self, dataset_id: int) -> None:
+        """Record that this run reads the dataset (once, however often it is called)."""
+        dataset_id = int(dataset_id)
+        with self.store._write() as conn:
+            if conn.execute(select(DATASETS.c.id).where(DATASETS.c.id == dataset_id)).first() is None:
+                raise BadInput(f"no dataset with id {dataset_id} in {self.store.display_url}")
+            used = conn.execute(select(RUN_DATASETS).where(RUN_DATASETS.c.run_id == self.id,
+                                                           RUN_DATASETS.c.dataset_id == dataset_id))
+            if used.first() is None:
+                conn.execute(insert(RUN_DATASETS).values(run_id=self.id, dataset_id=dataset_id))
+
+    def update_config(self, values: Mapping) -> None:
+        """Merge these keys into the run's stored config."""
+        values = normalize_config(values)
+        with self.store._write() as conn:
+            stored = conn.execute(select(RUNS.c.config).where(RUNS.c.id == self.id)).scalar_one()
+            merged = {**(stored or {}), **values}
+            conn.execute(update(RUNS).where(RUNS.c.id == self.id).values(config=merged))
+        self._config = merged
+
+    # ---- the end --------------------------------------------------------------------------
+
+    def finish(self, status: str = "completed", error: Optional[str] = None) -> None:
+        """Flush metrics and record the final status (completed, failed or interrupted)."""
+        if status not in FINAL_STATUSES:
+            raise unknown("final run status", status, FINAL_STATUSES)
+        self._check_running()
+        now = _now()
+        self._flush(heartbeat=False, then=lambda conn: conn.execute(
+            update(RUNS).where(RUNS.c.id == self.id).values(
+                status=status, error=error, ended_at=now, heartbeat_at=now)))
+        self.status = status
+        _UNFINISHED.pop(id(self), None)
+
+    def __enter__(self) -> "ActiveRun":
+        return self
+
+    def __exit__(self, exc_type, exc, _tb) -> bool:
+        if self.status != "running":  # finished explicitly inside the block
+            return False
+        if exc_type is None:
+            self.finish("completed")
+            return False
+        if issubclass(exc_type, Exception):
+            status, error = "failed", f"{exc_type.__name__}: {exc}"
+        else:  # KeyboardInterrupt, SystemExit
+            status, error = "interrupted", exc_type.__name__
+        try:
+            self.finish(status, error)
+        except Exception as store_error:  # never hide the run's own exception behind ours
+            exc.add_note(f"tarp could not record run {self.id} as {status}: {store_error}")
+        return False
+
+    def _check_running(self):
+        if self.status != "running":
+            raise RuntimeError(f"run {self.id} already ended as {self.status}")
+
+
+# Runs started in this process and not yet finished. If the interpreter exits with some
+# (a script that never called finish), they are flushed and recorded as interrupted rather
+# than left "running" for ever. (A killed process cannot do this: its heartbeat stops.)
+_UNFINISHED: Dict[int, ActiveRun] = {}
+
+
+@atexit.register
+def _finish_abandoned_runs() -> None:
+    for run in list(_UNFINISHED.values()):
+        if run._pid != os.getpid() or run.status != "running":
+            continue  # inherited through fork: the parent owns it
+        try:
+            run.finish("interrupted", error="the process exited before the run ended")
+        except Exception:  # noqa: BLE001 - the store may be gone at exit; nothing else to do
+            pass
+
+
+# ---- value checks and helpers ------------------------------------------------------------------
+
+def _as_step(step) -> int:
+    if isinstance(step, (bool, np.bool_)):
+        raise ValueError(f"metric step must be an integer, got {step!r}")
+    try:
+        as_int = int(step)
+    except (TypeError, ValueError):
+        raise ValueError(f"metric step must be an integer, got {step!r}") from None
+    if as_int != step:
+        raise ValueError(f"metric step must be an integer, got {step!r}")
+    return as_int
+
+
+def _as_key(key) -> str:
+    if not isinstance(key, str) or not key or len(key) > MAX_KEY_LENGTH:
+        raise ValueError(f"metric key must be a non-empty string of at most {MAX_KEY_LENGTH} "
+                         f"characters, got {key!r}")
+    return key
+
+
+def _as_value(key, value) -> float:
+    try:
+        number = float(value)  # numbers, numpy scalars, 0-d arrays and tensors
+    except (TypeError, ValueError):
+        raise ValueError(f"metric {key!r} must be a number, got {value!r}") from None
+    if not math.isfinite(number):
+        raise ValueError(f"metric {key!r} is {number}; only finite values are stored")
+    return number
+
+
+def _json_default(value):
+    if isinstance(value, PurePath):
+        return str(value)
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (set, frozenset)):
+        return sorted(value)
+    raise TypeError(f"config value {value!r} of type {type(value).__name__} is not JSON-serialisable")
+
+
+def normalize_config(config: Mapping) -> dict:
+    """The config as it will read back from the database (JSON types, finite numbers)."""
+    if not isinstance(config, Mapping):
+        raise TypeError(f"config must be a mapping, got {type(config).__name__}")
+    try:
+        text = json.dumps(dict(config), default=_json_default, allow_nan=False)
+    except ValueError as err:
+        raise ValueError(f"config holds a non-finite number: {err}") from None
+    return json.loads(text)
+
+
+def _dataset_path(path) -> str:
+    return str(Path(path).expanduser().resolve())
+
+
+@lru_cache(maxsize=1)
+def code_version() -> str:
+    """tarp's version plus the git commit it runs from, when it runs from a git checkout."""
+    import subprocess
+
+    import tarp_core
+
+    version = tarp_core.__version__
+    root = Path(tarp_core.__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        return version
+    try:
+        sha = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], check=True,
+                             capture_output=True, text=True, timeout=5).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "diff", "--quiet", "HEAD", "--"],
+                               capture_output=True, timeout=5).returncode == 1
+    except (OSError, subprocess.SubprocessError):
+        return version
+    if not re.fullmatch(r"[0-9a-f]{4,40}", sha):
+        return version
+    return f"{version}+g{sha}{'.dirty' if dirty else ''}"

@@ -1,0 +1,424 @@
+"""The experiment store on real SQLite files: migrations, runs, metrics, datasets, concurrency."""
+
+import importlib.util
+import math
+import multiprocessing
+import pickle
+import sqlite3
+import subprocess
+import sys
+from datetime import timezone
+
+import numpy as np
+import pytest
+from sqlalchemy import create_engine, text
+
+import tarp_core
+from tarp_core.errors import BadInput
+from tarp_core.store import DatasetRecord, MetricRow, RunRecord, Store
+from tarp_core.store import engine as store_engine
+from tarp_core.store.models import Base
+
+SCHEMA_DIR = store_engine.schema_dir()
+
+
+@pytest.fixture
+def url(tmp_path):
+    return f"sqlite:///{tmp_path}/runs.db"
+
+
+@pytest.fixture
+def store(url):
+    with Store(url) as opened:
+        yield opened
+
+
+def _dataset(store, path, **overrides):
+    fields = dict(suite="dmc", task="walk", policy="expert", episodes=2, steps=100, size_bytes=1234,
+                  checksum="sha256:00")
+    fields.update(overrides)
+    return store.register_dataset(path, **fields)
+
+
+# ---- schema and migrations ---------------------------------------------------------------------
+
+def _describe(conn: sqlite3.Connection) -> dict:
+    """Tables -> columns (name, type, not null, pk), indexes (name, columns), foreign keys."""
+    tables = [row[0] for row in conn.execute(
+        "SELECT name FROM sqlite_master WHERE type='table' AND name NOT LIKE 'sqlite_%' ORDER BY name")]
+    described = {}
+    for table in tables:
+        columns = [(r[1], r[2], r[3], r[5]) for r in conn.execute(f"PRAGMA table_info('{table}')")]
+        indexes = sorted((r[1], tuple(c[2] for c in conn.execute(f"PRAGMA index_info('{r[1]}')")), r[2])
+                         for r in conn.execute(f"PRAGMA index_list('{table}')"))
+        foreign = sorted((r[3], r[2], r[4], r[6]) for r in conn.execute(f"PRAGMA foreign_key_list('{table}')"))
+        described[table] = {"columns": columns, "indexes": indexes, "foreign_keys": foreign}
+    return described
+
+
+def test_upgrade_of_empty_db_matches_schema_sql(tmp_path, url):
+    Store(url).close()
+    migrated = _describe(sqlite3.connect(tmp_path / "runs.db"))
+    reference = sqlite3.connect(":memory:")
+    reference.executescript((SCHEMA_DIR / "schema.sql").read_text())
+    assert migrated == _describe(reference)
+    assert set(migrated) == {"alembic_version", "runs", "metrics", "datasets", "run_datasets", "artifacts"}
+    assert ("ix_metrics_run_id_key_step", ("run_id", "key", "step"), 0) in migrated["metrics"]["indexes"]
+
+
+def test_schema_sql_is_regenerated_from_the_migrations():
+    spec = importlib.util.spec_from_file_location("dump_schema", SCHEMA_DIR / "dump_schema.py")
+    dump_schema = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(dump_schema)
+    assert (SCHEMA_DIR / "schema.sql").read_text() == dump_schema.head_ddl(), \
+        "schema.sql is stale: run .venv/bin/python runs.db-schema/dump_schema.py"
+
+
+def test_models_agree_with_the_migrations(url, store):
+    from alembic.autogenerate import compare_metadata
+    from alembic.runtime.migration import MigrationContext
+
+    engine = create_engine(url)
+    with engine.connect() as conn:
+        context = MigrationContext.configure(conn, opts={"compare_type": True})
+        assert compare_metadata(context, Base.metadata) == []
+    engine.dispose()
+
+
+def test_fast_head_lookup_agrees_with_alembic():
+    from alembic.script import ScriptDirectory
+
+    heads = ScriptDirectory.from_config(store_engine._alembic_config()).get_heads()
+    assert store_engine.head_revisions() == tuple(sorted(heads))
+
+
+def test_opening_an_up_to_date_store_does_not_migrate(url, monkeypatch):
+    Store(url).close()
+    import alembic.command
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("upgrade ran on an up-to-date store")
+
+    monkeypatch.setattr(alembic.command, "upgrade", refuse)
+    Store(url).close()
+
+
+def test_store_written_by_a_newer_tarp_is_refused(tmp_path, url):
+    Store(url).close()
+    with sqlite3.connect(tmp_path / "runs.db") as conn:
+        conn.execute("UPDATE alembic_version SET version_num = '9999_future'")
+    with pytest.raises(BadInput, match="9999_future.*newer tarp"):
+        Store(url)
+
+
+def test_sqlite_settings_wal_busy_timeout_foreign_keys(tmp_path, store):
+    with store._engine.connect() as conn:
+        assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
+        assert conn.execute(text("PRAGMA busy_timeout")).scalar() == 30000
+        assert conn.execute(text("PRAGMA foreign_keys")).scalar() == 1
+    assert (tmp_path / "runs.db-wal").exists()
+
+
+def test_relative_sqlite_url_lands_in_the_working_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with Store("sqlite:///runs.db") as store:
+        store.start_run("collect").finish()
+    assert (tmp_path / "runs.db").exists()
+
+
+@pytest.mark.parametrize("bad, message", [
+    ("runs.db", "bad store URL 'runs.db'"),
+    ("nosuchdb://host/x", "unknown database kind 'nosuchdb'"),
+    ("sqlite:////no/such/dir/runs.db", "cannot open store sqlite:////no/such/dir/runs.db"),
+])
+def test_bad_urls_are_bad_input(bad, message):
+    with pytest.raises(BadInput, match=message):
+        Store(bad)
+
+
+def test_store_pickles_by_url(store):
+    run_id = store.start_run("probe").id
+    copy = pickle.loads(pickle.dumps(store))
+    assert copy.url == store.url and copy.get_run(run_id).kind == "probe"
+    copy.close()
+
+
+# ---- runs ------------------------------------------------------------------------------------
+
+def test_run_records_its_context_and_completes(store):
+    with store.run(kind="pretrain", method="atc", suite="dmc", task=None, seed=3,
+                   config={"lr": 1e-4, "tasks": ("stand", "walk")}) as run:
+        during = store.get_run(run.id)
+        run.heartbeat()
+        assert store.get_run(run.id).heartbeat_at >= during.heartbeat_at
+    record = store.get_run(run.id)
+    assert isinstance(record, RunRecord)
+    assert during.status == "running" and during.ended_at is None
+    assert (record.kind, record.method, record.suite, record.task, record.seed) == ("pretrain", "atc", "dmc",
+                                                                                   None, 3)
+    assert record.config == {"lr": 1e-4, "tasks": ["stand", "walk"]}
+    assert record.status == "completed" and record.error is None
+    assert record.created_at.tzinfo == timezone.utc
+    assert record.created_at <= record.started_at <= record.ended_at
+    assert record.host and record.code_version.startswith(tarp_core.__version__)
+
+
+def test_exception_marks_the_run_failed_flushes_metrics_and_reraises(store):
+    with pytest.raises(ZeroDivisionError):
+        with store.run(kind="transfer", method="scratch", suite="dmc", task="run", seed=0) as run:
+            run.log(10, {"eval/return": 5.0})
+            1 / 0
+    record = store.get_run(run.id)
+    assert record.status == "failed"
+    assert record.error == "ZeroDivisionError: division by zero"
+    assert record.ended_at is not None
+    assert store.metrics(run.id) == [MetricRow(10, "eval/return", 5.0, store.metrics(run.id)[0].wall_time)]
+
+
+def test_keyboard_interrupt_marks_the_run_interrupted(store):
+    with pytest.raises(KeyboardInterrupt):
+        with store.run(kind="collect", suite="dmc", task="walk") as run:
+            run.log(1, {"episodes": 1})
+            raise KeyboardInterrupt
+    record = store.get_run(run.id)
+    assert record.status == "interrupted" and record.ended_at is not None
+    assert [row.key for row in store.metrics(run.id)] == ["episodes"]
+
+
+def test_start_run_and_finish_without_context_manager(store):
+    run = store.start_run(kind="expert", method="sac", suite="dmc", task="walk", seed=1)
+    run.log(0, {"return": 1.0})
+    run.finish(status="failed", error="RuntimeError: diverged")
+    record = store.get_run(run.id)
+    assert (record.status, record.error) == ("failed", "RuntimeError: diverged")
+    assert len(store.metrics(run.id)) == 1
+    with pytest.raises(RuntimeError, match="already ended"):
+        run.log(1, {"return": 2.0})
+    with pytest.raises(RuntimeError, match="already ended"):
+        run.finish()
+
+
+def test_finish_inside_the_block_is_kept(store):
+    with store.run(kind="probe") as run:
+        run.finish("interrupted", error="stopped early")
+    assert store.get_run(run.id).status == "interrupted"
+
+
+def test_a_run_abandoned_at_exit_is_recorded_interrupted(tmp_path, url):
+    script = (f"import sys; sys.path.insert(0, {str(store_engine.schema_dir().parent)!r})\n"
+              "from tarp_core.store import Store\n"
+              f"run = Store({url!r}).start_run('pretrain')\n"
+              "run.log(3, {'loss': 0.5})\n")  # exits without finish()
+    subprocess.run([sys.executable, "-c", script], check=True, timeout=60)
+    with Store(url) as store:
+        (record,) = store.list_runs()
+        assert record.status == "interrupted" and "exited before the run ended" in record.error
+        assert [(m.step, m.value) for m in store.metrics(record.id)] == [(3, 0.5)]
+
+
+def test_bad_kind_and_missing_runs_are_bad_input(store):
+    with pytest.raises(BadInput, match="unknown run kind 'train'; accepted: collect, expert, pretrain"):
+        store.start_run(kind="train")
+    with pytest.raises(BadInput, match=r"^no run with id 7 in sqlite:///.*runs\.db$"):
+        store.get_run(7)
+    with pytest.raises(BadInput, match="no parent run with id 42"):
+        store.start_run(kind="transfer", parent_id=42)
+    with pytest.raises(BadInput, match="unknown run status"):
+        store.list_runs(status="done")
+    with pytest.raises(BadInput, match="unknown final run status"):
+        store.start_run("probe").finish("running")
+
+
+def test_list_runs_filters_and_orders_by_id(store):
+    pre = store.start_run("pretrain", method="atc", suite="dmc")
+    pre.finish()
+    kids = [store.start_run("transfer", method="atc", suite="dmc", task="run", seed=s, parent_id=pre.id)
+            for s in range(3)]
+    kids[1].finish("failed", "ValueError: x")
+    other = store.start_run("transfer", method="scratch", suite="dmc", task="run")
+    assert [r.id for r in store.list_runs()] == [pre.id, *[k.id for k in kids], other.id]
+    assert [r.id for r in store.list_runs(parent_id=pre.id)] == [k.id for k in kids]
+    assert [r.id for r in store.list_runs(kind="transfer", method="atc", status="running")] == \
+        [kids[0].id, kids[2].id]
+    assert [r.id for r in store.list_runs(ids=[other.id, pre.id])] == [pre.id, other.id]
+    assert store.list_runs(suite="metaworld") == []
+
+
+def test_checkpoint_artifacts_and_config_updates(tmp_path, store):
+    with store.run(kind="pretrain", method="tarp-bc", suite="dmc", config={"lr": 1e-4, "steps": 10}) as run:
+        run.set_checkpoint(tmp_path / "ckpt" / "last.pt")
+        run.add_artifact("checkpoint", tmp_path / "ckpt" / "step_5.pt")
+        run.add_artifact("plot", tmp_path / "curve.png")
+        run.update_config({"steps": 20, "data.files": [str(tmp_path / "a.h5")]})
+    record = store.get_run(run.id)
+    assert record.checkpoint_path == str(tmp_path / "ckpt" / "last.pt")
+    assert record.config == {"lr": 1e-4, "steps": 20, "data.files": [str(tmp_path / "a.h5")]}
+    assert [(a.kind, a.path) for a in store.artifacts(run.id)] == [
+        ("checkpoint", str(tmp_path / "ckpt" / "step_5.pt")), ("plot", str(tmp_path / "curve.png"))]
+    assert [a.kind for a in store.artifacts(run.id, kind="plot")] == ["plot"]
+
+
+def test_config_must_be_json_and_finite(store):
+    with pytest.raises(ValueError, match="non-finite"):
+        store.start_run("probe", config={"lr": float("nan")})
+    with pytest.raises(TypeError, match="not JSON-serialisable"):
+        store.start_run("probe", config={"f": object()})
+
+
+def test_find_completed_matches_json_equal_configs(store):
+    config = {"lr": 1e-4, "tasks": ["stand", "walk"], "steps": 100}
+    store.start_run("transfer", "atc", "dmc", "run", 0, config=config).finish("failed", "x")
+    assert store.find_completed("transfer", "atc", "dmc", "run", 0, config) is None
+    done = store.start_run("transfer", "atc", "dmc", "run", 0, config=config)
+    done.finish()
+    same = {"steps": 100.0, "tasks": ("stand", "walk"), "lr": 1e-4}  # key order, float, tuple
+    assert store.find_completed("transfer", "atc", "dmc", "run", 0, same).id == done.id
+    assert store.find_completed("transfer", "atc", "dmc", "run", 1, config) is None
+    assert store.find_completed("transfer", "atc", "dmc", "run", 0, {**config, "steps": 200}) is None
+    assert store.find_completed("transfer", "atc", "dmc", None, 0, config) is None
+
+
+# ---- metrics ---------------------------------------------------------------------------------
+
+def test_metrics_round_trip_sorted_by_step(store):
+    with store.run(kind="transfer", method="oracle", suite="dmc", task="run") as run:
+        for step in (30, 10, 20):  # out of order on purpose
+            run.log(step, {"eval/return": step * 1.5, "loss": np.float32(0.25)})
+        run.log(np.int64(40), {"eval/return": 60.0})
+    assert store.metric_keys(run.id) == ["eval/return", "loss"]
+    rows = store.metrics(run.id, key="eval/return")
+    assert [(r.step, r.value) for r in rows] == [(10, 15.0), (20, 30.0), (30, 45.0), (40, 60.0)]
+    assert all(r.wall_time > 1e9 for r in rows)
+    assert len(store.metrics(run.id)) == 7
+    other = store.start_run("transfer", method="scratch")
+    series = store.metric_series([run.id, other.id], "eval/return")
+    steps, values = series[run.id]
+    assert steps.dtype == np.int64 and values.dtype == np.float64
+    np.testing.assert_array_equal(steps, [10, 20, 30, 40])
+    np.testing.assert_allclose(values, [15.0, 30.0, 45.0, 60.0])
+    assert series[other.id][0].size == 0
+    last = store.last_metrics(run.id)
+    assert (last["eval/return"].step, last["eval/return"].value) == (40, 60.0)
+    assert (last["loss"].step, last["loss"].value) == (30, 0.25)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -math.inf, "high", None])
+def test_non_finite_or_non_numeric_metrics_are_refused(store, bad):
+    run = store.start_run("pretrain")
+    with pytest.raises(ValueError):
+        run.log(1, {"ok": 1.0, "bad": bad})
+    run.finish()
+    assert store.metrics(run.id) == []  # nothing of the refused call was kept
+
+
+def test_metrics_are_flushed_in_batches(url):
+    writer, reader = Store(url, flush_rows=5, flush_seconds=3600), Store(url)
+    run = writer.start_run("pretrain")
+    for step in range(4):
+        run.log(step, {"loss": 1.0})
+    assert reader.metrics(run.id) == []  # still buffered
+    run.log(4, {"loss": 1.0})
+    assert len(reader.metrics(run.id)) == 5  # the fifth row filled the batch
+    run.log(5, {"loss": 1.0})
+    run.finish()
+    assert len(reader.metrics(run.id)) == 6
+    writer.close(), reader.close()
+
+
+# ---- datasets --------------------------------------------------------------------------------
+
+def test_register_dataset_upserts_on_absolute_path(tmp_path, store, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    collect = store.start_run("collect", suite="dmc", task="walk")
+    first = _dataset(store, "walk.h5", collect_run_id=collect.id)
+    again = _dataset(store, tmp_path / "walk.h5", episodes=4, steps=200, checksum="sha256:11")
+    assert again == first
+    record = store.get_dataset(first)
+    assert isinstance(record, DatasetRecord)
+    assert record.path == str(tmp_path / "walk.h5")
+    assert (record.episodes, record.steps, record.checksum) == (4, 200, "sha256:11")
+    assert record.collect_run_id == collect.id  # kept when re-registered without one
+    assert store.get_dataset(tmp_path / "walk.h5") == store.get_dataset(str(first)) == record
+    assert store.get_dataset("walk.h5") == record
+    assert store.get_dataset(999) is None and store.get_dataset(tmp_path / "nope.h5") is None
+
+
+def test_datasets_used_by_runs(tmp_path, store):
+    walk = _dataset(store, tmp_path / "walk.h5")
+    stand = _dataset(store, tmp_path / "stand.h5", task="stand", supervision="demonstrations")
+    _dataset(store, tmp_path / "pick.h5", suite="metaworld", task="pick-place")
+    assert [d.task for d in store.list_datasets(suite="dmc")] == ["walk", "stand"]
+    assert [d.id for d in store.list_datasets(task="stand")] == [stand]
+    with store.run(kind="pretrain", method="tarp-bc", suite="dmc") as run:
+        run.use_dataset(walk)
+        run.use_dataset(stand)
+        run.use_dataset(walk)  # recorded once
+        with pytest.raises(BadInput, match="no dataset with id 999"):
+            run.use_dataset(999)
+    assert [d.id for d in store.run_datasets(run.id)] == [walk, stand]
+    assert store.get_dataset(stand).supervision == "demonstrations"
+    assert [r.id for r in store.dataset_runs(walk)] == [run.id]
+
+
+def test_register_dataset_validates(tmp_path, store):
+    with pytest.raises(BadInput, match="unknown supervision 'labels'"):
+        _dataset(store, tmp_path / "a.h5", supervision="labels")
+    with pytest.raises(BadInput, match="no collect run with id 5"):
+        _dataset(store, tmp_path / "a.h5", collect_run_id=5)
+    assert store.list_datasets() == []
+
+
+# ---- several processes at once -----------------------------------------------------------------
+
+def _write_metrics(url, barrier, worker, runs, steps):
+    barrier.wait()  # both processes open the fresh database (and migrate it) at the same moment
+    store = Store(url, flush_rows=25)
+    for index in range(runs):
+        with store.run(kind="transfer", method=f"worker{worker}", suite="dmc", task="run", seed=index) as run:
+            for step in range(steps):
+                run.log(step, {"loss": float(step), "eval/return": worker * 1000.0 + step})
+                if step % 50 == 0:
+                    run.heartbeat()
+    store.close()
+
+
+def test_two_processes_write_one_sqlite_file_at_once(url):
+    context = multiprocessing.get_context("spawn")
+    barrier = context.Barrier(2)
+    workers = [context.Process(target=_write_metrics, args=(url, barrier, w, 2, 300)) for w in range(2)]
+    for process in workers:
+        process.start()
+    for process in workers:
+        process.join(timeout=60)
+    assert [p.exitcode for p in workers] == [0, 0]
+    store = Store(url)
+    runs = store.list_runs()
+    assert len(runs) == 4 and {r.status for r in runs} == {"completed"}
+    for run in runs:
+        worker = int(run.method[-1])
+        steps, values = store.metric_series([run.id], "eval/return")[run.id]
+        np.testing.assert_array_equal(steps, np.arange(300))
+        np.testing.assert_array_equal(values, worker * 1000.0 + np.arange(300))
+        assert len(store.metrics(run.id)) == 600
+    store.close()
+
+
+def _log_in_forked_child(store):
+    with store.run(kind="probe", method="child") as run:
+        run.log(0, {"acc": 1.0})
+
+
+def test_a_store_opened_before_fork_works_in_the_child_and_the_parent(store):
+    parent = store.start_run("probe", method="parent")
+    parent.log(0, {"acc": 0.5})
+    parent.flush()  # the pool now holds a connection the child inherits
+    child = multiprocessing.get_context("fork").Process(target=_log_in_forked_child, args=(store,))
+    child.start()
+    child.join(timeout=60)
+    assert child.exitcode == 0
+    parent.log(1, {"acc": 0.75})
+    parent.finish()
+    assert {r.method: r.status for r in store.list_runs()} == {"parent": "completed", "child": "completed"}
+    assert [m.value for m in store.metrics(parent.id)] == [0.5, 0.75]
+    with store._engine.connect() as conn:
+        assert conn.execute(text("PRAGMA integrity_check")).scalar() == "ok"
