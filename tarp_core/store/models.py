@@ -37,9 +37,9 @@ class Run(Base):
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     kind: Mapped[str] = mapped_column(String(16))
-    method: Mapped[Optional[str]] = mapped_column(String(64))
+    method: Mapped[Optional[str]] = mapped_column(String(255))  # may be a policy spec with a path
     suite: Mapped[Optional[str]] = mapped_column(String(32))
-    task: Mapped[Optional[str]] = mapped_column(String(64))
+    task: Mapped[Optional[str]] = mapped_column(String(255))  # may list several tasks
     seed: Mapped[Optional[int]] = mapped_column(Integer)
     config: Mapped[dict] = mapped_column(JSON)
     status: Mapped[str] = mapped_column(String(16))
@@ -80,7 +80,7 @@ class Dataset(Base):
     path: Mapped[str] = mapped_column(String(1024), unique=True)  # absolute, resolved
     suite: Mapped[str] = mapped_column(String(32))
     task: Mapped[str] = mapped_column(String(64))
-    policy: Mapped[str] = mapped_column(String(128))
+    policy: Mapped[str] = mapped_column(String(255))
     episodes: Mapped[int] = mapped_column(Integer)
     steps: Mapped[int] = mapped_column(BigInteger)
     size_bytes: Mapped[int] = mapped_column(BigInteger)
