@@ -2,11 +2,15 @@
 
 walk_back is walk with the sign of the horizontal speed inverted (paper appendix A).
 Pixels come from one fast MuJoCo render per agent step (no multisampling, no
-shadows or reflections); the skybox is painted one key colour once, and keyed
-pixels are replaced by the distractor video frame in numpy.
+shadows or reflections); with a distractor the skybox is painted one key colour once,
+and keyed pixels are replaced by the distractor video frame in numpy, so the video
+shows in the sky while the floor and the walker stay opaque. With `none` the skybox
+keeps its own texture.
 """
 
+import atexit
 import collections
+import weakref
 
 import gymnasium as gym
 import numpy as np
@@ -49,6 +53,43 @@ def flat_state(observation: collections.OrderedDict) -> np.ndarray:
     return np.concatenate([np.asarray(v, dtype=np.float32).ravel() for v in observation.values()])
 
 
+def _paint_skybox(model, colour) -> None:
+    """Paint every skybox texture one flat colour (uploaded when the render context is made)."""
+    import mujoco
+
+    for i in range(model.ntex):
+        if model.tex_type[i] != mujoco.mjtTexture.mjTEXTURE_SKYBOX:
+            continue
+        nch = model.tex_nchannel[i]
+        adr, size = model.tex_adr[i], model.tex_width[i] * model.tex_height[i] * nch
+        model.tex_data[adr:adr + size] = np.tile(np.array(colour[:nch], np.uint8), size // nch)
+
+
+# Renderers not closed by env.close() must be closed before MuJoCo's own atexit hook terminates the
+# EGL display; otherwise their __del__ raises EGLError tracebacks at interpreter exit. atexit runs
+# hooks last-registered-first, and MuJoCo registers its hook when the first context is made, so ours
+# is registered right after the first renderer exists.
+_LIVE_RENDERERS = weakref.WeakSet()
+_exit_hook_registered = False
+
+
+def _track_renderer(renderer) -> None:
+    global _exit_hook_registered
+    _LIVE_RENDERERS.add(renderer)
+    if not _exit_hook_registered:
+        atexit.register(_close_live_renderers)
+        _exit_hook_registered = True
+
+
+def _close_live_renderers() -> None:
+    for renderer in list(_LIVE_RENDERERS):
+        try:
+            renderer.close()
+        except Exception:  # the GL state is going away anyway; never print at exit
+            pass
+    _LIVE_RENDERERS.clear()
+
+
 class WalkerEnv(gym.Env):
     """Gymnasium view of a walker task with action repeat, frame stacking and distractors."""
 
@@ -73,9 +114,11 @@ class WalkerEnv(gym.Env):
         if observation == "state":
             self.observation_space = gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32)
             self._distractor = None
+            self.distractors = None
         else:
             self.observation_space = gym.spaces.Box(0, 255, (frame_stack * 3, image_size, image_size), np.uint8)
             self._distractor = make_distractor(distractors, image_size=image_size, split=split)
+            self.distractors = str(self._distractor.spec)  # canonical spec, e.g. for dataset attrs
             self._renderer = None
             self._frames = None
         self._background_id = -1
@@ -87,17 +130,17 @@ class WalkerEnv(gym.Env):
 
         model = self._env.physics.model.ptr
         model.vis.quality.offsamples = 0  # multisampling would blur the colour key's edge
-        model.vis.global_.fovy = model.vis.global_.fovy
-        skybox = [i for i in range(model.ntex) if model.tex_type[i] == mujoco.mjtTexture.mjTEXTURE_SKYBOX]
-        for i in skybox:  # one flat key colour, uploaded once when the context is made
-            adr, size = model.tex_adr[i], model.tex_width[i] * model.tex_height[i] * model.tex_nchannel[i]
-            nch = model.tex_nchannel[i]
-            model.tex_data[adr:adr + size] = np.tile(np.array(KEY_COLOUR[:nch], np.uint8), size // nch)
+        keyed = self._distractor.num_videos > 0
+        if keyed:
+            _paint_skybox(model, KEY_COLOUR)
         renderer = mujoco.Renderer(model, self.image_size, self.image_size)
+        _track_renderer(renderer)
         renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = 0
         renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
-        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = 0
+        renderer.scene.flags[mujoco.mjtRndFlag.mjRND_FOG] = 0  # fog would turn the sky black
         renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = 1
+        if keyed:  # haze would tint the key colour near the horizon
+            renderer.scene.flags[mujoco.mjtRndFlag.mjRND_HAZE] = 0
         return renderer
 
     def _render_frame(self) -> np.ndarray:
@@ -132,6 +175,8 @@ class WalkerEnv(gym.Env):
             self._env.task._random = np.random.RandomState(seed)
         self._t = 0
         if self._distractor is not None:
+            if seed is not None:  # a seeded reset shows the same video whatever came before
+                self._distractor.background_id = -1
             self._background_id = self._distractor.reset(self._rng)
         return self._observe(self._env.reset(), first=True)
 
@@ -149,9 +194,11 @@ class WalkerEnv(gym.Env):
         return obs, float(reward), False, bool(time_step.last()), info
 
     def close(self):
-        if getattr(self, "_renderer", None) is not None:
-            self._renderer.close()
+        renderer = getattr(self, "_renderer", None)
+        if renderer is not None:
             self._renderer = None
+            _LIVE_RENDERERS.discard(renderer)
+            renderer.close()
 
 
 def make_env(task, seed=0, image_size=64, frame_stack=3, action_repeat=2, distractors="images",

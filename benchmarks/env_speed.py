@@ -1,0 +1,215 @@
+"""Distracting walker speed: agent steps/s against baselines measured in the same run.
+
+Three ways to produce one 64x64 pixel observation per agent step of the walker (walk task,
+action repeat 2, random actions, resets included):
+
+  dm_control default   physics.render(64, 64, camera_id=0) with the model's default visual options
+                       (shadow map, 4x multisampling): what you get from dm_control out of the box
+  fast, no distractor  tarp's WalkerEnv with distractors="none" (fast render, 3 stacked frames)
+  distracting          tarp's WalkerEnv with distractors="images" (fast render + colour key + video)
+
+The configurations run interleaved in rounds so background load hits them alike. Targets:
+distracting / dm_control default >= 5x, distracting / fast no distractor >= 0.8x.
+Each configuration lives in its own process (see Worker). `--workers N` also runs N distracting
+envs in N processes at once (LP_NUM_THREADS=0, one core each).
+
+    python benchmarks/env_speed.py            # about 20-30 s on 2 cores
+    python benchmarks/env_speed.py --steps 200 --rounds 4 --workers 2
+"""
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import sys
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
+
+import numpy as np  # noqa: E402
+
+TASK = "walk"
+IMAGE_SIZE = 64
+ACTION_REPEAT = 2
+FRAME_STACK = 3
+
+
+class DmControlDefault:
+    """dm_control's own render of the same walker, default visual options, one per agent step."""
+
+    def __init__(self, seed=0):
+        from tarp_core.envs.dmc import load_dm_env
+
+        self.env = load_dm_env(TASK, seed)
+        self.action_dim = self.env.action_spec().shape[0]
+        self.env.reset()
+
+    def step(self, action):
+        for _ in range(ACTION_REPEAT):
+            time_step = self.env.step(action)
+        self.env.physics.render(IMAGE_SIZE, IMAGE_SIZE, camera_id=0)
+        if time_step.last():
+            self.env.reset()
+
+    def close(self):
+        self.env.close()
+
+
+class Tarp:
+    def __init__(self, distractors, seed=0):
+        from tarp_core.envs.dmc import make_env
+
+        self.env = make_env(TASK, seed=seed, image_size=IMAGE_SIZE, frame_stack=FRAME_STACK,
+                            action_repeat=ACTION_REPEAT, distractors=distractors)
+        self.action_dim = self.env.action_space.shape[0]
+        self.env.reset(seed=seed)
+
+    def step(self, action):
+        _, _, terminated, truncated, _ = self.env.step(action)
+        if terminated or truncated:
+            self.env.reset()
+
+    def close(self):
+        self.env.close()
+
+
+CONFIGS = {
+    "dm_control default": lambda seed: DmControlDefault(seed),
+    "fast, no distractor": lambda seed: Tarp("none", seed),
+    "distracting (images)": lambda seed: Tarp("images", seed),
+}
+
+# The slow baseline runs a quarter of the steps: its rate is as well measured and the run stays short.
+SHARE = {"dm_control default": 0.25}
+
+
+def _run(sim, steps, rng):
+    actions = rng.uniform(-1, 1, (steps, sim.action_dim))
+    start = time.perf_counter()
+    for a in actions:
+        sim.step(a)
+    return time.perf_counter() - start
+
+
+def _serve(name, seed, conn):
+    """A worker process owning one configuration: runs `steps` when asked, replies with seconds."""
+    sim = CONFIGS[name](seed)
+    rng = np.random.default_rng(seed)
+    _run(sim, 10, rng)  # warm-up: render context, shader compilation, the video cache
+    conn.send("ready")
+    while (steps := conn.recv()) is not None:
+        conn.send(_run(sim, steps, rng))
+    sim.close()
+
+
+class Worker:
+    # Each configuration runs in its own process: a tarp renderer (offsamples 0) in the same
+    # process makes dm_control's physics.render return garbage frames, and faster than real ones.
+    def __init__(self, ctx, name, seed=0):
+        self.conn, child = ctx.Pipe()
+        self.process = ctx.Process(target=_serve, args=(name, seed, child), daemon=True)
+        self.process.start()
+
+    def wait_ready(self):
+        assert self.conn.recv() == "ready"
+
+    def start(self, steps):
+        self.conn.send(steps)
+
+    def result(self):
+        return self.conn.recv()
+
+    def stop(self):
+        self.conn.send(None)
+        self.process.join(timeout=30)
+
+
+def measure(rounds, per_round):
+    """Per-round agent steps/s of each configuration, the configurations taking turns (one process
+    runs at a time), so a burst of background load lands in one round rather than one configuration."""
+    ctx = mp.get_context("spawn")
+    workers = {name: Worker(ctx, name) for name in CONFIGS}
+    for w in workers.values():
+        w.wait_ready()
+    steps = {name: max(1, round(per_round * SHARE.get(name, 1.0))) for name in workers}
+    rates = {name: [] for name in workers}
+    for _ in range(rounds):
+        for name, w in workers.items():
+            w.start(steps[name])
+            rates[name].append(steps[name] / w.result())
+    for w in workers.values():
+        w.stop()
+    return {name: steps[name] * rounds for name in workers}, rates
+
+
+def measure_parallel(processes, steps):
+    """Aggregate agent steps/s of `processes` distracting envs stepping at once, one per process."""
+    ctx = mp.get_context("spawn")
+    os.environ["LP_NUM_THREADS"] = "0"  # inherited by the children: llvmpipe renders on the calling core
+    try:
+        workers = [Worker(ctx, "distracting (images)", seed=i) for i in range(processes)]
+    finally:
+        del os.environ["LP_NUM_THREADS"]
+    for w in workers:
+        w.wait_ready()
+    for w in workers:
+        w.start(steps)
+    rate = sum(steps / w.result() for w in workers)
+    for w in workers:
+        w.stop()
+    return rate
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=1000,
+                        help="agent steps per fast configuration, split over the rounds; the dm_control "
+                             "baseline runs a quarter of them (default 1000: about 20-30 s in all)")
+    parser.add_argument("--rounds", type=int, default=10, help="interleaved rounds (default 10)")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="also measure this many distracting envs in parallel processes (default 1: skip)")
+    args = parser.parse_args(argv)
+    if args.steps < args.rounds or args.rounds < 1:
+        parser.error("--steps must be at least --rounds, and --rounds at least 1")
+
+    steps, rates = measure(args.rounds, args.steps // args.rounds)
+    rate = {name: float(np.median(r)) for name, r in rates.items()}
+    mine = np.array(rates["distracting (images)"])
+    # Ratios pair the configurations round by round; the median ignores a round hit by a load burst.
+    ratio = {name: float(np.median(mine / np.array(r))) for name, r in rates.items()}
+    result = {
+        "benchmark": "env_speed",
+        "task": TASK, "image_size": IMAGE_SIZE, "frame_stack": FRAME_STACK, "action_repeat": ACTION_REPEAT,
+        "rounds": args.rounds, "agent_steps": steps,
+        "steps_per_s": {name: round(r, 1) for name, r in rate.items()},
+        "ratio_to_dm_control_default": round(ratio["dm_control default"], 2),
+        "ratio_to_fast_no_distractor": round(ratio["fast, no distractor"], 3),
+        "targets": {"ratio_to_dm_control_default": 5.0, "ratio_to_fast_no_distractor": 0.8},
+        "load_average_1min": round(os.getloadavg()[0], 2),
+    }
+    if args.workers > 1:
+        parallel = measure_parallel(args.workers, steps["distracting (images)"] // args.rounds * 2)
+        result["workers"] = args.workers
+        result["parallel_steps_per_s"] = round(parallel, 1)
+        result["parallel_speedup"] = round(parallel / rate["distracting (images)"], 2)
+
+    print(f"walker {TASK}, {IMAGE_SIZE}x{IMAGE_SIZE}, {FRAME_STACK} stacked frames, action repeat {ACTION_REPEAT}; "
+          f"{args.rounds} interleaved rounds, one process per configuration; medians over rounds")
+    print(f"{'configuration':<24}{'agent steps':>12}{'steps/s':>10}{'distracting is':>17}")
+    for name, r in rate.items():
+        print(f"{name:<24}{steps[name]:>12}{r:>10.1f}{ratio[name]:>16.2f}x")
+    if args.workers > 1:
+        print(f"{'distracting, ' + str(args.workers) + ' procs':<24}{'':>12}{result['parallel_steps_per_s']:>10.1f}"
+              f"   ({result['parallel_speedup']}x one process, all together)")
+    ok_default = result["ratio_to_dm_control_default"] >= 5.0
+    ok_fast = result["ratio_to_fast_no_distractor"] >= 0.8
+    print(f"target >= 5x dm_control default: {'met' if ok_default else 'MISSED'}; "
+          f"target >= 0.8x fast render: {'met' if ok_fast else 'MISSED'}")
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
