@@ -1,0 +1,131 @@
+"""`tarp datasets list` and `tarp datasets verify`: the collected dataset files."""
+
+import json
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import typer
+from rich.console import Console
+from rich.markup import escape
+from rich.table import Table
+
+from tarp_cli.collect_cmd import format_size
+from tarp_cli.context import get_store, state
+from tarp_core.errors import BadInput
+
+datasets_app = typer.Typer(help="List and verify the dataset files recorded in the store (--db).",
+                           no_args_is_help=True)
+console = Console()
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(datasets_app, name="datasets")
+
+
+@datasets_app.command("list")
+def list_command(
+    suite: Optional[str] = typer.Option(None, "--suite", help="Only datasets of this suite, e.g. dmc."),
+    task: Optional[str] = typer.Option(None, "--task", help="Only datasets of this task."),
+    as_json: bool = typer.Option(False, "--json", help="Print a JSON list of datasets (all fields)."),
+):
+    """List the registered datasets: id, suite, task, policy, supervision, episodes, steps, size, path."""
+    store = get_store()
+    records = store.list_datasets(suite=suite, task=task)
+    if as_json:
+        typer.echo(json.dumps([r.to_json() for r in records], indent=2))
+        return
+    if not records:
+        filtered = suite is not None or task is not None
+        console.print(f"no datasets{' match these filters' if filtered else ''} in {escape(store.display_url)}"
+                      f" (collect some with: tarp collect)")
+        return
+    console.print(f"datasets in {escape(store.display_url)}")
+    table = Table(box=None, padding=(0, 1, 0, 0), pad_edge=False, header_style="bold underline")
+    for name in ("id", "suite", "task", "policy", "supervision", "episodes", "steps", "size", "run", "path"):
+        table.add_column(name, justify="right" if name in ("id", "episodes", "steps", "size", "run") else "left",
+                         no_wrap=name != "path")
+    for r in records:
+        missing = "" if Path(r.path).exists() else " [red](missing)[/red]"
+        table.add_row(str(r.id), r.suite, r.task, escape(r.policy), r.supervision, str(r.episodes), str(r.steps),
+                      format_size(r.size_bytes), "-" if r.collect_run_id is None else str(r.collect_run_id),
+                      escape(_short_path(r.path)) + missing)
+    console.print(table)
+
+
+def _short_path(path: str) -> str:
+    try:
+        return str(Path(path).relative_to(Path.cwd()))
+    except ValueError:
+        return path
+
+
+def _existing_store():
+    """The store, unless it is an SQLite file that does not exist yet (verify creates nothing)."""
+    url = state.db_url
+    if url.startswith("sqlite:///") and url != "sqlite:///:memory:":
+        if not Path(url[len("sqlite:///"):]).exists():
+            return None
+    return get_store()
+
+
+def verify_file(path: Path, store) -> dict:
+    """Validate one file and compare it with the store's record; {'ok': bool, 'problem': str|None, ...}."""
+    from tarp_core.data.hdf5 import dataset_checksum, open_dataset
+
+    result = {"path": str(path), "ok": False, "problem": None, "episodes": None, "steps": None,
+              "checksum": None, "registered": False}
+    try:
+        with open_dataset(path) as ds:
+            result.update(episodes=ds.num_episodes, steps=ds.num_steps, suite=ds.attrs["suite"],
+                          task=ds.attrs["task"], policy=ds.attrs["policy"])
+    except BadInput as err:
+        result["problem"] = str(err)
+        return result
+    result["checksum"] = dataset_checksum(path)
+    record = store.get_dataset(path) if store is not None else None
+    if record is not None:
+        result["registered"] = True
+        result["dataset_id"] = record.id
+        if record.checksum != result["checksum"]:
+            result["problem"] = (f"{path}: checksum {result['checksum'][:12]}... differs from the store's record "
+                                 f"{record.checksum[:12]}... (the file changed after it was collected)")
+            return result
+        if (record.episodes, record.steps) != (result["episodes"], result["steps"]):
+            result["problem"] = (f"{path}: holds {result['episodes']} episodes / {result['steps']} steps but the "
+                                 f"store records {record.episodes} / {record.steps}")
+            return result
+    result["ok"] = True
+    return result
+
+
+@datasets_app.command("verify")
+def verify_command(
+    files: Optional[List[Path]] = typer.Argument(
+        None, help="Dataset files to check (default: every dataset registered in the store)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object per file in a list."),
+):
+    """Open and validate dataset files, recompute their checksums and compare with the store's records.
+
+    Prints OK or the precise problem per file; exits with code 2 if any file is invalid.
+    """
+    store = _existing_store()
+    if not files:
+        if store is None:
+            raise BadInput(f"no files given and no store at {state.db_url}; name the files to verify")
+        files = [Path(_short_path(r.path)) for r in store.list_datasets()]
+        if not files:
+            raise BadInput(f"no files given and no datasets registered in {store.display_url}")
+    results = [verify_file(Path(f), store) for f in files]
+    if as_json:
+        typer.echo(json.dumps(results, indent=2))
+    else:
+        for r in results:
+            if r["ok"]:
+                where = " (matches the store's record)" if r["registered"] else " (not registered in the store)"
+                console.print(f"[green]OK[/green] {escape(r['path'])}: {r['episodes']} episodes, {r['steps']} steps, "
+                              f"sha256 {r['checksum'][:12]}...{where}", highlight=False)
+            else:
+                console.print(f"[red]INVALID[/red] {escape(r['problem'])}", highlight=False)
+    if not all(r["ok"] for r in results):
+        sys.exit(2)  # an invalid file is bad input

@@ -1,0 +1,417 @@
+"""Offline data collection: run a behaviour policy in a suite's env and write one dataset file per task.
+
+    path = collect("dmc", "walk", "expert", episodes=20, workers=2)
+
+Episode `i` is always reset with the seed `episode_seed(seed, i)`, so the file's contents depend on
+the seed and the episode count, not on how many workers collected it or whether it was resumed.
+With `workers > 1`, worker processes (spawned, one render thread each) take episode indices from a
+queue and send finished episodes back; the parent writes them in index order.
+"""
+
+from __future__ import annotations
+
+import os
+import queue as queue_mod
+import signal
+import sys
+import time
+import traceback
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Optional, Tuple
+
+import numpy as np
+
+from tarp_core.data.hdf5 import (PARTIAL_SUFFIX, SUPERVISION, DatasetWriter, Episode, action_space_dict,
+                                 dataset_checksum, open_dataset)
+from tarp_core.errors import BadInput, unknown
+from tarp_core.progress import ProgressFn, no_progress
+
+DEFAULT_OUT_DIR = "datasets"
+# Set for worker processes before they start: one render thread and one math thread per worker.
+WORKER_ENV = {"LP_NUM_THREADS": "0", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+WORKER_POLL_S = 1.0
+
+
+def episode_seed(seed: int, index: int) -> int:
+    """The environment seed of episode `index` of a collection with seed `seed` (fits in 32 bits)."""
+    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
+
+
+def dataset_path(out_dir, suite: str, task: str, policy_spec: str) -> Path:
+    """`<out_dir>/<suite>/<task>-<policy>.h5`, with the policy spec made file-name safe."""
+    from tarp_core.policies import policy_name
+
+    return Path(out_dir) / suite / f"{task}-{policy_name(policy_spec)}.h5"
+
+
+@dataclass
+class CollectPlan:
+    """A checked collection: every name resolved and the output file's state known."""
+
+    suite: str
+    task: str
+    policy_spec: str
+    episodes: int
+    path: Path
+    seed: int = 0
+    workers: int = 1
+    resume: bool = False
+    force: bool = False
+    distractors: str = "images"
+    supervision: str = "rewards"
+    max_steps: Optional[int] = None
+    already_complete: bool = False  # --resume found the final file finished: nothing to do
+    attrs: dict = field(default_factory=dict, repr=False)
+
+
+@dataclass
+class CollectResult:
+    path: Path
+    suite: str
+    task: str
+    policy: str
+    episodes: int
+    steps: int
+    mean_return: Optional[float]
+    size_bytes: int
+    checksum: str
+    collected: int                  # episodes collected by this call (0 when already complete)
+    run_id: Optional[int] = None
+    dataset_id: Optional[int] = None
+
+    def as_dict(self) -> dict:
+        d = asdict(self)
+        d["path"] = str(self.path)
+        return d
+
+
+# ---------------------------------------------------------------------------------------------
+# planning: everything that can be wrong with the request is found before anything is written
+
+def _build(suite: str, task: str, policy_spec: str, seed: int, distractors: str):
+    """The env and the behaviour policy for one task (BadInput for unknown names)."""
+    from tarp_core.envs import make
+    from tarp_core.policies import make_policy
+
+    env = make(suite, task, seed=seed, distractors=distractors)
+    try:
+        policy = make_policy(policy_spec, suite=suite, task=task, env=env, seed=seed)
+    except BaseException:
+        env.close()
+        raise
+    return env, policy
+
+
+def _dataset_attrs(plan: CollectPlan, env, suite_info) -> dict:
+    stacked = env.observation_space.shape  # (frame_stack*C, H, W)
+    channels = suite_info.channels
+    return {
+        "suite": plan.suite, "task": plan.task, "policy": plan.policy_spec, "seed": plan.seed,
+        "image_shape": (int(stacked[1]), int(stacked[2]), channels),
+        "action_space": action_space_dict(env.action_space),
+        "distractors": plan.distractors, "supervision": plan.supervision,
+        "frame_stack": int(stacked[0]) // channels,
+        "action_repeat": int(getattr(env, "action_repeat", suite_info.action_repeat)),
+        "max_steps": plan.max_steps,
+        "episode_seeds": "numpy.random.SeedSequence([seed, episode_index]).generate_state(1)[0]",
+    }
+
+
+def plan_collection(suite: str, task: str, policy_spec: str, episodes: int, out_dir=DEFAULT_OUT_DIR,
+                    seed: int = 0, workers: int = 1, resume: bool = False, force: bool = False,
+                    distractors: str = "images", supervision: str = "rewards",
+                    max_steps: Optional[int] = None, out_path=None) -> CollectPlan:
+    """Check a collection request (names, counts, the output file) without writing anything.
+
+    `out_path` names the file exactly; otherwise it is `dataset_path(out_dir, suite, task, policy_spec)`.
+    Builds the env and policy once, so an unknown env, task or policy (or missing expert weights)
+    is a BadInput here.
+    """
+    from tarp_core.envs import get_suite
+
+    suite_info = get_suite(suite)
+    suite_info.check_task(task)
+    if supervision not in SUPERVISION:
+        raise unknown("supervision", supervision, SUPERVISION)
+    if int(episodes) < 1:
+        raise BadInput(f"episodes must be at least 1, got {episodes}")
+    if int(workers) < 1:
+        raise BadInput(f"workers must be at least 1, got {workers}")
+    if max_steps is not None and int(max_steps) < 1:
+        raise BadInput(f"max_steps must be at least 1, got {max_steps}")
+    path = Path(out_path) if out_path is not None else dataset_path(out_dir, suite, task, policy_spec)
+    plan = CollectPlan(suite=suite, task=task, policy_spec=policy_spec, episodes=int(episodes), path=path,
+                       seed=int(seed), workers=int(workers), resume=resume, force=force,
+                       distractors=distractors, supervision=supervision,
+                       max_steps=None if max_steps is None else int(max_steps))
+
+    env, _policy = _build(suite, task, policy_spec, seed, distractors)
+    try:
+        plan.attrs = _dataset_attrs(plan, env, suite_info)
+    finally:
+        env.close()
+
+    partial = Path(str(path) + PARTIAL_SUFFIX)
+    if path.exists() and not force:
+        if not resume:
+            raise BadInput(f"{path} already exists; pass --resume to keep it or --force to overwrite it")
+        if partial.exists():
+            raise BadInput(f"both {path} and {partial} exist; pass --force to recollect, "
+                           f"or remove one of them")
+        with open_dataset(path) as ds:
+            if ds.num_episodes < plan.episodes:
+                raise BadInput(f"{path} is finished with {ds.num_episodes} episodes, fewer than the "
+                               f"{plan.episodes} asked for; pass --force to recollect it")
+        plan.already_complete = True
+    elif partial.exists() and not force:
+        if not resume:
+            raise BadInput(f"an interrupted collection left {partial}; pass --resume to continue it "
+                           f"or --force to start over")
+        DatasetWriter.check_resumable(path, plan.attrs)
+    return plan
+
+
+# ---------------------------------------------------------------------------------------------
+# one episode
+
+def run_episode(env, policy, seed: int, supervision: str = "rewards",
+                max_steps: Optional[int] = None) -> Tuple[Episode, float]:
+    """Roll out one episode from `env.reset(seed=seed)`; return it and its return.
+
+    Frames are stored as (H, W, C) uint8; with "demonstrations" supervision the rewards are not kept.
+    """
+    obs, info = env.reset(seed=seed)  # a seeded reset does not depend on earlier episodes
+    policy.reset(seed)
+    channels = None
+    discrete = not hasattr(env.action_space, "low")
+
+    def frame_of(obs, info):
+        nonlocal channels
+        frame = info.get("frame")
+        if frame is None:  # no single frame in info: the newest frame is the stack's last C channels
+            channels = channels or 3
+            frame = obs[-channels:]
+        return np.ascontiguousarray(np.asarray(frame, np.uint8).transpose(1, 2, 0))
+
+    frames, states, backgrounds = [frame_of(obs, info)], [info["state"]], [info["background_id"]]
+    actions, rewards, terminations, truncations = [], [], [], []
+    while True:
+        action = policy.act(obs, info)
+        obs, reward, terminated, truncated, info = env.step(action)
+        actions.append(action)
+        rewards.append(reward)
+        frames.append(frame_of(obs, info))
+        states.append(info["state"])
+        backgrounds.append(info["background_id"])
+        if max_steps is not None and len(actions) >= max_steps:
+            truncated = True
+        terminations.append(bool(terminated))
+        truncations.append(bool(truncated) and not terminated)
+        if terminated or truncated:
+            break
+
+    if discrete:
+        actions = np.asarray(actions, np.int64).reshape(len(actions))
+    else:
+        actions = np.asarray(actions, np.float32).reshape((len(actions),) + tuple(env.action_space.shape))
+    return Episode(
+        observations=np.stack(frames),
+        actions=actions,
+        rewards=np.asarray(rewards, np.float32) if supervision == "rewards" else None,
+        terminations=np.asarray(terminations, bool),
+        truncations=np.asarray(truncations, bool),
+        states=np.asarray(np.stack(states), np.float32),
+        background_ids=np.asarray(backgrounds, np.int32),
+        seed=seed,
+    ), float(np.sum(rewards, dtype=np.float64))
+
+
+# ---------------------------------------------------------------------------------------------
+# workers
+
+def _worker_main(plan_fields: dict, tasks, results) -> None:
+    """A worker process: build env and policy, then collect the episode indices it is handed."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    os.environ.update(WORKER_ENV)
+    worker = plan_fields.pop("worker")
+    try:
+        env, policy = _build(plan_fields["suite"], plan_fields["task"], plan_fields["policy_spec"],
+                             plan_fields["seed"], plan_fields["distractors"])
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(1)
+        while True:
+            index = tasks.get()
+            if index is None:
+                break
+            ep, ret = run_episode(env, policy, episode_seed(plan_fields["seed"], index),
+                                  plan_fields["supervision"], plan_fields["max_steps"])
+            results.put(("episode", index, ep, ret))
+        env.close()
+        results.put(("done", worker, None, None))
+    except BaseException as err:  # noqa: BLE001 - reported to the parent, which raises it
+        message = f"{err.__class__.__name__}: {err}"
+        results.put(("error", worker, message, traceback.format_exc()))
+
+
+@contextmanager
+def _environ(values: dict):
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _episodes_in_process(plan: CollectPlan, indices):
+    env, policy = _build(plan.suite, plan.task, plan.policy_spec, plan.seed, plan.distractors)
+    try:
+        for index in indices:
+            ep, ret = run_episode(env, policy, episode_seed(plan.seed, index), plan.supervision, plan.max_steps)
+            yield index, ep, ret
+    finally:
+        env.close()
+
+
+def _episodes_from_workers(plan: CollectPlan, indices, workers: int):
+    """Yield (index, episode, return) in index order from `workers` spawned processes."""
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    tasks, results = ctx.Queue(), ctx.Queue()
+    for index in indices:
+        tasks.put(index)
+    for _ in range(workers):
+        tasks.put(None)
+    fields = dict(suite=plan.suite, task=plan.task, policy_spec=plan.policy_spec, seed=plan.seed,
+                  distractors=plan.distractors, supervision=plan.supervision, max_steps=plan.max_steps)
+    procs = []
+    with _environ(WORKER_ENV):
+        for w in range(workers):
+            p = ctx.Process(target=_worker_main, args=(dict(fields, worker=w), tasks, results),
+                            name=f"tarp-collect-{plan.task}-{w}", daemon=True)
+            p.start()
+            procs.append(p)
+    pending, finished = {}, set()
+    try:
+        for index in indices:
+            while index not in pending:
+                try:
+                    kind, key, payload, extra = results.get(timeout=WORKER_POLL_S)
+                except queue_mod.Empty:
+                    dead = [w for w, p in enumerate(procs) if not p.is_alive() and w not in finished]
+                    if dead and results.empty():
+                        code = procs[dead[0]].exitcode
+                        raise RuntimeError(f"collection worker {dead[0]} for {plan.task} died "
+                                           f"(exit code {code}); finished episodes are kept in the partial file")
+                    continue
+                if kind == "episode":
+                    pending[key] = (payload, extra)
+                elif kind == "done":
+                    finished.add(key)
+                else:
+                    if payload.startswith("BadInput"):
+                        raise BadInput(payload.split(": ", 1)[1])
+                    raise RuntimeError(f"collection worker {key} failed: {payload}\n{extra}")
+            ep, ret = pending.pop(index)
+            yield index, ep, ret
+    finally:
+        for p in procs:
+            if p.is_alive():
+                p.terminate()
+        for p in procs:
+            p.join(timeout=5)
+        for q in (tasks, results):
+            q.cancel_join_thread()
+            q.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# the collection
+
+def _summary(plan: CollectPlan, returns_this_call, collected: int) -> CollectResult:
+    with open_dataset(plan.path) as ds:
+        episodes, steps = ds.num_episodes, ds.num_steps
+        if ds.has_rewards:
+            mean_return = float(np.mean(ds.episode_returns()))
+        else:
+            mean_return = float(np.mean(returns_this_call)) if returns_this_call else None
+    return CollectResult(path=plan.path, suite=plan.suite, task=plan.task, policy=plan.policy_spec,
+                         episodes=episodes, steps=steps, mean_return=mean_return,
+                         size_bytes=plan.path.stat().st_size, checksum=dataset_checksum(plan.path),
+                         collected=collected)
+
+
+def _register(store, result: CollectResult, supervision: str, run_id: Optional[int]) -> None:
+    result.run_id = run_id
+    result.dataset_id = store.register_dataset(
+        result.path, result.suite, result.task, result.policy, result.episodes, result.steps,
+        result.size_bytes, result.checksum, collect_run_id=run_id, supervision=supervision)
+
+
+def run_collection(plan: CollectPlan, store=None, progress: ProgressFn = no_progress) -> CollectResult:
+    """Carry out a plan from `plan_collection`; record it as a "collect" run when `store` is given."""
+    phase = f"collect {plan.task}"
+    if plan.already_complete:
+        result = _summary(plan, [], collected=0)
+        progress(phase, result.episodes, result.episodes)
+        if store is not None and store.get_dataset(plan.path) is None:
+            _register(store, result, plan.supervision, None)
+        return result
+
+    config = {"episodes": plan.episodes, "workers": plan.workers, "distractors": plan.distractors,
+              "supervision": plan.supervision, "max_steps": plan.max_steps, "resume": plan.resume,
+              "path": str(plan.path.resolve())}
+    run_ctx = (store.run(kind="collect", method=plan.policy_spec, suite=plan.suite, task=plan.task,
+                         seed=plan.seed, config=config) if store is not None else _no_run())
+    with run_ctx as run:
+        writer = DatasetWriter(plan.path, plan.attrs, resume=plan.resume and not plan.force)
+        returns, start_steps, started = [], writer.num_steps, time.monotonic()
+        try:
+            first = writer.num_episodes
+            indices = list(range(first, plan.episodes))
+            progress(phase, first, plan.episodes)
+            workers = min(plan.workers, len(indices))
+            source = (_episodes_from_workers(plan, indices, workers) if workers > 1
+                      else _episodes_in_process(plan, indices))
+            for index, ep, ret in source:
+                writer.add_episode(ep)
+                returns.append(ret)
+                if run is not None:
+                    run.log(index, {"episode/return": ret, "episode/steps": ep.num_steps})
+                rate = (writer.num_steps - start_steps) / max(time.monotonic() - started, 1e-9)
+                progress(phase, writer.num_episodes, plan.episodes, steps_per_s=rate, ret=ret)
+        except BaseException:
+            writer.abort()
+            raise
+        writer.close()
+        result = _summary(plan, returns, collected=len(returns))
+        if store is not None:
+            run.update_config({"episodes_in_file": result.episodes, "steps": result.steps})
+            _register(store, result, plan.supervision, run.id)
+    return result
+
+
+@contextmanager
+def _no_run():
+    yield None
+
+
+def collect(suite: str, task: str, policy_spec: str, episodes: int, out_dir=DEFAULT_OUT_DIR, seed: int = 0,
+            workers: int = 1, resume: bool = False, distractors: str = "images", supervision: str = "rewards",
+            store=None, progress: ProgressFn = no_progress, max_steps: Optional[int] = None,
+            force: bool = False, out_path=None) -> Path:
+    """Collect `episodes` episodes of `task` with `policy_spec` into one dataset file; return its path.
+
+    See `plan_collection` for the checks and `run_collection` for the store record.
+    """
+    plan = plan_collection(suite, task, policy_spec, episodes, out_dir=out_dir, seed=seed, workers=workers,
+                           resume=resume, force=force, distractors=distractors, supervision=supervision,
+                           max_steps=max_steps, out_path=out_path)
+    return run_collection(plan, store=store, progress=progress).path
