@@ -1,3 +1,5 @@
+import sys
+
 from tarp_cli.main import app
 
-app()
+sys.exit(app())

@@ -12,6 +12,7 @@ class CliState:
     db_url: str = DEFAULT_DB
     verbose: bool = False
     _store: Optional[object] = None
+    _store_url: Optional[str] = None
 
 
 state = CliState()
@@ -23,8 +24,8 @@ def db_url_from_env() -> str:
 
 def get_store():
     """The experiment store named by --db / TARP_DB, opened (and migrated) once per process."""
-    if state._store is None:
+    if state._store is None or state._store_url != state.db_url:
         from tarp_core.store import Store
 
-        state._store = Store(state.db_url)
+        state._store, state._store_url = Store(state.db_url), state.db_url
     return state._store

@@ -26,7 +26,7 @@ class TarpTyper(typer.Typer):
             typer.echo("interrupted", err=True)
             sys.exit(130)
         except Exception as err:  # noqa: BLE001 - the top level reports every failure
-            import click
+            from typer import _click as click
 
             if isinstance(err, click.exceptions.Exit):
                 sys.exit(err.exit_code)
