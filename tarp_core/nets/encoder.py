@@ -1,0 +1,71 @@
+"""The shared image encoder of every method (paper appendix D).
+
+Conv layers with 8-16-32-64 channels, kernel 3, stride 2, LeakyReLU, then a linear
+map to the latent. 64x64 inputs take four conv layers (64 -> 4x4 maps); every
+doubling of the image size adds one more 64-channel layer, so 128x128 takes five.
+Inputs are pixel values 0..255, normally uint8 tensors `(B, frame_stack*C, H, W)`;
+they are scaled to [-1, 1] here, so batches stay uint8 until they reach the network.
+"""
+
+import math
+from typing import Dict
+
+import torch
+from torch import nn
+
+ARCHITECTURE = "conv4-8.16.32.64-k3s2-leakyrelu"
+BASE_CHANNELS = (8, 16, 32, 64)
+FINAL_MAP = 4  # spatial size of the last conv map
+
+
+def conv_channels(image_size: int):
+    """Channels of each conv layer for a square image of `image_size` pixels."""
+    if image_size < 32 or image_size & (image_size - 1):
+        raise ValueError(f"image size must be a power of two >= 32, got {image_size}")
+    layers = int(math.log2(image_size // FINAL_MAP))
+    return BASE_CHANNELS[:layers] + (BASE_CHANNELS[-1],) * max(0, layers - len(BASE_CHANNELS))
+
+
+class ConvEncoder(nn.Module):
+    """uint8 frames `(B, in_channels, image_size, image_size)` -> latent `(B, latent)`."""
+
+    def __init__(self, image_size: int = 64, in_channels: int = 9, latent: int = 256, frame_stack: int = 3):
+        super().__init__()
+        if in_channels % frame_stack:
+            raise ValueError(f"in_channels {in_channels} is not a multiple of frame_stack {frame_stack}")
+        self.image_size = image_size
+        self.in_channels = in_channels
+        self.frame_stack = frame_stack
+        self.latent = latent
+        layers, width = [], in_channels
+        for channels in conv_channels(image_size):
+            layers += [nn.Conv2d(width, channels, kernel_size=3, stride=2, padding=1), nn.LeakyReLU()]
+            width = channels
+        self.convs = nn.Sequential(*layers)
+        final = image_size // 2 ** len(conv_channels(image_size))
+        self.linear = nn.Linear(width * final * final, latent)
+
+    @property
+    def spec(self) -> Dict:
+        """What the encoder expects and gives; checked against the env when it is loaded."""
+        return {
+            "architecture": ARCHITECTURE,
+            "image_size": self.image_size,
+            "channels": self.in_channels // self.frame_stack,
+            "frame_stack": self.frame_stack,
+            "latent": self.latent,
+        }
+
+    @classmethod
+    def from_spec(cls, spec: Dict) -> "ConvEncoder":
+        if spec.get("architecture") != ARCHITECTURE:
+            raise ValueError(f"unknown encoder architecture {spec.get('architecture')!r}; this build has {ARCHITECTURE}")
+        return cls(image_size=spec["image_size"], in_channels=spec["channels"] * spec["frame_stack"],
+                   latent=spec["latent"], frame_stack=spec["frame_stack"])
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if obs.dtype == torch.uint8:
+            x = obs.float().mul_(1 / 127.5).sub_(1.0)  # in place on the fresh float copy
+        else:
+            x = obs / 127.5 - 1.0
+        return self.linear(self.convs(x).flatten(1))

@@ -1,0 +1,46 @@
+"""Pretraining objectives and their registry: a new method is one module plus one line here."""
+
+from typing import Dict, Type
+
+import torch
+
+from tarp_core.data.offline import DataInfo
+from tarp_core.errors import BadInput, unknown
+from tarp_core.objectives.atc import ATC
+from tarp_core.objectives.base import Objective
+from tarp_core.objectives.tarp_bc import TarpBC
+
+OBJECTIVES: Dict[str, Type[Objective]] = {
+    "atc": ATC,
+    "tarp-bc": TarpBC,
+}
+
+
+def check_method(method: str) -> Type[Objective]:
+    if method not in OBJECTIVES:
+        raise unknown("method", method, sorted(OBJECTIVES))
+    return OBJECTIVES[method]
+
+
+def usable_methods(info: DataInfo):
+    """The registered methods that can train on data described by `info`."""
+    return [name for name, cls in sorted(OBJECTIVES.items()) if cls.unmet(info) is None]
+
+
+def make_objective(method: str, config: Dict, data_info: DataInfo) -> Objective:
+    """Build `method`'s objective for this data, its weights initialised from config["seed"].
+
+    BadInput for an unknown method, or for data that lacks what the method needs (naming
+    the files and the methods that could use them).
+    """
+    cls = check_method(method)
+    problem = cls.unmet(data_info)
+    if problem:
+        pronoun = "it" if len(data_info.files) == 1 else "them"
+        raise BadInput(f"{problem}; methods that can use {pronoun}: {', '.join(usable_methods(data_info))}")
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(config.get("seed", 0)))
+        return cls(config, data_info)
+
+
+__all__ = ["OBJECTIVES", "Objective", "check_method", "make_objective", "usable_methods"]

@@ -1,0 +1,22 @@
+"""Batch augmentation on uint8 frames (kept uint8: the encoder converts to float)."""
+
+import torch
+
+
+def random_shift(frames: torch.Tensor, pad: int, generator: torch.Generator, probability: float = 1.0) -> torch.Tensor:
+    """DrQ's random shift: pad by `pad` pixels (edge replicate) and crop back at a random offset.
+
+    Done as two index gathers with clamped coordinates, which equals replicate padding plus a
+    crop, without building the padded batch. Each sample is shifted with `probability`; all
+    frames of one stack get the same shift. `frames` is (B, C, H, W), any dtype.
+    """
+    if pad <= 0 or probability <= 0:
+        return frames
+    b, c, h, w = frames.shape
+    shifts = torch.randint(-pad, pad + 1, (b, 2), generator=generator)
+    if probability < 1:
+        shifts[torch.rand(b, generator=generator) >= probability] = 0
+    rows = (torch.arange(h) + shifts[:, :1]).clamp_(0, h - 1)
+    cols = (torch.arange(w) + shifts[:, 1:]).clamp_(0, w - 1)
+    frames = frames.gather(2, rows[:, None, :, None].expand(b, c, h, w))
+    return frames.gather(3, cols[:, None, None, :].expand(b, c, h, w))

@@ -1,0 +1,110 @@
+"""`tarp pretrain` end to end on tiny real datasets laid out as `tarp collect` leaves them."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from tarp_cli.context import state
+from tarp_cli.main import app
+from tarp_core.encoders import load_encoder
+from tarp_core.errors import BadInput
+from tarp_core.store import Store
+
+try:
+    from test_offline_data import write_squares
+except ImportError:  # tests collected as a package
+    from tests.test_offline_data import write_squares
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = ["--set", "batch_size=8", "--set", "log_every=2", "--set", "checkpoint_every=2"]
+
+
+def tarp(cwd, *args):
+    """The real entry point in a fresh process, so that exit codes are the ones users see."""
+    env = dict(os.environ, TARP_DB=f"sqlite:///{cwd / 'runs.db'}")
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")
+    return subprocess.run([sys.executable, "-m", "tarp_cli", *args], cwd=cwd, env=env,
+                          capture_output=True, text=True, timeout=120)
+
+
+def collected(root: Path, rewards=True):
+    """datasets/dmc/<task>-expert.h5 for the three pretrain tasks, plus a random-policy walk file."""
+    folder = root / "datasets" / "dmc"
+    for i, task in enumerate(("stand", "walk", "walk_back")):
+        write_squares(folder / f"{task}-expert.h5", task, episodes=2, steps=6, seed=i, rewards=rewards)
+    write_squares(folder / "walk-random.h5", "walk", episodes=1, steps=6, seed=9)
+    return folder
+
+
+def invoke(cwd: Path, monkeypatch, *args):
+    """The command in this process (BadInput surfaces as the result's exception)."""
+    monkeypatch.chdir(cwd)
+    monkeypatch.setattr(state, "_store", None)  # the store of this test's --db, not a cached one
+    return CliRunner().invoke(app, ["--db", f"sqlite:///{cwd / 'runs.db'}", "pretrain", *args])
+
+
+def test_pretrain_finds_the_suites_datasets_and_records_the_run(tmp_path):
+    collected(tmp_path)
+    done = tarp(tmp_path, "pretrain", "--method", "tarp-bc", "--steps", "4", "--json", *TINY)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout)
+    assert summary["suite"] == "dmc" and summary["tasks"] == ["stand", "walk", "walk_back"]
+    assert summary["datasets"] == [f"datasets/dmc/{t}-expert.h5" for t in ("stand", "walk", "walk_back")]
+    assert summary["steps"] == 4 and set(summary["metrics"]) >= {"loss", "bc/mse", "bc/mse_mean_action"}
+    run_id = summary["run_id"]
+    assert summary["checkpoint"] == f"checkpoints/pretrain-{run_id}/encoder.pt"
+
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+    record = store.get_run(run_id)
+    assert (record.kind, record.method, record.suite, record.status) == ("pretrain", "tarp-bc", "dmc", "completed")
+    assert record.config["steps"] == 4 and record.config["batch_size"] == 8
+    assert sorted(Path(d.path).name for d in store.run_datasets(run_id)) == [
+        "stand-expert.h5", "walk-expert.h5", "walk_back-expert.h5"]
+    assert [m.step for m in store.metrics(run_id, "bc/mse")] == [2, 4]
+    encoder, ckpt = load_encoder(run_id, store=store, env="dmc")
+    assert ckpt["method"] == "tarp-bc" and encoder.spec["frame_stack"] == 3
+
+    unknown = tarp(tmp_path, "pretrain", "--method", "vae")
+    assert unknown.returncode == 2
+    assert unknown.stderr.strip() == "error: unknown method 'vae'; accepted: atc, tarp-bc"
+
+
+def test_atc_on_a_folder_with_resume_through_out(tmp_path, monkeypatch):
+    folder = collected(tmp_path, rewards=False)
+    out = tmp_path / "ckpt"
+    first = invoke(tmp_path, monkeypatch, "--method", "atc", "--data", str(folder), "--steps", "2",
+                   "--out", str(out), "--json", *TINY)
+    assert first.exit_code == 0, first.output
+    summary = json.loads(first.stdout)
+    assert len(summary["datasets"]) == 4 and summary["tasks"] == ["stand", "walk", "walk_back"]
+    assert "atc/accuracy" in summary["metrics"]
+
+    again = invoke(tmp_path, monkeypatch, "--method", "atc", "--data", str(folder), "--steps", "4",
+                   "--out", str(out), *TINY)
+    assert again.exit_code == 0, again.output
+    assert "4 steps" in again.output and "encoder checkpoint:" in again.output
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+    second = store.list_runs(kind="pretrain")[-1]
+    assert [m.step for m in store.metrics(second.id, "atc/loss")] == [4]  # continued from step 2
+
+
+def test_bad_input_is_refused_before_a_run_starts(tmp_path, monkeypatch):
+    result = invoke(tmp_path, monkeypatch, "--method", "atc")
+    assert isinstance(result.exception, BadInput)
+    assert "run `tarp collect --env dmc --tasks stand,walk,walk_back` first" in str(result.exception)
+
+    result = invoke(tmp_path, monkeypatch, "--method", "atc", "--env", "dmx")
+    assert isinstance(result.exception, BadInput) and "unknown env 'dmx'" in str(result.exception)
+
+    result = invoke(tmp_path, monkeypatch, "--method", "atc", "--data", "nothing.h5")
+    assert isinstance(result.exception, BadInput) and "not found: nothing.h5" in str(result.exception)
+
+    collected(tmp_path)
+    result = invoke(tmp_path, monkeypatch, "--method", "atc", "--set", "atc.shift=3")
+    assert isinstance(result.exception, BadInput) and "unknown hyperparameter 'atc.shift'" in str(result.exception)
+    assert Store(f"sqlite:///{tmp_path / 'runs.db'}").list_runs() == []
