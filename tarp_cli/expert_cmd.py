@@ -15,6 +15,7 @@ def register(app: typer.Typer) -> None:
                              no_args_is_help=True)
     expert_app.command("train")(train)
     expert_app.command("list")(list_experts)
+    expert_app.command("eval")(evaluate)
     app.add_typer(expert_app, name="expert")
 
 
@@ -25,6 +26,7 @@ def train(
     seed: int = typer.Option(0, "--seed"),
     out: Optional[Path] = typer.Option(None, "--out", help="Folder for the weights (default: the package's shipped weights folder)."),
     set_: List[str] = typer.Option([], "--set", help="Override a hyperparameter, key=value (repeatable)."),
+    stop_at: Optional[float] = typer.Option(None, "--stop-at", help="Stop once every task's evaluated return reaches this."),
     threads: int = typer.Option(1, "--threads", help="Torch threads."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
@@ -39,6 +41,8 @@ def train(
     overrides = parse_overrides(set_)
     if steps is not None:
         overrides["steps"] = steps
+    if stop_at is not None:
+        overrides["stop_at_return"] = stop_at
     config = expert_config(overrides)
     out_dir = out or WEIGHTS_DIR
     store = get_store()
@@ -70,3 +74,35 @@ def list_experts(as_json: bool = typer.Option(False, "--json")):
     else:
         for row in rows:
             typer.echo(f"{row['file']}: eval return {row['eval_return']:.1f}")
+
+
+def evaluate(
+    env: str = typer.Option("dmc", "--env", help="Task suite."),
+    task: str = typer.Option(..., "--task", help="Task, or several comma-separated."),
+    episodes: int = typer.Option(10, "--episodes", help="Evaluation episodes."),
+    seed: int = typer.Option(12345, "--seed"),
+    as_json: bool = typer.Option(False, "--json"),
+):
+    """Mean episode return of the shipped expert on fresh episodes (no distractors needed: it reads the state)."""
+    import numpy as np
+
+    from tarp_core.envs import get_suite, make
+    from tarp_core.rl.evaluate import run_episodes
+
+    suite = get_suite(env)
+    rows = []
+    with rich_progress("episodes") as progress:
+        for t in [suite.check_task(x.strip()) for x in task.split(",") if x.strip()]:
+            policy = suite.expert(t)
+            returns = []
+            for k in range(episodes):
+                returns += run_episodes(make(env, t, seed=seed + k, observation="state"), policy.act, 1, seed + k)
+                progress(f"eval {t}", k + 1, episodes, ret=float(np.mean(returns)))
+            rows.append({"task": t, "episodes": episodes, "mean_return": float(np.mean(returns)),
+                         "std_return": float(np.std(returns)), "min_return": float(np.min(returns))})
+    if as_json:
+        typer.echo(json.dumps(rows, indent=2))
+    else:
+        for r in rows:
+            typer.echo(f"{env}/{r['task']}: mean return {r['mean_return']:.1f} +- {r['std_return']:.1f} "
+                       f"(min {r['min_return']:.1f}) over {r['episodes']} episodes")

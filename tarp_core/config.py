@@ -85,6 +85,7 @@ EXPERT = {
     "steps": 200000,
     "eval_every": 10000,
     "eval_episodes": 5,
+    "stop_at_return": None,   # stop once every task's evaluated return reaches this
 }
 
 

@@ -53,6 +53,7 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
     total, initial = int(config["steps"]), int(config["sac.initial_steps"])
     batch, eval_every = int(config["sac.batch_size"]), int(config["eval_every"])
     episodes = int(config["eval_episodes"])
+    stop_at = config.get("stop_at_return")
 
     obs = np.stack([env.reset(seed=seed + 7 * i)[0] for i, env in enumerate(envs)])
     best: Dict[str, Dict] = {}
@@ -88,6 +89,9 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
                     path = Path(out_dir) / f"{suite}-{task}.pt"
                     save_expert(path, sac, i, suite, task, state_dim, action_dim, config, ret, step)
                     best[task] = {"path": str(path), "eval_return": ret, "agent_steps": step}
+            if stop_at is not None and all(best[t]["eval_return"] >= float(stop_at) for t in tasks):
+                progress("expert " + ",".join(tasks), step, step)
+                break
         if step % 1000 == 0 or step == total:
             fields = {t: float(np.mean(recent[i])) for i, t in enumerate(tasks) if recent[i]}
             progress("expert " + ",".join(tasks), step, total, **fields)

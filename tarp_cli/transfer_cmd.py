@@ -1,0 +1,75 @@
+"""`tarp transfer`: downstream SAC on a target task with a pretrained, scratch or oracle representation."""
+
+import json
+from typing import List, Optional
+
+import typer
+
+from tarp_cli.context import get_store
+from tarp_cli.progress import console, rich_progress
+from tarp_core.errors import BadInput
+
+
+def register(app: typer.Typer) -> None:
+    app.command("transfer")(transfer)
+
+
+def parse_seeds(text: str) -> List[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise BadInput(f"--seeds expects comma-separated integers, got {text!r}") from None
+    if not seeds:
+        raise BadInput("--seeds is empty")
+    return seeds
+
+
+def transfer(
+    env: str = typer.Option("dmc", "--env", help="Task suite."),
+    task: Optional[str] = typer.Option(None, "--task", help="Target task (default: the suite's first target task)."),
+    encoder: str = typer.Option(..., "--encoder",
+                                help="A pretrain run id, an encoder checkpoint file, 'scratch' (random init, "
+                                     "trained end to end) or 'oracle' (the true low-dimensional state)."),
+    steps: Optional[int] = typer.Option(None, "--steps", help="Environment steps (agent steps x action repeat)."),
+    seeds: str = typer.Option("0", "--seeds", help="Comma-separated seeds; one run per seed."),
+    finetune: bool = typer.Option(False, "--finetune", help="Train the pretrained encoder with the critic's gradient."),
+    size: str = typer.Option("small", "--size", help="Network size preset: small (256-wide MLPs, fits 2 CPU cores) "
+                                                     "or paper (appendix D: 1024-wide, batch 256)."),
+    distractors: str = typer.Option("images", "--distractors", help="images | davis:<dir> | noise | none"),
+    set_: List[str] = typer.Option([], "--set", help="Override a hyperparameter, key=value (repeatable)."),
+    threads: int = typer.Option(2, "--threads", help="Torch threads."),
+    as_json: bool = typer.Option(False, "--json", help="Print the run ids and final returns as JSON."),
+):
+    """Train SAC on the target task; the learning curve (env steps vs eval return) goes into the store."""
+    import torch
+
+    from tarp_core.config import parse_overrides, sac_config
+    from tarp_core.envs import get_suite
+    from tarp_core.envs.distractors import DistractorSpec
+    from tarp_core.rl.transfer import resolve_representation
+    from tarp_core.rl.transfer import transfer as run_transfer
+
+    suite = get_suite(env)
+    task = suite.check_task(task or suite.target_tasks[0])
+    seed_list = parse_seeds(seeds)
+    DistractorSpec.parse(distractors)
+    overrides = parse_overrides(set_)
+    if steps is not None:
+        overrides["steps"] = steps
+    config = sac_config(env, size, overrides)
+    store = get_store()
+    resolve_representation(encoder, env, finetune, store)  # refuse a bad encoder before any run starts
+    torch.set_num_threads(threads)
+    results = []
+    with rich_progress("env steps") as progress:
+        for seed in seed_list:
+            run_id = run_transfer(env, task, encoder, config, seed=seed, finetune=finetune,
+                                  distractors=distractors, store=store, progress=progress)
+            series = store.metric_series([run_id], "eval/return")[run_id]
+            results.append({"run_id": run_id, "seed": seed, "final_return": float(series[1][-1])})
+    if as_json:
+        typer.echo(json.dumps(results, indent=2))
+    else:
+        for r in results:
+            console.print(f"run {r['run_id']} (seed {r['seed']}): final eval return {r['final_return']:.1f}")
+        console.print("see the curves with: tarp report --plot transfer")
