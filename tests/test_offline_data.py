@@ -160,3 +160,25 @@ def test_bad_inputs(tmp_path, two_files):
     (tmp_path / "junk.h5").write_bytes(b"not hdf5")
     with pytest.raises(BadInput, match="not an HDF5 file"):
         OfflineData.load([str(tmp_path / "junk.h5")])
+
+
+def test_default_datasets_prefer_expert_files(tmp_path):
+    from tarp_core.data.offline import default_datasets, default_suite
+    from tarp_core.envs import get_suite
+
+    root = tmp_path / "datasets"
+    dmc = get_suite("dmc")
+    assert default_suite(root) == "dmc"  # nothing collected yet
+    write_squares(root / "dmc" / "walk-expert.h5", "walk", episodes=1, steps=2)
+    write_squares(root / "dmc" / "walk-random.h5", "walk", episodes=1, steps=2)
+    write_squares(root / "dmc" / "walk_back-random.h5", "walk_back", episodes=1, steps=2)
+    with pytest.raises(BadInput, match=r"pretrain task stand in .*dmc/ \(found data for walk, walk_back\); "
+                                       r"run `tarp collect --env dmc"):
+        default_datasets(dmc, root)
+    write_squares(root / "dmc" / "stand-noisy.h5", "stand", episodes=1, steps=2)
+    assert [p.rsplit("/", 1)[1] for p in default_datasets(dmc, root)] == [
+        "stand-noisy.h5", "walk-expert.h5", "walk_back-random.h5"]
+    assert default_suite(root) == "dmc"
+    write_squares(root / "metaworld" / "reach-expert.h5", "reach", episodes=1, steps=2, suite="metaworld")
+    with pytest.raises(BadInput, match=r"several suites .*\(dmc, metaworld\); choose one with --env"):
+        default_suite(root)

@@ -68,7 +68,7 @@ class DataInfo:
 def find_datasets(paths: Sequence[str]) -> List[str]:
     """Expand folders into their `*.h5` files (sorted); a missing path is a BadInput."""
     files: List[str] = []
-    for path in paths:
+    for path in map(str, paths):
         if os.path.isdir(path):
             found = sorted(os.path.join(path, n) for n in os.listdir(path) if n.endswith((".h5", ".hdf5")))
             if not found:
@@ -151,7 +151,7 @@ class OfflineData:
         num_frames = num_steps + sum(len(ls) for ls in lengths)
         num_episodes = sum(len(ls) for ls in lengths)
         if num_steps == 0:
-            raise BadInput(f"the datasets hold no steps: {', '.join(map(str, files))}")
+            raise BadInput(f"the datasets hold no steps: {', '.join(files)}")
         frames = np.empty((num_frames, channels, height, width), dtype=np.uint8)
         states = np.empty((num_frames, datasets[0].state_dim), np.float32)
         background = np.empty(num_frames, np.int32)
@@ -292,3 +292,47 @@ def register_datasets(store, files: Sequence[str], collect_run_id=None) -> List[
         else:
             ids.append(record.id)
     return ids
+
+
+DATASETS_ROOT = "datasets"
+
+
+def suites_with_data(root=DATASETS_ROOT) -> List[str]:
+    """Names of the `<root>/<suite>/` folders that hold dataset files."""
+    if not os.path.isdir(root):
+        return []
+    return sorted(name for name in os.listdir(root)
+                  if os.path.isdir(os.path.join(root, name))
+                  and any(n.endswith(".h5") for n in os.listdir(os.path.join(root, name))))
+
+
+def default_suite(root=DATASETS_ROOT, fallback: str = "dmc") -> str:
+    """The one suite whose datasets are under `root`; `fallback` when there is none."""
+    found = suites_with_data(root)
+    if len(found) > 1:
+        raise BadInput(f"datasets of several suites found in {root}/ ({', '.join(found)}); choose one with --env")
+    return found[0] if found else fallback
+
+
+def default_datasets(suite, root=DATASETS_ROOT) -> List[str]:
+    """Each pretrain task's `<root>/<suite>/<task>-expert.h5`, else every `<task>-*.h5` of that task.
+
+    `suite` is a Suite (tarp_core.envs.get_suite); a task without data is a BadInput that says
+    how to collect it.
+    """
+    folder = os.path.join(root, suite.name)
+    names = sorted(os.listdir(folder)) if os.path.isdir(folder) else []
+    files, missing = [], []
+    for task in suite.pretrain_tasks:
+        found = [n for n in names if n.startswith(f"{task}-") and n.endswith(".h5")]
+        chosen = [n for n in found if n == f"{task}-expert.h5"] or found
+        if not chosen:
+            missing.append(task)
+        files += [os.path.join(folder, n) for n in chosen]
+    if missing:
+        have = [t for t in suite.pretrain_tasks if t not in missing]
+        have = f" (found data for {', '.join(have)})" if have else ""
+        raise BadInput(f"no {suite.name} datasets for pretrain task{'s' if len(missing) > 1 else ''} "
+                       f"{', '.join(missing)} in {folder}/{have}; run `tarp collect --env {suite.name} --tasks "
+                       f"{','.join(suite.pretrain_tasks)}` first, or name the files with --data")
+    return files

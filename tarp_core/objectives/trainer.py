@@ -153,3 +153,49 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
     elapsed = time.perf_counter() - start
     return {"metrics": logged, "checkpoint": str(encoder_path), "steps": step,
             "samples_per_s": (step - start_step) * batch_size / elapsed if step > start_step and elapsed > 0 else None}
+
+
+def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: Optional[Dict] = None,
+             checkpoint_dir=None, progress: ProgressFn = no_progress) -> Dict:
+    """One pretrain run from dataset files to encoder checkpoint, recorded in `store`.
+
+    Loads the files (suite from `suite` or the files), resolves the config
+    (`pretrain_config(method, suite, overrides)`), refuses data the method cannot use
+    before a run starts, registers unknown files, and trains. Checkpoints go to
+    `checkpoint_dir` (default checkpoints/pretrain-<run id>/; an existing one is resumed).
+    Returns {"run_id", "method", "suite", "tasks", "datasets", "steps", "metrics",
+    "samples_per_s", "checkpoint", "dataset_steps"}.
+    """
+    from tarp_core.config import pretrain_config
+    from tarp_core.data.hdf5 import validate_dataset
+    from tarp_core.data.offline import OfflineData, find_datasets, register_datasets
+    from tarp_core.envs import get_suite
+    from tarp_core.objectives import check_method, make_objective
+
+    check_method(method)
+    files = find_datasets(files)
+    if not files:
+        raise BadInput("no dataset files given")
+    spec = get_suite(suite or validate_dataset(files[0])["suite"])
+    data = OfflineData.load(files, frame_stack=spec.frame_stack, progress=progress)
+    info = data.info
+    if info.suite != spec.name:
+        raise BadInput(f"the env is {spec.name} but the datasets are from suite {info.suite}: {', '.join(files)}")
+    config = pretrain_config(method, spec.name, overrides or {})
+    objective = make_objective(method, config, info)
+
+    dataset_ids = register_datasets(store, files)
+    with store.run(kind="pretrain", method=method, suite=spec.name, seed=int(config["seed"]), config=config) as run:
+        for dataset_id in dataset_ids:
+            run.use_dataset(dataset_id)
+        folder = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir(run.id)
+        try:
+            result = train(objective, data, config, run=run, checkpoint_dir=folder, progress=progress)
+        except KeyboardInterrupt as err:
+            err.add_note(f"run {run.id} interrupted; to continue from its last checkpoint, run it again "
+                         f"with --out {folder}")
+            raise
+    return {"run_id": run.id, "method": method, "suite": spec.name, "tasks": list(info.tasks),
+            "datasets": [str(f) for f in files], "dataset_steps": info.steps, "steps": result["steps"],
+            "metrics": result["metrics"], "samples_per_s": result["samples_per_s"],
+            "checkpoint": result["checkpoint"]}
