@@ -28,6 +28,7 @@ def train(
     set_: List[str] = typer.Option([], "--set", help="Override a hyperparameter, key=value (repeatable)."),
     stop_at: Optional[float] = typer.Option(None, "--stop-at", help="Stop once every task's evaluated return reaches this."),
     threads: int = typer.Option(1, "--threads", help="Torch threads."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing weights even by a worse expert."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Train a state-based SAC expert per task; keeps the best evaluated actor (mean of eval episodes)."""
@@ -48,7 +49,8 @@ def train(
     store = get_store()
     with store.run(kind="expert", method="sac-state", suite=env, task=",".join(tasks), seed=seed,
                    config=config) as run, rich_progress("steps") as progress:
-        result = train_experts(env, tasks, config, out_dir, seed=seed, run=run, progress=progress, threads=threads)
+        result = train_experts(env, tasks, config, out_dir, seed=seed, run=run, progress=progress, threads=threads,
+                               overwrite=overwrite)
         for info in result.values():
             run.add_artifact("checkpoint", info["path"])
         run.update_config({"results": result})

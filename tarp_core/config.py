@@ -22,6 +22,7 @@ PRETRAIN_COMMON = {
     "log_every": 100,
     "augment.shift": 4,       # random-shift padding in pixels (DrQ-style) applied on the batch
     "seed": 0,
+    "threads": 2,             # torch threads; 1 is faster when other jobs share the cores
 }
 
 PRETRAIN_METHOD = {

@@ -33,9 +33,24 @@ def save_expert(path: Path, sac: SAC, member: int, suite: str, task: str, state_
     tmp.replace(path)
 
 
+def _existing(out_dir, suite, tasks) -> Dict[str, Dict]:
+    """The experts already in out_dir: a new actor replaces one only if it evaluates better."""
+    found = {}
+    for task in tasks:
+        path = Path(out_dir) / f"{suite}-{task}.pt"
+        if path.is_file():
+            payload = torch.load(path, map_location="cpu", weights_only=False)
+            found[task] = {"path": str(path), "eval_return": float(payload["eval_return"]),
+                           "agent_steps": int(payload["agent_steps"])}
+    return found
+
+
 def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path, seed: int = 0,
-                  run=None, progress: ProgressFn = no_progress, threads: int = 1) -> Dict[str, Dict]:
+                  run=None, progress: ProgressFn = no_progress, threads: int = 1,
+                  overwrite: bool = False) -> Dict[str, Dict]:
     """Train one SAC expert per task for config["steps"] agent steps; keep each task's best evaluated actor.
+
+    Unless `overwrite`, an expert already in out_dir is replaced only by one that evaluates better.
 
     Returns {task: {"path", "eval_return", "agent_steps"}}. Weights land in out_dir/<suite>-<task>.pt.
     """
@@ -56,7 +71,7 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
     stop_at = config.get("stop_at_return")
 
     obs = np.stack([env.reset(seed=seed + 7 * i)[0] for i, env in enumerate(envs)])
-    best: Dict[str, Dict] = {}
+    best: Dict[str, Dict] = {} if overwrite else _existing(out_dir, suite, tasks)
     episode_return, recent = np.zeros(m), [[] for _ in range(m)]
     started = time.time()
     for step in range(1, total + 1):

@@ -1,0 +1,75 @@
+"""`tarp demo`: the whole chain at tiny scale in a fresh directory."""
+
+import json
+import os
+import time
+from pathlib import Path
+
+import typer
+
+from tarp_cli.progress import console, rich_progress
+from tarp_core.errors import BadInput
+
+
+def register(app: typer.Typer) -> None:
+    app.command("demo")(demo)
+
+
+def demo(
+    directory: Path = typer.Option(Path("tarp-demo"), "--dir", help="Fresh folder for the demo's store, data, "
+                                                                     "checkpoints and report."),
+    episodes: int = typer.Option(4, "--episodes", help="Episodes per pretraining task."),
+    max_steps: int = typer.Option(150, "--max-steps", help="Agent steps per collected episode."),
+    pretrain_steps: int = typer.Option(600, "--pretrain-steps", help="Gradient steps per pretraining method."),
+    transfer_steps: int = typer.Option(6000, "--transfer-steps", help="Environment steps per transfer run."),
+    workers: int = typer.Option(2, "--workers", help="Collection worker processes."),
+    force: bool = typer.Option(False, "--force", help="Reuse a non-empty --dir (its old runs stay in its store)."),
+):
+    """Collect the three walker pretraining tasks, pretrain tarp-bc and atc, transfer each and scratch to
+    `run`, and write the report PNG: the paper's comparison in miniature (a few minutes on 2 cores)."""
+    import torch
+
+    from tarp_core.config import sac_config
+    from tarp_core.data.collect import collect
+    from tarp_core.envs import get_suite
+    from tarp_core.objectives.trainer import pretrain
+    from tarp_core.report import format_markdown, transfer_report, write_transfer_plots
+    from tarp_core.rl.transfer import transfer
+    from tarp_core.store import Store
+
+    directory = directory.resolve()
+    if directory.exists() and any(directory.iterdir()) and not force:
+        raise BadInput(f"{directory} is not empty; pass --force to reuse it or --dir to pick another folder")
+    directory.mkdir(parents=True, exist_ok=True)
+    os.chdir(directory)  # every default path (datasets/, checkpoints/, reports/) lands in the demo folder
+    store = Store(f"sqlite:///{directory / 'runs.db'}")
+    suite = get_suite("dmc")
+    torch.set_num_threads(2)
+    started = time.time()
+
+    with rich_progress("steps") as progress:
+        console.rule("1/4 collect expert data")
+        files = [str(collect("dmc", task, "expert", episodes, out_dir="datasets", workers=workers,
+                             max_steps=max_steps, store=store, progress=progress, resume=force))
+                 for task in suite.pretrain_tasks]
+        console.rule("2/4 pretrain encoders")
+        encoders = {}
+        for method in ("tarp-bc", "atc"):
+            result = pretrain(store, method, files, suite="dmc",
+                              overrides={"steps": pretrain_steps, "checkpoint_every": pretrain_steps,
+                                         "log_every": 50}, progress=progress)
+            encoders[method] = result["run_id"]
+        console.rule("3/4 transfer to run")
+        config = sac_config("dmc", "small", {"steps": transfer_steps, "sac.initial_steps": 1000,
+                                             "eval_every": transfer_steps // 4, "eval_episodes": 2})
+        for label, source in [*encoders.items(), ("scratch", "scratch")]:
+            transfer("dmc", suite.target_tasks[0], str(source), config, seed=0, store=store, progress=progress)
+        console.rule("4/4 report")
+        report = transfer_report(store, suite="dmc", task=suite.target_tasks[0])
+        plots = write_transfer_plots(report, out="reports")
+
+    console.print(format_markdown(report.rows), highlight=False)
+    console.print(json.dumps({"store": str(directory / "runs.db"), "datasets": files,
+                              "plots": [str(p) for p in plots], "minutes": round((time.time() - started) / 60, 1)},
+                             indent=2), highlight=False)
+    console.print(f"explore: cd {directory} && tarp runs list", highlight=False)

@@ -1,0 +1,59 @@
+"""SAC learns, and lockstep members learn independently."""
+
+import numpy as np
+import torch
+
+from tarp_core.config import expert_config
+from tarp_core.rl.sac import SAC
+
+
+def test_lockstep_members_learn_their_own_one_step_task():
+    # A one-step task per member: reward = -|a - target|^2, no bootstrapping (discount 0).
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    targets = torch.tensor([[0.5, -0.5], [-0.6, 0.3]])
+    config = expert_config({"sac.hidden": 64, "sac.initial_temperature": 0.01})
+    sac = SAC(feature_dim=3, action_dim=2, config=config, members=2)
+    obs = torch.zeros(2, 128, 3)
+    error_before = (sac.act(torch.zeros(2, 3), deterministic=True) - targets).pow(2).sum(-1)
+    for _ in range(600):
+        action = torch.from_numpy(rng.uniform(-1, 1, (2, 128, 2)).astype(np.float32))
+        reward = -(action - targets[:, None]).pow(2).sum(-1)
+        sac.update(obs, action, reward, torch.zeros(2, 128), obs)
+    error_after = (sac.act(torch.zeros(2, 3), deterministic=True) - targets).pow(2).sum(-1)
+    assert (error_after < 0.05).all(), error_after
+    assert (error_after < error_before).all()
+
+
+def test_update_reports_finite_losses_and_moves_the_target_critic():
+    torch.manual_seed(1)
+    config = expert_config({"sac.hidden": 32})
+    sac = SAC(feature_dim=4, action_dim=2, config=config)
+    before = [p.clone() for p in sac.critic_target.parameters()]
+    obs = torch.randn(1, 16, 4)
+    metrics = sac.update(obs, torch.rand(1, 16, 2) * 2 - 1, torch.randn(1, 16), torch.full((1, 16), 0.99), obs)
+    assert all(torch.isfinite(v) for v in metrics.values())
+    assert any(not torch.equal(a, b) for a, b in zip(before, sac.critic_target.parameters()))
+    assert not any(p.requires_grad is False for p in sac.critic.parameters())  # re-enabled after the actor step
+
+
+def test_frozen_encoder_is_not_trained():
+    from tarp_core.nets import ConvEncoder
+
+    encoder = ConvEncoder()
+    sac = SAC(encoder.latent, 6, expert_config({"sac.hidden": 32}), encoder=encoder, train_encoder=False)
+    weights = [p.clone() for p in encoder.parameters()]
+    obs = torch.randint(0, 255, (1, 4, 9, 64, 64), dtype=torch.uint8)
+    sac.update(obs, torch.zeros(1, 4, 6), torch.ones(1, 4), torch.ones(1, 4), obs)
+    assert all(torch.equal(a, b) for a, b in zip(weights, encoder.parameters()))
+
+
+def test_trained_encoder_gets_critic_gradients():
+    from tarp_core.nets import ConvEncoder
+
+    encoder = ConvEncoder()
+    sac = SAC(encoder.latent, 6, expert_config({"sac.hidden": 32}), encoder=encoder, train_encoder=True)
+    weights = [p.clone() for p in encoder.parameters()]
+    obs = torch.randint(0, 255, (1, 4, 9, 64, 64), dtype=torch.uint8)
+    sac.update(obs, torch.zeros(1, 4, 6), torch.ones(1, 4), torch.ones(1, 4), obs)
+    assert any(not torch.equal(a, b) for a, b in zip(weights, encoder.parameters()))

@@ -1,0 +1,77 @@
+"""Transfer runs record a learning curve in the store; bad encoders are refused before a run starts."""
+
+import pytest
+import torch
+
+from tarp_core.config import sac_config
+from tarp_core.encoders import save_encoder
+from tarp_core.errors import BadInput
+from tarp_core.nets import ConvEncoder
+from tarp_core.rl.transfer import transfer
+from tarp_core.store import Store
+
+TINY = {"steps": 300, "sac.initial_steps": 100, "eval_every": 150, "eval_episodes": 1, "sac.hidden": 32,
+        "sac.batch_size": 16}
+
+
+@pytest.fixture
+def store(tmp_path):
+    return Store(f"sqlite:///{tmp_path}/runs.db")
+
+
+def _short_eval(monkeypatch):
+    """Evaluation episodes of 20 agent steps instead of 500, so a test takes seconds."""
+    import tarp_core.rl.transfer as module
+    from tarp_core.rl import evaluate
+
+    def short(env, act, episodes, seed):
+        total = 0.0
+        obs, info = env.reset(seed=seed)
+        for _ in range(20):
+            obs, reward, _, _, info = env.step(act(obs, info))
+            total += reward
+        return total
+
+    monkeypatch.setattr(module, "mean_return", short)
+    return evaluate
+
+
+@pytest.mark.parametrize("source", ["oracle", "scratch"])
+def test_baseline_transfer_records_a_curve(store, tmp_path, monkeypatch, source):
+    _short_eval(monkeypatch)
+    config = sac_config("dmc", "small", TINY)
+    run_id = transfer("dmc", "run", source, config, seed=0, distractors="none", store=store,
+                      checkpoint_root=tmp_path / "ckpt")
+    run = store.get_run(run_id)
+    assert run.status == "completed" and run.method == source and run.kind == "transfer"
+    steps, values = store.metric_series([run_id], "eval/return")[run_id]
+    assert list(steps) == [0, 150, 300]
+    assert run.config["representation"] == ("oracle" if source == "oracle" else "trained")
+    assert (tmp_path / "ckpt" / f"transfer-{run_id}" / "agent.pt").is_file()
+
+
+def test_frozen_encoder_features_fill_the_replay(store, tmp_path, monkeypatch):
+    _short_eval(monkeypatch)
+    torch.manual_seed(0)
+    path = save_encoder(tmp_path / "enc" / "encoder.pt", ConvEncoder(), method="atc", run_id=None)
+    config = sac_config("dmc", "small", TINY)
+    run_id = transfer("dmc", "run", str(path), config, seed=1, distractors="noise", store=store,
+                      checkpoint_root=tmp_path / "ckpt")
+    run = store.get_run(run_id)
+    assert run.method == "atc" and run.config["representation"] == "frozen" and run.status == "completed"
+    agent = torch.load(tmp_path / "ckpt" / f"transfer-{run_id}" / "agent.pt", weights_only=False)
+    assert not any(k.startswith("encoder") for k in agent["sac"])  # features replayed; encoder not in the agent
+
+
+def test_mismatched_encoder_is_refused_with_its_spec(store, tmp_path):
+    path = save_encoder(tmp_path / "enc128.pt", ConvEncoder(image_size=128), method="tarp-bc", run_id=None)
+    with pytest.raises(BadInput, match="128x128"):
+        transfer("dmc", "run", str(path), sac_config("dmc", "small", TINY), store=store)
+    assert store.list_runs(kind="transfer") == []
+
+
+def test_unknown_task_and_missing_run_are_bad_input(store):
+    with pytest.raises(BadInput, match="accepted: stand, walk, walk_back, run"):
+        transfer("dmc", "jump", "oracle", sac_config("dmc"), store=store)
+    with pytest.raises(BadInput, match="no run with id 99"):
+        transfer("dmc", "run", "99", sac_config("dmc"), store=store)
