@@ -66,7 +66,8 @@ SAC_SUITE = {
 # Size presets: "paper" is appendix D; "small" fits 2 CPU cores (256-wide MLPs, DESIGN.md).
 SAC_SIZE = {
     "paper": {},
-    "small": {"sac.hidden": 256, "sac.batch_size": 128, "sac.initial_steps": 2000, "sac.initial_temperature": 0.1},
+    "small": {"sac.hidden": 256, "sac.batch_size": 128, "sac.initial_steps": 2000, "sac.initial_temperature": 0.1,
+              "sac.update_every": 2},
 }
 
 TRANSFER_COMMON = {
