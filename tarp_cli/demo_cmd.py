@@ -20,8 +20,8 @@ def demo(
                                                                      "checkpoints and report."),
     episodes: int = typer.Option(4, "--episodes", help="Episodes per pretraining task."),
     max_steps: int = typer.Option(150, "--max-steps", help="Agent steps per collected episode."),
-    pretrain_steps: int = typer.Option(600, "--pretrain-steps", help="Gradient steps per pretraining method."),
-    transfer_steps: int = typer.Option(6000, "--transfer-steps", help="Environment steps per transfer run."),
+    pretrain_steps: int = typer.Option(400, "--pretrain-steps", help="Gradient steps per pretraining method."),
+    transfer_steps: int = typer.Option(4000, "--transfer-steps", help="Environment steps per transfer run."),
     workers: int = typer.Option(2, "--workers", help="Collection worker processes."),
     force: bool = typer.Option(False, "--force", help="Reuse a non-empty --dir (its old runs stay in its store)."),
 ):
@@ -61,7 +61,7 @@ def demo(
             encoders[method] = result["run_id"]
         console.rule("3/4 transfer to run")
         config = sac_config("dmc", "small", {"steps": transfer_steps, "sac.initial_steps": 1000,
-                                             "eval_every": transfer_steps // 4, "eval_episodes": 2})
+                                             "eval_every": transfer_steps // 4, "eval_episodes": 1})
         for label, source in [*encoders.items(), ("scratch", "scratch")]:
             transfer("dmc", suite.target_tasks[0], str(source), config, seed=0, store=store, progress=progress)
         console.rule("4/4 report")

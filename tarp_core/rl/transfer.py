@@ -50,8 +50,11 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None) 
         return Representation("trained", "scratch", encoder)
     expect = {"image_size": s.image_size, "channels": s.channels, "frame_stack": s.frame_stack}
     encoder, ckpt = load_encoder(source, store=store, expect=expect, env=suite)
+    parent = ckpt.get("run_id")
+    if parent is not None and store is not None and not store.list_runs(ids=[parent]):
+        parent = None  # a checkpoint file from another store: its run id means nothing here
     return Representation("trained" if finetune else "frozen", ckpt.get("method") or "pretrained", encoder,
-                          parent_run=ckpt.get("run_id"), checkpoint=ckpt)
+                          parent_run=parent, checkpoint=ckpt)
 
 
 class _Agent:
