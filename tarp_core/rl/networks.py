@@ -40,9 +40,10 @@ class BatchedMLP(nn.Module):
                 x = torch.relu(x)
         return x
 
-    def matmul_flops(self, batch: int) -> int:
-        """Multiply-add FLOPs of one forward pass of all members at this batch size."""
-        return sum(2 * batch * self.members * l.weight.shape[1] * l.weight.shape[2] for l in self.linears)
+    def matmul_flops(self, batch: int, first_layer_only: bool = False) -> int:
+        """Multiply-add FLOPs of one forward pass of all members at this batch size (or of its first layer)."""
+        linears = self.linears[:1] if first_layer_only else self.linears
+        return sum(2 * batch * self.members * l.weight.shape[1] * l.weight.shape[2] for l in linears)
 
     def member_state_dict(self, m: int) -> dict:
         """The weights of member m alone, as a 1-member BatchedMLP's state dict."""

@@ -146,11 +146,15 @@ class SAC(nn.Module):
         return metrics
 
     def update_matmul_flops(self, batch: int) -> int:
-        """Matmul FLOPs of one update that also updates the actor (forward 1x, each backward pass 1x more)."""
-        critic_fwd = self.critic.matmul_flops(batch)
-        actor_fwd = self.actor.net.matmul_flops(batch)
-        flops = critic_fwd + actor_fwd    # target Q and next action
-        flops += 3 * critic_fwd           # Q forward, then input and weight gradients
-        flops += 3 * actor_fwd            # actor forward, input and weight gradients
-        flops += 2 * critic_fwd           # Q of the new action, then its input gradient only
-        return flops
+        """Matmul FLOPs of one update that also updates the actor, on replayed features.
+
+        A forward pass costs F; its weight gradients F again; its input gradients F less
+        the first layer's share where the input needs no gradient.
+        """
+        critic, actor = self.critic.matmul_flops(batch), self.actor.net.matmul_flops(batch)
+        critic_first = self.critic.matmul_flops(batch, first_layer_only=True)
+        actor_first = self.actor.net.matmul_flops(batch, first_layer_only=True)
+        target = critic + actor                              # target Q of the next action (no gradients)
+        critic_step = 3 * critic - critic_first              # Q forward, weight and input gradients
+        actor_step = 3 * actor - actor_first + 2 * critic    # actor fwd/bwd through Q's forward and input grads
+        return target + critic_step + actor_step
