@@ -1,6 +1,7 @@
 """SAC learns, and lockstep members learn independently."""
 
 import numpy as np
+import pytest
 import torch
 
 from tarp_core.config import expert_config
@@ -37,23 +38,14 @@ def test_update_reports_finite_losses_and_moves_the_target_critic():
     assert not any(p.requires_grad is False for p in sac.critic.parameters())  # re-enabled after the actor step
 
 
-def test_frozen_encoder_is_not_trained():
+@pytest.mark.parametrize("train_encoder", [False, True])
+def test_encoder_is_trained_by_the_critic_only_when_asked(train_encoder):
     from tarp_core.nets import ConvEncoder
 
     encoder = ConvEncoder()
-    sac = SAC(encoder.latent, 6, expert_config({"sac.hidden": 32}), encoder=encoder, train_encoder=False)
+    sac = SAC(encoder.latent, 6, expert_config({"sac.hidden": 32}), encoder=encoder, train_encoder=train_encoder)
     weights = [p.clone() for p in encoder.parameters()]
     obs = torch.randint(0, 255, (1, 4, 9, 64, 64), dtype=torch.uint8)
     sac.update(obs, torch.zeros(1, 4, 6), torch.ones(1, 4), torch.ones(1, 4), obs)
-    assert all(torch.equal(a, b) for a, b in zip(weights, encoder.parameters()))
-
-
-def test_trained_encoder_gets_critic_gradients():
-    from tarp_core.nets import ConvEncoder
-
-    encoder = ConvEncoder()
-    sac = SAC(encoder.latent, 6, expert_config({"sac.hidden": 32}), encoder=encoder, train_encoder=True)
-    weights = [p.clone() for p in encoder.parameters()]
-    obs = torch.randint(0, 255, (1, 4, 9, 64, 64), dtype=torch.uint8)
-    sac.update(obs, torch.zeros(1, 4, 6), torch.ones(1, 4), torch.ones(1, 4), obs)
-    assert any(not torch.equal(a, b) for a, b in zip(weights, encoder.parameters()))
+    changed = any(not torch.equal(a, b) for a, b in zip(weights, encoder.parameters()))
+    assert changed == train_encoder
