@@ -75,3 +75,23 @@ def test_unknown_task_and_missing_run_are_bad_input(store):
         transfer("dmc", "jump", "oracle", sac_config("dmc"), store=store)
     with pytest.raises(BadInput, match="no run with id 99"):
         transfer("dmc", "run", "99", sac_config("dmc"), store=store)
+
+
+def test_cli_runs_one_run_per_seed_and_prints_json(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    result = subprocess.run(
+        [sys.executable, "-m", "tarp_cli", "--db", f"sqlite:///{tmp_path}/runs.db", "transfer", "--env", "dmc",
+         "--task", "run", "--encoder", "oracle", "--steps", "200", "--seeds", "0,1", "--set", "sac.initial_steps=100",
+         "--set", "eval_every=100", "--set", "eval_episodes=1", "--set", "sac.batch_size=16", "--json"],
+        cwd=tmp_path, env=dict(os.environ, MUJOCO_GL="egl"), capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    runs = json.loads(result.stdout)
+    assert [r["seed"] for r in runs] == [0, 1] and len({r["run_id"] for r in runs}) == 2
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    for r in runs:
+        record = store.get_run(r["run_id"])
+        assert record.config["sac.batch_size"] == 16 and record.config["steps"] == 200  # overrides recorded
