@@ -93,7 +93,7 @@ class _Agent:
     def normalise(self, action):
         return 2.0 * (action - self.low) / (self.high - self.low) - 1.0
 
-    def start_episode(self, x, obs):
+    def start_episode(self, obs):
         if isinstance(self.replay, FrameReplay):
             self.replay.start_episode(obs[-obs.shape[0] // self.replay.frame_stack:])
 
@@ -145,7 +145,7 @@ def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, fi
         last_eval = evaluate(0)
         obs, info = env.reset(seed=seed)
         x = agent.observe(obs, info)
-        agent.start_episode(x, obs)
+        agent.start_episode(obs)
         episode_return, env_steps, agent_steps, started = 0.0, 0, 0, time.time()
         while env_steps < total:
             if env_steps < initial:
@@ -163,7 +163,7 @@ def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, fi
                 episode_return = 0.0
                 obs, info = env.reset()
                 x = agent.observe(obs, info)
-                agent.start_episode(x, obs)
+                agent.start_episode(obs)
             else:
                 obs, x = next_obs, next_x
             if env_steps >= initial and agent_steps % update_every == 0:
