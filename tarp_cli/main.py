@@ -3,6 +3,7 @@
 Exit codes: 0 success, 2 bad input (one line, no traceback unless --verbose), 1 failure.
 """
 
+import signal
 import sys
 from typing import Optional
 
@@ -16,6 +17,7 @@ class TarpTyper(typer.Typer):
     """A Typer app that turns tarp's exceptions into one-line messages and exit codes."""
 
     def __call__(self, *args, **kwargs):
+        signal.signal(signal.SIGTERM, _terminate)
         try:
             return super().__call__(*args, standalone_mode=False, **kwargs)
         except SystemExit:
@@ -37,6 +39,12 @@ class TarpTyper(typer.Typer):
                 err.show()
                 sys.exit(err.exit_code)
             _fail(err, code=1)
+
+
+def _terminate(signum, frame):
+    """SIGTERM (e.g. from `timeout` or a scheduler) ends the command like Ctrl-C: runs are recorded as
+    interrupted and partial files are kept for --resume."""
+    raise KeyboardInterrupt
 
 
 def _fail(err: Exception, code: int):
