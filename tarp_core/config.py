@@ -39,6 +39,56 @@ PRETRAIN_METHOD = {
         "bc.lstm_hidden": 512,
         "augment.shift": 0,
     },
+    "tarp-v": {
+        "value.gamma": 0.4,             # discount of the regressed return (all suites)
+        "augment.shift": 0,
+    },
+    "tarp-v+bc": {
+        "value.gamma": 0.4,             # value heads on the files with rewards
+        "bc.loss": "mse",               # BC heads on the demonstration-only files
+        "bc.sequence": 1,
+        "bc.lstm_hidden": 512,
+        "augment.shift": 0,
+    },
+    "tarp-cql": {
+        "cql.alpha": 3.0,               # CQL regulariser weight (dmc and driving; 1 on doom)
+        "cql.action_samples": 1,        # uniform, pi(.|s) and pi(.|s') actions each in the logsumexp
+        "cql.gamma": 0.99,              # SAC discount
+        "cql.tau": 0.005,               # Polyak rate of the target Q heads
+        "cql.initial_temperature": 1.0, # entropy temperature, tuned towards -scale * dim(A)
+        "cql.target_entropy_scale": 1.0,
+        "cql.layers": 1,                # hidden layers of the policy and Q heads (width "hidden")
+        "augment.shift": 4,             # obs and next_obs shifted independently (DrQ)
+    },
+    "vae": {
+        "vae.beta": 100.0,              # beta constraint (dmc): KL weight 1/beta vs summed pixel error
+        "augment.shift": 0,
+    },
+    "pred-o": {
+        "pred.beta": 50.0,              # beta constraint (dmc), same convention as vae.beta
+        "pred.horizon": 6,              # predicted future frames (dmc)
+        "pred.z": 32,                   # stochastic latent per step (SVG-LP)
+        "pred.rnn_hidden": 256,         # posterior, prior and predictor LSTMs
+        "augment.shift": 0,
+    },
+    "pred-r+o": {
+        "pred.beta": 50.0,
+        "pred.horizon": 6,
+        "pred.z": 32,
+        "pred.rnn_hidden": 256,
+        "pred.reward_weight": 1.0,      # reward MSE added to the per-pixel video loss
+        "augment.shift": 0,
+    },
+    "tarp-bisim": {
+        "bisim.weight": 0.1,            # bisimulation loss weight (dmc)
+        "bisim.reward_weight": 1.0,     # reward prediction loss weight
+        "bisim.gamma": 0.99,            # discount of the bisimulation metric
+        "bisim.embedding": 50,          # per-task embedding size (DBC)
+        "bisim.target_tau": 0.05,       # momentum target encoder and heads
+        "bisim.min_sigma": 1e-4,        # transition model sigma range (DBC)
+        "bisim.max_sigma": 10.0,
+        "augment.shift": 0,
+    },
 }
 
 # Downstream SAC (appendix D tables "Common SAC" and "Distracting DMControl and MetaWorld SAC").

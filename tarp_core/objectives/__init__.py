@@ -9,10 +9,24 @@ from tarp_core.errors import BadInput, unknown
 from tarp_core.objectives.atc import ATC
 from tarp_core.objectives.base import Objective
 from tarp_core.objectives.tarp_bc import TarpBC
+from tarp_core.objectives.tarp_cql import TarpCQL
+from tarp_core.objectives.tarp_v import TarpV
+from tarp_core.objectives.tarp_v_bc import TarpVBC
+from tarp_core.objectives.pred_o import PredO
+from tarp_core.objectives.pred_ro import PredRO
+from tarp_core.objectives.tarp_bisim import TarpBisim
+from tarp_core.objectives.vae import VAE
 
 OBJECTIVES: Dict[str, Type[Objective]] = {
     "atc": ATC,
     "tarp-bc": TarpBC,
+    "tarp-v": TarpV,
+    "tarp-v+bc": TarpVBC,
+    "tarp-cql": TarpCQL,
+    "vae": VAE,
+    "pred-o": PredO,
+    "pred-r+o": PredRO,
+    "tarp-bisim": TarpBisim,
 }
 
 

@@ -40,6 +40,11 @@ class Objective(nn.Module):
             return f"{cls.name} needs rewards but {', '.join(files)} {verb} demonstrations only"
         return None
 
+    @classmethod
+    def data_gamma(cls, config: Dict) -> Optional[float]:
+        """The discount with which the data's returns are computed at load time (None: no returns)."""
+        return None
+
     @property
     def sample_kwargs(self) -> Dict:
         """Keyword arguments for `OfflineData.sample` (horizon, positive_offset, next_obs)."""

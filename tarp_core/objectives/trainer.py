@@ -172,16 +172,17 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     from tarp_core.envs import get_suite
     from tarp_core.objectives import check_method, make_objective
 
-    check_method(method)
+    objective_class = check_method(method)
     files = find_datasets(files)
     if not files:
         raise BadInput("no dataset files given")
     spec = get_suite(suite or validate_dataset(files[0])["suite"])
-    data = OfflineData.load(files, frame_stack=spec.frame_stack, progress=progress)
+    config = pretrain_config(method, spec.name, overrides or {})
+    data = OfflineData.load(files, frame_stack=spec.frame_stack, gamma=objective_class.data_gamma(config),
+                            progress=progress)
     info = data.info
     if info.suite != spec.name:
         raise BadInput(f"the env is {spec.name} but the datasets are from suite {info.suite}: {', '.join(files)}")
-    config = pretrain_config(method, spec.name, overrides or {})
     objective = make_objective(method, config, info)
 
     dataset_ids = register_datasets(store, files)
