@@ -1,0 +1,120 @@
+"""Pred-O: stochastic video prediction in the style of SVG-LP (Denton & Fergus 2018), unsupervised.
+
+From a step t the sampler gives the frame stacks x_0..x_h of steps t..t+h (h = pred.horizon,
+6 on dmc). The shared encoder embeds each stack, e_i = phi(x_i). For i = 1..h:
+
+    posterior   q(z_i | x_<=i)      an LSTM over e_1..e_h with a Gaussian head
+    prior       p(z_i | x_<i)       an LSTM over e_0..e_{h-1} with a Gaussian head (learned prior)
+    predictor   g_i = LSTM([e_{i-1}, z_i])   (z_i drawn from the posterior while training)
+    decoder     [g_i, e_{i-1}] -> the newest frame of x_i (its older frames are already in x_{i-1})
+
+The decoder also sees e_{i-1}, SVG's skip from the last observed frame (here the latent
+vector rather than conv maps, so all content still passes through the shared encoder's
+output); without it the LSTM path alone learns little more than the mean frame in short runs.
+
+Training is teacher-forced, so each LSTM runs once over the whole sequence. Steps past
+the end of an episode are masked out. The beta constraint (pred.beta, 50 on dmc) follows
+the convention of vae.py: per predicted frame, squared error summed over pixels plus
+KL(q || p) / beta, divided by the pixel count D, i.e. `recon_mse + kl / (beta * D)`,
+averaged over the valid steps. The shared encoder (on full frame stacks, as downstream
+RL feeds it) is the one transferred.
+
+Metrics: pred/recon_mse (per pixel value), pred/kl (nats per step) and
+pred/recon_mse_copy_last, the error of predicting each frame as a copy of the previous
+one, the trivial baseline.
+"""
+
+from typing import Dict, NamedTuple, Tuple
+
+import torch
+from torch import nn
+
+from tarp_core.nets.decoder import ConvDecoder, to_unit_range
+from tarp_core.objectives.base import Objective
+from tarp_core.objectives.vae import LOG_VAR_RANGE, reparameterise
+
+
+def gaussian_kl_between(mean_q, log_var_q, mean_p, log_var_p) -> torch.Tensor:
+    """KL(N(mean_q, var_q) || N(mean_p, var_p)) of diagonal Gaussians, summed over the last dimension."""
+    return 0.5 * (log_var_p - log_var_q + (log_var_q.exp() + (mean_q - mean_p).pow(2)) / log_var_p.exp()
+                  - 1.0).sum(-1)
+
+
+class GaussianLSTM(nn.Module):
+    """An LSTM over a sequence `(B, T, in)` with a diagonal Gaussian `(mean, log_var)` per step."""
+
+    def __init__(self, in_dim: int, hidden: int, out_dim: int):
+        super().__init__()
+        self.lstm = nn.LSTM(in_dim, hidden, batch_first=True)
+        self.head = nn.Linear(hidden, 2 * out_dim)
+
+    def forward(self, x: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        h, _ = self.lstm(x)
+        mean, log_var = self.head(h).chunk(2, -1)
+        return mean, log_var.clamp(*LOG_VAR_RANGE)
+
+
+class Rollout(NamedTuple):
+    """One teacher-forced pass over a batch of sequences (h = horizon)."""
+
+    recon: torch.Tensor    # (B, h, C, H, W) predicted newest frames of x_1..x_h, [-1, 1] scale
+    target: torch.Tensor   # (B, h, C, H, W) the true ones
+    kl: torch.Tensor       # (B, h) KL(posterior || prior) per step
+    state: torch.Tensor    # (B, h, hidden) predictor outputs g_1..g_h
+    mask: torch.Tensor     # (B, h) 1 where frame i exists in the episode
+
+
+class PredO(Objective):
+    name = "pred-o"
+    requires = frozenset()
+    image_keys = ()        # frames of a sequence must stay aligned: no random shift
+    headline = "pred/recon_mse"
+
+    def __init__(self, config, info, encoder=None):
+        super().__init__(config, info, encoder)
+        self.horizon = int(config.get("pred.horizon", 6))
+        self.beta = float(config.get("pred.beta", 50.0))
+        z_dim = int(config.get("pred.z", 32))
+        self.rnn_hidden = int(config.get("pred.rnn_hidden", 256))
+        self.posterior = GaussianLSTM(self.latent, self.rnn_hidden, z_dim)
+        self.prior = GaussianLSTM(self.latent, self.rnn_hidden, z_dim)
+        self.predictor = nn.LSTM(self.latent + z_dim, self.rnn_hidden, batch_first=True)
+        self.decoder = ConvDecoder(self.rnn_hidden + self.latent, info.channels, info.image_size)
+
+    @property
+    def sample_kwargs(self):
+        return {"horizon": self.horizon}
+
+    def rollout(self, batch: Dict[str, torch.Tensor]) -> Rollout:
+        seq = batch["obs_seq"]                                    # (B, h+1, stack*C, H, W) uint8
+        b, steps = seq.shape[:2]
+        e = self.encoder(seq.flatten(0, 1)).view(b, steps, -1)    # (B, h+1, latent)
+        mean_q, log_var_q = self.posterior(e[:, 1:])
+        mean_p, log_var_p = self.prior(e[:, :-1])
+        z = reparameterise(mean_q, log_var_q)
+        g, _ = self.predictor(torch.cat([e[:, :-1], z], -1))      # (B, h, hidden)
+        recon = self.decoder(torch.cat([g, e[:, :-1]], -1).flatten(0, 1))
+        recon = recon.view(b, steps - 1, *recon.shape[1:])
+        channels = self.info.channels
+        target = to_unit_range(seq[:, 1:, -channels:])
+        kl = gaussian_kl_between(mean_q, log_var_q, mean_p, log_var_p)
+        return Rollout(recon, target, kl, g, batch["mask_seq"])
+
+    @staticmethod
+    def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        return (x * mask).sum() / mask.sum().clamp(min=1)
+
+    def video_loss(self, out: Rollout, batch) -> Tuple[torch.Tensor, Dict[str, float]]:
+        mse = (out.recon - out.target).pow(2).flatten(2).mean(-1)    # (B, h)
+        pixels = out.target[0, 0].numel()
+        loss = self.masked_mean(mse + out.kl / (self.beta * pixels), out.mask)
+        with torch.no_grad():
+            channels = self.info.channels
+            previous = to_unit_range(batch["obs_seq"][:, :-1, -channels:])
+            copy_last = self.masked_mean((previous - out.target).pow(2).flatten(2).mean(-1), out.mask)
+        return loss, {"pred/recon_mse": self.masked_mean(mse, out.mask).item(),
+                      "pred/kl": self.masked_mean(out.kl, out.mask).item(),
+                      "pred/recon_mse_copy_last": copy_last.item()}
+
+    def loss(self, batch):
+        return self.video_loss(self.rollout(batch), batch)
