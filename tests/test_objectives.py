@@ -1,5 +1,6 @@
 """Objectives and the shared trainer on small real datasets (32x32 squares keep them fast)."""
 
+import re
 import numpy as np
 import pytest
 import torch
@@ -9,7 +10,7 @@ from tarp_core.data.hdf5 import DatasetWriter, Episode
 from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import load_encoder
 from tarp_core.errors import BadInput
-from tarp_core.objectives import OBJECTIVES, Objective, make_objective
+from tarp_core.objectives import OBJECTIVES, Objective, make_objective, usable_methods
 from tarp_core.objectives.augment import random_shift
 from tarp_core.objectives.trainer import TrainingDiverged, latest_training_checkpoint, train
 from tarp_core.store import Store
@@ -144,7 +145,8 @@ def test_random_shift_equals_replicate_pad_and_crop():
 def test_unknown_method_and_reward_objective_on_demonstrations(tmp_path, monkeypatch):
     path = write_squares(tmp_path / "walk-expert.h5", "walk", episodes=1, steps=4, rewards=False, size=SMALL)
     data = OfflineData.load([path])
-    with pytest.raises(BadInput, match="unknown method 'vea'; accepted: atc, tarp-bc"):
+    accepted = ", ".join(sorted(OBJECTIVES))
+    with pytest.raises(BadInput, match=re.escape(f"unknown method 'vea'; accepted: {accepted}")):
         make_objective("vea", config(), data.info)
 
     class Value(Objective):
@@ -154,8 +156,10 @@ def test_unknown_method_and_reward_objective_on_demonstrations(tmp_path, monkeyp
     monkeypatch.setitem(OBJECTIVES, "tarp-v", Value)
     with pytest.raises(BadInput) as err:
         make_objective("tarp-v", config(), data.info)
+    usable = ", ".join(usable_methods(data.info))
+    assert {"atc", "tarp-bc"} <= set(usable.split(", ")) and "tarp-v" not in usable.split(", ")
     assert str(err.value) == (f"tarp-v needs rewards but {path} holds demonstrations only; "
-                              "methods that can use it: atc, tarp-bc")
+                              f"methods that can use it: {usable}")
 
 
 def test_tarp_bc_variants_train(tmp_path):

@@ -68,9 +68,11 @@ def test_pretrain_finds_the_suites_datasets_and_records_the_run(tmp_path):
     encoder, ckpt = load_encoder(run_id, store=store, env="dmc")
     assert ckpt["method"] == "tarp-bc" and encoder.spec["frame_stack"] == 3
 
-    unknown = tarp(tmp_path, "pretrain", "--method", "vae")
+    from tarp_core.objectives import OBJECTIVES
+
+    unknown = tarp(tmp_path, "pretrain", "--method", "simclr")
     assert unknown.returncode == 2
-    assert unknown.stderr.strip() == "error: unknown method 'vae'; accepted: atc, tarp-bc"
+    assert unknown.stderr.strip() == f"error: unknown method 'simclr'; accepted: {', '.join(sorted(OBJECTIVES))}"
 
 
 def test_atc_on_a_folder_with_resume_through_out(tmp_path, monkeypatch):
