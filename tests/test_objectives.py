@@ -1,6 +1,7 @@
 """Objectives and the shared trainer on small real datasets (32x32 squares keep them fast)."""
 
 import re
+
 import numpy as np
 import pytest
 import torch
