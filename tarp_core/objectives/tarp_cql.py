@@ -1,0 +1,161 @@
+"""TARP-CQL: per-task offline SAC with the CQL(H) regulariser (Kumar et al. 2020) on the shared latent.
+
+Per task: a tanh-Gaussian policy head, two Q heads, their Polyak-averaged target copies
+(cql.tau) and an entropy temperature tuned towards the target entropy -|A|
+(x cql.target_entropy_scale). All tasks' heads are evaluated as members of batched MLPs
+and each sample reads its own task's output. One optimiser step minimises the sum of
+
+  critic:      for each Q: (Q(s,a) - y)^2 + cql.alpha * [logsumexp_j (Q(s,a_j) - log p(a_j)) - Q(s,a)],
+               y = r + gamma (1 - terminal) (min target Q(s',a') - temperature * log pi(a'|s')),
+               a_j: cql.action_samples uniform actions, as many pi(.|s) and as many pi(.|s') actions
+               (importance weighted by their densities, as CQL(H) does);
+  actor:       temperature * log pi(a|s) - min Q(s,a), a ~ pi(.|s) reparameterised, the Q heads and
+               their input latent held fixed;
+  temperature: -log temperature * (log pi(a|s) + target entropy).
+
+The encoder is trained by the critic and the actor losses; it is the encoder of the
+policy, and the one transferred. next_obs is encoded without gradient by the same encoder.
+Logs cql/critic_loss (Bellman error, mean of the two Qs), cql/cql_term, cql/actor_loss,
+cql/alpha (the mean entropy temperature, not the CQL weight), cql/q_data and cql/entropy.
+"""
+
+import copy
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torch.func import functional_call
+
+from tarp_core.errors import BadInput
+from tarp_core.objectives.base import Objective
+from tarp_core.rl.networks import BatchedLinear, BatchedMLP
+
+LOG_STD_RANGE = (-5.0, 2.0)
+
+
+class TaskCritics(nn.Module):
+    """Two Q heads per task as 2*tasks batched members. The first layer is split into a
+    latent part (computed once per sample) and an action part (once per action)."""
+
+    def __init__(self, tasks: int, latent: int, action_dim: int, hidden: int, layers: int):
+        super().__init__()
+        self.tasks, members = tasks, 2 * tasks
+        self.latent_in = BatchedLinear(members, latent, hidden)
+        self.action_in = nn.Parameter(torch.empty(members, action_dim, hidden))
+        bound = 1.0 / math.sqrt(latent + action_dim)  # as one Linear over [latent, action]
+        nn.init.uniform_(self.action_in, -bound, bound)
+        with torch.no_grad():
+            self.latent_in.weight.uniform_(-bound, bound)
+            self.latent_in.bias.uniform_(-bound, bound)
+        self.rest = nn.ModuleList([BatchedLinear(members, hidden, hidden) for _ in range(layers - 1)]
+                                  + [BatchedLinear(members, hidden, 1)])
+
+    def forward(self, z: torch.Tensor, actions: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
+        """z (B, latent), actions (B, K, A), task (B,) -> Q values (2, B, K)."""
+        members = 2 * self.tasks
+        batch, k, _ = actions.shape
+        hz = self.latent_in(z.unsqueeze(0).expand(members, -1, -1))                 # (M, B, H)
+        ha = torch.bmm(actions.reshape(1, batch * k, -1).expand(members, -1, -1), self.action_in)
+        h = torch.relu(hz.unsqueeze(2) + ha.view(members, batch, k, -1)).flatten(1, 2)  # (M, B*K, H)
+        for i, linear in enumerate(self.rest):
+            h = linear(h)
+            if i < len(self.rest) - 1:
+                h = torch.relu(h)
+        q = h.view(2, self.tasks, batch, k)
+        return q[:, task, torch.arange(batch)]
+
+
+class TaskPolicy(nn.Module):
+    """A tanh-Gaussian policy head per task (batched members)."""
+
+    def __init__(self, tasks: int, latent: int, action_dim: int, hidden: int, layers: int):
+        super().__init__()
+        self.tasks, self.action_dim = tasks, action_dim
+        self.net = BatchedMLP(tasks, latent, hidden, 2 * action_dim, layers=layers)
+
+    def forward(self, z: torch.Tensor, task: torch.Tensor, samples: int):
+        """Reparameterised actions (B, samples, A) in [-1, 1] and their log-densities (B, samples)."""
+        out = self.net(z.unsqueeze(0).expand(self.tasks, -1, -1))[task, torch.arange(len(task))]
+        mean, log_std = out.chunk(2, -1)
+        log_std = log_std.clamp(*LOG_STD_RANGE)
+        noise = torch.randn(len(task), samples, self.action_dim)
+        u = mean.unsqueeze(1) + log_std.exp().unsqueeze(1) * noise
+        log_prob = (-0.5 * noise ** 2 - log_std.unsqueeze(1) - 0.5 * math.log(2 * math.pi)).sum(-1)
+        log_prob = log_prob - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)  # tanh change of variables
+        return torch.tanh(u), log_prob
+
+
+class TarpCQL(Objective):
+    name = "tarp-cql"
+    requires = frozenset({"rewards"})
+    image_keys = ("obs", "next_obs")
+    headline = "cql/critic_loss"
+
+    def __init__(self, config, info, encoder=None):
+        super().__init__(config, info, encoder)
+        if info.discrete:
+            raise BadInput(f"{self.name} needs continuous actions; the datasets have "
+                           f"{info.num_actions} discrete actions")
+        hidden = int(config.get("hidden", 256))
+        layers = int(config.get("cql.layers", 1))
+        tasks, actions = info.num_tasks, info.action_dim
+        self.alpha = float(config.get("cql.alpha", 3.0))
+        self.samples = int(config.get("cql.action_samples", 1))
+        self.gamma = float(config.get("cql.gamma", 0.99))
+        self.tau = float(config.get("cql.tau", 0.005))
+        self.target_entropy = -float(config.get("cql.target_entropy_scale", 1.0)) * actions
+        self.policy = TaskPolicy(tasks, self.latent, actions, hidden, layers)
+        self.critics = TaskCritics(tasks, self.latent, actions, hidden, layers)
+        self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
+        self.log_temperature = nn.Parameter(
+            torch.full((tasks,), math.log(float(config.get("cql.initial_temperature", 1.0)))))
+        self.uniform_log_density = -actions * math.log(2.0)  # uniform on [-1, 1]^A
+
+    @property
+    def sample_kwargs(self):
+        return {"next_obs": True}
+
+    def _fixed_critics(self, z, actions, task):
+        """Q values through detached critic weights: gradients reach only the actions."""
+        params = {k: v.detach() for k, v in self.critics.named_parameters()}
+        return functional_call(self.critics, params, (z, actions, task))
+
+    def loss(self, batch):
+        task, action, n = batch["task"], batch["action"], self.samples
+        temperature = self.log_temperature.exp()[task]
+        z = self.encoder(batch["obs"])
+        with torch.no_grad():
+            z_next = self.encoder(batch["next_obs"])
+            next_actions, next_log_prob = self.policy(z_next, task, n)
+            target_q = self.target_critics(z_next, next_actions[:, :1], task).min(0).values[:, 0]
+            not_done = 1.0 - batch["terminal"].float()
+            y = batch["reward"] + self.gamma * not_done * (target_q - temperature * next_log_prob[:, 0])
+            random_actions = torch.rand(len(task), n, action.shape[-1]) * 2 - 1
+
+        actions, log_prob = self.policy(z, task, n)
+
+        # Q at s of: the data action, n uniform, n pi(.|s) and n pi(.|s') actions.
+        candidates = torch.cat([action.unsqueeze(1), random_actions, actions.detach(), next_actions], 1)
+        q = self.critics(z, candidates, task)                                  # (2, B, 1 + 3n)
+        q_data = q[:, :, 0]
+        densities = torch.cat([torch.full_like(log_prob, self.uniform_log_density), log_prob.detach(),
+                               next_log_prob], 1)
+        cql_term = (torch.logsumexp(q[:, :, 1:] - densities, -1) - q_data).mean(1)  # (2,)
+        bellman = ((q_data - y) ** 2).mean(1)                                   # (2,)
+        critic_loss = (bellman + self.alpha * cql_term).sum()
+
+        q_policy = self._fixed_critics(z.detach(), actions, task).min(0).values  # (B, n)
+        actor_loss = (temperature.detach().unsqueeze(1) * log_prob - q_policy).mean()
+        temperature_loss = -(self.log_temperature[task].unsqueeze(1)
+                             * (log_prob.detach() + self.target_entropy)).mean()
+
+        loss = critic_loss + actor_loss + temperature_loss
+        return loss, {"cql/critic_loss": bellman.mean().item(), "cql/cql_term": cql_term.mean().item(),
+                      "cql/actor_loss": actor_loss.item(), "cql/alpha": self.log_temperature.exp().mean().item(),
+                      "cql/q_data": q_data.mean().item(), "cql/entropy": -log_prob.mean().item()}
+
+    @torch.no_grad()
+    def after_step(self):
+        for p, tp in zip(self.critics.parameters(), self.target_critics.parameters()):
+            tp.lerp_(p, self.tau)
