@@ -29,6 +29,8 @@ def train(
     stop_at: Optional[float] = typer.Option(None, "--stop-at", help="Stop once every task's evaluated return reaches this."),
     threads: int = typer.Option(1, "--threads", help="Torch threads."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing weights even by a worse expert."),
+    state: Optional[Path] = typer.Option(None, "--state", help="Training-state file, saved at every evaluation and "
+                                         "continued from when it exists (default checkpoints/expert-<env>-<tasks>-seed<seed>/train.pt)."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Train a state-based SAC expert per task; keeps the best evaluated actor (mean of eval episodes)."""
@@ -46,11 +48,12 @@ def train(
         overrides["stop_at_return"] = stop_at
     config = expert_config(overrides)
     out_dir = out or WEIGHTS_DIR
+    state = state or Path("checkpoints") / f"expert-{env}-{'-'.join(tasks)}-seed{seed}" / "train.pt"
     store = get_store()
     with store.run(kind="expert", method="sac-state", suite=env, task=",".join(tasks), seed=seed,
                    config=config) as run, rich_progress("steps") as progress:
         result = train_experts(env, tasks, config, out_dir, seed=seed, run=run, progress=progress, threads=threads,
-                               overwrite=overwrite)
+                               overwrite=overwrite, state_path=state)
         for info in result.values():
             run.add_artifact("checkpoint", info["path"])
         run.update_config({"results": result})

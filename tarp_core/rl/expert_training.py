@@ -5,14 +5,14 @@ experts costs little more than training one. Expert weights are a 1-member actor
 that reads `info["state"]`; `tarp_core.policies.expert` loads them.
 """
 
-import time
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, Optional, Sequence
 
 import numpy as np
 import torch
 
 from tarp_core.envs import make
+from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.evaluate import mean_return
 from tarp_core.rl.replay import FeatureReplay
@@ -47,10 +47,12 @@ def _existing(out_dir, suite, tasks) -> Dict[str, Dict]:
 
 def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path, seed: int = 0,
                   run=None, progress: ProgressFn = no_progress, threads: int = 1,
-                  overwrite: bool = False) -> Dict[str, Dict]:
+                  overwrite: bool = False, state_path: Optional[Path] = None) -> Dict[str, Dict]:
     """Train one SAC expert per task for config["steps"] agent steps; keep each task's best evaluated actor.
 
     Unless `overwrite`, an expert already in out_dir is replaced only by one that evaluates better.
+    With `state_path`, the whole training state (networks, optimisers, replay, step) is saved there
+    at every evaluation, and training continues from it when the file exists.
 
     Returns {task: {"path", "eval_return", "agent_steps"}}. Weights land in out_dir/<suite>-<task>.pt.
     """
@@ -72,9 +74,11 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
 
     obs = np.stack([env.reset(seed=seed + 7 * i)[0] for i, env in enumerate(envs)])
     best: Dict[str, Dict] = {} if overwrite else _existing(out_dir, suite, tasks)
+    first = 1
+    if state_path is not None and Path(state_path).is_file():
+        first = _load_state(state_path, sac, replay, rng, tasks) + 1
     episode_return, recent = np.zeros(m), [[] for _ in range(m)]
-    started = time.time()
-    for step in range(1, total + 1):
+    for step in range(first, total + 1):
         if step <= initial:
             action = np.stack([env.action_space.sample() for env in envs]).astype(np.float32)
         else:
@@ -104,6 +108,8 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
                     path = Path(out_dir) / f"{suite}-{task}.pt"
                     save_expert(path, sac, i, suite, task, state_dim, action_dim, config, ret, step)
                     best[task] = {"path": str(path), "eval_return": ret, "agent_steps": step}
+            if state_path is not None:
+                _save_state(state_path, sac, replay, rng, tasks, step)
             if stop_at is not None and all(best[t]["eval_return"] >= float(stop_at) for t in tasks):
                 progress("expert " + ",".join(tasks), step, step)
                 break
@@ -113,6 +119,27 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
             if run is not None and fields:
                 run.log(step, {f"{t}/train_return": v for t, v in fields.items()})
     return best
+
+
+def _save_state(path, sac: SAC, replay: FeatureReplay, rng, tasks, step: int) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {"tasks": list(tasks), "step": step, "sac": sac.training_state(), "replay": replay.state_dict(),
+             "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()}
+    tmp = path.with_suffix(path.suffix + ".partial")
+    torch.save(state, tmp)
+    tmp.replace(path)  # a crash mid-save keeps the previous state
+
+
+def _load_state(path, sac: SAC, replay: FeatureReplay, rng, tasks) -> int:
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    if state["tasks"] != list(tasks):
+        raise BadInput(f"{path} holds the training state of tasks {state['tasks']}, not {list(tasks)}")
+    sac.load_training_state(state["sac"])
+    replay.load_state_dict(state["replay"])
+    rng.bit_generator.state = state["rng"]
+    torch.set_rng_state(state["torch_rng"])
+    return int(state["step"])
 
 
 def _member_act(sac: SAC, member: int, members: int):

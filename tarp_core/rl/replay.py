@@ -29,6 +29,15 @@ class FeatureReplay:
         self._next = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
+    def state_dict(self) -> dict:
+        keys = ("obs", "next_obs", "action", "reward", "not_done")
+        return {**{k: getattr(self, k)[:self.size].copy() for k in keys}, "size": self.size, "next": self._next}
+
+    def load_state_dict(self, state: dict) -> None:
+        for k in ("obs", "next_obs", "action", "reward", "not_done"):
+            getattr(self, k)[:state["size"]] = state[k]
+        self.size, self._next = int(state["size"]), int(state["next"])
+
     def sample(self, batch_size: int, rng: np.random.Generator):
         """(obs, action, reward, not_done, next_obs) tensors shaped (M, B, ...)."""
         idx = rng.integers(0, self.size, batch_size)

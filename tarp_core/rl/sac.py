@@ -81,6 +81,17 @@ class SAC(nn.Module):
         self.alpha_opt = _adam([self.log_alpha], lr)
         self.updates = 0
 
+    def training_state(self) -> Dict:
+        """Weights, optimiser moments and the update counter: everything to continue training."""
+        return {"weights": self.state_dict(), "updates": self.updates,
+                "optimizers": [o.state_dict() for o in (self.critic_opt, self.actor_opt, self.alpha_opt)]}
+
+    def load_training_state(self, state: Dict) -> None:
+        self.load_state_dict(state["weights"])
+        for optimizer, saved in zip((self.critic_opt, self.actor_opt, self.alpha_opt), state["optimizers"]):
+            optimizer.load_state_dict(saved)
+        self.updates = int(state["updates"])
+
     # acting ---------------------------------------------------------------------------
     def features(self, obs: torch.Tensor, target: bool = False) -> torch.Tensor:
         """Encode (M, B, ...) observations to (M, B, D); identity without an encoder."""
