@@ -16,12 +16,7 @@ from tarp_core.objectives.augment import random_shift
 from tarp_core.objectives.trainer import TrainingDiverged, latest_training_checkpoint, train
 from tarp_core.store import Store
 
-try:
-    from test_offline_data import square_episode, write_squares
-except ImportError:  # tests collected as a package
-    from tests.test_offline_data import square_episode, write_squares
-
-SMALL = 32
+from helpers import SMALL, Recorder, square_episode, write_squares
 
 
 def config(**overrides):
@@ -29,32 +24,6 @@ def config(**overrides):
            "seed": 0, "augment.shift": 0, "hidden": 64, "latent": 64, "threads": 1}
     cfg.update(overrides)
     return cfg
-
-
-@pytest.fixture(scope="module")
-def squares(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("squares")
-    files = [write_squares(folder / f"{task}-expert.h5", task, episodes=6, steps=30, seed=i, size=SMALL)
-             for i, task in enumerate(("walk", "walk_back"))]
-    return OfflineData.load(files)
-
-
-class Recorder:
-    """A stand-in for a store run that keeps what the trainer logs."""
-
-    id = 1
-
-    def __init__(self):
-        self.logs, self.checkpoint = [], None
-
-    def log(self, step, metrics):
-        self.logs.append((step, dict(metrics)))
-
-    def set_checkpoint(self, path):
-        self.checkpoint = path
-
-    def add_artifact(self, kind, path):
-        pass
 
 
 def test_tarp_bc_beats_the_mean_action_baseline(squares, tmp_path):

@@ -18,12 +18,8 @@ from tarp_core.objectives.trainer import pretrain, train
 from tarp_core.rl.transfer import resolve_representation
 from tarp_core.store import Store
 
-try:
-    from test_offline_data import write_squares
-except ImportError:  # tests collected as a package
-    from tests.test_offline_data import write_squares
+from helpers import SMALL, Recorder, write_squares
 
-SMALL = 32
 GAMMA = 0.4
 
 
@@ -40,24 +36,6 @@ def config(**overrides):
            "augment.shift": 0, "hidden": 64, "latent": 64, "threads": 1, "value.gamma": GAMMA}
     cfg.update(overrides)
     return cfg
-
-
-class Recorder:
-    """A stand-in for a store run that keeps what the trainer logs."""
-
-    id = None
-
-    def __init__(self):
-        self.logs = []
-
-    def log(self, step, metrics):
-        self.logs.append((step, dict(metrics)))
-
-    def set_checkpoint(self, path):
-        pass
-
-    def add_artifact(self, kind, path):
-        pass
 
 
 @pytest.fixture(scope="module")

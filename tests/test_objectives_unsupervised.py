@@ -20,14 +20,10 @@ from tarp_core.objectives.tarp_bisim import same_task_pairs
 from tarp_core.objectives.trainer import train
 from tarp_core.rl.transfer import resolve_representation
 
-try:
-    from test_offline_data import write_squares
-except ImportError:  # tests collected as a package
-    from tests.test_offline_data import write_squares
+from helpers import SMALL, Recorder, write_squares
 
 torch.set_num_threads(1)  # the machine is shared; the trainer also runs on one thread (config "threads")
 
-SMALL = 32
 PRED = {"pred.horizon": 2, "pred.rnn_hidden": 64, "pred.z": 8}
 
 
@@ -36,35 +32,6 @@ def config(**overrides):
            "seed": 0, "augment.shift": 0, "hidden": 64, "latent": 64, "threads": 1}
     cfg.update(overrides)
     return cfg
-
-
-class Recorder:
-    """A stand-in for a store run that keeps what the trainer logs."""
-
-    id = 1
-
-    def __init__(self):
-        self.logs = []
-
-    def log(self, step, metrics):
-        self.logs.append((step, dict(metrics)))
-
-    def set_checkpoint(self, path):
-        pass
-
-    def add_artifact(self, kind, path):
-        pass
-
-    def first(self, key):
-        return self.logs[0][1][key]
-
-
-@pytest.fixture(scope="module")
-def squares(tmp_path_factory):
-    folder = tmp_path_factory.mktemp("squares")
-    files = [write_squares(folder / f"{task}-expert.h5", task, episodes=6, steps=30, seed=i, size=SMALL)
-             for i, task in enumerate(("walk", "walk_back"))]
-    return OfflineData.load(files)
 
 
 def run(method, data, cfg, folder):
