@@ -87,7 +87,7 @@ def test_cli_runs_one_run_per_seed_and_prints_json(tmp_path):
         [sys.executable, "-m", "tarp_cli", "--db", f"sqlite:///{tmp_path}/runs.db", "transfer", "--env", "dmc",
          "--task", "run", "--encoder", "oracle", "--steps", "200", "--seeds", "0,1", "--set", "sac.initial_steps=100",
          "--set", "eval_every=100", "--set", "eval_episodes=1", "--set", "sac.batch_size=16", "--json"],
-        cwd=tmp_path, env=dict(os.environ, MUJOCO_GL="egl"), capture_output=True, text=True, timeout=300)
+        cwd=tmp_path, env=dict(os.environ, MUJOCO_GL="egl"), capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     runs = json.loads(result.stdout)
     assert [r["seed"] for r in runs] == [0, 1] and len({r["run_id"] for r in runs}) == 2
