@@ -23,13 +23,13 @@ import copy
 import math
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 from torch.func import functional_call
 
 from tarp_core.errors import BadInput
+from tarp_core.nets.batched import BatchedLinear, BatchedMLP
+from tarp_core.nets.distributions import tanh_gaussian
 from tarp_core.objectives.base import Objective
-from tarp_core.rl.networks import BatchedLinear, BatchedMLP
 
 LOG_STD_RANGE = (-5.0, 2.0)
 
@@ -80,10 +80,7 @@ class TaskPolicy(nn.Module):
         mean, log_std = out.chunk(2, -1)
         log_std = log_std.clamp(*LOG_STD_RANGE)
         noise = torch.randn(len(task), samples, self.action_dim)
-        u = mean.unsqueeze(1) + log_std.exp().unsqueeze(1) * noise
-        log_prob = (-0.5 * noise ** 2 - log_std.unsqueeze(1) - 0.5 * math.log(2 * math.pi)).sum(-1)
-        log_prob = log_prob - (2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)  # tanh change of variables
-        return torch.tanh(u), log_prob
+        return tanh_gaussian(mean.unsqueeze(1), log_std.unsqueeze(1), noise)
 
 
 class TarpCQL(Objective):

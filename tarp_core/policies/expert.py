@@ -6,7 +6,7 @@ import numpy as np
 import torch
 
 from tarp_core.errors import BadInput
-from tarp_core.rl.networks import BatchedMLP
+from tarp_core.nets.batched import BatchedMLP
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 

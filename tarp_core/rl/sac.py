@@ -15,10 +15,10 @@ from typing import Dict, Optional
 import torch
 from torch import nn
 
-from tarp_core.rl.networks import BatchedMLP
+from tarp_core.nets.distributions import tanh_gaussian
+from tarp_core.nets.batched import BatchedMLP
 
 LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
-_HALF_LOG_2PI = 0.5 * math.log(2 * math.pi)
 
 
 class SquashedGaussianActor(nn.Module):
@@ -33,13 +33,7 @@ class SquashedGaussianActor(nn.Module):
         log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
         if deterministic:
             return torch.tanh(mean), None
-        noise = torch.randn_like(mean)
-        pre_tanh = mean + noise * log_std.exp()
-        action = torch.tanh(pre_tanh)
-        # log N(u; mean, std) minus the tanh Jacobian, in the numerically stable softplus form
-        log_prob = (-0.5 * noise.pow(2) - log_std - _HALF_LOG_2PI).sum(-1)
-        log_prob = log_prob - (2 * (math.log(2) - pre_tanh - nn.functional.softplus(-2 * pre_tanh))).sum(-1)
-        return action, log_prob
+        return tanh_gaussian(mean, log_std, torch.randn_like(mean))
 
 
 def _adam(params, lr):

@@ -1,4 +1,4 @@
-"""Batched MLPs: M independent networks evaluated with one batched matmul per layer.
+"""Batched MLPs: M independent networks evaluated with one batched matmul per layer (SAC, CQL heads).
 
 SAC's twin critics are one BatchedMLP with 2 members, and several agents trained in
 lockstep (e.g. one expert per task) share each layer's `baddbmm`, so the tiny
