@@ -14,11 +14,33 @@ console = Console()  # the summary goes to stdout; progress bars draw on stderr
 
 
 def register(app: typer.Typer) -> None:
-    app.command("pretrain")(pretrain_command)
+    # The default --help is replaced by one that, after `--method X`, also lists X's hyperparameters.
+    app.command("pretrain", context_settings={"help_option_names": []})(pretrain_command)
+
+
+def _help(ctx: typer.Context, value: bool):
+    """Eager, like --method before it on the command line: so the chosen method is known here."""
+    if not value or ctx.resilient_parsing:
+        return
+    typer.echo(ctx.get_help())
+    method = ctx.params.get("method")
+    if method:
+        from tarp_core.config import pretrain_config
+
+        config = pretrain_config(method, "dmc")
+        typer.echo(f"\nHyperparameters of {method} (defaults; override with --set key=value):")
+        for key, value in config.items():
+            if key not in ("method", "suite"):
+                typer.echo(f"  {key} = {value!r}")
+    raise typer.Exit()
 
 
 def pretrain_command(
-    method: str = typer.Option(..., "--method", help="Pretraining objective: atc or tarp-bc."),
+    method: str = typer.Option(..., "--method", is_eager=True,
+                               help="Pretraining objective (see `tarp pretrain --method X --help` for its "
+                                    "hyperparameters)."),
+    show_help: bool = typer.Option(False, "--help", is_eager=True, callback=_help, expose_value=False,
+                                   help="Show this message (after --method X: with X's hyperparameters) and exit."),
     env: Optional[str] = typer.Option(
         None, "--env", help="Task suite, e.g. dmc (default: the suite of the datasets found in datasets/, "
                             "dmc when there is none)."),

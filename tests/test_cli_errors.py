@@ -66,3 +66,11 @@ def test_help_explains_and_exits_zero(tmp_path):
     assert result.returncode == 0
     for command in ("collect", "pretrain", "transfer", "report", "runs", "datasets", "expert", "demo"):
         assert command in result.stdout
+
+
+def test_pretrain_help_lists_the_methods_hyperparameters(tmp_path):
+    result = tarp(["pretrain", "--method", "tarp-bc", "--help"], tmp_path)
+    assert result.returncode == 0
+    assert "Hyperparameters of tarp-bc" in result.stdout and "bc.loss = 'mse'" in result.stdout
+    assert "atc.temporal_shift" not in result.stdout
+    assert_bad_input(tarp(["pretrain", "--method", "nope", "--help"], tmp_path), "'nope'")
