@@ -36,13 +36,7 @@ def test_noisy_policy_stays_in_bounds_and_differs_from_the_expert(env):
 THRESHOLDS = {"stand": 800, "walk": 700, "walk_back": 500, "run": 350}
 
 
-# The shipped stand expert plateaus near 750 (mean of 10 episodes; docs/results.md): below the bar
-# until it is retrained, so its case is an expected failure that reports when it starts passing.
-STAND_BELOW_BAR = pytest.mark.xfail(reason="shipped stand expert returns ~750 < 800; retrain it", strict=False)
-
-
-@pytest.mark.parametrize("task", [pytest.param(t, marks=STAND_BELOW_BAR) if t == "stand" else t
-                                  for t in sorted(THRESHOLDS)])
+@pytest.mark.parametrize("task", sorted(THRESHOLDS))
 def test_shipped_expert_does_its_task(task):
     if not expert_path("dmc", task).is_file():
         pytest.fail(f"no shipped expert weights for dmc/{task}")
