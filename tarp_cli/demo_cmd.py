@@ -68,8 +68,9 @@ def demo(
         report = transfer_report(store, suite="dmc", task=suite.target_tasks[0])
         plots = write_transfer_plots(report, out="reports")
 
-    console.print(format_markdown(report.rows), highlight=False)
-    console.print(json.dumps({"store": str(directory / "runs.db"), "datasets": files,
-                              "plots": [str(p) for p in plots], "minutes": round((time.time() - started) / 60, 1)},
-                             indent=2), highlight=False)
-    console.print(f"explore: cd {directory} && tarp runs list", highlight=False)
+    # The result goes to stdout (progress and section rules draw on stderr).
+    typer.echo(format_markdown(report.rows))
+    typer.echo(json.dumps({"store": str(directory / "runs.db"), "datasets": files,
+                           "plots": [str(p) for p in plots], "minutes": round((time.time() - started) / 60, 1)},
+                          indent=2))
+    typer.echo(f"explore: cd {directory} && tarp runs list")
