@@ -12,6 +12,7 @@ The schema is created and upgraded only by the Alembic migrations in
 
 import ast
 import os
+import time
 from pathlib import Path
 
 from sqlalchemy import create_engine, event, inspect, text
@@ -71,6 +72,23 @@ def write_engine(engine: Engine) -> Engine:
     return engine.execution_options(**{_WRITE_OPTION: True})
 
 
+def _set_wal(cursor) -> None:
+    """Switch to WAL (a no-op on ":memory:" and once the file is WAL). The switch needs an exclusive
+    lock, and SQLite answers "database is locked" at once, without the busy handler, while another
+    process creates or converts the same fresh file: so wait and retry, up to the busy timeout."""
+    import sqlite3
+
+    deadline = time.monotonic() + BUSY_TIMEOUT_S
+    while True:
+        try:
+            cursor.execute("PRAGMA journal_mode = WAL")
+            return
+        except sqlite3.OperationalError as err:
+            if "locked" not in str(err) or time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+
+
 def _tune_sqlite(engine: Engine) -> None:
     @event.listens_for(engine, "connect")
     def on_connect(dbapi_connection, _record):
@@ -78,7 +96,7 @@ def _tune_sqlite(engine: Engine) -> None:
         dbapi_connection.isolation_level = None
         cursor = dbapi_connection.cursor()
         cursor.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
-        cursor.execute("PRAGMA journal_mode = WAL")  # no-op on ":memory:"
+        _set_wal(cursor)
         cursor.execute("PRAGMA synchronous = NORMAL")  # durable enough with WAL, much faster
         cursor.execute("PRAGMA foreign_keys = ON")
         cursor.close()
