@@ -114,38 +114,33 @@ def show_command(
     else:
         console.print("\n[bold]config[/bold]: empty")
 
-    if last:
-        console.print("\n[bold]metrics[/bold] (last value of each key)")
-        metrics = Table(box=box.SIMPLE_HEAD, pad_edge=False)
-        for name in ("key", "step", "value"):
-            metrics.add_column(name, justify="left" if name == "key" else "right")
-        for key, row in last.items():
-            metrics.add_row(_text(key), str(row.step), f"{row.value:.6g}")
-        console.print(metrics)
-    else:
-        console.print("\n[bold]metrics[/bold]: none logged")
+    _section("metrics", [("key", "left"), ("step", "right"), ("value", "right")],
+             [(_text(key), str(row.step), f"{row.value:.6g}") for key, row in last.items()],
+             title_note=" (last value of each key)", empty="none logged")
+    _section("datasets used", [(name, "fold") for name in
+                              ("id", "suite", "task", "policy", "episodes", "steps", "path")],
+             [tuple(_text(v) for v in (d.id, d.suite, d.task, d.policy, d.episodes, d.steps, d.path))
+              for d in datasets])
+    _section("artifacts", [("kind", "fold"), ("path", "fold")],
+             [(_text(a.kind), _text(a.path)) for a in artifacts])
 
-    if datasets:
-        console.print("\n[bold]datasets used[/bold]")
-        used = Table(box=box.SIMPLE_HEAD, pad_edge=False)
-        for name in ("id", "suite", "task", "policy", "episodes", "steps", "path"):
-            used.add_column(name, overflow="fold")  # a path is folded, never cut
-        for d in datasets:
-            used.add_row(*(_text(v) for v in (d.id, d.suite, d.task, d.policy, d.episodes, d.steps, d.path)))
-        console.print(used)
-    else:
-        console.print("\n[bold]datasets used[/bold]: none")
 
-    if artifacts:
-        console.print("\n[bold]artifacts[/bold]")
-        produced = Table(box=box.SIMPLE_HEAD, pad_edge=False)
-        for name in ("kind", "path"):
-            produced.add_column(name, overflow="fold")
-        for artifact in artifacts:
-            produced.add_row(_text(artifact.kind), _text(artifact.path))
-        console.print(produced)
-    else:
-        console.print("\n[bold]artifacts[/bold]: none")
+def _section(title, columns, rows, title_note="", empty="none"):
+    """A titled table of `rows` for `runs show`, or "title: none". A column is (name, justify) or
+    (name, "fold"): folded cells wrap, so a long path is never cut."""
+    if not rows:
+        console.print(f"\n[bold]{title}[/bold]: {empty}")
+        return
+    console.print(f"\n[bold]{title}[/bold]{title_note}")
+    table = Table(box=box.SIMPLE_HEAD, pad_edge=False)
+    for name, style in columns:
+        if style == "fold":
+            table.add_column(name, overflow="fold")
+        else:
+            table.add_column(name, justify=style)
+    for row in rows:
+        table.add_row(*row)
+    console.print(table)
 
 
 def format_duration(seconds: Optional[float]) -> str:
