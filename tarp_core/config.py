@@ -196,3 +196,39 @@ def sac_config(suite: str, size: str = "small", overrides: Optional[Mapping] = N
 
 def expert_config(overrides: Optional[Mapping] = None) -> Dict:
     return apply_overrides(_merge(SAC_COMMON, EXPERT), overrides or {})
+
+
+# Downstream PPO for discrete actions (appendix D table "ViZDoom PPO"; clip, value and gradient
+# terms are the usual PPO values, the paper does not list them).
+PPO_COMMON = {
+    "ppo.lr": 3e-4,
+    "ppo.epochs": 10,
+    "ppo.buffer_size": 2048,          # steps per rollout
+    "ppo.batch_size": 256,            # minibatch
+    "ppo.gae_lambda": 0.95,
+    "ppo.entropy_coef": 4e-3,
+    "ppo.gamma": 0.99,
+    "ppo.hidden": 256,                # policy and value MLPs: one hidden layer of 256, ReLU
+    "ppo.layers": 1,
+    "ppo.clip": 0.2,
+    "ppo.value_coef": 0.5,
+    "ppo.max_grad_norm": 0.5,
+    "ppo.normalize_advantage": True,
+    "ppo.encoder_lr": 3e-4,           # used when the encoder is trained (finetune, scratch)
+    "ppo.deterministic_eval": False,  # evaluate by sampling (seeded); argmax policies tend to spin in place
+    "episode_steps": None,            # cap on agent steps per episode (None: the env's own limit)
+}
+
+# Size presets, as for SAC: the paper's PPO (one 256-wide layer, 80 minibatches per 2048 steps)
+# already fits 2 CPU cores, so "small" keeps it.
+PPO_SIZE = {
+    "paper": {},
+    "small": {},
+}
+
+
+def ppo_config(suite: str, size: str = "small", overrides: Optional[Mapping] = None) -> Dict:
+    if size not in PPO_SIZE:
+        raise unknown("size preset", size, sorted(PPO_SIZE))
+    base = _merge(PPO_COMMON, PPO_SIZE[size], TRANSFER_COMMON, {"size": size})
+    return apply_overrides(base, overrides or {})
