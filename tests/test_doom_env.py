@@ -1,0 +1,147 @@
+"""The doom suite: observations, seeding, the reward from the game's measurements, and the scripted experts.
+
+Tests that run the game are skipped when vizdoom is not installed (pip install 'tarp[doom]').
+"""
+
+import importlib.util
+import sys
+
+import numpy as np
+import pytest
+
+from tarp_core.envs import get_suite, make
+from tarp_core.envs.doom import ACTION, ACTION_NAMES, STATE_FIELDS, STATE_INDEX
+from tarp_core.envs.doom_reward import Measurements, doom_reward, task_weights
+from tarp_core.errors import BadInput
+from tarp_core.policies import make_policy
+from tarp_core.policies.doom_experts import DoomExpert
+
+needs_vizdoom = pytest.mark.skipif(importlib.util.find_spec("vizdoom") is None,
+                                   reason="vizdoom is not installed (pip install 'tarp[doom]')")
+
+
+def _state(**fields):
+    state = np.zeros(len(STATE_FIELDS), np.float32)
+    state[STATE_INDEX["health"]], state[STATE_INDEX["ammo"]] = 100, 50
+    for name, value in fields.items():
+        state[STATE_INDEX[name]] = value
+    return {"state": state}
+
+
+def _rollout(task, seed, steps, policy=None):
+    """Measurements before each step and the actions of `steps` steps of the expert (or `policy`)."""
+    env = make("doom", task, seed=seed)
+    try:
+        obs, info = env.reset(seed=seed)
+        policy = policy or DoomExpert(task)
+        policy.reset(seed)
+        measurements, actions, rewards = [info["measurements"]], [], []
+        for _ in range(steps):
+            actions.append(policy.act(obs, info))
+            obs, reward, terminated, truncated, info = env.step(actions[-1])
+            measurements.append(info["measurements"])
+            rewards.append(reward)
+            if terminated or truncated:
+                break
+        return np.array(measurements), np.array(actions), np.array(rewards)
+    finally:
+        env.close()
+
+
+def test_missing_vizdoom_is_one_line_bad_input(monkeypatch):
+    monkeypatch.setitem(sys.modules, "vizdoom", None)  # what `import vizdoom` sees when it is not installed
+    suite = get_suite("doom")
+    assert suite.pretrain_tasks == ("frags", "health", "ammo_health_no_frags") and suite.target_tasks == ("balanced",)
+    for use in (lambda: make("doom", "frags"), lambda: suite.expert("frags")):
+        with pytest.raises(BadInput, match=r"pip install 'tarp\[doom\]'") as err:
+            use()
+        assert "\n" not in str(err.value)
+
+
+def test_expert_aims_shoots_and_flees_by_task():
+    hunter, gatherer, healer = DoomExpert("frags"), DoomExpert("ammo_health_no_frags"), DoomExpert("health")
+    ahead = _state(enemy_count=1, enemy_forward=400, enemy_left=5)
+    to_the_left = _state(enemy_count=1, enemy_forward=300, enemy_left=200)
+    close_by = _state(enemy_count=1, enemy_forward=150, enemy_left=2)
+    assert ACTION_NAMES[hunter.act(None, ahead)] == "attack"
+    assert ACTION_NAMES[hunter.act(None, to_the_left)] == "turn_left"
+    assert ACTION_NAMES[gatherer.act(None, ahead)] in ("forward_left", "forward_right")   # turns away, no shot
+    assert ACTION_NAMES[healer.act(None, ahead)] in ("forward_left", "forward_right")     # too far to bother
+    assert ACTION_NAMES[healer.act(None, close_by)] == "attack"                           # self-defence
+    medikit_right = _state(health=40, health_count=1, health_forward=200, health_left=-60)
+    assert ACTION_NAMES[healer.act(None, medikit_right)] == "forward_right"
+    assert ACTION_NAMES[hunter.act(None, _state(ammo=3, bullets_count=1, bullets_forward=300))] == "forward"
+    never_fires = {ACTION["attack"], ACTION["attack_left"], ACTION["attack_right"]}
+    assert gatherer.act(None, _state(ammo=0, enemy_count=1, enemy_forward=100)) not in never_fires
+
+
+@needs_vizdoom
+def test_observation_shapes_and_info():
+    env = make("doom", "balanced", seed=0, distractors="images")  # accepted; the game's own textures show
+    obs, info = env.reset(seed=0)
+    assert env.observation_space.shape == obs.shape == (4, 64, 64) and obs.dtype == np.uint8
+    assert env.action_space.n == len(ACTION_NAMES) == 11
+    assert info["state"].shape == (len(STATE_FIELDS),) and info["state"].dtype == np.float32
+    assert info["frame"].shape == (1, 64, 64) and info["background_id"] == 0 and env.distractors == "none"
+    assert info["state"][STATE_INDEX["health"]] == 100 and info["state"][STATE_INDEX["ammo"]] == 50
+    assert np.array_equal(obs[0], obs[-1])  # a reset repeats the first frame
+    for _ in range(5):
+        obs, *_ = env.step(ACTION["turn_left"])
+    assert not np.array_equal(obs[0], obs[-1]) and 20 < obs.mean() < 200
+    env.close()
+    state_env = make("doom", "frags", seed=0, observation="state")
+    obs, info = state_env.reset(seed=0)
+    assert obs.shape == (len(STATE_FIELDS),) and np.array_equal(obs, info["state"])
+    state_env.close()
+    with pytest.raises(BadInput, match="unknown distractor spec"):
+        make("doom", "frags", distractors="videos")
+
+
+@needs_vizdoom
+def test_same_seed_same_episode_other_seed_other_episode():
+    def frames(seed):
+        env = make("doom", "frags", seed=seed)
+        obs, _ = env.reset(seed=seed)
+        out = [obs]
+        for a in np.random.default_rng(0).integers(0, 11, 120):
+            obs, *_ = env.step(int(a))
+            out.append(obs)
+        env.close()
+        return np.stack(out)
+
+    a, b, c = frames(3), frames(3), frames(4)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+@needs_vizdoom
+def test_reward_is_the_weighted_change_of_the_measurements():
+    for task in ("frags", "ammo_health_no_frags", "balanced"):
+        measurements, _, rewards = _rollout(task, seed=1, steps=600)
+        expected = [doom_reward(task_weights(task), Measurements(*m0), Measurements(*m1))
+                    for m0, m1 in zip(measurements[:-1], measurements[1:])]
+        assert np.allclose(rewards, expected)
+        assert np.any(rewards != 0)
+
+
+@needs_vizdoom
+def test_hunter_kills_and_gatherer_collects_without_firing():
+    measurements, actions, _ = _rollout("frags", seed=1, steps=600)
+    fired = np.isin(actions, [ACTION["attack"], ACTION["attack_left"], ACTION["attack_right"]])
+    assert fired.sum() > 20 and measurements[-1, 2] >= 1  # it shoots and kills
+    measurements, actions, _ = _rollout("ammo_health_no_frags", seed=0, steps=300)
+    assert not np.isin(actions, [ACTION["attack"], ACTION["attack_left"], ACTION["attack_right"]]).any()
+    assert np.all(np.diff(measurements[:, 0]) >= 0) and measurements[-1, 0] > measurements[0, 0]  # picked up bullets
+    assert measurements[-1, 2] == 0
+    measurements, _, _ = _rollout("health", seed=2, steps=300)
+    assert np.any(np.diff(measurements[:, 1]) > 0)  # picked up a health item
+
+
+@needs_vizdoom
+def test_expert_beats_random_on_the_frags_task():
+    env = make("doom", "frags", seed=0)
+    random_policy = make_policy("random", "doom", "frags", env, seed=0)
+    env.close()
+    expert_frags = _rollout("frags", seed=1, steps=600)[0][-1, 2]
+    random_frags = _rollout("frags", seed=1, steps=600, policy=random_policy)[0][-1, 2]
+    assert expert_frags > random_frags

@@ -1,0 +1,110 @@
+"""The doom suite end to end at tiny scale with the real game: scripted-expert data of the three
+pretraining weightings -> TARP-BC with categorical heads -> PPO on the target weighting, with the
+pretrained encoder frozen and finetuned. Skipped when vizdoom is not installed."""
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from tarp_core.config import ppo_config
+from tarp_core.data.collect import collect
+from tarp_core.data.hdf5 import open_dataset
+from tarp_core.data.offline import OfflineData
+from tarp_core.encoders import load_encoder
+from tarp_core.envs.doom import ACTION_NAMES
+from tarp_core.envs.doom_reward import PRETRAIN_TASKS
+from tarp_core.objectives.trainer import pretrain
+from tarp_core.rl.ppo_transfer import ppo_transfer
+from tarp_core.store import Store
+
+pytest.importorskip("vizdoom", reason="vizdoom is not installed (pip install 'tarp[doom]')")
+
+REPO = Path(__file__).resolve().parents[1]
+STEPS = 40  # agent steps per collected episode
+TINY_PRETRAIN = {"steps": 30, "batch_size": 16, "lr": 1e-3, "log_every": 1, "checkpoint_every": 30, "threads": 1}
+TINY_PPO = {"steps": 256, "eval_every": 128, "eval_episodes": 1, "episode_steps": 50, "ppo.buffer_size": 64,
+            "ppo.batch_size": 32, "ppo.epochs": 2}
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    """Collected files (one of them by two workers) and the tarp-bc pretrain run on them."""
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("doom")
+    store = Store(f"sqlite:///{root}/runs.db")
+    files = [collect("doom", task, "expert", 2, out_dir=root / "datasets", seed=i, workers=2 if i == 0 else 1,
+                     max_steps=STEPS, store=store) for i, task in enumerate(PRETRAIN_TASKS)]
+    summary = pretrain(store, "tarp-bc", [str(f) for f in files], overrides=TINY_PRETRAIN,
+                       checkpoint_dir=root / "ckpt")
+    return root, store, files, summary
+
+
+def test_datasets_hold_grey_frames_and_discrete_actions(chain):
+    _, _, files, _ = chain
+    with open_dataset(files[0]) as ds:
+        assert ds.num_episodes == 2 and ds.num_steps == 2 * STEPS
+        assert ds.attrs["image_shape"] == (64, 64, 1) and ds.attrs["frame_stack"] == 4
+        assert dict(ds.attrs["action_space"]) == {"type": "discrete", "n": len(ACTION_NAMES)}
+        ep = ds.episode(0)
+        assert ep.observations.shape == (STEPS + 1, 64, 64, 1) and ep.actions.dtype == np.int64
+    data = OfflineData.load([str(f) for f in files], frame_stack=4)
+    info = data.info
+    assert info.discrete and info.num_actions == len(ACTION_NAMES) and info.channels == 1
+    assert info.tasks == tuple(sorted(PRETRAIN_TASKS)) and info.steps == 3 * 2 * STEPS
+    batch = data.sample(8, torch.Generator().manual_seed(0))
+    assert batch["obs"].shape == (8, 4, 64, 64) and batch["action"].dtype == torch.int64
+
+
+def test_tarp_bc_trains_categorical_heads(chain):
+    _, store, _, summary = chain
+    assert summary["suite"] == "doom" and sorted(summary["tasks"]) == sorted(PRETRAIN_TASKS)
+    steps, ce = store.metric_series([summary["run_id"]], "bc/ce")[summary["run_id"]]
+    assert len(ce) == TINY_PRETRAIN["steps"] and ce[0] == pytest.approx(np.log(len(ACTION_NAMES)), abs=0.3)
+    assert np.mean(ce[-5:]) < ce[0] - 0.5  # cross-entropy falls well below a uniform guess (measured 2.39 -> 0.84)
+    encoder, checkpoint = load_encoder(summary["checkpoint"], expect={"image_size": 64, "channels": 1, "frame_stack": 4},
+                                       env="doom")
+    assert checkpoint["spec"]["channels"] == 1 and checkpoint["spec"]["frame_stack"] == 4
+
+
+@pytest.mark.parametrize("finetune", [False, True])
+def test_ppo_transfer_with_the_pretrained_encoder(chain, finetune):
+    root, store, _, summary = chain
+    run_id = ppo_transfer("doom", "balanced", str(summary["run_id"]), ppo_config("doom", "small", TINY_PPO),
+                          seed=0, finetune=finetune, store=store, checkpoint_root=root / "transfer")
+    run = store.get_run(run_id)
+    assert run.status == "completed" and run.kind == "transfer" and run.method == "tarp-bc"
+    assert run.parent_id == summary["run_id"]
+    assert run.config["representation"] == ("trained" if finetune else "frozen")
+    steps, returns = store.metric_series([run_id], "eval/return")[run_id]
+    assert list(steps) == [0, 128, 256] and np.isfinite(returns).all()
+    _, losses = store.metric_series([run_id], "ppo/value_loss")[run_id]
+    assert len(losses) == 256 // 64 and np.isfinite(losses).all()
+    agent = torch.load(root / "transfer" / f"transfer-{run_id}" / "agent.pt", weights_only=False)
+    encoder_keys = [k for k in agent["ppo"] if k.startswith("encoder.")]
+    assert bool(encoder_keys) == finetune  # frozen: features were computed once, the encoder is not in the agent
+    if finetune:
+        pretrained = torch.load(summary["checkpoint"], weights_only=False)["encoder"]
+        assert not torch.equal(agent["ppo"]["encoder.linear.weight"], pretrained["linear.weight"])
+
+
+def tarp(cwd, *args, timeout=600):
+    env = dict(os.environ, TARP_DB=f"sqlite:///{cwd / 'runs.db'}")
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")
+    return subprocess.run([sys.executable, "-m", "tarp_cli", *args], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=timeout)
+
+
+@pytest.mark.slow
+def test_cli_collects_with_two_workers(tmp_path):
+    done = tarp(tmp_path, "collect", "--env", "doom", "--tasks", "frags", "--workers", "2", "--episodes", "2",
+                "--max-steps", str(STEPS), "--json")
+    assert done.returncode == 0, done.stderr
+    with open_dataset(tmp_path / "datasets" / "doom" / "frags-expert.h5") as ds:
+        assert ds.num_episodes == 2 and ds.num_steps == 2 * STEPS
+    assert json.loads(done.stdout)
