@@ -27,15 +27,14 @@ class TarpTyper(typer.Typer):
         except KeyboardInterrupt:
             typer.echo("interrupted", err=True)
             sys.exit(130)
+        except (typer.Exit, typer.Abort) as err:
+            if isinstance(err, typer.Abort):
+                typer.echo("aborted", err=True)
+            sys.exit(getattr(err, "exit_code", 1))
         except Exception as err:  # noqa: BLE001 - the top level reports every failure
             from typer import _click as click
 
-            if isinstance(err, click.exceptions.Exit):
-                sys.exit(err.exit_code)
-            if isinstance(err, click.exceptions.Abort):
-                typer.echo("aborted", err=True)
-                sys.exit(1)
-            if isinstance(err, click.ClickException):
+            if isinstance(err, click.exceptions.ClickException):  # usage errors: click's own message, exit 2
                 err.show()
                 sys.exit(err.exit_code)
             _fail(err, code=1)

@@ -1,4 +1,5 @@
-"""`tarp transfer`: downstream SAC on a target task with a pretrained, scratch or oracle representation."""
+"""`tarp transfer`: downstream SAC on a target task with a pretrained, scratch or oracle representation,
+or the policy-transfer baseline."""
 
 import json
 from typing import List, Optional
@@ -29,7 +30,10 @@ def transfer(
     task: Optional[str] = typer.Option(None, "--task", help="Target task (default: the suite's first target task)."),
     encoder: str = typer.Option(..., "--encoder",
                                 help="A pretrain run id, an encoder checkpoint file, 'scratch' (random init, "
-                                     "trained end to end) or 'oracle' (the true low-dimensional state)."),
+                                     "trained end to end), 'oracle' (the true low-dimensional state) or "
+                                     "'policy-transfer[:<run id>]' (SAC finetunes a BC policy pretrained on all "
+                                     "pretraining tasks: the latest policy-bc run in the store that fits, or the "
+                                     "one named; pretrained first when there is none)."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Environment steps (agent steps x action repeat)."),
     seeds: str = typer.Option("0", "--seeds", help="Comma-separated seeds; one run per seed."),
     finetune: bool = typer.Option(False, "--finetune", help="Train the pretrained encoder with the critic's gradient."),
@@ -46,6 +50,7 @@ def transfer(
     from tarp_core.config import parse_overrides, sac_config
     from tarp_core.envs import get_suite
     from tarp_core.envs.distractors import DistractorSpec
+    from tarp_core.rl.policy_transfer import is_policy_transfer
     from tarp_core.rl.transfer import resolve_representation
     from tarp_core.rl.transfer import transfer as run_transfer
 
@@ -58,10 +63,13 @@ def transfer(
         overrides["steps"] = steps
     config = sac_config(env, size, overrides)
     store = get_store()
-    resolve_representation(encoder, env, finetune, store)  # refuse a bad encoder before any run starts
     torch.set_num_threads(threads)
+    # Refuse a bad encoder before any run starts (policy-transfer: pretrain its policy if the store has none).
+    resolve_representation(encoder, env, finetune, store, config=config, pretrain_missing=False)
     results = []
     with rich_progress("env steps") as progress:
+        if is_policy_transfer(encoder):  # pretrain the policy once, before the first seed
+            resolve_representation(encoder, env, finetune, store, config=config, progress=progress)
         for seed in seed_list:
             run_id = run_transfer(env, task, encoder, config, seed=seed, finetune=finetune,
                                   distractors=distractors, store=store, progress=progress)

@@ -1,9 +1,9 @@
 """Hyperparameter presets: the paper's appendix D values, kept in this one place.
 
-A config is a flat dict of dotted keys (e.g. "sac.batch_size"). `resolve()` layers
-the presets (common -> suite -> method -> size preset) and then the user's
-`--set key=value` overrides, refusing unknown keys, and returns the dict the run
-records in the store.
+A config is a flat dict of dotted keys (e.g. "sac.batch_size"). `pretrain_config`
+layers common -> method -> suite values, `sac_config` common -> suite -> size preset,
+then the user's `--set key=value` overrides (unknown keys refused); the result is
+the dict the run records in the store.
 """
 
 import ast
@@ -79,6 +79,11 @@ PRETRAIN_METHOD = {
         "pred.reward_weight": 1.0,      # reward MSE added to the per-pixel video loss
         "augment.shift": 0,
     },
+    "policy-bc": {                      # the policy-transfer baseline: one SAC actor on all tasks' data
+        "policy.hidden": 256,           # must match the downstream sac.hidden (--size small: 256)
+        "policy.layers": 2,             # and sac.layers
+        "augment.shift": 0,
+    },
     "tarp-bisim": {
         "bisim.weight": 0.1,            # bisimulation loss weight (dmc)
         "bisim.reward_weight": 1.0,     # reward prediction loss weight
@@ -88,6 +93,25 @@ PRETRAIN_METHOD = {
         "bisim.min_sigma": 1e-4,        # transition model sigma range (DBC)
         "bisim.max_sigma": 10.0,
         "augment.shift": 0,
+    },
+}
+
+# Per-suite pretraining values (appendix D tables "TARP-BC", "TARP-Bisim", "VAE", "Pred-S", "CQL"):
+# suite -> method -> values layered over PRETRAIN_METHOD. dmc and metaworld use the method presets.
+PRETRAIN_SUITE = {
+    "driving": {
+        "tarp-bc": {"bc.sequence": 8},          # the LSTM (512) predicting 8-step action sequences
+        "tarp-v+bc": {"bc.sequence": 8},
+        "tarp-bisim": {"bisim.weight": 0.01},
+        "vae": {"vae.beta": 10.0},
+        "pred-o": {"pred.beta": 5.0, "pred.horizon": 8},
+        "pred-r+o": {"pred.beta": 5.0, "pred.horizon": 8},
+    },
+    "doom": {
+        "tarp-cql": {"cql.alpha": 1.0},
+        "tarp-bisim": {"bisim.weight": 10.0},
+        "pred-o": {"pred.beta": 10.0},
+        "pred-r+o": {"pred.beta": 10.0},
     },
 }
 
@@ -111,6 +135,9 @@ SAC_COMMON = {
 
 SAC_SUITE = {
     "dmc": {"sac.batch_size": 256, "sac.initial_steps": 5000, "sac.initial_temperature": 1.0},
+    "metaworld": {"sac.batch_size": 256, "sac.initial_steps": 5000, "sac.initial_temperature": 1.0},
+    "driving": {"sac.batch_size": 128, "sac.initial_steps": 3000, "sac.initial_temperature": 0.1,
+                "sac.target_update_interval": 2, "sac.actor_update_interval": 2, "sac.update_every": 2},
 }
 
 # Size presets: "paper" is appendix D; "small" fits 2 CPU cores (256-wide MLPs, DESIGN.md).
@@ -183,7 +210,8 @@ def apply_overrides(config: Dict, overrides: Mapping) -> Dict:
 def pretrain_config(method: str, suite: str, overrides: Optional[Mapping] = None) -> Dict:
     if method not in PRETRAIN_METHOD:
         raise unknown("method", method, sorted(PRETRAIN_METHOD))
-    base = _merge(PRETRAIN_COMMON, PRETRAIN_METHOD[method], {"method": method, "suite": suite})
+    base = _merge(PRETRAIN_COMMON, PRETRAIN_METHOD[method], PRETRAIN_SUITE.get(suite, {}).get(method, {}),
+                  {"method": method, "suite": suite})
     return apply_overrides(base, overrides or {})
 
 

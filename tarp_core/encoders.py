@@ -3,6 +3,7 @@
 A checkpoint is a torch file holding
     {"encoder": state_dict, "spec": {architecture, image_size, channels, frame_stack, latent},
      "method": str, "run_id": int | None}
+and whatever the objective adds (`Objective.checkpoint_extras`, e.g. policy-bc's "policy").
 `load_encoder` takes a checkpoint path or a pretrain run id (resolved through the store),
 rebuilds the encoder from its spec and refuses, in one line, an encoder whose spec does
 not match the environment it is about to be used with.
@@ -36,10 +37,11 @@ def atomic_save(obj, path) -> Path:
     return path
 
 
-def save_encoder(path, encoder: ConvEncoder, method: str, run_id: Optional[int] = None) -> Path:
-    """Write an encoder checkpoint (see the module docstring); returns its path."""
+def save_encoder(path, encoder: ConvEncoder, method: str, run_id: Optional[int] = None,
+                 extras: Optional[Dict] = None) -> Path:
+    """Write an encoder checkpoint (see the module docstring) plus `extras` entries; returns its path."""
     state = {k: v.detach().cpu().clone() for k, v in encoder.state_dict().items()}
-    return atomic_save({"encoder": state, "spec": dict(encoder.spec), "method": method,
+    return atomic_save({**(extras or {}), "encoder": state, "spec": dict(encoder.spec), "method": method,
                         "run_id": None if run_id is None else int(run_id)}, path)
 
 

@@ -11,12 +11,19 @@ os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo; must precede any m
 from tarp_core.envs.registry import Suite, get_suite, make, register, suite_names  # noqa: E402
 
 
-def _dmc():
-    from tarp_core.envs.dmc import SUITE
+def _suite(module: str):
+    """A factory that imports tarp_core.envs.<module> (and its simulator) only when the suite is used."""
+    def factory():
+        from importlib import import_module
 
-    return SUITE
+        return import_module(f"tarp_core.envs.{module}").SUITE
+
+    return factory
 
 
-register("dmc", _dmc)
+register("dmc", _suite("dmc"))
+register("metaworld", _suite("metaworld"))
+register("driving", _suite("driving"))
+register("doom", _suite("doom"))  # needs the extra: pip install 'tarp[doom]'
 
 __all__ = ["Suite", "get_suite", "make", "register", "suite_names"]

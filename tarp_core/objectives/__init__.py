@@ -8,6 +8,7 @@ from tarp_core.data.offline import DataInfo
 from tarp_core.errors import BadInput, unknown
 from tarp_core.objectives.atc import ATC
 from tarp_core.objectives.base import Objective
+from tarp_core.objectives.policy_bc import PolicyBC
 from tarp_core.objectives.tarp_bc import TarpBC
 from tarp_core.objectives.tarp_cql import TarpCQL
 from tarp_core.objectives.tarp_v import TarpV
@@ -27,6 +28,7 @@ OBJECTIVES: Dict[str, Type[Objective]] = {
     "pred-o": PredO,
     "pred-r+o": PredRO,
     "tarp-bisim": TarpBisim,
+    "policy-bc": PolicyBC,      # the policy-transfer baseline's pretraining
 }
 
 

@@ -58,5 +58,9 @@ class Objective(nn.Module):
     def loss(self, batch: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Dict[str, float]]:
         raise NotImplementedError
 
+    def checkpoint_extras(self) -> Dict:
+        """Entries the encoder checkpoint carries besides the encoder (e.g. a pretrained policy head)."""
+        return {}
+
     def after_step(self) -> None:
         """Called after each optimiser step (e.g. a momentum target update)."""

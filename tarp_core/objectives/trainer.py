@@ -146,7 +146,8 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
             _save_training_state(folder, objective, optimizer, generator, step, config, logged)
 
     _save_training_state(folder, objective, optimizer, generator, step, config, logged)
-    encoder_path = save_encoder(folder / ENCODER_FILE, objective.encoder, objective.name, run_id)
+    encoder_path = save_encoder(folder / ENCODER_FILE, objective.encoder, objective.name, run_id,
+                                objective.checkpoint_extras())
     if run is not None:
         run.set_checkpoint(encoder_path)
         run.add_artifact("checkpoint", encoder_path)

@@ -15,25 +15,8 @@ from typing import Dict, Optional
 import torch
 from torch import nn
 
-from tarp_core.nets.distributions import tanh_gaussian
+from tarp_core.nets.actor import SquashedGaussianActor
 from tarp_core.nets.batched import BatchedMLP
-
-LOG_STD_MIN, LOG_STD_MAX = -10.0, 2.0
-
-
-class SquashedGaussianActor(nn.Module):
-    """A tanh-squashed Gaussian policy over actions in [-1, 1]."""
-
-    def __init__(self, members, feature_dim, action_dim, hidden, layers):
-        super().__init__()
-        self.net = BatchedMLP(members, feature_dim, hidden, 2 * action_dim, layers)
-
-    def forward(self, features, deterministic=False):
-        mean, log_std = self.net(features).chunk(2, dim=-1)
-        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
-        if deterministic:
-            return torch.tanh(mean), None
-        return tanh_gaussian(mean, log_std, torch.randn_like(mean))
 
 
 def _adam(params, lr):

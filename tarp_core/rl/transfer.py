@@ -20,7 +20,7 @@ from tarp_core.rl.evaluate import mean_return
 from tarp_core.rl.replay import FeatureReplay, FrameReplay
 from tarp_core.rl.sac import SAC
 
-BASELINES = ("scratch", "oracle")
+BASELINES = ("scratch", "oracle", "policy-transfer")
 
 
 @dataclass
@@ -32,14 +32,33 @@ class Representation:
     encoder: Optional[torch.nn.Module] = None
     parent_run: Optional[int] = None
     checkpoint: Optional[Dict] = None
+    actor: Optional[Dict] = None   # policy-transfer: the pretrained SAC actor's weights
 
 
-def resolve_representation(source: str, suite: str, finetune: bool, store=None) -> Representation:
-    """`scratch`, `oracle`, a pretrain run id or an encoder checkpoint path."""
+def resolve_representation(source: str, suite: str, finetune: bool, store=None, config: Optional[Dict] = None,
+                           pretrain_missing: bool = True, progress: ProgressFn = no_progress) -> Representation:
+    """`scratch`, `oracle`, `policy-transfer[:<run id>]`, a pretrain run id or an encoder checkpoint path.
+
+    policy-transfer needs the SAC `config` (its actor must fit the pretrained policy) and the
+    store; it pretrains the policy when the store has none and `pretrain_missing` allows it
+    (otherwise its representation has no encoder yet: a check, not a result).
+    """
     from tarp_core.encoders import load_encoder
     from tarp_core.nets import ConvEncoder
+    from tarp_core.rl import policy_transfer
 
     s = get_suite(suite)
+    expect = {"image_size": s.image_size, "channels": s.channels, "frame_stack": s.frame_stack}
+    if policy_transfer.is_policy_transfer(source):
+        if store is None or config is None:
+            raise BadInput("policy-transfer needs the experiment store and the SAC config")
+        run_id = policy_transfer.policy_run(source, suite, config, store, pretrain_missing, progress,
+                                            threads=torch.get_num_threads())
+        if run_id is None:
+            return Representation("trained", policy_transfer.NAME)
+        encoder, ckpt, actor = policy_transfer.load_policy(run_id, store, expect, suite)
+        return Representation("trained", policy_transfer.NAME, encoder, parent_run=run_id, checkpoint=ckpt,
+                              actor=actor)
     if source == "oracle":
         if finetune:
             raise BadInput("--finetune needs an encoder; the oracle baseline learns from the true state")
@@ -48,7 +67,6 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None) 
         encoder = ConvEncoder(image_size=s.image_size, in_channels=s.channels * s.frame_stack,
                               frame_stack=s.frame_stack)
         return Representation("trained", "scratch", encoder)
-    expect = {"image_size": s.image_size, "channels": s.channels, "frame_stack": s.frame_stack}
     encoder, ckpt = load_encoder(source, store=store, expect=expect, env=suite)
     parent = ckpt.get("run_id")
     if parent is not None and store is not None and not store.list_runs(ids=[parent]):
@@ -74,6 +92,10 @@ class _Agent:
             self.replay = FeatureReplay(capacity, 1, rep.encoder.latent, action_dim)
         else:
             self.sac = SAC(rep.encoder.latent, action_dim, config, encoder=rep.encoder, train_encoder=True)
+            if rep.actor is not None:
+                if not (np.all(self.low == -1.0) and np.all(self.high == 1.0)):
+                    raise BadInput("policy-transfer needs actions in [-1, 1] (the pretrained policy's tanh range)")
+                self.sac.actor.net.load_state_dict(rep.actor)
             c, h, w = env.observation_space.shape
             self.replay = FrameReplay(capacity, (c // frame_stack, h, w), frame_stack, action_dim)
 
@@ -119,14 +141,15 @@ def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, fi
     store = store or Store()
     s = get_suite(suite)
     s.check_task(task)
-    rep = resolve_representation(source, suite, finetune, store)
+    rep = resolve_representation(source, suite, finetune, store, config=config, progress=progress)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     observation = "state" if rep.kind == "oracle" else "pixels"
     env = make(suite, task, seed=seed, distractors=distractors, observation=observation)
     eval_env = make(suite, task, seed=seed + 10_000, distractors=distractors, observation=observation)
     repeat = s.action_repeat
-    config = dict(config, encoder=str(source), finetune=bool(finetune), distractors=distractors,
+    config = dict(config, encoder=str(source), finetune=bool(finetune) or rep.actor is not None,
+                  distractors=distractors,
                   representation=rep.kind, action_repeat=repeat)
     state_dim = env.reset(seed=seed)[1]["state"].shape[0]
     agent = _Agent(rep, env, state_dim, s.frame_stack, config)
@@ -148,7 +171,7 @@ def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, fi
         agent.start_episode(obs)
         episode_return, env_steps, agent_steps, started = 0.0, 0, 0, time.time()
         while env_steps < total:
-            if env_steps < initial:
+            if env_steps < initial and rep.actor is None:  # a pretrained policy acts from the start
                 action = env.action_space.sample()
             else:
                 action = agent.act(x)

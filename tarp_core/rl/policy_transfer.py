@@ -1,0 +1,77 @@
+"""The policy-transfer baseline: a BC policy pretrained on all pretraining tasks, finetuned by SAC.
+
+`--encoder policy-transfer` uses the latest completed `policy-bc` pretrain run of the
+suite whose policy head fits the downstream SAC actor (`sac.hidden`, `sac.layers`),
+and pretrains one on the suite's default datasets when the store holds none;
+`--encoder policy-transfer:<run id>` names the run. SAC then starts from the whole
+pretrained policy: the encoder (trained further by the critic, as with --finetune)
+and the actor's weights; only the critics start from scratch.
+"""
+
+from typing import Dict, Optional, Tuple
+
+from tarp_core.errors import BadInput
+from tarp_core.progress import ProgressFn, no_progress
+
+NAME = "policy-transfer"
+POLICY_METHOD = "policy-bc"
+
+
+def is_policy_transfer(source: str) -> bool:
+    return source == NAME or source.startswith(NAME + ":")
+
+
+def _head_fits(policy_config: Dict, config: Dict) -> bool:
+    return (int(policy_config.get("policy.hidden", -1)) == int(config["sac.hidden"])
+            and int(policy_config.get("policy.layers", -1)) == int(config["sac.layers"]))
+
+
+def _explicit_run(source: str) -> Optional[int]:
+    text = source[len(NAME) + 1:] if source.startswith(NAME + ":") else ""
+    if not text:
+        return None
+    if not text.isdigit():
+        raise BadInput(f"--encoder {source}: expected {NAME}:<run id of a {POLICY_METHOD} pretrain run>")
+    return int(text)
+
+
+def policy_run(source: str, suite: str, config: Dict, store, pretrain_missing: bool = True,
+               progress: ProgressFn = no_progress, threads: int = 1) -> Optional[int]:
+    """The id of the policy-bc pretrain run that `source` means (pretraining one if allowed and needed)."""
+    explicit = _explicit_run(source)
+    if explicit is not None:
+        run = store.get_run(explicit)
+        if run.kind != "pretrain" or run.method != POLICY_METHOD:
+            raise BadInput(f"run {explicit} is a {run.kind} run of {run.method}, not a {POLICY_METHOD} pretrain run; "
+                           f"pretrain one with `tarp pretrain --method {POLICY_METHOD} --env {suite}`")
+        if run.status != "completed":
+            raise BadInput(f"{POLICY_METHOD} run {explicit} is {run.status}, not completed")
+        if not _head_fits(run.config, config):
+            raise BadInput(f"the policy of run {explicit} has {run.config.get('policy.layers')} hidden layers of "
+                           f"{run.config.get('policy.hidden')} units, but this SAC actor has {config['sac.layers']} of "
+                           f"{config['sac.hidden']}; pretrain it with --set policy.hidden={config['sac.hidden']} "
+                           f"--set policy.layers={config['sac.layers']}")
+        return explicit
+    for run in reversed(store.list_runs(kind="pretrain", method=POLICY_METHOD, suite=suite, status="completed")):
+        if _head_fits(run.config, config):
+            return run.id
+    if not pretrain_missing:
+        return None
+    from tarp_core.data.offline import default_datasets
+    from tarp_core.envs import get_suite
+    from tarp_core.objectives.trainer import pretrain
+
+    overrides = {"policy.hidden": int(config["sac.hidden"]), "policy.layers": int(config["sac.layers"]),
+                 "threads": int(threads)}
+    result = pretrain(store, POLICY_METHOD, default_datasets(get_suite(suite)), suite, overrides, progress=progress)
+    return int(result["run_id"])
+
+
+def load_policy(run_id: int, store, expect: Dict, suite: str) -> Tuple[object, Dict, Dict]:
+    """(encoder, checkpoint, actor state dict) of a policy-bc run."""
+    from tarp_core.encoders import load_encoder
+
+    encoder, ckpt = load_encoder(run_id, store=store, expect=expect, env=suite)
+    if "policy" not in ckpt:
+        raise BadInput(f"the checkpoint of run {run_id} holds no policy (method {ckpt.get('method')})")
+    return encoder, ckpt, ckpt["policy"]["actor"]

@@ -1,0 +1,102 @@
+"""The policy-transfer baseline: policy-bc pretrains one SAC-shaped policy on all tasks; SAC starts from it."""
+
+import pytest
+import torch
+
+from tarp_core import config as presets
+from tarp_core.config import sac_config
+from tarp_core.data.collect import collect
+from tarp_core.envs import make
+from tarp_core.errors import BadInput
+from tarp_core.objectives import make_objective
+from tarp_core.objectives.trainer import pretrain, train
+from tarp_core.rl.transfer import _Agent, resolve_representation, transfer
+from tarp_core.store import Store
+
+from helpers import Recorder
+
+try:
+    from test_transfer import _short_eval
+except ImportError:  # tests collected as a package
+    from tests.test_transfer import _short_eval
+
+TINY = {"steps": 200, "sac.initial_steps": 100, "eval_every": 200, "eval_episodes": 1, "sac.hidden": 32,
+        "sac.batch_size": 16}
+POLICY = {"steps": 20, "batch_size": 16, "log_every": 10, "checkpoint_every": 0, "threads": 1,
+          "policy.hidden": 32, "policy.layers": 2}
+
+
+def test_policy_bc_beats_the_mean_action_and_saves_its_policy(squares, tmp_path):
+    cfg = {"steps": 300, "batch_size": 32, "lr": 1e-3, "log_every": 100, "checkpoint_every": 0, "seed": 0,
+           "augment.shift": 0, "latent": 64, "policy.hidden": 64, "policy.layers": 2}
+    objective = make_objective("policy-bc", cfg, squares.info)
+    result = train(objective, squares, cfg, run=Recorder(), checkpoint_dir=tmp_path)
+    metrics = result["metrics"]
+    assert metrics["bc/mse"] < 0.5 * metrics["bc/mse_mean_action"], metrics
+    ckpt = torch.load(result["checkpoint"], weights_only=True)
+    policy = ckpt["policy"]
+    assert (policy["hidden"], policy["layers"], policy["action_dim"]) == (64, 2, squares.info.action_dim)
+    assert torch.equal(policy["actor"]["linears.0.weight"], objective.actor.net.linears[0].weight)
+
+
+@pytest.fixture(scope="module")
+def dmc_data(tmp_path_factory):
+    """Real walker datasets of the three pretrain tasks, as `tarp collect` lays them out."""
+    root = tmp_path_factory.mktemp("walker")
+    for task in ("stand", "walk", "walk_back"):
+        collect("dmc", task, "expert", 1, out_dir=root / "datasets", max_steps=30, distractors="none")
+    return root
+
+
+def test_sac_starts_from_the_pretrained_policy(dmc_data, tmp_path, monkeypatch):
+    monkeypatch.chdir(dmc_data)
+    _short_eval(monkeypatch)
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    files = [str(dmc_data / "datasets" / "dmc" / f"{t}-expert.h5") for t in ("stand", "walk", "walk_back")]
+    policy_run = pretrain(store, "policy-bc", files, "dmc", POLICY, checkpoint_dir=tmp_path / "bc")["run_id"]
+    config = sac_config("dmc", "small", TINY)
+
+    rep = resolve_representation("policy-transfer", "dmc", False, store, config=config)
+    assert rep.kind == "trained" and rep.label == "policy-transfer" and rep.parent_run == policy_run
+    env = make("dmc", "run", distractors="none")
+    agent = _Agent(rep, env, 24, 3, config)
+    assert torch.equal(agent.sac.actor.net.linears[-1].weight, rep.actor["linears.2.weight"])
+    assert agent.sac.encoder is rep.encoder and agent.sac.train_encoder
+
+    run_id = transfer("dmc", "run", f"policy-transfer:{policy_run}", config, distractors="none", store=store,
+                      checkpoint_root=tmp_path / "ckpt")
+    run = store.get_run(run_id)
+    assert (run.status, run.method, run.parent_id) == ("completed", "policy-transfer", policy_run)
+    assert run.config["finetune"] is True and run.config["representation"] == "trained"
+
+
+def test_policy_transfer_pretrains_a_policy_when_the_store_has_none(dmc_data, tmp_path, monkeypatch):
+    monkeypatch.chdir(dmc_data)
+    for key, value in POLICY.items():
+        monkeypatch.setitem(presets.PRETRAIN_COMMON if key in presets.PRETRAIN_COMMON
+                            else presets.PRETRAIN_METHOD["policy-bc"], key, value)
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    config = sac_config("dmc", "small", TINY)
+    unresolved = resolve_representation("policy-transfer", "dmc", False, store, config=config, pretrain_missing=False)
+    assert unresolved.encoder is None and store.list_runs() == []
+    rep = resolve_representation("policy-transfer", "dmc", False, store, config=config)
+    [run] = store.list_runs(kind="pretrain")
+    assert (run.method, run.status, rep.parent_run) == ("policy-bc", "completed", run.id)
+    assert run.config["policy.hidden"] == 32  # sized to fit this SAC actor
+    # A second resolve reuses it; an actor of another width does not fit it and names the fix.
+    assert resolve_representation("policy-transfer", "dmc", False, store, config=config).parent_run == run.id
+    wide = sac_config("dmc", "small", dict(TINY, **{"sac.hidden": 64}))
+    with pytest.raises(BadInput, match="--set policy.hidden=64"):
+        resolve_representation(f"policy-transfer:{run.id}", "dmc", False, store, config=wide)
+
+
+def test_policy_transfer_refuses_a_run_that_is_not_a_policy(dmc_data, tmp_path):
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    files = [str(dmc_data / "datasets" / "dmc" / "walk-expert.h5")]
+    bc = pretrain(store, "tarp-bc", files, "dmc", {"steps": 2, "batch_size": 8, "threads": 1},
+                  checkpoint_dir=tmp_path / "bc")["run_id"]
+    config = sac_config("dmc", "small", TINY)
+    with pytest.raises(BadInput, match=f"run {bc} is a pretrain run of tarp-bc, not a policy-bc pretrain run"):
+        resolve_representation(f"policy-transfer:{bc}", "dmc", False, store, config=config)
+    with pytest.raises(BadInput, match="expected policy-transfer:<run id"):
+        resolve_representation("policy-transfer:abc", "dmc", False, store, config=config)
