@@ -10,7 +10,7 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	# The CPU wheel of torch first: an unpinned torch would pull a multi-GB CUDA build.
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[test]'
+	$(BIN)/pip install --quiet -e '.[test,doom]'
 	touch $@
 
 install: $(BIN)/.installed
@@ -27,6 +27,7 @@ test-slow: install
 bench: install
 	$(BIN)/python benchmarks/env_speed.py
 	$(BIN)/python benchmarks/transfer_speed.py
+	$(BIN)/python benchmarks/pretrain_speed.py
 
 clean:
 	rm -rf $(VENV) tarp-demo .pytest_cache
