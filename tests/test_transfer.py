@@ -24,15 +24,16 @@ def _short_eval(monkeypatch):
     import tarp_core.rl.transfer as module
     from tarp_core.rl import evaluate
 
-    def short(env, act, episodes, seed):
-        total = 0.0
+    def short(env, act, episodes, seed, has_success=False):
+        total, success = 0.0, False
         obs, info = env.reset(seed=seed)
         for _ in range(20):
             obs, reward, _, _, info = env.step(act(obs, info))
             total += reward
-        return total
+            success = success or bool(info.get("success", False))
+        return dict({"return": total}, **({"success": float(success)} if has_success else {}))
 
-    monkeypatch.setattr(module, "mean_return", short)
+    monkeypatch.setattr(module, "evaluate_policy", short)
     return evaluate
 
 

@@ -16,7 +16,7 @@ import torch
 from tarp_core.envs import get_suite, make
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.rl.evaluate import mean_return
+from tarp_core.rl.evaluate import evaluate_policy
 from tarp_core.rl.replay import FeatureReplay, FrameReplay
 from tarp_core.rl.sac import SAC
 
@@ -151,7 +151,8 @@ def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, fi
     config = dict(config, encoder=str(source), finetune=bool(finetune) or rep.actor is not None,
                   distractors=distractors,
                   representation=rep.kind, action_repeat=repeat)
-    state_dim = env.reset(seed=seed)[1]["state"].shape[0]
+    first_info = env.reset(seed=seed)[1]
+    state_dim = first_info["state"].shape[0]
     agent = _Agent(rep, env, state_dim, s.frame_stack, config)
     total = int(config["steps"])
     initial, eval_every = int(config["sac.initial_steps"]), int(config["eval_every"])
@@ -161,9 +162,10 @@ def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, fi
     with store.run(kind="transfer", method=rep.label, suite=suite, task=task, seed=seed, config=config,
                    parent_id=rep.parent_run) as run:
         def evaluate(env_steps):
-            ret = mean_return(eval_env, agent.eval_policy(), episodes, seed=seed * 1000 + env_steps)
-            run.log(env_steps, {"eval/return": ret})
-            return ret
+            result = evaluate_policy(eval_env, agent.eval_policy(), episodes, seed=seed * 1000 + env_steps,
+                                     has_success="success" in first_info)
+            run.log(env_steps, {f"eval/{k}": v for k, v in result.items()})  # eval/return, eval/success
+            return result["return"]
 
         last_eval = evaluate(0)
         obs, info = env.reset(seed=seed)
