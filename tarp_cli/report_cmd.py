@@ -6,6 +6,7 @@ import typer
 
 FORMATS = ("table", "csv", "json", "markdown")
 PLOTS = ("transfer",)
+METRICS = {"return": "eval/return", "success": "eval/success"}
 
 # One string per paragraph: typer keeps the line breaks of later docstring paragraphs.
 HELP = "\n\n".join((
@@ -39,6 +40,15 @@ def register(app: typer.Typer) -> None:
         include_incomplete: bool = typer.Option(
             False, "--include-incomplete",
             help="Also use running, failed and interrupted runs (default: completed runs only)."),
+        metric: str = typer.Option("return", "--metric", metavar="METRIC",
+                                   help="The curve to report: return (eval/return) or success "
+                                        "(eval/success, the fraction of evaluation episodes that succeeded; "
+                                        "metaworld and driving)."),
+        normalise: Optional[bool] = typer.Option(
+            None, "--normalise/--no-normalise",
+            help="Divide each task's returns by the best return any reported run reached on it and add "
+                 "rows averaged over the tasks, as the paper reports Meta-World (default: on for "
+                 "--suite metaworld with --metric return, off otherwise)."),
     ):
         """Print the transfer table; with --plot transfer also write one PNG per (suite, task)."""
         from tarp_cli.context import get_store
@@ -54,8 +64,13 @@ def register(app: typer.Typer) -> None:
             raise BadInput("--out names where the figure goes; add --plot transfer")
         run_ids = parse_run_ids(runs)
 
+        if metric not in METRICS:
+            raise unknown("metric", metric, sorted(METRICS))
+        if normalise is None:
+            normalise = suite == "metaworld" and metric == "return"
         result = transfer_report(get_store(), suite=suite, task=task, run_ids=run_ids,
-                                 include_incomplete=include_incomplete)
+                                 include_incomplete=include_incomplete, metric=METRICS[metric],
+                                 normalise=normalise)
         written = write_transfer_plots(result, out=out) if plot == "transfer" else []
         _print(result, written, fmt, include_incomplete)
 
@@ -69,6 +84,9 @@ def _print(result, written, fmt: str, include_incomplete: bool) -> None:
         hint = "" if include_incomplete else " (--include-incomplete to use unfinished runs)"
         notes.append(f"runs: {describe_status_counts(result.statuses)}; left out: "
                      + ", ".join(f"{n} {s}" for s, n in sorted(left_out.items())) + hint)
+    if result.best:
+        notes.append("normalised by the best return on each task: "
+                     + ", ".join(f"{k} {v:.1f}" for k, v in sorted(result.best.items())))
     notes += [f"wrote {path}" for path in written]
 
     if fmt == "json":

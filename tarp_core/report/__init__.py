@@ -17,12 +17,14 @@ from typing import Optional, Sequence
 from tarp_core.errors import BadInput
 from tarp_core.report.curves import (EVAL_KEY, CurveGroup, align, collect_transfer_curves,
                                      describe_filters, parse_run_ids, run_label)
+from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, normalise_by_best
 from tarp_core.report.plots import plot_transfer
 from tarp_core.report.stats import bootstrap_ci, normalised_auc
 from tarp_core.report.tables import (ReportRow, build_rows, describe_status_counts, format_csv,
                                      format_json, format_markdown, status_counts, table_cells)
 
 DEFAULT_REPORT_DIR = Path("reports")
+SUCCESS_KEY = "eval/success"  # logged by transfer runs on suites whose envs report info["success"]
 
 __all__ = [
     "TransferReport", "transfer_report", "write_transfer_plots", "plot_path", "EVAL_KEY",
@@ -38,6 +40,7 @@ class TransferReport:
     rows: list
     statuses: Counter
     filters: dict = field(default_factory=dict)
+    best: dict = field(default_factory=dict)  # "suite/task" -> the return a normalised report divides by
 
     @property
     def pairs(self) -> list:
@@ -55,23 +58,33 @@ class TransferReport:
 
 def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = None,
                     run_ids: Optional[Sequence[int]] = None, include_incomplete: bool = False,
-                    **stats_kwargs) -> TransferReport:
-    """Collect, group and summarise transfer runs. BadInput when no run matches the filters, or when
-    runs match but none of the included ones has a learning curve."""
+                    metric: str = EVAL_KEY, normalise: bool = False, **stats_kwargs) -> TransferReport:
+    """Collect, group and summarise transfer runs' `metric` curves. BadInput when no run matches the
+    filters, or when runs match but none of the included ones has a curve.
+
+    With `normalise` (Meta-World's convention, normalise.py) each task's curves are divided by the
+    best return reached on it, and per-method rows averaged over the tasks are added.
+    """
     groups = collect_transfer_curves(store, suite=suite, task=task, run_ids=run_ids,
-                                     include_incomplete=include_incomplete)
+                                     include_incomplete=include_incomplete, key=metric)
     filters = describe_filters(suite, task, run_ids, include_incomplete)
     if not groups:
         raise BadInput(f"no transfer runs match {describe_filters(suite, task, run_ids)}")
+    best = {}
+    if normalise:
+        groups, best = normalise_by_best(groups)
+        groups = groups + average_over_tasks(groups)
     rows = build_rows(groups, **stats_kwargs)
     statuses = status_counts(groups)
     if all(r.last_step is None for r in rows):
         hint = "" if include_incomplete else "; --include-incomplete includes unfinished runs"
-        raise BadInput(f"no {EVAL_KEY} curves to report for {filters} "
+        raise BadInput(f"no {metric} curves to report for {filters} "
                        f"(matching runs: {describe_status_counts(statuses)}){hint}")
     return TransferReport(groups, rows, statuses,
                           filters={"suite": suite, "task": task, "runs": list(run_ids) if run_ids else None,
-                                   "include_incomplete": include_incomplete})
+                                   "include_incomplete": include_incomplete, "metric": metric,
+                                   "normalised": bool(normalise)},
+                          best={f"{s}/{t}": v for (s, t), v in best.items()})
 
 
 def _slug(text) -> str:
@@ -97,6 +110,11 @@ def write_transfer_plots(report: TransferReport, out=None, **plot_kwargs) -> lis
     """One PNG per (suite, task) of the report; returns the paths written."""
     pairs = report.pairs
     targets = [plot_path(out, s, t, len(pairs)) for s, t in pairs]  # validate before writing any
+    if "ylabel" not in plot_kwargs:
+        what = "success rate" if report.filters.get("metric") == SUCCESS_KEY else "return"
+        if report.filters.get("normalised"):
+            what += " / best return on the task"
+        plot_kwargs["ylabel"] = f"{what} (mean over seeds, 95% bootstrap CI)"
     written = []
     for (suite, task), target in zip(pairs, targets):
         path = plot_transfer(report.groups, target, suite, task, **plot_kwargs)

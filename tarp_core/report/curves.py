@@ -61,10 +61,11 @@ class CurveGroup:
     statuses: Counter = field(default_factory=Counter)
     excluded: Counter = field(default_factory=Counter)
     no_data: list = field(default_factory=list)
+    member_runs: Optional[list] = None  # an aggregate over tasks (normalise.py): the runs behind it
 
     @property
     def run_ids(self) -> list:
-        return [c.run_id for c in self.curves]
+        return list(self.member_runs) if self.member_runs is not None else [c.run_id for c in self.curves]
 
 
 @dataclass
