@@ -103,11 +103,16 @@ def collect_command(
     if as_json:
         typer.echo(json.dumps([r.as_dict() for r in results], indent=2))
         return
+    # The success column appears when the data carries the env's success flags (metaworld, driving).
+    with_success = any(r.success_rate is not None for r in results)
     rows = [(r.task, str(r.path), str(r.episodes), str(r.steps),
-             "-" if r.mean_return is None else f"{r.mean_return:.1f}", format_size(r.size_bytes)) for r in results]
+             "-" if r.mean_return is None else f"{r.mean_return:.1f}")
+            + (("-" if r.success_rate is None else f"{r.success_rate:.2f}",) if with_success else ())
+            + (format_size(r.size_bytes),) for r in results]
+    headers = ("task", "file", "episodes", "steps", "mean return") + (("success",) if with_success else ()) + ("size",)
     console.print(f"datasets ({env}, policy {escape(policy)}, supervision {supervision})")
     table = Table(box=None, padding=(0, 2, 0, 0), pad_edge=False, header_style="bold underline")
-    for i, name in enumerate(("task", "file", "episodes", "steps", "mean return", "size")):
+    for i, name in enumerate(headers):
         width = max(len(name), *(len(row[i]) for row in rows))
         table.add_column(name, justify="left" if i < 2 else "right", no_wrap=True, min_width=width)
     for row in rows:

@@ -78,6 +78,7 @@ class CollectResult:
     size_bytes: int
     checksum: str
     collected: int                  # episodes collected by this call (0 when already complete)
+    success_rate: Optional[float] = None  # episodes with any success flag set; None without success data
     run_id: Optional[int] = None
     dataset_id: Optional[int] = None
 
@@ -181,6 +182,8 @@ def run_episode(env, policy, seed: int, supervision: str = "rewards",
     """Roll out one episode from `env.reset(seed=seed)`; return it and its return.
 
     Frames are stored as (H, W, C) uint8; with "demonstrations" supervision the rewards are not kept.
+    When the env reports `info["success"]`, the episode keeps one success flag per frame (a frame
+    whose info lacks it counts as 0).
     """
     obs, info = env.reset(seed=seed)  # a seeded reset does not depend on earlier episodes
     policy.reset(seed)
@@ -196,6 +199,7 @@ def run_episode(env, policy, seed: int, supervision: str = "rewards",
         return np.ascontiguousarray(np.asarray(frame, np.uint8).transpose(1, 2, 0))
 
     frames, states, backgrounds = [frame_of(obs, info)], [info["state"]], [info["background_id"]]
+    successes = [info.get("success")]
     actions, rewards, terminations, truncations = [], [], [], []
     while True:
         action = policy.act(obs, info)
@@ -205,6 +209,7 @@ def run_episode(env, policy, seed: int, supervision: str = "rewards",
         frames.append(frame_of(obs, info))
         states.append(info["state"])
         backgrounds.append(info["background_id"])
+        successes.append(info.get("success"))
         if max_steps is not None and len(actions) >= max_steps:
             truncated = True
         terminations.append(bool(terminated))
@@ -225,6 +230,8 @@ def run_episode(env, policy, seed: int, supervision: str = "rewards",
         states=np.asarray(np.stack(states), np.float32),
         background_ids=np.asarray(backgrounds, np.int32),
         seed=seed,
+        successes=(None if all(v is None for v in successes)
+                   else np.array([0.0 if v is None else float(v) for v in successes], np.float32)),
     ), float(np.sum(rewards, dtype=np.float64))
 
 
@@ -342,10 +349,12 @@ def _summary(plan: CollectPlan, returns_this_call, collected: int) -> CollectRes
             mean_return = float(np.mean(ds.episode_returns()))
         else:
             mean_return = float(np.mean(returns_this_call)) if returns_this_call else None
+        successes = ds.episode_successes()
     return CollectResult(path=plan.path, suite=plan.suite, task=plan.task, policy=plan.policy_spec,
                          episodes=episodes, steps=steps, mean_return=mean_return,
                          size_bytes=plan.path.stat().st_size, checksum=dataset_checksum(plan.path),
-                         collected=collected)
+                         collected=collected,
+                         success_rate=None if successes is None else float(np.mean(successes)))
 
 
 def _register(store, result: CollectResult, supervision: str, run_id: Optional[int]) -> None:
@@ -384,7 +393,10 @@ def run_collection(plan: CollectPlan, store=None, progress: ProgressFn = no_prog
                 writer.add_episode(ep)
                 returns.append(ret)
                 if run is not None:
-                    run.log(index, {"episode/return": ret, "episode/steps": ep.num_steps})
+                    metrics = {"episode/return": ret, "episode/steps": ep.num_steps}
+                    if ep.succeeded is not None:
+                        metrics["episode/success"] = float(ep.succeeded)
+                    run.log(index, metrics)
                 rate = (writer.num_steps - start_steps) / max(time.monotonic() - started, 1e-9)
                 progress(phase, writer.num_episodes, plan.episodes, steps_per_s=rate, ret=ret)
         except BaseException:

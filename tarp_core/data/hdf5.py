@@ -8,7 +8,11 @@
 /episode_00000/truncations         (T,) bool
 /episode_00000/infos/state         (T+1, S) float32
 /episode_00000/infos/background_id (T+1,) int32
+/episode_00000/infos/success       (T+1,) float32 | uint8  optional: the env's success flag per frame
 ```
+`infos/success` is written when the env reports `info["success"]` (metaworld, driving); a file
+without it is as valid, but within one file every episode has it or none does. An episode
+succeeded when any of its frames has a nonzero flag.
 File attributes: see REQUIRED_ATTRS. Frames are compressed with LZF: lossless and, measured on
 64x64 walker frames with a photo background, about twice as fast as gzip level 1 both to write
 (13.6k vs 7.2k frames/s) and to read (25k vs 16k frames/s) for a 10% larger file (ratio 1.58 vs 1.72).
@@ -37,6 +41,7 @@ FORMAT_VERSION = 1
 PARTIAL_SUFFIX = ".partial"
 SUPERVISION = ("rewards", "demonstrations")
 FRAME_COMPRESSION = {"compression": "lzf"}
+SUCCESS_DTYPES = (np.dtype(np.float32), np.dtype(np.uint8))  # infos/success (optional)
 
 # Attributes the caller provides (the writer adds format_version, tarp_version and the counts).
 USER_ATTRS = ("suite", "task", "policy", "seed", "image_shape", "action_space", "distractors", "supervision")
@@ -61,6 +66,12 @@ class Episode:
     states: np.ndarray                  # (T+1, S) float32
     background_ids: np.ndarray          # (T+1,) int32
     seed: Optional[int] = None
+    successes: Optional[np.ndarray] = None  # (T+1,) float32, None when the env reports no success
+
+    @property
+    def succeeded(self) -> Optional[bool]:
+        """Whether any frame's success flag is set; None without success data."""
+        return None if self.successes is None else bool(np.any(self.successes))
 
     @property
     def num_steps(self) -> int:
@@ -149,8 +160,12 @@ def _expected_actions(action_space: dict, steps: int):
     return (steps,) + tuple(int(s) for s in action_space["shape"]), np.dtype(np.float32)
 
 
-def _episode_problem(name: str, shapes: dict, attrs: dict, state_dim: Optional[int]) -> Optional[str]:
-    """What is wrong with one episode, from its arrays' {key: (shape, dtype)}; None if nothing."""
+def _episode_problem(name: str, shapes: dict, attrs: dict, state_dim: Optional[int],
+                     has_success: Optional[bool] = None) -> Optional[str]:
+    """What is wrong with one episode, from its arrays' {key: (shape, dtype)}; None if nothing.
+
+    `has_success` is whether earlier episodes carry infos/success (None: no earlier episode).
+    """
     has_rewards = attrs["supervision"] == "rewards"
     needed = ["observations", "actions", "terminations", "truncations", "infos/state", "infos/background_id"]
     if has_rewards:
@@ -199,6 +214,15 @@ def _episode_problem(name: str, shapes: dict, attrs: dict, state_dim: Optional[i
             return f"{name}/{key} has shape {tuple(got_shape)} (expected {ndim} dimensions)"
         if got_dtype != dtype:
             return f"{name}/{key} has dtype {got_dtype} (expected {dtype})"
+    if has_success is not None and has_success != ("infos/success" in shapes):
+        return (f"{name}: {'missing' if has_success else 'has'} infos/success, "
+                f"which earlier episodes {'have' if has_success else 'do not have'}")
+    if "infos/success" in shapes:
+        got_shape, got_dtype = shapes["infos/success"]
+        if tuple(got_shape) != (frames,):
+            return f"{name}/infos/success has shape {tuple(got_shape)} (expected ({frames},), one flag per frame)"
+        if got_dtype not in SUCCESS_DTYPES:
+            return f"{name}/infos/success has dtype {got_dtype} (expected float32 or uint8)"
     got_state_dim = shapes["infos/state"][0][1]
     if state_dim is not None and got_state_dim != state_dim:
         return f"{name}/infos/state has {got_state_dim} columns but earlier episodes have {state_dim}"
@@ -219,7 +243,8 @@ def _group_shapes(group: h5py.Group) -> dict:
 def _episode_shapes(ep: Episode) -> dict:
     arrays = {"observations": ep.observations, "actions": ep.actions, "rewards": ep.rewards,
               "terminations": ep.terminations, "truncations": ep.truncations,
-              "infos/state": ep.states, "infos/background_id": ep.background_ids}
+              "infos/state": ep.states, "infos/background_id": ep.background_ids,
+              "infos/success": ep.successes}
     return {k: (tuple(np.shape(v)), np.asarray(v).dtype) for k, v in arrays.items() if v is not None}
 
 
@@ -269,6 +294,7 @@ class Dataset:
             states=g["infos/state"][()],
             background_ids=g["infos/background_id"][()],
             seed=None if seed is None else int(seed),
+            successes=g["infos/success"][()].astype(np.float32) if "infos/success" in g else None,
         )
 
     def episode_returns(self) -> Optional[List[float]]:
@@ -277,6 +303,18 @@ class Dataset:
             return None
         return [float(np.sum(self._file[episode_name(i)]["rewards"][()], dtype=np.float64))
                 for i in range(self.num_episodes)]
+
+    @property
+    def has_success(self) -> bool:
+        """Whether the episodes carry the env's success flags (infos/success)."""
+        return self.num_episodes > 0 and "infos/success" in self._file[episode_name(0)]
+
+    def episode_successes(self) -> Optional[List[bool]]:
+        """Whether each episode succeeded (any frame's flag set; reads only the flags), or None
+        when the file has no success data."""
+        if not self.has_success:
+            return None
+        return [bool(np.any(self._file[episode_name(i)]["infos/success"][()])) for i in range(self.num_episodes)]
 
     def episodes(self) -> Iterator[Episode]:
         for i in range(self.num_episodes):
@@ -354,14 +392,15 @@ def _validate_file(path: Path, f: h5py.File, partial: bool = False):
     if total == 0 and not partial:
         raise BadInput(f"{path}: holds no episodes")
 
-    lengths, state_dim = [], None
+    lengths, state_dim, has_success = [], None, None
     for i in indices:
         name = episode_name(i)
         shapes = _group_shapes(f[name])
-        problem = _episode_problem(name, shapes, attrs, state_dim)
+        problem = _episode_problem(name, shapes, attrs, state_dim, has_success)
         if problem:
             raise BadInput(f"{path}: {problem}")
         state_dim = shapes["infos/state"][0][1]
+        has_success = "infos/success" in shapes
         lengths.append(shapes["observations"][0][0] - 1)
     if sum(lengths) != int(attrs["total_steps"]) and not partial:  # a resumed writer rewrites the count
         raise BadInput(f"{path}: file attribute total_steps is {attrs['total_steps']} but the episodes hold "
@@ -429,6 +468,7 @@ class DatasetWriter:
         self.attrs["image_shape"] = tuple(int(v) for v in attrs["image_shape"])
         self.attrs["action_space"] = dict(attrs["action_space"])
         self._state_dim: Optional[int] = None
+        self._has_success: Optional[bool] = None
         self.path.parent.mkdir(parents=True, exist_ok=True)
 
         if resume and self.partial_path.exists():
@@ -464,11 +504,12 @@ class DatasetWriter:
         self.num_episodes, self.num_steps = len(lengths), int(sum(lengths))
         if lengths:
             self._state_dim = int(f[episode_name(0)]["infos/state"].shape[1])
+            self._has_success = "infos/success" in f[episode_name(0)]
         return f
 
     def check_episode(self, ep: Episode) -> None:
         """Raise ValueError if the episode does not fit this file's layout."""
-        problem = _episode_problem("episode", _episode_shapes(ep), self.attrs, self._state_dim)
+        problem = _episode_problem("episode", _episode_shapes(ep), self.attrs, self._state_dim, self._has_success)
         if problem:
             raise ValueError(problem)
 
@@ -488,6 +529,8 @@ class DatasetWriter:
         g.create_dataset("truncations", data=ep.truncations)
         g.create_dataset("infos/state", data=ep.states)
         g.create_dataset("infos/background_id", data=ep.background_ids)
+        if ep.successes is not None:
+            g.create_dataset("infos/success", data=ep.successes)
         g.attrs["id"] = index
         g.attrs["total_steps"] = ep.num_steps
         if ep.seed is not None:
@@ -500,6 +543,7 @@ class DatasetWriter:
         self._file.attrs["total_steps"] = self.num_steps
         self._file.flush()
         self._state_dim = int(ep.states.shape[1])
+        self._has_success = ep.successes is not None
         return index
 
     def close(self) -> Path:

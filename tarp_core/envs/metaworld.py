@@ -1,0 +1,186 @@
+"""The `metaworld` suite: Distracting Meta-World (the paper's 15 pretraining and 6 target tasks).
+
+Each task is Meta-World v3's `<task>-v3` environment with its goal observable (the MT1 setting),
+seen through the `corner` camera at 64x64. Every episode sets one of the task's 50 MT1 training
+goals (object and goal positions), picked by the env's seeded generator, as Meta-World's MT1
+benchmark does with its task-select wrapper.
+
+Pixels come from one fast render per agent step (metaworld_render.py). The corner camera's up axis
+points down in the model, so its frames are turned by 180 degrees (flipping both axes gives the
+upright view the camera would have, not a mirror image). With a distractor, the floor plane under
+the table and the skybox are keyed, so the video shows behind the robot, the table and the
+objects; with `none` the scene keeps its own floor and sky.
+
+Episodes are Meta-World's 500 env steps (`max_path_length`), 250 agent steps at action repeat 2;
+the env never terminates (success does not end an episode), it truncates. `info["success"]` is 1.0
+when Meta-World reported success at any env step of the agent step (its evaluation counts an
+episode successful when any step succeeds), and 0.0 after a reset.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import gymnasium as gym
+import numpy as np
+
+from tarp_core.envs.distractors import KEY_COLOUR, composite, make_distractor
+from tarp_core.envs.registry import Suite
+
+PRETRAIN_TASKS = ("button-press", "button-press-topdown", "button-press-topdown-wall", "plate-slide",
+                  "plate-slide-back", "plate-slide-side", "handle-pull", "handle-pull-side", "handle-press",
+                  "door-open", "door-lock", "coffee-button", "coffee-push", "push", "push-back")
+TARGET_TASKS = ("button-press-wall", "plate-slide-back-side", "handle-press-side", "door-unlock", "coffee-pull",
+                "push-wall")
+CAMERA = "corner"
+MT1_SEED = 0  # fixes the 50 goals of each task's MT1 training set, the same in every process
+EPISODE_ENV_STEPS = 500  # Meta-World's max_path_length
+
+
+def v3_name(task: str) -> str:
+    return f"{task}-v3"
+
+
+def _import_metaworld():
+    with warnings.catch_warnings():  # gymnasium's registration warnings say nothing about this use
+        warnings.simplefilter("ignore")
+        import metaworld
+
+    return metaworld
+
+
+@functools.lru_cache(maxsize=None)
+def mt1_tasks(task: str) -> tuple:
+    """The task's 50 MT1 training goals (Meta-World `Task`s), built once per process (about 0.7 s)."""
+    metaworld = _import_metaworld()
+    return tuple(metaworld.MT1(v3_name(task), seed=MT1_SEED).train_tasks)
+
+
+def _episode_success(info: dict) -> float:
+    return float(bool(info.get("success", 0.0)))
+
+
+class MetaWorldEnv(gym.Env):
+    """Gymnasium view of one Meta-World task with goal randomisation, action repeat, frame stacking
+    and distractors. Pixel observations are uint8 (frame_stack*3, H, W), oldest frame first."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, task, seed=0, image_size=64, frame_stack=3, action_repeat=2,
+                 distractors="images", observation="pixels", split="train"):
+        if observation not in ("pixels", "state"):
+            raise ValueError(f"observation must be 'pixels' or 'state', not {observation!r}")
+        from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+        self.task = task
+        self.observation_kind = observation
+        self.image_size = image_size
+        self.frame_stack = frame_stack
+        self.action_repeat = action_repeat
+        self._tasks = mt1_tasks(task)
+        self._env = ALL_V3_ENVIRONMENTS[v3_name(task)]()
+        self._env.set_task(self._tasks[0])  # Meta-World refuses any call before a task is set
+        self._rng = np.random.default_rng(seed)
+        low, high = self._env.action_space.low, self._env.action_space.high
+        self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        self.action_space.seed(seed)
+        self.state_dim = int(self._env.observation_space.shape[0])
+        self.max_env_steps = int(self._env.max_path_length)
+        if observation == "state":
+            self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.state_dim,), np.float32)
+            self._distractor = None
+            self.distractors = None
+        else:
+            self.observation_space = gym.spaces.Box(0, 255, (frame_stack * 3, image_size, image_size), np.uint8)
+            self._distractor = make_distractor(distractors, image_size=image_size, split=split)
+            self.distractors = str(self._distractor.spec)  # canonical spec, e.g. for dataset attrs
+        self._renderer = None
+        self._frames = None
+        self._background_id = -1
+        self.goal_index = -1
+        self._t = 0
+
+    # rendering -------------------------------------------------------------
+    def _render_frame(self) -> np.ndarray:
+        if self._renderer is None:
+            from tarp_core.envs.metaworld_render import KeyedRenderer
+
+            keyed = self._distractor.num_videos > 0
+            self._renderer = KeyedRenderer(self._env.model, self.image_size, CAMERA,
+                                           key_colour=KEY_COLOUR if keyed else None, upside_down=True)
+        frame = self._renderer.render(self._env.data)
+        return composite(frame, self._distractor.frame(self._t))
+
+    def render_frame(self) -> np.ndarray:
+        """The current (H, W, 3) uint8 frame with the distractor composited."""
+        return self._render_frame()
+
+    # gymnasium API -----------------------------------------------------------
+    def _observe(self, mw_obs, success: float, first: bool):
+        state = np.asarray(mw_obs, np.float32)
+        info = {"state": state, "background_id": self._background_id, "success": success}
+        if self.observation_kind == "state":
+            return state.copy(), info
+        frame = self._render_frame().transpose(2, 0, 1)  # (3, H, W)
+        if first:
+            self._frames = np.repeat(frame[None], self.frame_stack, axis=0)
+        else:
+            self._frames[:-1] = self._frames[1:]
+            self._frames[-1] = frame
+        info["frame"] = frame
+        return self._frames.reshape(-1, self.image_size, self.image_size).copy(), info
+
+    def reset(self, *, seed=None, options=None):
+        if seed is not None:
+            self._rng = np.random.default_rng(seed)
+        self._t = 0
+        self.goal_index = int(self._rng.integers(len(self._tasks)))
+        self._env.set_task(self._tasks[self.goal_index])
+        if self._distractor is not None:
+            if seed is not None:  # a seeded reset shows the same video whatever came before
+                self._distractor.background_id = -1
+            self._background_id = self._distractor.reset(self._rng)
+        mw_obs, _ = self._env.reset()
+        return self._observe(mw_obs, 0.0, first=True)
+
+    def step(self, action):
+        action = np.clip(np.asarray(action, dtype=np.float64), self.action_space.low, self.action_space.high)
+        reward, success, truncated = 0.0, 0.0, False
+        for _ in range(self.action_repeat):
+            mw_obs, r, _, _, info = self._env.step(action)
+            reward += float(r)
+            success = max(success, _episode_success(info))
+            # Meta-World's own flag is False after a simulation instability and stepping past
+            # max_path_length raises, so the length decides.
+            truncated = self._env.curr_path_length >= self.max_env_steps
+            if truncated:
+                break
+        self._t += 1
+        obs, info = self._observe(mw_obs, success, first=False)
+        return obs, reward, False, truncated, info
+
+    def close(self):
+        renderer = getattr(self, "_renderer", None)
+        if renderer is not None:
+            self._renderer = None
+            renderer.close()
+        env = getattr(self, "_env", None)
+        if env is not None:
+            env.close()
+
+
+def make_env(task, seed=0, image_size=64, frame_stack=3, action_repeat=2, distractors="images",
+             observation="pixels", split="train"):
+    return MetaWorldEnv(task, seed=seed, image_size=image_size, frame_stack=frame_stack,
+                        action_repeat=action_repeat, distractors=distractors, observation=observation, split=split)
+
+
+def expert(task):
+    from tarp_core.policies.metaworld_experts import ScriptedPolicy
+
+    return ScriptedPolicy(task)
+
+
+SUITE = Suite(name="metaworld", pretrain_tasks=PRETRAIN_TASKS, target_tasks=TARGET_TASKS,
+              image_size=64, frame_stack=3, action_repeat=2, channels=3, make_env=make_env, expert=expert)
