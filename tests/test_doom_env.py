@@ -4,7 +4,11 @@ Tests that run the game are skipped when vizdoom is not installed (pip install '
 """
 
 import importlib.util
+import os
+import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -145,3 +149,29 @@ def test_expert_beats_random_on_the_frags_task():
     expert_frags = _rollout("frags", seed=1, steps=600)[0][-1, 2]
     random_frags = _rollout("frags", seed=1, steps=600, policy=random_policy)[0][-1, 2]
     assert expert_frags > random_frags
+
+
+def _alive(pid: int) -> bool:
+    """True while `pid` runs (a zombie, killed but not yet reaped, counts as gone)."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@needs_vizdoom
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="the engine guard reads /proc (Linux)")
+def test_engine_does_not_outlive_a_killed_controller():
+    code = ("import time; from tarp_core.envs import make; from tarp_core.envs.doom import _engine_pids; "
+            "env = make('doom', 'frags'); print(*_engine_pids(), flush=True); time.sleep(600)")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                            cwd=Path(__file__).resolve().parents[1])
+    engine = int(proc.stdout.readline())
+    assert _alive(engine)
+    proc.kill()  # no close(), no atexit: what a timeout or a terminated collection worker does
+    proc.wait()
+    deadline = time.monotonic() + 20
+    while _alive(engine) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _alive(engine)

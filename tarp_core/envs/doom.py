@@ -40,7 +40,9 @@ constant 0 (one map whose textures never change).
 """
 
 import math
-from typing import Dict, Tuple
+import os
+import subprocess
+from typing import Dict, Optional, Tuple
 
 import gymnasium as gym
 import numpy as np
@@ -147,6 +149,47 @@ def _resolution(vzd, image_size: int):
     raise AssertionError("unreachable")
 
 
+def _engine_pids() -> set:
+    """Pids of the ViZDoom engine processes this process started (Linux /proc; empty elsewhere)."""
+    pids, me = set(), str(os.getpid())
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return pids
+    for entry in entries:
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                parent = f.read().rsplit(")", 1)[1].split()[1]
+            if parent == me:
+                with open(f"/proc/{entry}/cmdline", "rb") as f:
+                    argv = f.read().split(b"\0")
+                if os.path.basename(argv[0]) == b"vizdoom" and b"+viz_instance_id" in argv:
+                    pids.add(int(entry))
+        except (OSError, IndexError):
+            continue
+    return pids
+
+
+def _guard(engine: int) -> Optional[subprocess.Popen]:
+    """A shell loop that kills the engine once this process is gone.
+
+    ViZDoom runs the game as a separate process that waits for its controller forever: when
+    the controller dies without DoomGame.close() (killed by a signal, a timeout, or a
+    collection worker terminated), the engine is left behind. The guard polls, once a second,
+    whether the engine still has this process as its parent; when it is re-parented, it is
+    killed (only if it still is a ViZDoom engine, so a reused pid is left alone).
+    """
+    script = (f'while [ "$(cut -d" " -f4 /proc/{engine}/stat 2>/dev/null)" = "{os.getpid()}" ]; do sleep 1; done; '
+              f'grep -q viz_instance_id /proc/{engine}/cmdline 2>/dev/null && kill -9 {engine}')
+    try:
+        return subprocess.Popen(["/bin/sh", "-c", script], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL, start_new_session=True)
+    except OSError:
+        return None
+
+
 class DoomEnv(gym.Env):
     """Gymnasium view of the deathmatch scenario under one reward weighting."""
 
@@ -201,7 +244,9 @@ class DoomEnv(gym.Env):
         game.set_episode_timeout(EPISODE_TICS)
         game.set_mode(vzd.Mode.PLAYER)
         game.set_seed(int(seed) % 2**32)
+        before = _engine_pids()
         game.init()
+        self._guards = [g for g in map(_guard, sorted(_engine_pids() - before)) if g is not None]
         return game, shape
 
     # observations --------------------------------------------------------------
@@ -289,6 +334,10 @@ class DoomEnv(gym.Env):
         if game is not None:
             self._game = None
             game.close()
+        for guard in getattr(self, "_guards", ()):
+            guard.kill()
+            guard.wait()
+        self._guards = []
 
 
 def make_env(task, seed=0, image_size=64, frame_stack=4, action_repeat=1, distractors="none",
