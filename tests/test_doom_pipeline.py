@@ -19,6 +19,7 @@ from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import load_encoder
 from tarp_core.envs.doom import ACTION_NAMES
 from tarp_core.envs.doom_reward import PRETRAIN_TASKS
+from tarp_core.errors import BadInput
 from tarp_core.objectives.trainer import pretrain
 from tarp_core.rl.ppo_transfer import ppo_transfer
 from tarp_core.store import Store
@@ -108,3 +109,12 @@ def test_cli_collects_with_two_workers(tmp_path):
     with open_dataset(tmp_path / "datasets" / "doom" / "frags-expert.h5") as ds:
         assert ds.num_episodes == 2 and ds.num_steps == 2 * STEPS
     assert json.loads(done.stdout)
+
+
+def test_ppo_transfer_refuses_policy_transfer_and_continuous_actions(chain):
+    _, store, _, _ = chain
+    with pytest.raises(BadInput, match="policy-transfer finetunes a pretrained SAC actor"):
+        ppo_transfer("doom", "balanced", "policy-transfer", ppo_config("doom", "small", TINY_PPO), store=store)
+    with pytest.raises(BadInput, match="PPO transfer needs discrete actions"):
+        ppo_transfer("dmc", "run", "oracle", ppo_config("dmc", "small", TINY_PPO), store=store)
+    assert store.list_runs(kind="transfer", suite="dmc") == []  # refused before a run started

@@ -20,7 +20,7 @@ import torch
 from tarp_core.envs import get_suite, make
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.rl.evaluate import mean_return
+from tarp_core.rl.evaluate import evaluate_policy
 from tarp_core.rl.ppo import PPO, Rollout, train
 from tarp_core.rl.transfer import Representation, resolve_representation
 
@@ -85,8 +85,15 @@ def ppo_transfer(suite: str, task: str, source: Union[str, Representation], conf
     store = store or Store()
     s = get_suite(suite)
     s.check_task(task)
+    from tarp_core.rl.policy_transfer import is_policy_transfer
+
+    if isinstance(source, str) and is_policy_transfer(source):
+        raise BadInput("policy-transfer finetunes a pretrained SAC actor (continuous actions); PPO transfer takes "
+                       "an encoder (frozen or --finetune), scratch or oracle")
     rep = source if isinstance(source, Representation) else resolve_representation(str(source), suite, finetune,
                                                                                     store)
+    if getattr(rep, "actor", None) is not None:
+        raise BadInput("PPO transfer cannot start from a pretrained SAC actor (policy-transfer)")
     if rep.kind not in KINDS:
         raise BadInput(f"PPO transfer cannot use a {rep.kind!r} representation ({rep.label}); "
                        f"accepted: an encoder (frozen or --finetune), scratch or oracle")
@@ -103,7 +110,8 @@ def ppo_transfer(suite: str, task: str, source: Union[str, Representation], conf
         source_name = source if isinstance(source, str) else rep.label
         config = dict(config, encoder=str(source_name), finetune=bool(finetune), distractors=distractors,
                       representation=rep.kind, action_repeat=repeat, learner="ppo")
-        state_dim = env.reset(seed=seed)[1]["state"].shape[0]
+        first_info = env.reset(seed=seed)[1]
+        state_dim = first_info["state"].shape[0]
         agent = _Agent(rep, env, state_dim, config)
         total, eval_every = int(config["steps"]), int(config["eval_every"])
         episodes = int(config["eval_episodes"])
@@ -116,8 +124,10 @@ def ppo_transfer(suite: str, task: str, source: Union[str, Representation], conf
             def evaluate(env_steps):
                 nonlocal last_eval
                 eval_seed = seed * 1000 + env_steps
-                last_eval = mean_return(eval_env, agent.eval_policy(eval_seed), episodes, seed=eval_seed)
-                run.log(env_steps, {"eval/return": last_eval})
+                result = evaluate_policy(eval_env, agent.eval_policy(eval_seed), episodes, seed=eval_seed,
+                                         has_success="success" in first_info)
+                run.log(env_steps, {f"eval/{k}": v for k, v in result.items()})  # eval/return, eval/success
+                last_eval = result["return"]
 
             def on_step(env_steps):
                 if env_steps % eval_every < repeat:
