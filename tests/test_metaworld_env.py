@@ -217,3 +217,27 @@ def test_door_open_expert_leaves_the_state_alone():
         assert np.array_equal(info["state"], before) and np.array_equal(obs, before)
     finally:
         env.close()
+
+
+def _episode_success(task, policy, seed):
+    env = make("metaworld", task, seed=0, observation="state")
+    try:
+        obs, info = env.reset(seed=seed)
+        success, done = 0.0, False
+        while not done:
+            obs, _, terminated, truncated, info = env.step(policy.act(obs, info))
+            success = max(success, info["success"])
+            done = terminated or truncated
+    finally:
+        env.close()
+    return success
+
+
+def test_handle_pull_side_expert_is_adapted_to_action_repeat_2():
+    """On this start Meta-World's own policy lets go of the handle at repeat 2; ours pulls it up."""
+    from tarp_core.data.collect import episode_seed
+    from tarp_core.policies.metaworld_experts import ScriptedPolicy
+
+    seed = episode_seed(0, 4)
+    assert _episode_success("handle-pull-side", ScriptedPolicy("handle-pull-side", action_repeat=1), seed) == 0.0
+    assert _episode_success("handle-pull-side", SUITE.expert("handle-pull-side"), seed) == 1.0

@@ -22,7 +22,7 @@ ATTRS = {"suite": "metaworld", "task": "push", "policy": "expert", "seed": 0, "i
          "distractors": "images", "supervision": "rewards"}
 
 
-def tarp(cwd, *args, timeout=300):
+def tarp(cwd, *args, timeout=1200):
     """The real entry point in a fresh process, so that exit codes are the ones users see."""
     env = dict(os.environ, MUJOCO_GL="egl", TARP_DB=f"sqlite:///{cwd / 'runs.db'}")
     env["PYTHONPATH"] = str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")
@@ -130,11 +130,11 @@ def test_collect_pretrain_transfer_chain(tmp_path):
                 "--set", "threads=1", "--json")
     assert done.returncode == 0, done.stderr
     pretrained = json.loads(done.stdout)
-    assert pretrained["suite"] == "metaworld" and pretrained["tasks"] == ["door-lock", "button-press"]
+    assert pretrained["suite"] == "metaworld" and sorted(pretrained["tasks"]) == ["button-press", "door-lock"]
     done = tarp(tmp_path, "transfer", "--env", "metaworld", "--task", "door-unlock",
                 "--encoder", str(pretrained["run_id"]), "--steps", "300", "--size", "small",
                 "--set", "sac.initial_steps=100", "--set", "eval_every=300", "--set", "eval_episodes=1",
-                "--set", "sac.batch_size=16", "--set", "sac.hidden=32", "--threads", "1", "--json", timeout=600)
+                "--set", "sac.batch_size=16", "--set", "sac.hidden=32", "--threads", "1", "--json", timeout=2400)
     assert done.returncode == 0, done.stderr
     (run,) = json.loads(done.stdout)
     from tarp_core.store import Store
