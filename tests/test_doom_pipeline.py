@@ -68,8 +68,8 @@ def test_tarp_bc_trains_categorical_heads(chain):
     steps, ce = store.metric_series([summary["run_id"]], "bc/ce")[summary["run_id"]]
     assert len(ce) == TINY_PRETRAIN["steps"] and ce[0] == pytest.approx(np.log(len(ACTION_NAMES)), abs=0.3)
     assert np.mean(ce[-5:]) < ce[0] - 0.5  # cross-entropy falls well below a uniform guess (measured 2.39 -> 0.84)
-    encoder, checkpoint = load_encoder(summary["checkpoint"], expect={"image_size": 64, "channels": 1, "frame_stack": 4},
-                                       env="doom")
+    expect = {"image_size": 64, "channels": 1, "frame_stack": 4}
+    encoder, checkpoint = load_encoder(summary["checkpoint"], expect=expect, env="doom")
     assert checkpoint["spec"]["channels"] == 1 and checkpoint["spec"]["frame_stack"] == 4
 
 

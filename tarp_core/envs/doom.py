@@ -37,6 +37,9 @@ item and weapon sprites, muzzle flashes). Every distractor spec is still parsed,
 malformed one is refused, but no video is composited: `images`, `noise` and `davis:<dir>` are
 accepted and ignored, `env.distractors` is always "none", and `info["background_id"]` is the
 constant 0 (one map whose textures never change).
+
+ViZDoom runs the game as a separate engine process; `close()` ends it, and a small guard
+process (see `_guard`) ends it when the controlling process dies without closing it.
 """
 
 import math
