@@ -44,7 +44,8 @@ def transfer(
     threads: int = typer.Option(2, "--threads", help="Torch threads."),
     as_json: bool = typer.Option(False, "--json", help="Print the run ids and final returns as JSON."),
 ):
-    """Train SAC on the target task; the learning curve (env steps vs eval return) goes into the store."""
+    """Train SAC (PPO on suites with discrete actions) on the target task; the learning curve (env steps vs
+    eval return) goes into the store."""
     import torch
 
     from tarp_core.config import parse_overrides, sac_config
@@ -61,7 +62,15 @@ def transfer(
     overrides = parse_overrides(set_)
     if steps is not None:
         overrides["steps"] = steps
-    config = sac_config(env, size, overrides)
+    if suite.discrete:  # PPO (appendix D's ViZDoom learner) for discrete actions
+        from tarp_core.config import ppo_config
+        from tarp_core.rl.ppo_transfer import ppo_transfer as run_transfer
+
+        config = ppo_config(env, size, overrides)
+    else:
+        config = sac_config(env, size, overrides)
+    if suite.discrete and is_policy_transfer(encoder):
+        raise BadInput(f"policy-transfer finetunes a SAC policy; suite {env} has discrete actions (PPO)")
     store = get_store()
     torch.set_num_threads(threads)
     # Refuse a bad encoder before any run starts (policy-transfer: pretrain its policy if the store has none).

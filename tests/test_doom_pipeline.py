@@ -118,3 +118,20 @@ def test_ppo_transfer_refuses_policy_transfer_and_continuous_actions(chain):
     with pytest.raises(BadInput, match="PPO transfer needs discrete actions"):
         ppo_transfer("dmc", "run", "oracle", ppo_config("dmc", "small", TINY_PPO), store=store)
     assert store.list_runs(kind="transfer", suite="dmc") == []  # refused before a run started
+
+
+def test_cli_transfer_trains_ppo_on_discrete_actions(chain):
+    root, _, _, summary = chain
+    overrides = [a for k, v in TINY_PPO.items() if k != "steps" for a in ("--set", f"{k}={v}")]
+    env = dict(os.environ, TARP_DB=f"sqlite:///{root / 'runs.db'}",
+               PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    done = subprocess.run([sys.executable, "-m", "tarp_cli", "transfer", "--env", "doom", "--encoder",
+                           str(summary["run_id"]), "--steps", "128", "--threads", "1", "--json", *overrides],
+                          cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    [result] = json.loads(done.stdout)
+    run = Store(f"sqlite:///{root / 'runs.db'}").get_run(result["run_id"])
+    assert run.task == "balanced" and "ppo.clip" in run.config and "sac.hidden" not in run.config
+    refused = subprocess.run([sys.executable, "-m", "tarp_cli", "transfer", "--env", "doom", "--encoder",
+                              "policy-transfer"], cwd=root, env=env, capture_output=True, text=True, timeout=120)
+    assert refused.returncode == 2 and "discrete actions (PPO)" in refused.stderr

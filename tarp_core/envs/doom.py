@@ -357,4 +357,4 @@ def expert(task):
 
 
 SUITE = Suite(name="doom", pretrain_tasks=PRETRAIN_TASKS, target_tasks=TARGET_TASKS, image_size=64,
-              frame_stack=4, action_repeat=1, channels=1, make_env=make_env, expert=expert)
+              frame_stack=4, action_repeat=1, channels=1, make_env=make_env, expert=expert, discrete=True)

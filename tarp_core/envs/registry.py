@@ -24,6 +24,7 @@ class Suite:
     channels: int
     make_env: Callable = field(repr=False)
     expert: Callable = field(repr=False)
+    discrete: bool = False  # discrete actions: `tarp transfer` trains PPO instead of SAC
 
     @property
     def tasks(self) -> Tuple[str, ...]:
