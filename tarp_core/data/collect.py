@@ -112,7 +112,8 @@ def _dataset_attrs(plan: CollectPlan, env, suite_info) -> dict:
         "suite": plan.suite, "task": plan.task, "policy": plan.policy_spec, "seed": plan.seed,
         "image_shape": (int(stacked[1]), int(stacked[2]), channels),
         "action_space": action_space_dict(env.action_space),
-        "distractors": plan.distractors, "supervision": plan.supervision,
+        "distractors": getattr(env, "distractors", None) or plan.distractors,  # what the env shows (doom: none)
+        "supervision": plan.supervision,
         "frame_stack": int(stacked[0]) // channels,
         "action_repeat": int(getattr(env, "action_repeat", suite_info.action_repeat)),
         "max_steps": plan.max_steps,
