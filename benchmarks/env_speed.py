@@ -18,7 +18,8 @@ steps per episode, goals reset from MT1's training set):
 
 The configurations run interleaved in rounds so background load hits them alike. Targets:
 dmc distracting / dm_control default >= 5x, distracting / fast no distractor >= 0.8x;
-metaworld distracting >= 100 agent steps/s in one process.
+metaworld distracting >= 100 agent steps/s in one process, reported both by the wall clock and per CPU
+second of the env's process (the rate it reaches with a core to itself, whatever else runs).
 Each configuration lives in its own process (see Worker). `--workers N` also runs N distracting
 envs of each suite in N processes at once (LP_NUM_THREADS=0, one core each).
 
@@ -150,11 +151,12 @@ SHARE = {"dm_control default": 0.25, "metaworld default": 0.1}
 
 
 def _run(sim, steps, rng):
+    """(wall seconds, CPU seconds of this process, all its threads) for `steps` agent steps."""
     actions = rng.uniform(-1, 1, (steps, sim.action_dim))
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     for a in actions:
         sim.step(a)
-    return time.perf_counter() - start
+    return time.perf_counter() - start, time.process_time() - cpu
 
 
 def _serve(name, seed, conn):
@@ -199,13 +201,16 @@ def measure(rounds, per_round, names):
         w.wait_ready()
     steps = {name: max(1, round(per_round * SHARE.get(name, 1.0))) for name in workers}
     rates = {name: [] for name in workers}
+    cpu_rates = {name: [] for name in workers}
     for _ in range(rounds):
         for name, w in workers.items():
             w.start(steps[name])
-            rates[name].append(steps[name] / w.result())
+            wall, cpu = w.result()
+            rates[name].append(steps[name] / wall)
+            cpu_rates[name].append(steps[name] / max(cpu, 1e-9))
     for w in workers.values():
         w.stop()
-    return {name: steps[name] * rounds for name in workers}, rates
+    return {name: steps[name] * rounds for name in workers}, rates, cpu_rates
 
 
 def measure_parallel(processes, steps, name="distracting (images)"):
@@ -220,13 +225,13 @@ def measure_parallel(processes, steps, name="distracting (images)"):
         w.wait_ready()
     for w in workers:
         w.start(steps)
-    rate = sum(steps / w.result() for w in workers)
+    rate = sum(steps / w.result()[0] for w in workers)
     for w in workers:
         w.stop()
     return rate
 
 
-def _dmc_report(args, steps, rates):
+def _dmc_report(args, steps, rates, cpu_rates):
     rate = {name: float(np.median(r)) for name, r in rates.items()}
     mine = np.array(rates["distracting (images)"])
     # Ratios pair the configurations round by round; the median ignores a round hit by a load burst.
@@ -260,14 +265,16 @@ def _dmc_report(args, steps, rates):
     return result
 
 
-def _metaworld_report(args, steps, rates):
+def _metaworld_report(args, steps, rates, cpu_rates):
     rate = {name: float(np.median(r)) for name, r in rates.items()}
+    cpu_rate = {name: float(np.median(r)) for name, r in cpu_rates.items()}
     mine = np.array(rates["metaworld distracting"])
     ratio = {name: float(np.median(mine / np.array(r))) for name, r in rates.items()}
     result = {
         "task": MW_TASK, "image_size": IMAGE_SIZE, "frame_stack": FRAME_STACK, "action_repeat": ACTION_REPEAT,
         "rounds": args.rounds, "agent_steps": steps,
         "steps_per_s": {name: round(r, 1) for name, r in rate.items()},
+        "steps_per_cpu_s": {name: round(r, 1) for name, r in cpu_rate.items()},
         "ratio_to_metaworld_default": round(ratio["metaworld default"], 2),
         "ratio_to_fast_no_distractor": round(ratio["metaworld fast"], 3),
         "targets": {"distracting_steps_per_s": METAWORLD_TARGET_STEPS_PER_S},
@@ -281,15 +288,18 @@ def _metaworld_report(args, steps, rates):
 
     print(f"metaworld {MW_TASK}, {IMAGE_SIZE}x{IMAGE_SIZE} corner camera, {FRAME_STACK} stacked frames, action repeat "
           f"{ACTION_REPEAT}; {args.rounds} interleaved rounds, one process per configuration; medians over rounds")
-    print(f"{'configuration':<24}{'agent steps':>12}{'steps/s':>10}{'distracting is':>17}")
+    print(f"{'configuration':<24}{'agent steps':>12}{'steps/s':>10}{'steps/CPU-s':>13}{'distracting is':>17}")
     for name, r in rate.items():
-        print(f"{name:<24}{steps[name]:>12}{r:>10.1f}{ratio[name]:>16.2f}x")
+        print(f"{name:<24}{steps[name]:>12}{r:>10.1f}{cpu_rate[name]:>13.1f}{ratio[name]:>16.2f}x")
     if args.workers > 1:
         print(f"{'distracting, ' + str(args.workers) + ' procs':<24}{'':>12}{result['parallel_steps_per_s']:>10.1f}"
               f"   ({result['parallel_speedup']}x one process, all together)")
+    # steps/CPU-s is the rate with a core to itself: on a machine shared with other jobs (or under
+    # nice) the wall-clock rate says more about the others than about the env.
     ok = rate["metaworld distracting"] >= METAWORLD_TARGET_STEPS_PER_S
+    ok_cpu = cpu_rate["metaworld distracting"] >= METAWORLD_TARGET_STEPS_PER_S
     print(f"target >= {METAWORLD_TARGET_STEPS_PER_S:.0f} agent steps/s with distractors in one process: "
-          f"{'met' if ok else 'MISSED'}")
+          f"wall clock {'met' if ok else 'MISSED'}, per CPU second {'met' if ok_cpu else 'MISSED'}")
     return result
 
 
@@ -309,13 +319,14 @@ def main(argv=None):
 
     suites = tuple(SUITES) if args.suite == "all" else (args.suite,)
     names = [name for suite in suites for name in SUITES[suite]]
-    steps, rates = measure(args.rounds, args.steps // args.rounds, names)
+    steps, rates, cpu_rates = measure(args.rounds, args.steps // args.rounds, names)
     result = {"benchmark": "env_speed"}
     reports = {"dmc": _dmc_report, "metaworld": _metaworld_report}
     for i, suite in enumerate(suites):
         if i:
             print()
-        part = reports[suite](args, {n: steps[n] for n in SUITES[suite]}, {n: rates[n] for n in SUITES[suite]})
+        part = reports[suite](args, {n: steps[n] for n in SUITES[suite]}, {n: rates[n] for n in SUITES[suite]},
+                              {n: cpu_rates[n] for n in SUITES[suite]})
         if suite == "dmc":
             result.update(part)  # the walker's figures stay at the top level, as before
         else:
