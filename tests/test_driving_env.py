@@ -103,9 +103,9 @@ def test_other_vehicles_change_colour_and_traffic_density_varies_between_episode
     for episode in range(6):
         env.reset(seed=episode)
         sim = env.sim
-        by_vehicle = env.vehicle_colours()
-        assert by_vehicle[id(sim.vehicle)] == EGO_COLOUR
-        colours.append({c for v, c in by_vehicle.items() if v != id(sim.vehicle)})
+        (ego, ego_colour), *others = env.vehicle_colours()
+        assert ego is sim.vehicle and ego_colour == EGO_COLOUR
+        colours.append({c for _, c in others})
         densities.add(env.density)
         count, probability = INTERSECTION_TRAFFIC[env.density]
         assert (sim.config["initial_vehicle_count"], sim.config["spawn_probability"]) == (count, probability)
@@ -174,3 +174,37 @@ def test_unseeded_resets_continue_the_envs_own_sequence():
     states = [[env.reset()[1]["state"] for _ in range(3)] for env in (first, second)]
     assert all(np.array_equal(x, y) for x, y in zip(*states))
     assert not np.array_equal(states[0][0], states[0][1])
+
+
+@pytest.mark.parametrize("task", ["straight", "curvy_road"])
+def test_lane_locator_picks_highway_envs_closest_lane(task):
+    from highway_env.road.road import RoadNetwork
+
+    from tarp_core.envs.driving import LaneLocator
+
+    env = make("driving", task, seed=0, observation="state")
+    network = env.sim.road.network
+    assert isinstance(network.get_closest_lane_index, LaneLocator)  # installed on the env's network
+    locator = LaneLocator(network)
+    lanes = {index: network.get_lane(index) for index in locator.indexes}
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        position = rng.uniform(-120, 130, 2)
+        heading = None if rng.uniform() < 0.2 else rng.uniform(-4, 4)
+        expected = RoadNetwork.get_closest_lane_index(network, position, heading)
+        assert locator(position, heading) == expected
+        chosen = lanes[expected].distance_with_heading(position, heading)
+        assert locator.distances(position, heading).min() == pytest.approx(chosen, abs=1e-9)
+
+
+def test_ego_prediction_matches_highway_envs_off_its_route():
+    from highway_env.vehicle.kinematics import Vehicle
+
+    env = make("driving", "curvy_road", seed=0, observation="state")
+    env.reset(seed=0)
+    ego = env.sim.vehicle
+    assert ego.route is None
+    ego.act({"acceleration": 2.0, "steering": 0.15})
+    times = np.arange(0.25, 3.0, 0.25)
+    mine, theirs = ego.predict_trajectory_constant_speed(times), Vehicle.predict_trajectory_constant_speed(ego, times)
+    assert np.allclose(mine[0], theirs[0]) and np.allclose(mine[1], theirs[1])

@@ -37,10 +37,12 @@ os.environ.setdefault("PYGAME_HIDE_SUPPORT_PROMPT", "1")
 
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
+from highway_env.envs.common.abstract import AbstractEnv  # noqa: E402
 from highway_env.envs.common.action import ContinuousAction  # noqa: E402
 from highway_env.envs.common.observation import ObservationType  # noqa: E402
 from highway_env.envs.intersection_env import IntersectionEnv  # noqa: E402
 from highway_env.envs.racetrack_env import RacetrackEnv  # noqa: E402
+from highway_env.road.lane import CircularLane, StraightLane  # noqa: E402
 from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
 from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 
@@ -56,16 +58,19 @@ STEERING_RANGE = (-np.pi / 4, np.pi / 4)     # rad, highway-env's ContinuousActi
 
 # The ego enters from the south (node o0); the exit node of each manoeuvre.
 INTERSECTION_EXITS = {"straight": "o2", "right_turn": "o3", "left_turn": "o1"}
-INTERSECTION_DURATION = 20.0   # s (100 agent steps); the expert needs 8-14 s
+INTERSECTION_DURATION = 30.0   # s (150 agent steps); the expert needs 8 s, more when it waits
 EXIT_DISTANCE = 25.0           # m down the exit road: highway-env's has_arrived
 CURVY_GOAL_DISTANCE = 280.0    # m along the racetrack (its lap is 348 m)
 CURVY_DURATION = 45.0          # s (225 agent steps); the expert needs about 30 s
 TASKS = tuple(INTERSECTION_EXITS) + ("curvy_road",)
 
-# Traffic densities, one drawn per episode: intersection (initial vehicles, spawn probability per
-# step), curvy road (upper bound of the number of other cars placed on the track).
+# Traffic densities, one drawn per episode: intersection (initial vehicles, probability that a car
+# enters per simulated second), curvy road (upper bound of the number of other cars placed on the
+# track). highway-env's intersection default, 10 cars and 0.6 per second, gridlocks the junction in
+# some episodes (its yielding traffic ends up standing in the junction, waiting on each other);
+# "dense" stays below it.
 DENSITIES = ("sparse", "medium", "dense")
-INTERSECTION_TRAFFIC = {"sparse": (5, 0.3), "medium": (8, 0.5), "dense": (11, 0.7)}
+INTERSECTION_TRAFFIC = {"sparse": (3, 0.15), "medium": (6, 0.3), "dense": (10, 0.45)}
 CURVY_TRAFFIC = {"sparse": 2, "medium": 4, "dense": 7}
 
 NEIGHBOURS = 4
@@ -82,13 +87,30 @@ class IntersectionTraffic(IDMVehicle):
 
 
 class EgoVehicle(Vehicle):
-    """The ego car: highway-env's kinematic bicycle. RegulatedRoad predicts every pair of vehicles'
-    trajectories to find conflicts; Vehicle's prediction deep-copies the vehicle and with it the
-    whole road (5 ms a call). This one integrates the same model on local variables."""
+    """The ego car: highway-env's kinematic bicycle, driven by the agent's actions.
+
+    RegulatedRoad predicts every pair of vehicles' trajectories to decide who yields. For its own
+    traffic it predicts along the planned route (ControlledVehicle), so drivers know each other's
+    turns; the ego's task route is known too, so while the ego is on that route it is predicted
+    the same way (the traffic reads the ego's turn as if it were signalled). Off its route, the
+    ego is predicted with constant steering, as highway-env's Vehicle does, but integrated on
+    local variables instead of deep-copying the vehicle and with it the whole road (5 ms a call).
+    """
 
     route = None
 
     def predict_trajectory_constant_speed(self, times):
+        if self.route:
+            for k, index in enumerate(self.route):
+                if index[:2] == self.lane_index[:2]:
+                    s = self.lane.local_coordinates(self.position)[0]
+                    route = [self.lane_index] + list(self.route[k + 1:])
+                    pairs = [self.road.network.position_heading_along_route(route, s + self.speed * t, 0,
+                                                                            self.lane_index) for t in times]
+                    return tuple(zip(*pairs))
+        return self._predict_constant_steering(times)
+
+    def _predict_constant_steering(self, times):
         position, heading, speed = self.position.copy(), float(self.heading), float(self.speed)
         crashed, impact = self.crashed, self.impact
         steering = float(self.action["steering"])
@@ -111,6 +133,67 @@ class EgoVehicle(Vehicle):
             positions.append(position.copy())
             headings.append(heading)
         return positions, headings
+
+
+class LaneLocator:
+    """RoadNetwork.get_closest_lane_index for networks of straight and circular lanes, computed for
+    all lanes at once in numpy. highway-env calls it for every vehicle on every simulation substep
+    (a Python loop over the lanes: a third of the intersection's simulation time); the distances
+    are the same formulas (AbstractLane.distance_with_heading), so the same lane is chosen."""
+
+    def __init__(self, network):
+        self.indexes, straight, circular = [], [], []
+        for _from, tos in network.graph.items():
+            for _to, lanes in tos.items():
+                for _id, lane in enumerate(lanes):
+                    k = len(self.indexes)
+                    self.indexes.append((_from, _to, _id))
+                    if isinstance(lane, StraightLane):
+                        straight.append((k, lane))
+                    elif isinstance(lane, CircularLane):
+                        circular.append((k, lane))
+                    else:
+                        raise TypeError(f"LaneLocator handles straight and circular lanes, not {type(lane).__name__}")
+        self.n = len(self.indexes)
+        self.s_rows = np.array([k for k, _ in straight], int)
+        self.s_start = np.array([lane.start for _, lane in straight], float).reshape(-1, 2)
+        self.s_dir = np.array([lane.direction for _, lane in straight], float).reshape(-1, 2)
+        self.s_lat = np.array([lane.direction_lateral for _, lane in straight], float).reshape(-1, 2)
+        self.s_heading = np.array([lane.heading for _, lane in straight], float)
+        self.c_rows = np.array([k for k, _ in circular], int)
+        self.c_centre = np.array([lane.center for _, lane in circular], float).reshape(-1, 2)
+        self.c_radius = np.array([lane.radius for _, lane in circular], float)
+        self.c_phase = np.array([lane.start_phase for _, lane in circular], float)
+        self.c_sign = np.array([lane.direction for _, lane in circular], float)
+        self.length = np.empty(self.n)
+        for k, lane in straight + circular:
+            self.length[k] = lane.length
+
+    @staticmethod
+    def _wrap(x):
+        return ((x + np.pi) % (2 * np.pi)) - np.pi
+
+    def distances(self, position, heading=None) -> np.ndarray:
+        position = np.asarray(position, float)
+        s, r, lane_heading = np.empty(self.n), np.empty(self.n), np.empty(self.n)
+        delta = position - self.s_start
+        s[self.s_rows] = (delta * self.s_dir).sum(1)
+        r[self.s_rows] = (delta * self.s_lat).sum(1)
+        lane_heading[self.s_rows] = self.s_heading
+        delta = position - self.c_centre
+        phi = self.c_phase + self._wrap(np.arctan2(delta[:, 1], delta[:, 0]) - self.c_phase)
+        longitudinal = self.c_sign * (phi - self.c_phase) * self.c_radius
+        s[self.c_rows] = longitudinal
+        r[self.c_rows] = self.c_sign * (self.c_radius - np.hypot(delta[:, 0], delta[:, 1]))
+        lane_heading[self.c_rows] = (self.c_sign * longitudinal / self.c_radius + self.c_phase
+                                     + np.pi / 2 * self.c_sign)
+        distance = np.abs(r) + np.maximum(s - self.length, 0) + np.maximum(-s, 0)
+        if heading is not None:
+            distance = distance + np.abs(self._wrap(heading - lane_heading))
+        return distance
+
+    def __call__(self, position, heading=None):
+        return self.indexes[int(np.argmin(self.distances(position, heading)))]
 
 
 class _EgoAction(ContinuousAction):
@@ -171,6 +254,10 @@ class _Scenario:
     _crash_seen = False
     tracker = None
     start_along = goal_along = 0.0
+
+    def _make_road(self) -> None:
+        super()._make_road()
+        self.road.network.get_closest_lane_index = LaneLocator(self.road.network)
 
     def define_spaces(self) -> None:
         config = {k: v for k, v in self.config["action"].items() if k != "type"}
@@ -251,7 +338,7 @@ class IntersectionScenario(_Scenario, IntersectionEnv):
         config = super().default_config()
         config.update(_common_config(INTERSECTION_DURATION))
         config.update({"destination": "o2", "other_vehicles_type": f"{__name__}.IntersectionTraffic",
-                       "initial_vehicle_count": 8, "spawn_probability": 0.5})
+                       "initial_vehicle_count": 6, "spawn_probability": 0.3})
         return config
 
     def _reset(self) -> None:
@@ -262,6 +349,15 @@ class IntersectionScenario(_Scenario, IntersectionEnv):
         self.vehicle.route = [route[0]] + [(a, b, None) for a, b, _ in route[1:]]
         self._start_route([self.road.network.get_lane(index) for index in route])
         self.goal_along = float(self.tracker.offsets[-2] + EXIT_DISTANCE)
+
+    def step(self, action):
+        """IntersectionEnv.step with its spawn probability read per simulated second: highway-env
+        draws one spawn per agent step, which at 5 Hz would be five times its 1 Hz traffic."""
+        result = AbstractEnv.step(self, action)
+        self._clear_vehicles()
+        per_step = 1.0 - (1.0 - self.config["spawn_probability"]) ** (1.0 / self.config["policy_frequency"])
+        self._spawn_vehicle(spawn_probability=per_step)
+        return result
 
     def finished(self) -> bool:
         return bool(self.has_arrived(self.vehicle, EXIT_DISTANCE))
@@ -357,14 +453,17 @@ class DrivingEnv(gym.Env):
         return self._sim
 
     def _colour_new_vehicles(self) -> None:
+        """Give each vehicle that entered the scene its colour (keyed by id; the entry keeps the
+        vehicle alive, so an id is never reused within the episode)."""
         ego = self._sim.vehicle
         for v in self._sim.road.vehicles:
             if id(v) not in self._colours:
                 self._colours[id(v)] = (v, EGO_COLOUR if v is ego else _random_colours(self._colour_rng, 1)[0])
 
-    def vehicle_colours(self) -> dict:
-        """{vehicle: colour} of the vehicles on the road now."""
-        return {id(v): self._colours[id(v)][1] for v in self._sim.road.vehicles}
+    def vehicle_colours(self) -> list:
+        """[(vehicle, colour)] of the vehicles on the road now, the ego first."""
+        vehicles = sorted(self._sim.road.vehicles, key=lambda v: v is not self._sim.vehicle)
+        return [(v, self._colours[id(v)][1]) for v in vehicles]
 
     def _configure_traffic(self) -> None:
         self.density = DENSITIES[int(self._rng.integers(len(DENSITIES)))]

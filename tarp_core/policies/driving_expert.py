@@ -9,9 +9,28 @@ env's [-1, 1] action range.
 
 At the intersection highway-env's traffic obeys right of way through `RegulatedRoad`, which stops
 only the lower-priority ControlledVehicle of a conflicting pair; the ego is not one, so the expert
-applies the same rule to itself: if its route conflicts within 3 s with a vehicle that has
-priority over it (RegulatedRoad.is_conflict_possible / respect_priorities), it targets speed 0,
-otherwise the lane's speed limit.
+applies the rule to itself, more cautiously than RegulatedRoad (which compares the two routes at
+constant speeds, 0.25 s apart, and misses the ego's own acceleration):
+- a conflict is a vehicle ahead of the ego whose footprint, driven along its route at its current
+  speed, overlaps the ego's within `HORIZON` s (routes are continued from each car's current lane:
+  highway-env pops a route's head half a car length before the lane ends, and its own
+  predictions then start from the wrong lane), footprints lengthened to `BOX_LENGTH` car lengths
+  (RegulatedRoad: 1.5), with the ego driven along its route accelerating from its speed to the
+  speed limit at the IDM's comfortable rate, or at half that rate: a gap is accepted only if the
+  ego can cross it from where and how fast it is now, a standstill at the line included;
+- the ego stops (targets speed 0) for a conflicting vehicle that has priority over it, by
+  RegulatedRoad.respect_priorities' rule applied to the priorities of the junction lanes the two
+  routes take (RegulatedRoad compares the lanes the cars are on now, so that on the access roads a
+  left turn and the oncoming straight car look equal), unless it could no longer stop out of that vehicle's way
+  (its footprint where a full brake would leave it overlaps the other's route): then stopping
+  would only block the other, and the ego drives on. So it waits at the line, or inside the
+  junction before it turns across the oncoming lane, as drivers do;
+- it stops for a standing vehicle (below `STANDING`) that is in its way, and only for that:
+  a priority vehicle standing still is often waiting for the ego itself (its IDM sees the ego in
+  its lane), and yielding to it would deadlock the junction, as highway-env's own traffic does.
+The IDM also brakes for whatever is ahead in the ego's lane. The ego never reverses: braking is
+limited so that the speed reaches zero, not below, over the 0.2 s an action is held (highway-env's
+traffic does reverse a little, and is rear-ended for it).
 
 The expert reads the live simulator from `info["sim"]` (see tarp_core.envs.driving).
 """
@@ -19,14 +38,100 @@ The expert reads the live simulator from `info["sim"]` (see tarp_core.envs.drivi
 from __future__ import annotations
 
 import numpy as np
+from highway_env import utils
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.vehicle.behavior import IDMVehicle
 
 from tarp_core.envs.driving import ACCELERATION_RANGE, STEERING_RANGE
 
 
+HORIZON = 5.0     # s of predicted trajectories checked for conflicts (RegulatedRoad: 3)
+TIME_STEP = 0.2   # s between predicted positions
+BOX_LENGTH = 2.0  # footprints checked for overlap: this many car lengths long, one car wide
+STANDING = 1.0    # m/s: below this a vehicle counts as standing in the way
+TIMES = np.arange(TIME_STEP, HORIZON + 1e-9, TIME_STEP)
+
+
 class _Driver(IDMVehicle):
     """highway-env's IDM/MOBIL vehicle with default parameters, used as the ego's driver."""
+
+    def path(self, acceleration: float, speed=None):
+        """Positions (len(TIMES), 2) and headings along the route, from `speed` (default: the
+        current speed) accelerating at `acceleration` up to the lane's speed limit, or braking
+        (negative `acceleration`) to a standstill."""
+        speed = max(self.speed if speed is None else speed, 0.0)
+        if acceleration > 0:
+            limit = max(self.lane.speed_limit, speed)
+            ramp = min((limit - speed) / acceleration, HORIZON)  # s until the limit is reached
+        else:
+            ramp = min(speed / -acceleration, HORIZON) if acceleration < 0 else 0.0  # s until at rest
+        t = np.minimum(TIMES, ramp)
+        travel = speed * t + 0.5 * acceleration * t ** 2 + (TIMES - t) * (speed + acceleration * t)
+        return _along_route(self, travel)
+
+
+def _route_from_lane(vehicle) -> list:
+    """The vehicle's route, starting with the lane it is on."""
+    lane_index, route = vehicle.lane_index, list(getattr(vehicle, "route", None) or [])
+    if route and route[0][:2] == lane_index[:2]:
+        return [lane_index] + route[1:]
+    if route and route[0][0] == lane_index[1]:
+        return [lane_index] + route
+    return [lane_index]
+
+
+def _along_route(vehicle, travel: np.ndarray):
+    """Positions (len(travel), 2) and headings `travel` metres further along the vehicle's route."""
+    start = vehicle.lane.local_coordinates(vehicle.position)[0]
+    route, network = _route_from_lane(vehicle), vehicle.road.network
+    pairs = [network.position_heading_along_route(route, start + d, 0, vehicle.lane_index) for d in travel]
+    positions, headings = zip(*pairs)
+    return np.asarray(positions, float), np.asarray(headings, float)
+
+
+def _junction_priority(vehicle) -> int:
+    """The priority of the junction lane (inner node to inner node) on the vehicle's route, or of
+    its lane once it is past the junction."""
+    network = vehicle.road.network
+    for index in _route_from_lane(vehicle):
+        if index[0].startswith("ir"):
+            lanes = network.graph[index[0]][index[1]]
+            return lanes[index[2] if index[2] is not None and index[2] < len(lanes) else 0].priority
+    return vehicle.lane.priority
+
+
+def _ego_must_give_way(driver, other) -> bool:
+    """RegulatedRoad.respect_priorities' rule on the junction lanes' priorities."""
+    mine, theirs = _junction_priority(driver), _junction_priority(other)
+    if mine != theirs:
+        return mine < theirs
+    return driver.front_distance_to(other) > other.front_distance_to(driver)  # the one behind yields
+
+
+class _IntersectionDriver(_Driver):
+    """The driver with the IDM parameters IntersectionEnv gives its own traffic (a short jam
+    distance and brisk acceleration: the default 10 m gap and 3 m/s^2 leave the ego dawdling in the
+    junction behind the car it follows)."""
+
+    DISTANCE_WANTED = 7.0
+    COMFORT_ACC_MAX = 6.0
+    COMFORT_ACC_MIN = -3.0
+
+
+def _trajectory(vehicle):
+    """Along its route at constant speed."""
+    return _along_route(vehicle, max(vehicle.speed, 0.0) * TIMES)
+
+
+def _overlap(a, b, vehicle_a, vehicle_b) -> bool:
+    """Whether two trajectories' lengthened footprints overlap at some common time."""
+    (pa, ha), (pb, hb) = a, b
+    la, lb = BOX_LENGTH * vehicle_a.LENGTH, BOX_LENGTH * vehicle_b.LENGTH
+    reach = (np.hypot(la, vehicle_a.WIDTH) + np.hypot(lb, vehicle_b.WIDTH)) / 2
+    for t in np.flatnonzero(np.linalg.norm(pa - pb, axis=1) < reach):
+        if utils.rotated_rectangles_intersect((pa[t], la, vehicle_a.WIDTH, ha[t]), (pb[t], lb, vehicle_b.WIDTH, hb[t])):
+            return True
+    return False
 
 
 def _to_unit(value: float, bounds) -> float:
@@ -49,7 +154,8 @@ class DrivingExpert:
     def _start(self, sim) -> None:
         ego = sim.vehicle
         self._road = sim.road
-        self._driver = _Driver(sim.road, ego.position.copy(), heading=ego.heading, speed=ego.speed,
+        driver = _IntersectionDriver if isinstance(sim.road, RegulatedRoad) else _Driver
+        self._driver = driver(sim.road, ego.position.copy(), heading=ego.heading, speed=ego.speed,
                                target_lane_index=ego.lane_index, target_speed=ego.lane.speed_limit,
                                route=list(ego.route) if ego.route else None)
 
@@ -64,13 +170,29 @@ class DrivingExpert:
 
     @staticmethod
     def must_yield(sim, driver) -> bool:
-        """Whether RegulatedRoad's right-of-way rule stops the ego now."""
-        ego = sim.vehicle
+        """Whether the ego should stop now for the right of way or for a vehicle in its way."""
+        speed_limit = driver.lane.speed_limit
+        paths = [driver.path(driver.COMFORT_ACC_MAX), driver.path(driver.COMFORT_ACC_MAX / 2)]
+        braking = -ACCELERATION_RANGE[0]
+        stop = driver.path(-braking, speed=driver.speed)  # a full brake: where the ego comes to rest
+        rest = len(TIMES) - 1
+        stopped = (np.repeat(stop[0][rest:], len(TIMES), 0), np.repeat(stop[1][rest:], len(TIMES)))
+        reach = (speed_limit + 10.0) * HORIZON + 2 * BOX_LENGTH * driver.LENGTH
         for other in sim.road.vehicles:
-            if other is ego:
+            if other is sim.vehicle or driver.front_distance_to(other) <= 0:
+                continue  # behind or beside the ego: stopping would not help
+            if np.linalg.norm(other.position - driver.position) > reach:
                 continue
-            if (RegulatedRoad.is_conflict_possible(driver, other)
-                    and RegulatedRoad.respect_priorities(driver, other) is driver):
+            if other.speed < STANDING:  # where it stands now, not where its route would take it
+                theirs = (np.repeat(other.position[None], len(TIMES), 0), np.full(len(TIMES), other.heading))
+                if any(_overlap(path, theirs, driver, other) for path in paths):
+                    return True
+                continue
+            if not _ego_must_give_way(driver, other):
+                continue  # the ego has the right of way
+            theirs = _trajectory(other)
+            if (any(_overlap(path, theirs, driver, other) for path in paths)
+                    and not _overlap(stopped, theirs, driver, other)):
                 return True
         return False
 
@@ -89,5 +211,10 @@ class DrivingExpert:
             driver.act()
         finally:
             vehicles[index] = sim.vehicle
-        return np.array([_to_unit(driver.action["acceleration"], ACCELERATION_RANGE),
+        hold = 1.0 / sim.config["policy_frequency"]
+        acceleration = driver.action["acceleration"]
+        if yielding:  # the IDM at target speed 0 accelerates a standing car (0 / 0 speed ratio): stop
+            acceleration = min(acceleration, 0.0)
+        acceleration = max(acceleration, -max(driver.speed, 0.0) / hold)  # never reverse
+        return np.array([_to_unit(acceleration, ACCELERATION_RANGE),
                          _to_unit(driver.action["steering"], STEERING_RANGE)], np.float32)
