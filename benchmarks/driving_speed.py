@@ -130,7 +130,8 @@ def main(argv=None):
         print(row)
     key = "distracting" if "distracting" in keys else keys[0]
     print(f"\nexpert over the '{CONFIGS[key][0]}' episodes")
-    print(f"{'task':<12}{'episodes':>9}{'success':>9}{'return':>9}{'steps':>7}{'crashes':>8}{'expert ms':>10}  densities")
+    print(f"{'task':<12}{'episodes':>9}{'success':>9}{'return':>9}{'steps':>7}{'crashes':>8}{'expert ms':>10}"
+          "  densities")
     for task, by_key in results.items():
         eps = by_key[key]["episodes"]
         densities = {d: sum(e["density"] == d for e in eps) for d in ("sparse", "medium", "dense")}

@@ -72,10 +72,9 @@ def _world_distance_to_road(network, point):
 def test_distractor_fills_exactly_the_off_road_area(task):
     keyed = make("driving", task, seed=5, distractors="noise")
     clean = make("driving", task, seed=5, distractors="none")
-    for t, ((k_obs, _, k_infos, _), (c_obs, _, c_infos, _)) in enumerate(
-            [(_expert_steps(keyed, 12, seed=5), _expert_steps(clean, 12, seed=5))]):
-        # the same scene either way (the render does not touch the simulation)
-        assert np.array_equal(k_infos[-1]["state"], c_infos[-1]["state"])
+    k_infos, c_infos = _expert_steps(keyed, 12, seed=5)[2], _expert_steps(clean, 12, seed=5)[2]
+    # the same scene either way: neither the render nor the distractor touches the simulation
+    assert np.array_equal(k_infos[-1]["state"], c_infos[-1]["state"])
     frame_k, frame_c = k_infos[-1]["frame"].transpose(1, 2, 0), c_infos[-1]["frame"].transpose(1, 2, 0)
     off_road = (frame_c == OFFROAD_COLOUR).all(-1)
     assert 0.2 < off_road.mean() < 0.95

@@ -9,8 +9,10 @@ highway-env's racetrack, a road layout the pretraining data never shows: from th
 
 Time: highway-env simulates at 15 Hz and the agent acts at 5 Hz (three substeps per action,
 highway-env's racetrack setting). intersection-v1's default 1 Hz policy is far too coarse for
-steering and costs 15 substeps per action; 5 Hz keeps the steering control stable with the agent's
-action held over 0.2 s and keeps collection at a few tens of agent steps a second.
+steering and costs 15 substeps per action; at 5 Hz the IDM's steering stays stable with each action
+held for 0.2 s. Measured with distractors at 128x128 on an idle 2-core machine (one process,
+benchmarks/driving_speed.py): 220-370 agent steps/s at the intersection, about 800 on the curvy
+road; the simulation, not the drawing, is most of the cost.
 
 Rewards are the paper's CARLA reward (`driving_reward`). An episode ends (terminated) when the ego
 crashes, leaves the road, or reaches an exit of the intersection / the goal on the curvy road; it is
@@ -374,7 +376,7 @@ class CurvyRoadScenario(_Scenario, RacetrackEnv):
     def default_config(cls) -> dict:
         config = super().default_config()
         config.update(_common_config(CURVY_DURATION))
-        config.update({"other_vehicles": CURVY_TRAFFIC["medium"], "terminate_off_road": True})
+        config.update({"other_vehicles": CURVY_TRAFFIC["medium"]})
         return config
 
     def _reset(self) -> None:

@@ -7,27 +7,28 @@ acceleration behind the vehicle ahead. The shadow keeps its own target lane, rou
 timer across steps, as a real IDM vehicle would. Its (acceleration, steering) is mapped into the
 env's [-1, 1] action range.
 
-At the intersection highway-env's traffic obeys right of way through `RegulatedRoad`, which stops
-only the lower-priority ControlledVehicle of a conflicting pair; the ego is not one, so the expert
-applies the rule to itself, more cautiously than RegulatedRoad (which compares the two routes at
-constant speeds, 0.25 s apart, and misses the ego's own acceleration):
+At the intersection the shadow uses the IDM parameters IntersectionEnv gives its own traffic.
+highway-env's traffic obeys right of way through `RegulatedRoad`, which stops only the
+lower-priority ControlledVehicle of a conflicting pair; the ego is not one, so the expert applies
+the rule to itself, more carefully than RegulatedRoad does:
 - a conflict is a vehicle ahead of the ego whose footprint, driven along its route at its current
-  speed, overlaps the ego's within `HORIZON` s (routes are continued from each car's current lane:
-  highway-env pops a route's head half a car length before the lane ends, and its own
-  predictions then start from the wrong lane), footprints lengthened to `BOX_LENGTH` car lengths
-  (RegulatedRoad: 1.5), with the ego driven along its route accelerating from its speed to the
-  speed limit at the IDM's comfortable rate, or at half that rate: a gap is accepted only if the
-  ego can cross it from where and how fast it is now, a standstill at the line included;
-- the ego stops (targets speed 0) for a conflicting vehicle that has priority over it, by
-  RegulatedRoad.respect_priorities' rule applied to the priorities of the junction lanes the two
-  routes take (RegulatedRoad compares the lanes the cars are on now, so that on the access roads a
-  left turn and the oncoming straight car look equal), unless it could no longer stop out of that vehicle's way
-  (its footprint where a full brake would leave it overlaps the other's route): then stopping
-  would only block the other, and the ego drives on. So it waits at the line, or inside the
-  junction before it turns across the oncoming lane, as drivers do;
-- it stops for a standing vehicle (below `STANDING`) that is in its way, and only for that:
-  a priority vehicle standing still is often waiting for the ego itself (its IDM sees the ego in
-  its lane), and yielding to it would deadlock the junction, as highway-env's own traffic does.
+  speed, overlaps the ego's within `HORIZON` s. Footprints are `BOX_LENGTH` car lengths long
+  (RegulatedRoad: 1.5). The ego is driven along its route accelerating to the speed limit at the
+  IDM's comfortable rate and at half that rate, so a gap is accepted only if the ego can cross it
+  from where and how fast it is now (RegulatedRoad assumes constant speeds: a car waiting at the
+  line conflicts with nothing). Routes are continued from each car's current lane: highway-env
+  drops a route's head half a car length before the lane ends, and its own predictions then start
+  on the wrong lane;
+- who gives way is RegulatedRoad.respect_priorities' rule applied to the priorities of the
+  junction lanes the two routes take (RegulatedRoad compares the lanes the cars are on now, so on
+  the access roads a left turn and the oncoming straight car look equal);
+- the ego stops (targets speed 0) for a conflicting vehicle with priority, unless a full brake
+  would leave it in that vehicle's way anyway: then stopping would only block the other, and the
+  ego drives on. So it waits at the line, or in the junction before turning across the oncoming
+  lane;
+- it stops for a standing vehicle (below `STANDING`) in its way, and a standing vehicle counts for
+  nothing else: one with priority is often waiting for the ego (its IDM sees the ego in its lane),
+  and giving way to it would deadlock the junction.
 The IDM also brakes for whatever is ahead in the ego's lane. The ego never reverses: braking is
 limited so that the speed reaches zero, not below, over the 0.2 s an action is held (highway-env's
 traffic does reverse a little, and is rear-ended for it).
@@ -123,13 +124,19 @@ def _trajectory(vehicle):
     return _along_route(vehicle, max(vehicle.speed, 0.0) * TIMES)
 
 
+def _standing(position, heading):
+    """A trajectory that stays where it is."""
+    return np.repeat(np.asarray(position, float)[None], len(TIMES), 0), np.full(len(TIMES), float(heading))
+
+
 def _overlap(a, b, vehicle_a, vehicle_b) -> bool:
     """Whether two trajectories' lengthened footprints overlap at some common time."""
     (pa, ha), (pb, hb) = a, b
     la, lb = BOX_LENGTH * vehicle_a.LENGTH, BOX_LENGTH * vehicle_b.LENGTH
     reach = (np.hypot(la, vehicle_a.WIDTH) + np.hypot(lb, vehicle_b.WIDTH)) / 2
     for t in np.flatnonzero(np.linalg.norm(pa - pb, axis=1) < reach):
-        if utils.rotated_rectangles_intersect((pa[t], la, vehicle_a.WIDTH, ha[t]), (pb[t], lb, vehicle_b.WIDTH, hb[t])):
+        if utils.rotated_rectangles_intersect((pa[t], la, vehicle_a.WIDTH, ha[t]),
+                                              (pb[t], lb, vehicle_b.WIDTH, hb[t])):
             return True
     return False
 
@@ -173,10 +180,8 @@ class DrivingExpert:
         """Whether the ego should stop now for the right of way or for a vehicle in its way."""
         speed_limit = driver.lane.speed_limit
         paths = [driver.path(driver.COMFORT_ACC_MAX), driver.path(driver.COMFORT_ACC_MAX / 2)]
-        braking = -ACCELERATION_RANGE[0]
-        stop = driver.path(-braking, speed=driver.speed)  # a full brake: where the ego comes to rest
-        rest = len(TIMES) - 1
-        stopped = (np.repeat(stop[0][rest:], len(TIMES), 0), np.repeat(stop[1][rest:], len(TIMES)))
+        rest_positions, rest_headings = driver.path(ACCELERATION_RANGE[0])  # a full brake
+        stopped = _standing(rest_positions[-1], rest_headings[-1])  # where it would leave the ego
         reach = (speed_limit + 10.0) * HORIZON + 2 * BOX_LENGTH * driver.LENGTH
         for other in sim.road.vehicles:
             if other is sim.vehicle or driver.front_distance_to(other) <= 0:
@@ -184,7 +189,7 @@ class DrivingExpert:
             if np.linalg.norm(other.position - driver.position) > reach:
                 continue
             if other.speed < STANDING:  # where it stands now, not where its route would take it
-                theirs = (np.repeat(other.position[None], len(TIMES), 0), np.full(len(TIMES), other.heading))
+                theirs = _standing(other.position, other.heading)
                 if any(_overlap(path, theirs, driver, other) for path in paths):
                     return True
                 continue
