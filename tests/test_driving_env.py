@@ -40,7 +40,7 @@ def test_suite_lists_the_papers_tasks_and_refuses_others():
 def test_pixels_are_stacked_uint8_and_info_carries_state():
     env = make("driving", "straight", seed=0, distractors="noise")
     assert env.action_space.shape == (2,) and env.action_space.low.min() == -1 and env.action_space.high.max() == 1
-    observations, _, infos, _ = _expert_steps(env, 3)
+    observations, _, infos, _ = _expert_steps(env, 3, seed=4)  # seed 4: a car within range
     for obs, info in zip(observations, infos):
         assert obs.shape == (9, 128, 128) and obs.dtype == np.uint8
         assert info["state"].shape == (STATE_DIM,) and info["state"].dtype == np.float32
@@ -52,8 +52,15 @@ def test_pixels_are_stacked_uint8_and_info_carries_state():
     state = infos[-1]["state"]
     assert state[:2] == pytest.approx(ego.position, abs=1e-4)
     assert state[2:5] == pytest.approx([np.cos(ego.heading), np.sin(ego.heading), ego.speed], abs=1e-4)
-    present = state[8::5]
-    assert present.sum() >= 1 and set(present) <= {0.0, 1.0}  # traffic is in range at the intersection
+    others = sorted(((np.linalg.norm(v.position - ego.position), v) for v in env.sim.road.vehicles if v is not ego),
+                    key=lambda pair: pair[0])
+    near = [v for d, v in others if d <= 60.0][:4]
+    assert near
+    rows = state[8:].reshape(4, 5)
+    assert list(rows[:, 0]) == [1.0] * len(near) + [0.0] * (4 - len(near))
+    for row, v in zip(rows, near):  # nearest first: relative position and velocity
+        assert row[1:] == pytest.approx([*(v.position - ego.position), *(v.velocity - ego.velocity)], abs=1e-3)
+    assert not rows[len(near):].any()
 
 
 def _world_distance_to_road(network, point):

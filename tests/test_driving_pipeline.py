@@ -8,6 +8,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -29,6 +30,19 @@ TINY_SAC = {"steps": 200, "sac.initial_steps": 100, "eval_every": 100, "eval_epi
 
 def test_driving_preset_predicts_action_sequences():
     assert pretrain_config("tarp-bc", "driving")["bc.sequence"] == 8
+
+
+def test_two_collection_workers_write_the_serial_episodes(tmp_path):
+    """Spawned workers build the suite and its expert themselves; the episodes must not change."""
+    serial = collect("driving", "left_turn", "expert", 2, out_dir=tmp_path / "serial", seed=3,
+                     distractors="noise", max_steps=STEPS)
+    parallel = collect("driving", "left_turn", "expert", 2, out_dir=tmp_path / "parallel", seed=3,
+                       distractors="noise", max_steps=STEPS, workers=2)
+    with open_dataset(serial) as a, open_dataset(parallel) as b:
+        assert a.num_episodes == b.num_episodes == 2
+        for x, y in zip(a.episodes(), b.episodes()):
+            for key in ("observations", "actions", "rewards", "states", "background_ids", "successes"):
+                assert np.array_equal(getattr(x, key), getattr(y, key)), key
 
 
 def test_collect_pretrain_transfer_chain(tmp_path, monkeypatch):

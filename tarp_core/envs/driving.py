@@ -68,11 +68,11 @@ TASKS = tuple(INTERSECTION_EXITS) + ("curvy_road",)
 
 # Traffic densities, one drawn per episode: intersection (initial vehicles, probability that a car
 # enters per simulated second), curvy road (upper bound of the number of other cars placed on the
-# track). highway-env's intersection default, 10 cars and 0.6 per second, gridlocks the junction in
-# some episodes (its yielding traffic ends up standing in the junction, waiting on each other);
-# "dense" stays below it.
+# track). highway-env's intersection traffic locks the junction by itself now and then (cars that
+# entered it waiting on each other), the more often the denser it is: at its default, 10 cars and
+# 0.6 per second, in about one episode in five; "dense" stays well below that.
 DENSITIES = ("sparse", "medium", "dense")
-INTERSECTION_TRAFFIC = {"sparse": (3, 0.15), "medium": (6, 0.3), "dense": (10, 0.45)}
+INTERSECTION_TRAFFIC = {"sparse": (3, 0.15), "medium": (5, 0.25), "dense": (8, 0.35)}
 CURVY_TRAFFIC = {"sparse": 2, "medium": 4, "dense": 7}
 
 NEIGHBOURS = 4

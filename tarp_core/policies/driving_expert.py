@@ -12,26 +12,32 @@ highway-env's traffic obeys right of way through `RegulatedRoad`, which stops on
 lower-priority ControlledVehicle of a conflicting pair; the ego is not one, so the expert applies
 the rule to itself, more carefully than RegulatedRoad does:
 - a conflict is a vehicle ahead of the ego whose footprint, driven along its route at its current
-  speed, overlaps the ego's within `HORIZON` s. Footprints are `BOX_LENGTH` car lengths long
-  (RegulatedRoad: 1.5). The ego is driven along its route accelerating to the speed limit at the
-  IDM's comfortable rate and at half that rate, so a gap is accepted only if the ego can cross it
-  from where and how fast it is now (RegulatedRoad assumes constant speeds: a car waiting at the
-  line conflicts with nothing). Routes are continued from each car's current lane: highway-env
-  drops a route's head half a car length before the lane ends, and its own predictions then start
-  on the wrong lane;
+  speed, overlaps the ego's within `HORIZON` s. Moving footprints are `BOX_LENGTH` car lengths
+  long (RegulatedRoad: 1.5), standing ones `STILL_LENGTH`. The ego is driven along its route
+  accelerating to the speed limit at the IDM's comfortable rate and at half that rate, so a gap is
+  accepted only if the ego can cross it from where and how fast it is now (RegulatedRoad assumes
+  constant speeds: a car waiting at the line conflicts with nothing). Routes are continued from
+  each car's current lane: highway-env drops a route's head half a car length before the lane
+  ends, and its own predictions then start on the wrong lane;
 - who gives way is RegulatedRoad.respect_priorities' rule applied to the priorities of the
   junction lanes the two routes take (RegulatedRoad compares the lanes the cars are on now, so on
   the access roads a left turn and the oncoming straight car look equal);
-- the ego stops (targets speed 0) for a conflicting vehicle with priority, unless a full brake
-  would leave it in that vehicle's way anyway: then stopping would only block the other, and the
-  ego drives on. So it waits at the line, or in the junction before turning across the oncoming
-  lane;
+- the ego gives way to a conflicting vehicle with priority, unless a full brake would leave it in
+  that vehicle's way anyway: then stopping would only block the other, and the ego drives on.
+  Before the junction it gives way at the stop line: the IDM brakes for a standing car just past
+  the line (so the ego rolls up to the line rather than stopping wherever it first sees the
+  conflict, from where no gap would be long enough); in the junction, before it turns across the
+  oncoming lane, it stops (targets speed 0);
 - it stops for a standing vehicle (below `STANDING`) in its way, and a standing vehicle counts for
   nothing else: one with priority is often waiting for the ego (its IDM sees the ego in its lane),
   and giving way to it would deadlock the junction.
 The IDM also brakes for whatever is ahead in the ego's lane. The ego never reverses: braking is
 limited so that the speed reaches zero, not below, over the 0.2 s an action is held (highway-env's
 traffic does reverse a little, and is rear-ended for it).
+
+What the expert cannot undo is highway-env's traffic locking the junction by itself (two cars in
+it, each the other's IDM front vehicle): the ego then waits until the time limit. That is its one
+common failure, in dense traffic.
 
 The expert reads the live simulator from `info["sim"]` (see tarp_core.envs.driving).
 """
@@ -42,13 +48,15 @@ import numpy as np
 from highway_env import utils
 from highway_env.road.regulation import RegulatedRoad
 from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.objects import Obstacle
 
 from tarp_core.envs.driving import ACCELERATION_RANGE, STEERING_RANGE
 
 
 HORIZON = 5.0     # s of predicted trajectories checked for conflicts (RegulatedRoad: 3)
 TIME_STEP = 0.2   # s between predicted positions
-BOX_LENGTH = 2.0  # footprints checked for overlap: this many car lengths long, one car wide
+BOX_LENGTH = 2.0  # moving footprints checked for overlap: this many car lengths long, one car wide
+STILL_LENGTH = 1.2  # standing footprints: a car length and a margin (no timing to be unsure of)
 STANDING = 1.0    # m/s: below this a vehicle counts as standing in the way
 TIMES = np.arange(TIME_STEP, HORIZON + 1e-9, TIME_STEP)
 
@@ -126,13 +134,15 @@ def _trajectory(vehicle):
 
 def _standing(position, heading):
     """A trajectory that stays where it is."""
-    return np.repeat(np.asarray(position, float)[None], len(TIMES), 0), np.full(len(TIMES), float(heading))
+    return (np.repeat(np.asarray(position, float)[None], len(TIMES), 0), np.full(len(TIMES), float(heading)),
+            STILL_LENGTH)
 
 
 def _overlap(a, b, vehicle_a, vehicle_b) -> bool:
-    """Whether two trajectories' lengthened footprints overlap at some common time."""
-    (pa, ha), (pb, hb) = a, b
-    la, lb = BOX_LENGTH * vehicle_a.LENGTH, BOX_LENGTH * vehicle_b.LENGTH
+    """Whether two trajectories' footprints overlap at some common time (a trajectory is
+    (positions, headings) or, standing, (positions, headings, length in car lengths))."""
+    (pa, ha, *fa), (pb, hb, *fb) = a, b
+    la, lb = (fa or [BOX_LENGTH])[0] * vehicle_a.LENGTH, (fb or [BOX_LENGTH])[0] * vehicle_b.LENGTH
     reach = (np.hypot(la, vehicle_a.WIDTH) + np.hypot(lb, vehicle_b.WIDTH)) / 2
     for t in np.flatnonzero(np.linalg.norm(pa - pb, axis=1) < reach):
         if utils.rotated_rectangles_intersect((pa[t], la, vehicle_a.WIDTH, ha[t]),
@@ -176,13 +186,15 @@ class DrivingExpert:
         return driver
 
     @staticmethod
-    def must_yield(sim, driver) -> bool:
-        """Whether the ego should stop now for the right of way or for a vehicle in its way."""
+    def must_yield(sim, driver):
+        """Why the ego should stop now: "priority" (it must give way), "standing" (a vehicle stands
+        in its way), or None."""
         speed_limit = driver.lane.speed_limit
         paths = [driver.path(driver.COMFORT_ACC_MAX), driver.path(driver.COMFORT_ACC_MAX / 2)]
         rest_positions, rest_headings = driver.path(ACCELERATION_RANGE[0])  # a full brake
         stopped = _standing(rest_positions[-1], rest_headings[-1])  # where it would leave the ego
         reach = (speed_limit + 10.0) * HORIZON + 2 * BOX_LENGTH * driver.LENGTH
+        reason = None
         for other in sim.road.vehicles:
             if other is sim.vehicle or driver.front_distance_to(other) <= 0:
                 continue  # behind or beside the ego: stopping would not help
@@ -191,15 +203,26 @@ class DrivingExpert:
             if other.speed < STANDING:  # where it stands now, not where its route would take it
                 theirs = _standing(other.position, other.heading)
                 if any(_overlap(path, theirs, driver, other) for path in paths):
-                    return True
+                    return "standing"
                 continue
             if not _ego_must_give_way(driver, other):
                 continue  # the ego has the right of way
             theirs = _trajectory(other)
             if (any(_overlap(path, theirs, driver, other) for path in paths)
                     and not _overlap(stopped, theirs, driver, other)):
-                return True
-        return False
+                reason = "priority"
+        return reason
+
+    @staticmethod
+    def stop_line_acceleration(driver):
+        """The IDM acceleration towards a standing car just past the end of the access lane, or
+        None once the ego's front is past the line."""
+        lane = driver.lane
+        s = lane.local_coordinates(driver.position)[0]
+        if driver.lane_index[0].startswith("ir") or s + driver.LENGTH / 2 > lane.length:
+            return None
+        line = Obstacle(driver.road, lane.position(lane.length + driver.LENGTH / 2, 0), lane.heading_at(lane.length))
+        return driver.acceleration(ego_vehicle=driver, front_vehicle=line)
 
     def act(self, obs, info):
         sim = info["sim"]
@@ -207,7 +230,9 @@ class DrivingExpert:
             self._start(sim)
         driver = self._sync(sim)
         speed_limit = driver.lane.speed_limit
-        yielding = isinstance(sim.road, RegulatedRoad) and self.must_yield(sim, driver)
+        reason = self.must_yield(sim, driver) if isinstance(sim.road, RegulatedRoad) else None
+        line = self.stop_line_acceleration(driver) if reason == "priority" else None
+        yielding = reason is not None and line is None  # stop where it is
         driver.target_speed = 0.0 if yielding else speed_limit
         vehicles = sim.road.vehicles
         index = vehicles.index(sim.vehicle)
@@ -218,6 +243,8 @@ class DrivingExpert:
             vehicles[index] = sim.vehicle
         hold = 1.0 / sim.config["policy_frequency"]
         acceleration = driver.action["acceleration"]
+        if line is not None:
+            acceleration = min(acceleration, line)
         if yielding:  # the IDM at target speed 0 accelerates a standing car (0 / 0 speed ratio): stop
             acceleration = min(acceleration, 0.0)
         acceleration = max(acceleration, -max(driver.speed, 0.0) / hold)  # never reverse
