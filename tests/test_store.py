@@ -62,7 +62,8 @@ def test_upgrade_of_empty_db_matches_schema_sql(tmp_path, url):
     reference = sqlite3.connect(":memory:")
     reference.executescript((SCHEMA_DIR / "schema.sql").read_text())
     assert migrated == _describe(reference)
-    assert set(migrated) == {"alembic_version", "runs", "metrics", "datasets", "run_datasets", "artifacts"}
+    assert set(migrated) == {"alembic_version", "runs", "metrics", "datasets", "run_datasets", "artifacts",
+                             "run_tags"}
     assert ("ix_metrics_run_id_key_step", ("run_id", "key", "step"), 0) in migrated["metrics"]["indexes"]
 
 
@@ -276,6 +277,36 @@ def test_find_completed_matches_json_equal_configs(store):
     assert store.find_completed("transfer", "atc", "dmc", "run", 1, config) is None
     assert store.find_completed("transfer", "atc", "dmc", "run", 0, {**config, "steps": 200}) is None
     assert store.find_completed("transfer", "atc", "dmc", None, 0, config) is None
+
+    assert store.find_completed("transfer", "atc", "dmc", "run", 0, {"steps": 100}) is None  # exact by default
+
+
+def test_find_completed_by_subset_ignores_derived_entries_and_may_ignore_method(store):
+    config = {"lr": 1e-4, "steps": 100, "encoder": "3", "representation": "pretrained"}
+    done = store.start_run("transfer", "tarp-bc", "dmc", "run", 0, config=config)
+    done.finish()
+    asked = {"lr": 1e-4, "steps": 100, "encoder": "3"}
+    assert store.find_completed("transfer", None, "dmc", "run", 0, asked, subset=True).id == done.id
+    assert store.find_completed("transfer", "tarp-bc", "dmc", "run", 0, asked, subset=True).id == done.id
+    assert store.find_completed("transfer", "atc", "dmc", "run", 0, asked, subset=True) is None
+    assert store.find_completed("transfer", None, "dmc", "run", 0, {**asked, "encoder": "4"}, subset=True) is None
+    assert store.find_completed("transfer", None, "dmc", "run", 0, {**asked, "finetune": True}, subset=True) is None
+
+
+def test_tags_label_runs_once_and_find_them(store):
+    a = store.start_run("pretrain", "atc", "dmc", None, 0, config={})
+    b = store.start_run("pretrain", "vae", "dmc", None, 0, config={})
+    store.tag_run(a.id, {"recipe": "probing-dmc"})
+    store.tag_run(a.id, {"recipe": "probing-dmc", "data-quality-dmc/data": "random"})
+    store.tag_run(a.id, {"recipe": "data-quality-dmc"})
+    store.tag_run(b.id, {"recipe": "data-quality-dmc"})
+    assert store.run_tags(a.id) == {"data-quality-dmc/data": ["random"], "recipe": ["data-quality-dmc", "probing-dmc"]}
+    assert store.tagged_runs("recipe", "data-quality-dmc") == [a.id, b.id]
+    assert store.tagged_runs("recipe", "probing-dmc") == [a.id]
+    assert store.tagged_runs("recipe") == [a.id, b.id]
+    assert store.run_tags(12345) == {}
+    with pytest.raises(BadInput, match="no run with id 999"):
+        store.tag_run(999, {"recipe": "x"})
 
 
 # ---- metrics ---------------------------------------------------------------------------------

@@ -113,3 +113,17 @@ class Artifact(Base):
     created_at: Mapped[datetime] = mapped_column(Timestamp)
 
     __table_args__ = (Index("ix_artifacts_run_id", "run_id"),)
+
+
+class RunTag(Base):
+    """A label on a run, e.g. recipe=data-quality-dmc, or data-quality-dmc/data=random: which study a
+    run belongs to and which variant of it. Labels are not configuration: a run reused by a second
+    study gets that study's tags too."""
+
+    __tablename__ = "run_tags"
+
+    run_id: Mapped[int] = mapped_column(ForeignKey("runs.id", ondelete="CASCADE"), primary_key=True)
+    key: Mapped[str] = mapped_column(String(128), primary_key=True)
+    value: Mapped[str] = mapped_column(String(255), primary_key=True)
+
+    __table_args__ = (Index("ix_run_tags_key_value", "key", "value"),)

@@ -27,12 +27,12 @@ from sqlalchemy import and_, func, insert, select, update
 
 from tarp_core.errors import BadInput, unknown
 from tarp_core.store.engine import create_store_engine, display_url, migrate, write_engine
-from tarp_core.store.models import Artifact, Dataset, Metric, Run, RunDataset
+from tarp_core.store.models import Artifact, Dataset, Metric, Run, RunDataset, RunTag
 from tarp_core.store.records import (FINAL_STATUSES, RUN_KINDS, RUN_STATUSES, SUPERVISIONS,
                                      ArtifactRecord, DatasetRecord, MetricRow, RunRecord)
 
 RUNS, METRICS, DATASETS = Run.__table__, Metric.__table__, Dataset.__table__
-RUN_DATASETS, ARTIFACTS = RunDataset.__table__, Artifact.__table__
+RUN_DATASETS, ARTIFACTS, RUN_TAGS = RunDataset.__table__, Artifact.__table__, RunTag.__table__
 
 HEARTBEAT_EVERY_S = 10.0
 MAX_KEY_LENGTH = 128
@@ -133,17 +133,25 @@ class Store:
 
     def find_completed(self, kind: str, method: Optional[str], suite: Optional[str],
                        task: Optional[str], seed: Optional[int],
-                       config: Mapping) -> Optional[RunRecord]:
-        """The latest completed run with these fields and a JSON-equal config, or None."""
+                       config: Mapping, subset: bool = False) -> Optional[RunRecord]:
+        """The latest completed run with these fields and a JSON-equal config, or None.
+
+        With `subset`, the run's config need only hold every entry of `config` (a run function
+        adds entries it derives from its arguments), and method None matches any method.
+        """
         wanted = normalize_config(config or {})
         query = select(RUNS).where(RUNS.c.kind == kind, RUNS.c.status == "completed")
-        for column, value in (("method", method), ("suite", suite), ("task", task), ("seed", seed)):
+        fields = [("suite", suite), ("task", task), ("seed", seed)]
+        if method is not None or not subset:
+            fields.append(("method", method))
+        for column, value in fields:
             query = query.where(RUNS.c[column].is_(None) if value is None else RUNS.c[column] == value)
         with self._engine.connect() as conn:
             rows = conn.execute(query.order_by(RUNS.c.id.desc())).all()
         # Compared here, not in SQL: JSON equality is not portable across databases.
         for row in rows:
-            if row.config == wanted:
+            if row.config == wanted or (subset and all(k in row.config and row.config[k] == v
+                                                       for k, v in wanted.items())):
                 return RunRecord.from_row(row)
         return None
 
@@ -268,6 +276,35 @@ class Store:
             query = query.where(ARTIFACTS.c.kind == kind)
         with self._engine.connect() as conn:
             return [ArtifactRecord.from_row(row) for row in conn.execute(query)]
+
+    # ---- tags -----------------------------------------------------------------------------
+
+    def tag_run(self, run_id: int, tags: Mapping[str, str]) -> None:
+        """Label a run (key -> value); a label it already has is kept once."""
+        with self._write() as conn:
+            self._require_run(conn, run_id)
+            have = {(r.key, r.value) for r in conn.execute(select(RUN_TAGS).where(RUN_TAGS.c.run_id == int(run_id)))}
+            rows = [{"run_id": int(run_id), "key": str(k), "value": str(v)} for k, v in tags.items()
+                    if (str(k), str(v)) not in have]
+            if rows:
+                conn.execute(insert(RUN_TAGS), rows)
+
+    def run_tags(self, run_id: int) -> Dict[str, List[str]]:
+        """A run's labels: key -> its values, sorted."""
+        query = select(RUN_TAGS).where(RUN_TAGS.c.run_id == int(run_id)).order_by(RUN_TAGS.c.key, RUN_TAGS.c.value)
+        tags: Dict[str, List[str]] = {}
+        with self._engine.connect() as conn:
+            for row in conn.execute(query):
+                tags.setdefault(row.key, []).append(row.value)
+        return tags
+
+    def tagged_runs(self, key: str, value: Optional[str] = None) -> List[int]:
+        """Ids of the runs labelled `key` (= `value`, when given), ascending."""
+        query = select(RUN_TAGS.c.run_id).where(RUN_TAGS.c.key == key).distinct().order_by(RUN_TAGS.c.run_id)
+        if value is not None:
+            query = query.where(RUN_TAGS.c.value == value)
+        with self._engine.connect() as conn:
+            return [int(r) for r in conn.execute(query).scalars()]
 
     # ---- internals used by ActiveRun ------------------------------------------------------
 
