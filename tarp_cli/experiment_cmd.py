@@ -1,0 +1,97 @@
+"""`tarp experiment`: the paper's experiments as recipes (tarp_core/recipes/*.toml) run with one command."""
+
+import json
+from pathlib import Path
+
+import typer
+
+from tarp_cli.context import get_store
+from rich.markup import escape
+
+from tarp_cli.progress import console, rich_progress
+
+
+def register(app: typer.Typer) -> None:
+    experiment_app = typer.Typer(help="The paper's experiments as recipes: list them, see a plan, run one.",
+                                 no_args_is_help=True)
+    experiment_app.command("list")(list_recipes)
+    experiment_app.command("show")(show)
+    experiment_app.command("run")(run)
+    app.add_typer(experiment_app, name="experiment")
+
+
+SCALE_HELP = "tiny (minutes; what the tests run), small (a few hours on 2 CPU cores) or paper (the paper's budgets)."
+
+
+def list_recipes(as_json: bool = typer.Option(False, "--json", help="Print the recipes as JSON.")):
+    """The recipes, each with the paper's figure it reproduces."""
+    from tarp_core.recipes import load_recipe, recipe_names
+
+    recipes = [load_recipe(n) for n in recipe_names()]
+    if as_json:
+        typer.echo(json.dumps([{"name": r.name, "figure": r.figure, "suite": r.suite, "plot": r.plot,
+                                "description": r.description} for r in recipes], indent=2))
+        return
+    from rich.table import Table
+
+    table = Table("recipe", "the paper's", "suite")
+    for r in recipes:
+        table.add_row(r.name, r.figure, r.suite)
+    console.print(table)
+    console.print("what one runs: tarp experiment show <recipe> --scale tiny|small|paper; "
+                  "run it: tarp experiment run <recipe> --scale ...")
+
+
+def show(
+    name: str = typer.Argument(..., help="Recipe name (see tarp experiment list) or path of a recipe .toml file."),
+    scale: str = typer.Option("small", "--scale", help=SCALE_HELP),
+    as_json: bool = typer.Option(False, "--json", help="Print the plan as JSON."),
+):
+    """The runs a recipe makes at a scale, in the order they run (nothing is run)."""
+    from tarp_core.recipes import load_recipe, plan
+
+    recipe = load_recipe(name)
+    jobs = plan(recipe, scale)
+    if as_json:
+        typer.echo(json.dumps([{"stage": j.stage, "key": j.key, "params": dict(j.params), "tags": dict(j.tags)}
+                               for j in jobs], indent=2))
+        return
+    console.print(escape(f"{recipe.name} ({recipe.figure}): {recipe.description}"), highlight=False)
+    console.print(f"at scale {scale}: {len(jobs)} runs")
+    for i, job in enumerate(jobs, 1):
+        console.print(f"{i:4d}. {escape(job.key)}", highlight=False)
+
+
+def run(
+    name: str = typer.Argument(..., help="Recipe name (see tarp experiment list) or path of a recipe .toml file."),
+    scale: str = typer.Option("small", "--scale", help=SCALE_HELP),
+    workers: int = typer.Option(1, "--workers", min=1,
+                                help="Processes: independent runs of a stage run this many at a time (one torch "
+                                     "thread each); collections use them as collection workers."),
+    root: Path = typer.Option(Path("."), "--root", help="Folder for datasets/, checkpoints/ and saliency/."),
+    as_json: bool = typer.Option(False, "--json", help="Print every job's outcome as JSON."),
+):
+    """Run a recipe: every collection, pretraining, transfer and probe its figure needs.
+
+    Runs the store already holds completed with the same config and seed are reused, so an interrupted
+    recipe resumes where it stopped when run again. Every run is tagged with the recipe; see the figure
+    with: tarp report --recipe <name>.
+    """
+    from tarp_core.recipes import load_recipe, run_recipe
+
+    recipe = load_recipe(name)
+    store = get_store()
+    with rich_progress("steps") as progress:
+        result = run_recipe(recipe, scale, store, workers=workers, root=root, progress=progress,
+                            log=lambda line: console.print(escape(line), highlight=False))
+    counts = result.counts()
+    if as_json:
+        typer.echo(json.dumps({"recipe": recipe.name, "scale": scale, "counts": counts,
+                               "jobs": [{"key": j.key, "stage": j.stage, "status": j.status, "run_id": j.run_id,
+                                         "seconds": round(j.seconds, 1), "error": j.error} for j in result.jobs]},
+                              indent=2))
+    else:
+        console.print(", ".join(f"{n} {status}" for status, n in sorted(counts.items())))
+        console.print(f"see the figure with: tarp report --recipe {recipe.name}")
+    if result.failed:
+        raise typer.Exit(1)

@@ -1,0 +1,261 @@
+"""A recipe: the runs one of the paper's figures needs, read from a TOML file (see README.md here).
+
+`load_recipe(name)` reads and checks `<name>.toml`; `plan(recipe, scale)` turns it into `Job`s in the
+order they must run (partial experts, collections, pretraining, transfers, probes, saliency maps).
+A job names what it needs from earlier jobs (`needs`: job keys); the runner fills those in.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Mapping, Optional, Sequence, Tuple
+
+from tarp_core.errors import BadInput, unknown
+
+RECIPES_DIR = Path(__file__).resolve().parent
+SCALES = ("tiny", "small", "paper")
+STAGES = ("expert", "collect", "pretrain", "transfer", "probe", "saliency")  # the order jobs run in
+BASELINES = ("scratch", "oracle", "policy-transfer")
+ALGOS = ("sac", "sqil")
+TOP_KEYS = {"description", "figure", "suite", "plot", "compare", "scales", "data", "pretrain", "transfer",
+            "probe", "saliency"}
+
+
+@dataclass(frozen=True)
+class Job:
+    """One run to make. `params` are the run function's arguments; `needs` maps a parameter to the keys
+    of the earlier jobs whose outputs it takes; `tags` label the run (variant of the study)."""
+
+    stage: str
+    key: str
+    params: Mapping
+    needs: Mapping[str, Tuple[str, ...]] = field(default_factory=dict)
+    tags: Mapping[str, str] = field(default_factory=dict)
+
+
+@dataclass
+class Recipe:
+    name: str
+    description: str
+    figure: str
+    suite: str
+    plot: str
+    compare: Optional[str]
+    raw: Dict
+
+    def scale(self, scale: str) -> Dict:
+        """The budgets of one scale: scales.toml's, then this recipe's own overrides."""
+        if scale not in SCALES:
+            raise unknown("scale", scale, SCALES)
+        base = _read_toml(RECIPES_DIR / "scales.toml")
+        values = dict(base[scale], name=scale)
+        for key, value in self.raw.get("scales", {}).get(scale, {}).items():
+            if key not in values:
+                raise BadInput(f"recipe {self.name}: [scales.{scale}] sets unknown budget {key!r}; "
+                               f"known: {', '.join(sorted(values))}")
+            values[key] = {**values[key], **value} if isinstance(values[key], dict) else value
+        return values
+
+
+def recipe_names() -> List[str]:
+    return sorted(p.stem for p in RECIPES_DIR.glob("*.toml") if p.stem != "scales")
+
+
+def load_recipe(name_or_path: str) -> Recipe:
+    """A recipe by name (one of recipe_names()) or by the path of a .toml file; checked."""
+    path = Path(name_or_path)
+    if path.suffix != ".toml":
+        if name_or_path not in recipe_names():
+            raise unknown("recipe", name_or_path, recipe_names())
+        path = RECIPES_DIR / f"{name_or_path}.toml"
+    elif not path.is_file():
+        raise BadInput(f"no recipe file {path}")
+    raw = _read_toml(path)
+    name = path.stem
+    extra = set(raw) - TOP_KEYS
+    if extra:
+        raise BadInput(f"recipe {name}: unknown entries {', '.join(sorted(extra))}; known: {', '.join(sorted(TOP_KEYS))}")
+    for key in ("description", "figure", "suite", "plot"):
+        if not isinstance(raw.get(key), str):
+            raise BadInput(f"recipe {name}: needs a text entry {key!r}")
+    recipe = Recipe(name, raw["description"], raw["figure"], raw["suite"], raw["plot"], raw.get("compare"), raw)
+    plan(recipe, "tiny")  # every reference resolves, every method and task exists
+    return recipe
+
+
+def _read_toml(path: Path) -> Dict:
+    try:
+        return tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as err:
+        raise BadInput(f"recipe file {path} is not valid TOML: {err}") from None
+
+
+# ---- planning ------------------------------------------------------------------------------------
+
+def plan(recipe: Recipe, scale: str) -> List[Job]:
+    from tarp_core.envs import get_suite
+
+    suite = get_suite(recipe.suite)
+    budget = recipe.scale(scale)
+    seeds = [int(s) for s in budget["seeds"]]
+    data = _data_groups(recipe, suite, budget)
+    jobs: List[Job] = []
+    for group in data.values():
+        jobs.extend(group["jobs"])
+    encoders = _pretrain_jobs(recipe, suite, budget, data, jobs)
+    _transfer_jobs(recipe, suite, budget, data, encoders, seeds, jobs)
+    _analysis_jobs(recipe, budget, data, encoders, jobs)
+    order = {stage: i for i, stage in enumerate(STAGES)}
+    return sorted(jobs, key=lambda job: order[job.stage])  # stable: the recipe's order within a stage
+
+
+def _tasks(suite, spec) -> List[str]:
+    if spec in ("pretrain", None):
+        return list(suite.pretrain_tasks)
+    if spec == "target":
+        return list(suite.target_tasks)
+    if isinstance(spec, str):
+        spec = [spec]
+    return [suite.check_task(t) for t in spec]
+
+
+def _data_groups(recipe: Recipe, suite, budget: Dict) -> Dict[str, Dict]:
+    """name -> {"label", "tasks", "jobs" (collect and partial-expert jobs), "keys" (collect job keys)}."""
+    groups: Dict[str, Dict] = {}
+    for entry in recipe.raw.get("data", []):
+        name = entry.get("name", "expert")
+        where = f"recipe {recipe.name}: data group {name!r}"
+        if name in groups:
+            raise BadInput(f"{where} is defined twice")
+        tasks = _tasks(suite, entry.get("tasks"))
+        if entry.get("total_episodes"):  # the data size is held constant across groups
+            episodes = max(1, int(budget["total_episodes"]) // len(tasks))
+        else:
+            episodes = int(entry.get("episodes", budget["episodes"]))
+        policy = entry.get("policy", "expert")
+        supervision = entry.get("supervision", "rewards")
+        jobs, keys = [], []
+        expert_key = None
+        if policy == "partial":  # a partially trained state-based SAC expert per task, trained first
+            expert_key = f"expert partial {suite.name} {','.join(tasks)}"
+            jobs.append(Job("expert", expert_key, {"suite": suite.name, "tasks": tasks,
+                                                   "steps": int(budget["partial_expert_steps"]), "scale": budget["name"]}))
+        for task in tasks:
+            sup = supervision.get(task, "rewards") if isinstance(supervision, dict) else supervision
+            if sup not in ("rewards", "demonstrations"):
+                raise BadInput(f"{where}: supervision must be rewards or demonstrations, got {sup!r}")
+            key = f"collect {suite.name} {task} {policy} {episodes} episodes {sup}"
+            params = {"suite": suite.name, "task": task, "policy": policy, "episodes": episodes,
+                      "supervision": sup, "max_steps": budget.get("max_steps"), "scale": budget["name"]}
+            jobs.append(Job("collect", key, params, needs={"expert": (expert_key,)} if expert_key else {}))
+            keys.append(key)
+        groups[name] = {"label": entry.get("label", name), "tasks": tasks, "jobs": jobs, "keys": keys}
+    return groups
+
+
+def _group(recipe: Recipe, data: Dict, name: str, where: str) -> Dict:
+    if name not in data:
+        raise BadInput(f"recipe {recipe.name}: {where} uses data group {name!r}; defined: {', '.join(data) or 'none'}")
+    return data[name]
+
+
+def _methods(spec) -> List[str]:
+    from tarp_core.objectives import OBJECTIVES, check_method
+
+    if spec == "all":
+        return [m for m in OBJECTIVES if m != "policy-bc"]
+    for m in spec:
+        check_method(m)
+    return list(spec)
+
+
+def _pretrain_jobs(recipe: Recipe, suite, budget: Dict, data: Dict, jobs: List[Job]) -> Dict[Tuple[str, str], Job]:
+    """(method, data label) -> pretrain job; one per method and data group list."""
+    encoders: Dict[Tuple[str, str], Job] = {}
+    wants_policy = "policy-transfer" in recipe.raw.get("transfer", {}).get("encoders", [])
+    entries = []
+    for entry in recipe.raw.get("pretrain", []):
+        names = entry.get("data", "expert")
+        groups = [_group(recipe, data, n, "[[pretrain]]") for n in ([names] if isinstance(names, str) else names)]
+        entries.append((entry, groups, entry.get("label", "+".join(g["label"] for g in groups))))
+    compared = len({label for _, _, label in entries}) > 1  # the recipe compares pretraining data
+    for entry, groups, label in entries:
+        methods = _methods(entry.get("methods", "all"))
+        if wants_policy and "policy-bc" not in methods:
+            methods.append("policy-bc")  # the policy-transfer baseline's pretrained policy
+        collect_keys = tuple(k for g in groups for k in g["keys"])
+        tags = {"data": label} if compared else {}
+        for method in methods:
+            steps = budget["pred_steps"] if method in ("pred-o", "pred-r+o") else budget["pretrain_steps"]
+            key = " ".join(w for w in ("pretrain", method, _variant(tags)) if w)
+            job = Job("pretrain", key, {"method": method, "suite": suite.name, "steps": int(steps),
+                                        "overrides": dict(budget.get("pretrain_set", {}))},
+                      needs={"files": collect_keys}, tags=tags)
+            jobs.append(job)
+            encoders[(method, label)] = job
+    return encoders
+
+
+def _transfer_jobs(recipe, suite, budget, data, encoders, seeds, jobs) -> None:
+    entry = recipe.raw.get("transfer")
+    if entry is None:
+        return
+    tasks = _tasks(suite, entry.get("tasks", "target"))
+    algo = entry.get("algo", "sac")
+    if algo not in ALGOS:
+        raise unknown(f"recipe {recipe.name}: algo", algo, ALGOS)
+    demos = None
+    if algo == "sqil":
+        demos = _group(recipe, data, entry.get("demos", "demos"), "[transfer] demos")
+    sources = []  # (source label, pretrain job or None)
+    for name in entry.get("encoders", ["pretrained"]):
+        if name == "pretrained":
+            sources += [(m, job) for (m, _), job in encoders.items() if m != "policy-bc"]
+        elif name in BASELINES:
+            policy = [job for (m, _), job in encoders.items() if m == "policy-bc"]
+            sources.append((name, policy[0] if name == "policy-transfer" else None))
+        else:
+            raise unknown(f"recipe {recipe.name}: [transfer] encoder", name, ("pretrained",) + BASELINES)
+    set_key = "ppo_set" if suite.discrete else "transfer_set"
+    overrides = {"steps": int(budget["transfer_steps"]), **budget.get(set_key, {})}
+    for finetune in entry.get("finetune", [False]):
+        for source, pretrain_job in sources:
+            if finetune and source in ("oracle", "policy-transfer"):
+                continue  # nothing to finetune / always finetuned
+            for task in tasks:
+                for seed in seeds:
+                    tags = dict(pretrain_job.tags) if pretrain_job is not None else {}
+                    tags.update(finetune="finetuned" if finetune or source == "policy-transfer" else "frozen",
+                                algo=algo)
+                    key = " ".join(w for w in ("transfer", source, _variant(tags), "finetuned" if finetune else "",
+                                               "sqil" if algo == "sqil" else "", task, f"seed {seed}") if w)
+                    needs = {"encoder": (pretrain_job.key,)} if pretrain_job is not None else {}
+                    if demos is not None:
+                        needs["demos"] = tuple(demos["keys"])
+                    jobs.append(Job("transfer", key, {"suite": suite.name, "task": task, "source": source,
+                                                      "seed": seed, "finetune": bool(finetune), "algo": algo,
+                                                      "size": budget["size"], "overrides": overrides},
+                                    needs=needs, tags=tags))
+
+
+def _analysis_jobs(recipe, budget, data, encoders, jobs) -> None:
+    for stage in ("probe", "saliency"):
+        entry = recipe.raw.get(stage)
+        if entry is None:
+            continue
+        group = _group(recipe, data, entry.get("data", "probe"), f"[{stage}]")
+        chosen = [(m, job) for (m, _), job in encoders.items() if m != "policy-bc"]
+        targets = entry.get("targets", ["state", "background"]) if stage == "probe" else ["saliency"]
+        for method, pretrain_job in chosen:
+            for target in targets:
+                key = " ".join(w for w in (stage, target, method, _variant(pretrain_job.tags)) if w)
+                params = {"target": target, "steps": int(budget["probe_steps"]), "frames": int(budget["saliency_frames"])}
+                jobs.append(Job(stage, key, params, needs={"encoder": (pretrain_job.key,), "files": tuple(group["keys"])},
+                                tags=dict(pretrain_job.tags)))
+
+
+def _variant(tags: Mapping[str, str]) -> str:
+    """The data variant a job belongs to, for its key: "[random]", or "" for a recipe with one data group."""
+    return f"[{tags['data']}]" if "data" in tags else ""

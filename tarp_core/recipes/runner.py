@@ -1,0 +1,259 @@
+"""Carry out a recipe's plan: each job makes one run in the store, unless the store already holds a
+completed run with the same config and seed (then that run is reused), so an interrupted recipe
+resumes where it stopped. Every run the recipe made or reused is tagged recipe=<name> and
+<name>/<axis>=<variant>.
+
+Files land under `root`: datasets/recipes/<scale>-<episodes>ep[-demos]/<suite>/<task>-<policy>.h5 (the
+same collection settings give the same file, so recipes share data), checkpoints/ for encoders and
+checkpoints/recipes/partial-experts-<scale>/ for partially trained experts.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Dict, List, Optional
+
+from tarp_core.errors import BadInput
+from tarp_core.progress import ProgressFn, no_progress
+from tarp_core.recipes.recipe import STAGES, Job, Recipe, plan
+
+LogFn = Callable[[str], None]
+
+
+@dataclass
+class JobResult:
+    key: str
+    stage: str
+    status: str            # done | reused | failed | blocked
+    output: object = None  # a dataset path, a run id, {task: expert path}
+    run_id: Optional[int] = None
+    seconds: float = 0.0
+    error: Optional[str] = None
+
+
+@dataclass
+class RecipeResult:
+    recipe: str
+    scale: str
+    jobs: List[JobResult] = field(default_factory=list)
+
+    @property
+    def failed(self) -> List[JobResult]:
+        return [j for j in self.jobs if j.status in ("failed", "blocked")]
+
+    def counts(self) -> Dict[str, int]:
+        out: Dict[str, int] = {}
+        for j in self.jobs:
+            out[j.status] = out.get(j.status, 0) + 1
+        return out
+
+
+def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, root: Path = Path("."),
+               progress: ProgressFn = no_progress, log: LogFn = lambda line: None) -> RecipeResult:
+    """Run every job of `recipe` at `scale`; `workers` processes run a stage's independent jobs at once
+    (collections use them as collection workers instead). A failed job blocks the jobs that need it,
+    not the others; the result lists both."""
+    if workers < 1:
+        raise BadInput(f"--workers must be >= 1, got {workers}")
+    jobs = plan(recipe, scale)
+    result = RecipeResult(recipe.name, scale)
+    outputs: Dict[str, JobResult] = {}
+    context = {"store_url": store.url, "root": str(Path(root).resolve()), "workers": workers,
+               "threads": 1 if workers > 1 else 2}
+    total = len(jobs)
+    for stage in STAGES:
+        batch = [j for j in jobs if j.stage == stage]
+        ready, blocked = [], []
+        for job in batch:
+            missing = [k for keys in job.needs.values() for k in keys if outputs[k].status not in ("done", "reused")]
+            (blocked if missing else ready).append((job, missing))
+        for job, missing in blocked:
+            outputs[job.key] = JobResult(job.key, stage, "blocked", error=f"needs {missing[0]}, which failed")
+        parallel = workers > 1 and stage not in ("collect",)
+        for done in _execute([j for j, _ in ready], outputs, context, parallel, progress):
+            outputs[done.key] = done
+            if done.run_id is not None:
+                job = next(j for j, _ in ready if j.key == done.key)
+                store.tag_run(done.run_id, {"recipe": recipe.name,
+                                            **{f"{recipe.name}/{k}": v for k, v in job.tags.items()}})
+            finished = sum(1 for r in outputs.values())
+            what = {"done": f"done in {done.seconds:.0f} s", "reused": "reused", "failed": f"FAILED: {done.error}",
+                    "blocked": f"blocked: {done.error}"}[done.status]
+            log(f"[{finished}/{total}] {done.key}: {what}" + (f" (run {done.run_id})" if done.run_id else ""))
+        for job, _ in blocked:
+            log(f"[{len(outputs)}/{total}] {job.key}: blocked: {outputs[job.key].error}")
+    result.jobs = [outputs[j.key] for j in jobs]
+    return result
+
+
+def _execute(jobs: List[Job], outputs, context, parallel: bool, progress: ProgressFn):
+    """Yield each job's JobResult as it finishes (serially, or in a process pool)."""
+    inputs = lambda job: {name: [outputs[k].output for k in keys] for name, keys in job.needs.items()}  # noqa: E731
+    if not parallel or len(jobs) < 2:
+        for job in jobs:
+            yield run_job(job, inputs(job), context, progress)
+        return
+    spawn = multiprocessing.get_context("spawn")  # no forked torch or renderer state
+    with ProcessPoolExecutor(max_workers=context["workers"], mp_context=spawn) as pool:
+        pending = {pool.submit(run_job, job, inputs(job), context): job for job in jobs}
+        while pending:
+            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                pending.pop(future)
+                yield future.result()
+
+
+def run_job(job: Job, inputs: Dict, context: Dict, progress: ProgressFn = no_progress) -> JobResult:
+    """Run one job (in this process); errors become a failed JobResult, interruptions propagate."""
+    import torch
+
+    from tarp_core.store import Store
+
+    torch.set_num_threads(context["threads"])
+    store = Store(context["store_url"])
+    started = time.monotonic()
+    try:
+        status, output, run_id = RUNNERS[job.stage](job, inputs, store, context, progress)
+    except KeyboardInterrupt:
+        raise
+    except Exception as err:  # noqa: BLE001 - recorded, and the jobs that need it are blocked
+        message = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        return JobResult(job.key, job.stage, "failed", seconds=time.monotonic() - started, error=message)
+    return JobResult(job.key, job.stage, status, output, run_id, time.monotonic() - started)
+
+
+# ---- one function per stage: (job, inputs, store, context, progress) -> (status, output, run id) ----------
+
+def _partial_experts_dir(context, scale: str) -> Path:
+    return Path(context["root"]) / "checkpoints" / "recipes" / f"partial-experts-{scale}"
+
+
+def _expert(job, inputs, store, context, progress):
+    from tarp_core.config import expert_config
+    from tarp_core.rl.expert_training import train_experts
+
+    p = job.params
+    out = _partial_experts_dir(context, p["scale"])
+    paths = {task: out / f"{p['suite']}-{task}.pt" for task in p["tasks"]}  # train_experts' names
+    if all(path.is_file() for path in paths.values()):
+        return "reused", {t: str(path) for t, path in paths.items()}, None
+    config = expert_config({"steps": p["steps"]})
+    with store.run(kind="expert", method="partial", suite=p["suite"], task=",".join(p["tasks"]), seed=0,
+                   config=config) as run:
+        train_experts(p["suite"], p["tasks"], config, out, seed=0, run=run, progress=progress,
+                      threads=context["threads"], state_path=out / f"state-{p['suite']}.pt")
+    return "done", {t: str(path) for t, path in paths.items()}, run.id
+
+
+def _collect(job, inputs, store, context, progress):
+    from tarp_core.data.collect import collect, dataset_path
+
+    p = job.params
+    policy = p["policy"]
+    if policy == "partial":
+        policy = "checkpoint:" + inputs["expert"][0][p["task"]]
+    folder = f"{p['scale']}-{p['episodes']}ep" + ("-demos" if p["supervision"] == "demonstrations" else "")
+    out_dir = Path(context["root"]) / "datasets" / "recipes" / folder
+    before = dataset_path(out_dir, p["suite"], p["task"], policy)
+    existed = before.is_file()
+    path = collect(p["suite"], p["task"], policy, p["episodes"], out_dir=out_dir, seed=0,
+                   workers=context["workers"], resume=True, supervision=p["supervision"], store=store,
+                   progress=progress, max_steps=p["max_steps"])
+    return ("reused" if existed else "done"), str(path), None
+
+
+def _pretrain(job, inputs, store, context, progress):
+    from tarp_core.config import pretrain_config
+    from tarp_core.objectives.trainer import pretrain
+
+    p = job.params
+    files = [str(Path(f).resolve()) for f in inputs["files"]]
+    overrides = {**p["overrides"], "steps": p["steps"], "threads": context["threads"]}
+    config = pretrain_config(p["method"], p["suite"], overrides)
+    found = _completed_pretrain(store, p["method"], p["suite"], config, files)
+    if found is not None:
+        return "reused", found, found
+    result = pretrain(store, p["method"], files, suite=p["suite"], overrides=overrides,
+                      checkpoint_dir=None, progress=progress)
+    return "done", result["run_id"], result["run_id"]
+
+
+def _completed_pretrain(store, method, suite, config, files) -> Optional[int]:
+    """A completed pretrain run of `method` with this config (torch threads aside) on exactly these files."""
+    from tarp_core.store import normalize_config
+
+    wanted = {k: v for k, v in normalize_config(config).items() if k != "threads"}
+    for run in reversed(store.list_runs(kind="pretrain", method=method, suite=suite, status="completed")):
+        if {k: v for k, v in run.config.items() if k != "threads"} != wanted:
+            continue
+        if sorted(d.path for d in store.run_datasets(run.id)) == sorted(files):
+            return run.id
+    return None
+
+
+def _transfer(job, inputs, store, context, progress):
+    from tarp_core.config import ppo_config, sac_config
+    from tarp_core.envs import get_suite
+
+    p = job.params
+    suite = get_suite(p["suite"])
+    source = p["source"]
+    if "encoder" in job.needs:
+        run_id = inputs["encoder"][0]
+        source = f"policy-transfer:{run_id}" if source == "policy-transfer" else str(run_id)
+    config = (ppo_config if suite.discrete else sac_config)(p["suite"], p["size"], p["overrides"])
+    wanted = {**config, "encoder": source, "distractors": "images", "algo": "ppo" if suite.discrete else p["algo"]}
+    if not source.startswith("policy-transfer"):
+        wanted["finetune"] = p["finetune"]
+    found = store.find_completed("transfer", None, p["suite"], p["task"], p["seed"], wanted, subset=True)
+    if found is not None:
+        return "reused", found.id, found.id
+    if suite.discrete:
+        from tarp_core.rl.ppo_transfer import ppo_transfer
+
+        run_id = ppo_transfer(p["suite"], p["task"], source, config, seed=p["seed"], finetune=p["finetune"],
+                              distractors="images", store=store, progress=progress)
+    else:
+        from tarp_core.rl.transfer import transfer
+
+        imitation = None
+        if p["algo"] == "sqil":
+            from tarp_core.rl.sqil import SQILDemos
+
+            imitation = SQILDemos(inputs["demos"], config)
+        run_id = transfer(p["suite"], p["task"], source, config, seed=p["seed"], finetune=p["finetune"],
+                          distractors="images", store=store, progress=progress, imitation=imitation)
+    return "done", run_id, run_id
+
+
+def _probe(job, inputs, store, context, progress):
+    from tarp_core.analysis.probe import find_probe, probe
+
+    p = job.params
+    encoder, files = str(inputs["encoder"][0]), [str(f) for f in inputs["files"]]
+    found = find_probe(store, encoder, p["target"], files, p["steps"])
+    if found is not None:
+        return "reused", found, found
+    run_id = probe(encoder, p["target"], files=files, steps=p["steps"], store=store, progress=progress)
+    return "done", run_id, run_id
+
+
+def _saliency(job, inputs, store, context, progress):
+    from tarp_core.analysis.saliency import find_saliency, saliency
+
+    p = job.params
+    encoder, files = str(inputs["encoder"][0]), [str(f) for f in inputs["files"]]
+    found = find_saliency(store, encoder, files, p["frames"])
+    if found is not None:
+        return "reused", found, found
+    out = Path(context["root"]) / "saliency"
+    run_id = saliency(encoder, files=files, frames=p["frames"], out_dir=out, store=store, progress=progress)
+    return "done", run_id, run_id
+
+
+RUNNERS = {"expert": _expert, "collect": _collect, "pretrain": _pretrain, "transfer": _transfer,
+           "probe": _probe, "saliency": _saliency}
