@@ -1,11 +1,14 @@
-"""`tarp report`: tables of transfer results and, with --plot transfer, learning-curve PNGs."""
+"""`tarp report`: tables of transfer results (per task, or aggregated over seeds and tasks), learning-curve
+PNGs (--plot transfer|finetune) and the one-page HTML report (--html DIR)."""
 
+import json
 from typing import Optional
 
 import typer
 
 FORMATS = ("table", "csv", "json", "markdown")
-PLOTS = ("transfer",)
+PLOTS = ("transfer", "finetune")
+TABLES = ("transfer", "aggregate")
 METRICS = {"return": "eval/return", "success": "eval/success"}
 
 # One string per paragraph: typer keeps the line breaks of later docstring paragraphs.
@@ -16,6 +19,12 @@ HELP = "\n\n".join((
     "bootstrap interval. Seeds evaluated at different steps are interpolated onto the union of "
     "their steps, within the span every seed covers. Completed runs only, unless "
     "--include-incomplete.",
+    "--table aggregate: one row per suite and method over all its seeds and tasks, as rliable defines "
+    "them: interquartile mean, mean and optimality gap of the final scores (each task divided by its "
+    "best return), with 95% stratified-bootstrap intervals (runs resampled within each task), and the "
+    "env steps the mean curve took to reach --fraction of the best method's final value.",
+    "--html DIR writes DIR/index.html: every figure and table of the selected runs on one "
+    "self-contained page.",
 ))
 
 
@@ -25,7 +34,20 @@ def register(app: typer.Typer) -> None:
         plot: Optional[str] = typer.Option(
             None, "--plot", metavar="KIND",
             help="Also draw a figure: 'transfer' writes one PNG per (suite, task), one curve per method, "
-                 "mean over seeds with a 95% bootstrap band."),
+                 "mean over seeds with a 95% bootstrap band; 'finetune' one PNG per (suite, task) with "
+                 "finetuned runs, frozen vs finetuned encoder per method."),
+        table: str = typer.Option(
+            "transfer", "--table", metavar="TABLE",
+            help="transfer: a row per method and task; aggregate: a row per method and suite over all "
+                 "seeds and tasks (IQM, mean, optimality gap, steps to --fraction)."),
+        fraction: float = typer.Option(
+            0.8, "--fraction", metavar="X",
+            help="For --table aggregate: learning efficiency is the first env step at which a method's "
+                 "mean curve reaches X times the best method's final value (0 < X <= 1)."),
+        html_dir: Optional[str] = typer.Option(
+            None, "--html", metavar="DIR",
+            help="Write DIR/index.html, one self-contained page with every plot and table of the "
+                 "selected runs (images embedded), instead of printing a table."),
         suite: Optional[str] = typer.Option(None, "--suite", help="Only runs of this suite (e.g. dmc)."),
         task: Optional[str] = typer.Option(None, "--task", help="Only runs on this target task (e.g. run)."),
         runs: Optional[str] = typer.Option(None, "--runs", metavar="IDS",
@@ -48,35 +70,60 @@ def register(app: typer.Typer) -> None:
             None, "--normalise/--no-normalise",
             help="Divide each task's returns by the best return any reported run reached on it and add "
                  "rows averaged over the tasks, as the paper reports Meta-World (default: on for "
-                 "--suite metaworld with --metric return, off otherwise)."),
+                 "--suite metaworld with --metric return, off otherwise; --table aggregate: on for "
+                 "--metric return)."),
     ):
-        """Print the transfer table; with --plot transfer also write one PNG per (suite, task)."""
+        """Print the transfer or aggregate table; --plot writes PNGs, --html the one-page report."""
         from tarp_cli.context import get_store
         from tarp_core.errors import BadInput, unknown
-        from tarp_core.report import parse_run_ids, transfer_report, write_transfer_plots
+        from tarp_core.report import (build_aggregate_rows, parse_run_ids, transfer_report,
+                                      write_finetune_plots, write_transfer_plots)
 
         fmt = "json" if as_json else fmt.lower()
         if fmt not in FORMATS:
             raise unknown("format", fmt, FORMATS)
         if plot is not None and plot not in PLOTS:
             raise unknown("plot", plot, PLOTS)
+        if table not in TABLES:
+            raise unknown("table", table, TABLES)
         if out is not None and plot is None:
             raise BadInput("--out names where the figure goes; add --plot transfer")
+        if not 0.0 < fraction <= 1.0:
+            raise BadInput(f"--fraction must lie in (0, 1], got {fraction:g}")
         run_ids = parse_run_ids(runs)
-
         if metric not in METRICS:
             raise unknown("metric", metric, sorted(METRICS))
-        if normalise is None:
-            normalise = suite == "metaworld" and metric == "return"
+
+        if html_dir is not None:
+            if plot is not None or out is not None:
+                raise BadInput("--html writes every figure into the page; leave out --plot/--out")
+            from tarp_core.report.html import write_html_report
+
+            path = write_html_report(get_store(), html_dir, suite=suite, task=task, run_ids=run_ids,
+                                     include_incomplete=include_incomplete, metric=METRICS[metric],
+                                     fraction=fraction)
+            typer.echo(json.dumps({"html": str(path)}) if fmt == "json" else f"wrote {path}")
+            return
+
+        # The aggregate normalises by default (its optimality gap needs 1 = best); curves and the
+        # transfer table only for Meta-World, unless told.
+        curves_normalised = normalise if normalise is not None else suite == "metaworld" and metric == "return"
+        scores_normalised = normalise if normalise is not None else metric == "return"
         result = transfer_report(get_store(), suite=suite, task=task, run_ids=run_ids,
                                  include_incomplete=include_incomplete, metric=METRICS[metric],
-                                 normalise=normalise)
-        written = write_transfer_plots(result, out=out) if plot == "transfer" else []
+                                 normalise=curves_normalised)
+        writers = {"transfer": write_transfer_plots, "finetune": write_finetune_plots}
+        written = writers[plot](result, out=out) if plot else []
+        if table == "aggregate":
+            rows = build_aggregate_rows(result.groups, fraction=fraction, normalise=scores_normalised,
+                                        gap=scores_normalised or metric == "success")
+            _print_aggregate(result, rows, written, fmt, include_incomplete)
+            return
         _print(result, written, fmt, include_incomplete)
 
 
-def _print(result, written, fmt: str, include_incomplete: bool) -> None:
-    from tarp_core.report import describe_status_counts, format_csv, format_json, format_markdown
+def _notes(result, written, include_incomplete: bool) -> list:
+    from tarp_core.report import describe_status_counts
 
     notes = []
     left_out = result.left_out
@@ -88,31 +135,67 @@ def _print(result, written, fmt: str, include_incomplete: bool) -> None:
         notes.append("normalised by the best return on each task: "
                      + ", ".join(f"{k} {v:.1f}" for k, v in sorted(result.best.items())))
     notes += [f"wrote {path}" for path in written]
+    return notes
 
+
+def _emit(text_rows, notes, fmt: str) -> None:
+    """csv/markdown to stdout with the notes on stderr (stdout stays machine-readable)."""
+    typer.echo(text_rows, nl=False)
+    for note in notes:
+        typer.echo(note, err=True)
+
+
+def _print(result, written, fmt: str, include_incomplete: bool) -> None:
+    from tarp_core.report import format_csv, format_json, format_markdown
+
+    notes = _notes(result, written, include_incomplete)
     if fmt == "json":
         typer.echo(format_json(result.rows, filters=result.filters, status_counts=dict(result.statuses),
                                plots=[str(p) for p in written]))
         return
     if fmt in ("csv", "markdown"):
-        typer.echo((format_csv if fmt == "csv" else format_markdown)(result.rows), nl=False)
-        for note in notes:  # keep stdout machine-readable
-            typer.echo(note, err=True)
+        _emit((format_csv if fmt == "csv" else format_markdown)(result.rows), notes, fmt)
         return
-    _print_table(result.rows)
+    from tarp_core.report import table_cells
+    from tarp_core.report.tables import NUMERIC_COLUMNS
+
+    _print_table("transfer results", *table_cells(result.rows), NUMERIC_COLUMNS)
     for note in notes:
         typer.echo(note)
 
 
-def _print_table(rows) -> None:
+def _print_aggregate(result, rows, written, fmt: str, include_incomplete: bool) -> None:
+    from tarp_core.report import (aggregate_cells, format_aggregate_csv, format_aggregate_json,
+                                  format_aggregate_markdown)
+
+    from tarp_core.report.normalise import ALL_TASKS, best_returns
+
+    notes = _notes(result, written, include_incomplete)
+    if rows and rows[0].normalised and not result.best:
+        best = best_returns([g for g in result.groups if g.task != ALL_TASKS])
+        notes.insert(0, "scores normalised by the best return on each task: "
+                     + ", ".join(f"{s}/{t} {v:.1f}" for (s, t), v in sorted(best.items())))
+    if fmt == "json":
+        typer.echo(format_aggregate_json(rows, table="aggregate", filters=result.filters,
+                                         status_counts=dict(result.statuses), plots=[str(p) for p in written]))
+        return
+    if fmt in ("csv", "markdown"):
+        _emit((format_aggregate_csv if fmt == "csv" else format_aggregate_markdown)(rows), notes, fmt)
+        return
+    title = "aggregate over seeds and tasks" + (" (scores / best return on the task)"
+                                                 if rows and rows[0].normalised else "")
+    _print_table(title, *aggregate_cells(rows))
+    for note in notes:
+        typer.echo(note)
+
+
+def _print_table(title: str, titles, body, numeric) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from tarp_core.report import table_cells
-
-    titles, body = table_cells(rows)
-    table = Table(title="transfer results", title_justify="left")
-    for i, title in enumerate(titles):
-        table.add_column(title, justify="right" if 3 <= i <= 6 else "left")
+    table = Table(title=title, title_justify="left")
+    for i, name in enumerate(titles):
+        table.add_column(name, justify="right" if i in numeric else "left")
     for cells in body:
         table.add_row(*cells)
     Console(width=max(Console().width, 140)).print(table)

@@ -86,16 +86,16 @@ def test_clean_series_sorts_and_keeps_last_value_of_a_repeated_step():
 
 
 def test_labels_colours_and_legend_order():
-    assert run_label("tarp-bc", {"finetune": True}) == "tarp-bc (finetune)"
+    assert run_label("tarp-bc", {"finetune": True}) == "tarp-bc (finetuned)"
     assert run_label("atc", {"finetune": False}) == "atc"
-    labels = ["scratch", "atc", "tarp-bc (finetune)", "oracle", "tarp-bc", "tarp-new", "my-method"]
+    labels = ["scratch", "atc", "tarp-bc (finetuned)", "oracle", "tarp-bc", "tarp-new", "my-method"]
     colours = assign_colours(labels)
-    assert colours["tarp-bc"] == colours["tarp-bc (finetune)"] == KNOWN_COLOURS["tarp-bc"]
-    assert len({colours[l] for l in labels if l != "tarp-bc (finetune)"}) == 6
+    assert colours["tarp-bc"] == colours["tarp-bc (finetuned)"] == KNOWN_COLOURS["tarp-bc"]
+    assert len({colours[l] for l in labels if l != "tarp-bc (finetuned)"}) == 6
     blue = colours["tarp-new"].lstrip("#")
     r, g, b = (int(blue[i:i + 2], 16) for i in (0, 2, 4))
     assert b > r and b > g  # an unknown task-induced method still gets a blue
-    assert legend_order(labels) == ["tarp-bc", "tarp-bc (finetune)", "tarp-new", "atc", "oracle",
+    assert legend_order(labels) == ["tarp-bc", "tarp-bc (finetuned)", "tarp-new", "atc", "oracle",
                                     "scratch", "my-method"]
 
 
@@ -189,7 +189,7 @@ def store(store_url):
 def test_report_rows_match_hand_computed_numbers(store):
     report = transfer_report(store, suite="dmc", task="run")
     rows = {r.method: r for r in report.rows}
-    assert list(rows) == ["tarp-bc", "tarp-bc (finetune)", "atc", "scratch"]  # the paper's grouping
+    assert list(rows) == ["tarp-bc", "tarp-bc (finetuned)", "atc", "scratch"]  # the paper's grouping
     assert all(isinstance(r.last_step, int) for r in report.rows)
     for method, want in EXPECTED.items():
         row = rows[method]
@@ -203,7 +203,7 @@ def test_report_rows_match_hand_computed_numbers(store):
     assert rows["tarp-bc"].left_out == {}
     assert rows["atc"].left_out == {"running": 1}
     assert rows["scratch"].left_out == {"failed": 1}
-    fine = rows["tarp-bc (finetune)"]
+    fine = rows["tarp-bc (finetuned)"]
     assert fine.seeds == 1 and fine.return_last_mean == 500.0 and fine.return_last_ci_lo is None
     assert fine.auc_mean_return == pytest.approx((105 + 275 + 400 + 475) * 1000 / 4000)
     assert report.statuses == {"completed": 10, "running": 1, "failed": 1}
@@ -241,7 +241,7 @@ def test_formats(store):
     doc = json.loads(format_json(rows, plots=[]))
     by_method = {r["method"]: r for r in doc["rows"]}
     assert by_method["tarp-bc"]["return_last_mean"] == pytest.approx(450)
-    assert by_method["tarp-bc (finetune)"]["return_last_ci_lo"] is None
+    assert by_method["tarp-bc (finetuned)"]["return_last_ci_lo"] is None
     md = format_markdown(rows).splitlines()
     assert md[0].startswith("| suite | task | method | seeds | return @ last step")
     assert "AUC / step span = mean return" in md[0] and "runs left out" in md[0]
@@ -290,14 +290,14 @@ def test_cli_plot_and_json(store_url, tmp_path):
     doc = json.loads(done.stdout)
     assert doc["plots"] == [str(out)]
     assert doc["status_counts"] == {"completed": 9 + 1, "running": 1, "failed": 1}
-    assert {r["method"] for r in doc["rows"]} == {"tarp-bc", "tarp-bc (finetune)", "atc", "scratch"}
+    assert {r["method"] for r in doc["rows"]} == {"tarp-bc", "tarp-bc (finetuned)", "atc", "scratch"}
     _assert_curve_png(out)
 
 
 def test_cli_table_default_path_and_bad_input(store_url, tmp_path):
     done = _tarp("--db", store_url, "report", "--plot", "transfer", "--task", "run", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
-    assert "tarp-bc (finetune)" in done.stdout and "450.0 [" in done.stdout
+    assert "tarp-bc (finetuned)" in done.stdout and "450.0 [" in done.stdout
     assert "left out: 1 failed, 1 running" in done.stdout
     assert "wrote reports/transfer-dmc-run.png" in done.stdout
     _assert_curve_png(tmp_path / "reports" / "transfer-dmc-run.png")

@@ -4,8 +4,13 @@
     paths = write_transfer_plots(report, out="reports/")          # one PNG per (suite, task)
     print(format_markdown(report.rows))
 
-Modules: `curves` (read and align curves), `stats` (bootstrap CI, normalised AUC), `plots` (PNG),
-`tables` (rows and their csv/json/markdown forms).
+    rows = build_aggregate_rows(report.groups, fraction=0.8)      # IQM, mean, optimality gap
+    write_html_report(store, "out/")                              # one self-contained page
+
+Modules: `curves` (read and align curves), `stats` (bootstrap CI, normalised AUC), `aggregate`
+(rliable's IQM, optimality gap, stratified bootstrap; steps to X%), `aggregate_table` (its rows),
+`style` (the paper's palette), `plots` (PNG), `tables` (rows and their csv/json/markdown forms),
+`normalise` (Meta-World's convention), `html` (the one-page report).
 """
 
 import re
@@ -15,10 +20,13 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from tarp_core.errors import BadInput
+from tarp_core.report.aggregate_table import (AggregateRow, aggregate_cells, build_aggregate_rows,
+                                              format_aggregate_csv, format_aggregate_json,
+                                              format_aggregate_markdown)
 from tarp_core.report.curves import (EVAL_KEY, CurveGroup, align, collect_transfer_curves,
                                      describe_filters, parse_run_ids, run_label)
 from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, normalise_by_best
-from tarp_core.report.plots import plot_transfer
+from tarp_core.report.plots import plot_finetune, plot_transfer
 from tarp_core.report.stats import bootstrap_ci, normalised_auc
 from tarp_core.report.tables import (ReportRow, build_rows, describe_status_counts, format_csv,
                                      format_json, format_markdown, status_counts, table_cells)
@@ -30,8 +38,11 @@ __all__ = [
     "TransferReport", "transfer_report", "write_transfer_plots", "plot_path", "EVAL_KEY",
     "CurveGroup", "ReportRow", "align", "bootstrap_ci", "normalised_auc", "collect_transfer_curves",
     "parse_run_ids", "run_label", "build_rows", "table_cells", "format_csv", "format_json",
-    "format_markdown", "describe_status_counts",
+    "format_markdown", "describe_status_counts", "AggregateRow", "build_aggregate_rows", "aggregate_cells",
+    "format_aggregate_csv", "format_aggregate_json", "format_aggregate_markdown", "write_finetune_plots",
+    "PLOT_KINDS",
 ]
+PLOT_KINDS = {"transfer": plot_transfer, "finetune": plot_finetune}
 
 
 @dataclass
@@ -91,10 +102,10 @@ def _slug(text) -> str:
     return re.sub(r"[^A-Za-z0-9_.+-]+", "_", str(text)) or "_"
 
 
-def plot_path(out, suite: str, task: str, n_pairs: int = 1) -> Path:
+def plot_path(out, suite: str, task: str, n_pairs: int = 1, kind: str = "transfer") -> Path:
     """Where the figure of (suite, task) goes: `out` names a .png file (only for a single pair) or a
-    folder; by default reports/transfer-<suite>-<task>.png."""
-    name = f"transfer-{_slug(suite)}-{_slug(task)}.png"
+    folder; by default reports/<kind>-<suite>-<task>.png."""
+    name = f"{_slug(kind)}-{_slug(suite)}-{_slug(task)}.png"
     if out is None:
         return DEFAULT_REPORT_DIR / name
     out = Path(out)
@@ -106,18 +117,49 @@ def plot_path(out, suite: str, task: str, n_pairs: int = 1) -> Path:
     return out / name
 
 
-def write_transfer_plots(report: TransferReport, out=None, **plot_kwargs) -> list:
-    """One PNG per (suite, task) of the report; returns the paths written."""
+def default_ylabel(report: TransferReport) -> str:
+    what = "success rate" if report.filters.get("metric") == SUCCESS_KEY else "return"
+    if report.filters.get("normalised"):
+        what += " / best return on the task"
+    return f"{what} (mean over seeds, 95% bootstrap CI)"
+
+
+def write_plots(report: TransferReport, kind: str = "transfer", out=None, **plot_kwargs) -> list:
+    """One PNG of `kind` (transfer, finetune) per (suite, task) of the report that has something to
+    draw; returns the paths written."""
+    draw = PLOT_KINDS[kind]
     pairs = report.pairs
-    targets = [plot_path(out, s, t, len(pairs)) for s, t in pairs]  # validate before writing any
-    if "ylabel" not in plot_kwargs:
-        what = "success rate" if report.filters.get("metric") == SUCCESS_KEY else "return"
-        if report.filters.get("normalised"):
-            what += " / best return on the task"
-        plot_kwargs["ylabel"] = f"{what} (mean over seeds, 95% bootstrap CI)"
+    targets = [plot_path(out, s, t, len(pairs), kind) for s, t in pairs]  # validate before writing any
+    plot_kwargs.setdefault("ylabel", default_ylabel(report))
     written = []
     for (suite, task), target in zip(pairs, targets):
-        path = plot_transfer(report.groups, target, suite, task, **plot_kwargs)
+        path = draw(report.groups, target, suite, task, **plot_kwargs)
         if path is not None:
             written.append(path)
     return written
+
+
+def write_transfer_plots(report: TransferReport, out=None, **plot_kwargs) -> list:
+    """One PNG per (suite, task) of the report; returns the paths written."""
+    return write_plots(report, "transfer", out, **plot_kwargs)
+
+
+def write_finetune_plots(report: TransferReport, out=None, **plot_kwargs) -> list:
+    """Frozen vs finetuned, one PNG per (suite, task) that has finetuned runs. BadInput when none has."""
+    if not any(g.finetune and g.curves for g in report.groups):
+        raise BadInput(f"no finetuned transfer runs with data for {describe_filters(**_filter_args(report))} "
+                       "(tarp transfer --finetune records them)")
+    pairs = [p for p in report.pairs
+             if any(g.finetune and g.curves and (g.suite, g.task) == p for g in report.groups)]
+    if out is not None and Path(out).suffix.lower() == ".png" and len(pairs) > 1:
+        raise BadInput(f"--out {str(out)!r} names one file but {len(pairs)} (suite, task) pairs have "
+                       "finetuned runs; give a folder, or narrow with --suite/--task")
+    sub = TransferReport([g for g in report.groups if (g.suite, g.task) in pairs],
+                         [r for r in report.rows if (r.suite, r.task) in pairs], report.statuses,
+                         report.filters, report.best)
+    return write_plots(sub, "finetune", out, **plot_kwargs)
+
+
+def _filter_args(report: TransferReport) -> dict:
+    f = report.filters
+    return {"suite": f.get("suite"), "task": f.get("task"), "run_ids": f.get("runs")}

@@ -1,8 +1,10 @@
 """Learning curves of transfer runs, read from the store, grouped by method and aligned across seeds.
 
 A transfer run logs its learning curve as the metric `eval/return` at step = environment steps.
-Curves are grouped by (suite, task, method label); the label is the run's method, with
-" (finetune)" appended when its config says the encoder was finetuned.
+Curves are grouped by (suite, task, method label); the label is the run's method, with what differs
+from the default setting in brackets (style.variant_label): "tarp-bc (finetuned)" when its config says
+the encoder was finetuned, "tarp-bc (sqil)" when its config's "algo" is not the suite's default
+(runs without the key used the default, SAC or PPO).
 
 Alignment: seeds of one method may have been evaluated at slightly different steps. Each seed is
 linearly interpolated onto the *union* of all seeds' evaluation steps, restricted to the span where
@@ -17,21 +19,15 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 
 from tarp_core.errors import BadInput
+# Families and labels live with the figure style; re-exported here for the report's other modules.
+from tarp_core.report.style import (BASELINE, BASELINE_METHODS, FAMILY_ORDER, FINETUNE_SUFFIX,  # noqa: F401
+                                    OTHER, TASK_INDUCED, UNSUPERVISED, UNSUPERVISED_METHODS,
+                                    base_method, label_key, legend_order, method_family, split_label,
+                                    variant_label)
 
 EVAL_KEY = "eval/return"
 TRANSFER_KIND = "transfer"
 COMPLETED = "completed"
-FINETUNE_SUFFIX = " (finetune)"
-
-# Method families, as the paper's figures group them (and colour them, see plots.py).
-TASK_INDUCED = "task-induced"
-UNSUPERVISED = "unsupervised"
-BASELINE = "baseline"
-OTHER = "other"
-FAMILY_ORDER = (TASK_INDUCED, UNSUPERVISED, BASELINE, OTHER)
-UNSUPERVISED_METHODS = {"atc", "vae", "pred-o", "pred-r+o"}
-BASELINE_METHODS = {"scratch", "oracle", "policy-transfer"}
-
 
 @dataclass
 class SeedCurve:
@@ -62,6 +58,7 @@ class CurveGroup:
     excluded: Counter = field(default_factory=Counter)
     no_data: list = field(default_factory=list)
     member_runs: Optional[list] = None  # an aggregate over tasks (normalise.py): the runs behind it
+    algo: Optional[str] = None  # the downstream algorithm, when the run's config records one
 
     @property
     def run_ids(self) -> list:
@@ -78,36 +75,8 @@ class AlignedCurves:
 
 def run_label(method: str, config: Optional[dict]) -> str:
     """The label a transfer run is grouped and plotted under."""
-    if isinstance(config, dict) and config.get("finetune"):
-        return f"{method}{FINETUNE_SUFFIX}"
-    return method
-
-
-def base_method(label: str) -> str:
-    return label[: -len(FINETUNE_SUFFIX)] if label.endswith(FINETUNE_SUFFIX) else label
-
-
-def method_family(method: str) -> str:
-    """task-induced (tarp-*), unsupervised (atc, vae, pred-*), baseline, or other."""
-    method = base_method(method or "")
-    if method.startswith("tarp"):
-        return TASK_INDUCED
-    if method in UNSUPERVISED_METHODS or method.startswith("pred-"):
-        return UNSUPERVISED
-    if method in BASELINE_METHODS:
-        return BASELINE
-    return OTHER
-
-
-def _label_key(label: str) -> tuple:
-    label = label or ""
-    return (FAMILY_ORDER.index(method_family(label)), base_method(label), label)
-
-
-def legend_order(labels: Sequence[str]) -> list:
-    """Task-induced first, then unsupervised, then baselines, others; alphabetical inside each,
-    a finetuned variant right after its frozen one."""
-    return sorted(labels, key=_label_key)
+    config = config if isinstance(config, dict) else {}
+    return variant_label(method, config.get("algo"), bool(config.get("finetune")))
 
 
 def clean_series(steps, values) -> tuple:
@@ -181,7 +150,7 @@ def group_runs(records: Iterable, series: dict, include_incomplete: bool = False
         group = groups.get(key)
         if group is None:
             group = groups[key] = CurveGroup(rec.suite, rec.task, label, rec.method,
-                                             finetune=bool(config.get("finetune")))
+                                             finetune=bool(config.get("finetune")), algo=config.get("algo"))
         group.statuses[rec.status] += 1
         if rec.status != COMPLETED and not include_incomplete:
             group.excluded[rec.status] += 1
@@ -191,7 +160,7 @@ def group_runs(records: Iterable, series: dict, include_incomplete: bool = False
             group.no_data.append(rec.id)
             continue
         group.curves.append(SeedCurve(rec.id, rec.seed, steps, values))
-    return [groups[k] for k in sorted(groups, key=lambda k: (k[0] or "", k[1] or "", _label_key(k[2])))]
+    return [groups[k] for k in sorted(groups, key=lambda k: (k[0] or "", k[1] or "", label_key(k[2])))]
 
 
 def collect_transfer_curves(store, suite: Optional[str] = None, task: Optional[str] = None,

@@ -37,7 +37,7 @@ def normalise_by_best(groups: List[CurveGroup]) -> Tuple[List[CurveGroup], Dict[
         curves = [SeedCurve(c.run_id, c.seed, c.steps, c.values / scale if scale > 0 else c.values)
                   for c in g.curves]
         out.append(CurveGroup(g.suite, g.task, g.label, g.method, g.finetune, curves, g.statuses.copy(),
-                              g.excluded.copy(), list(g.no_data)))
+                              g.excluded.copy(), list(g.no_data), algo=g.algo))
     return out, best
 
 
@@ -69,7 +69,7 @@ def average_over_tasks(groups: List[CurveGroup]) -> List[CurveGroup]:
             if aligned.grid.size:
                 curves.append(SeedCurve(-1, seed, aligned.grid, aligned.values.mean(0)))
         aggregate = CurveGroup(suite, ALL_TASKS, label, members[0].method, members[0].finetune, curves,
-                               member_runs=sorted(r for g in members for r in g.run_ids))
+                               member_runs=sorted(r for g in members for r in g.run_ids), algo=members[0].algo)
         for g in members:
             aggregate.statuses.update(g.statuses)
             aggregate.excluded.update(g.excluded)

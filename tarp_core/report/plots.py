@@ -1,10 +1,11 @@
 """Learning-curve plots as PNG files, drawn with matplotlib's Agg canvas (no display, no pyplot state).
 
-Colours follow the paper's figures: task-induced methods (tarp-*) in shades of blue, unsupervised
-ones (atc, vae, pred-*) in greens and browns, baselines (scratch, oracle, policy-transfer) in grey
-and purple. A finetuned variant keeps its method's colour and is drawn dashed.
+Colours, line styles and method order come from style.py (the paper's figure style): one colour per
+method, a finetuned variant dashed, another downstream algorithm dotted; mean over seeds with a 95%
+bootstrap band.
 """
 
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,49 +16,14 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
-from tarp_core.report.curves import (BASELINE, FAMILY_ORDER, FINETUNE_SUFFIX, OTHER, TASK_INDUCED,
-                                     UNSUPERVISED, CurveGroup, align, base_method, legend_order,
-                                     method_family)
+from tarp_core.report.curves import CurveGroup, align
 from tarp_core.report.stats import DEFAULT_RESAMPLES, DEFAULT_RNG_SEED, bootstrap_ci
+# Re-exported: the palette's old home was this module.
+from tarp_core.report.style import (BAND_ALPHA, DEFAULT_DPI, DEFAULT_SIZE_PX, KNOWN_COLOURS,  # noqa: F401
+                                    LINE_WIDTH, SPARE_COLOURS, assign_colours, label_key, legend_order,
+                                    line_style, split_label, steps_formatter, style_axes, variant_label)
 
-# Fixed colours for the methods we know, so a method looks the same in every figure.
-KNOWN_COLOURS = {
-    "tarp-bc": "#0F52BA",      # the paper's sapphire
-    "tarp-v": "#5DA5E8",
-    "tarp-cql": "#17307A",
-    "tarp-bisim": "#7FB8F0",
-    "tarp-v+bc": "#2E6FD0",
-    "atc": "#2E8B57",
-    "vae": "#8B5A2B",
-    "pred-o": "#6B8E23",
-    "pred-r+o": "#A0522D",
-    "scratch": "#7F7F7F",
-    "oracle": "#6A3D9A",
-    "policy-transfer": "#B39DDB",
-}
-# Further colours per family, handed out in order to methods without a fixed colour.
-SPARE_COLOURS = {
-    TASK_INDUCED: ("#004C99", "#4169E1", "#89CFF0", "#1F3A93"),
-    UNSUPERVISED: ("#556B2F", "#C19A6B", "#228B22", "#704214"),
-    BASELINE: ("#404040", "#9E67AB", "#B0B0B0"),
-    OTHER: ("#D62728", "#FF7F0E", "#E377C2", "#BCBD22", "#17BECF"),
-}
-DEFAULT_SIZE_PX = (960, 600)
-DEFAULT_DPI = 120
-
-
-def assign_colours(labels: Sequence[str]) -> dict:
-    """label -> colour; variants of one method share its colour, unknown methods take spares in order."""
-    colours, spare_used = {}, {f: 0 for f in FAMILY_ORDER}
-    for method in sorted({base_method(l) for l in labels}):
-        if method in KNOWN_COLOURS:
-            colours[method] = KNOWN_COLOURS[method]
-        else:
-            family = method_family(method)
-            spares = SPARE_COLOURS[family]
-            colours[method] = spares[spare_used[family] % len(spares)]
-            spare_used[family] += 1
-    return {label: colours[base_method(label)] for label in labels}
+DEFAULT_YLABEL = "return (mean over seeds, 95% bootstrap CI)"
 
 
 @dataclass
@@ -82,51 +48,53 @@ def plot_curve(group: CurveGroup, confidence: float = 0.95, n_resamples: int = D
     return PlotCurve(group.label, aligned.grid, band.mean, band.lo, band.hi, len(group.curves))
 
 
-def _steps_formatter(x, _pos):
-    if abs(x) >= 1e6:
-        return f"{x / 1e6:g}M"
-    if abs(x) >= 1e3:
-        return f"{x / 1e3:g}k"
-    return f"{x:g}"
-
-
-def plot_learning_curves(curves: Sequence[PlotCurve], path, title: str,
-                         size_px: tuple = DEFAULT_SIZE_PX, dpi: int = DEFAULT_DPI,
-                         ylabel: str = "return (mean over seeds, 95% bootstrap CI)") -> Path:
-    """Write a PNG of exactly `size_px` pixels with one line (and band) per curve; returns its path.
-
-    The file is written beside its final name and renamed, so a failed plot leaves no partial PNG.
-    """
-    if not curves:
-        raise ValueError("nothing to plot")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+def _new_figure(size_px, dpi):
     fig = Figure(figsize=(size_px[0] / dpi, size_px[1] / dpi), dpi=dpi)
     FigureCanvasAgg(fig)
-    ax = fig.add_subplot()
-    by_label = {c.label: c for c in curves}
-    colours = assign_colours(list(by_label))
-    for label in legend_order(list(by_label)):
-        c = by_label[label]
-        colour = colours[label]
-        style = "--" if label.endswith(FINETUNE_SUFFIX) else "-"
-        seeds = f"{c.seeds} seed" + ("" if c.seeds == 1 else "s")
-        ax.plot(c.steps, c.mean, style, color=colour, linewidth=2.0, label=f"{label} ({seeds})",
-                marker="o" if c.steps.size == 1 else None)
-        if c.seeds > 1 and np.all(np.isfinite(c.lo)):
-            ax.fill_between(c.steps, c.lo, c.hi, color=colour, alpha=0.2, linewidth=0)
-    ax.set_title(title)
-    ax.set_xlabel("environment steps")
-    ax.set_ylabel(ylabel)
-    ax.xaxis.set_major_formatter(FuncFormatter(_steps_formatter))
-    ax.grid(True, alpha=0.3)
-    ax.spines[["top", "right"]].set_visible(False)
-    ax.legend(loc="best", frameon=False)
-    fig.tight_layout()
+    return fig
+
+
+def _save(fig, path, dpi) -> Path:
+    """Written beside its final name and renamed, so a failed plot leaves no partial PNG."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".partial")
     fig.savefig(tmp, format="png", dpi=dpi)
     os.replace(tmp, path)
     return path
+
+
+def draw_curves(ax, curves: Sequence[PlotCurve], colours: dict, legend_labels: Optional[dict] = None) -> None:
+    """One line (and band) per curve on `ax`, in legend order."""
+    by_label = {c.label: c for c in curves}
+    for label in legend_order(list(by_label)):
+        c = by_label[label]
+        colour = colours[label]
+        seeds = f"{c.seeds} seed" + ("" if c.seeds == 1 else "s")
+        name = (legend_labels or {}).get(label, label)
+        ax.plot(c.steps, c.mean, line_style(label), color=colour, linewidth=LINE_WIDTH,
+                label=f"{name} ({seeds})", marker="o" if c.steps.size == 1 else None)
+        if c.seeds > 1 and np.all(np.isfinite(c.lo)):
+            ax.fill_between(c.steps, c.lo, c.hi, color=colour, alpha=BAND_ALPHA, linewidth=0)
+    ax.xaxis.set_major_formatter(FuncFormatter(steps_formatter))
+    style_axes(ax)
+
+
+def plot_learning_curves(curves: Sequence[PlotCurve], path, title: str,
+                         size_px: tuple = DEFAULT_SIZE_PX, dpi: int = DEFAULT_DPI,
+                         ylabel: str = DEFAULT_YLABEL) -> Path:
+    """Write a PNG of exactly `size_px` pixels with one line (and band) per curve; returns its path."""
+    if not curves:
+        raise ValueError("nothing to plot")
+    fig = _new_figure(size_px, dpi)
+    ax = fig.add_subplot()
+    draw_curves(ax, curves, assign_colours([c.label for c in curves]))
+    ax.set_title(title)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel(ylabel)
+    ax.legend(loc="best", frameon=False)
+    fig.tight_layout()
+    return _save(fig, path, dpi)
 
 
 def plot_transfer(groups: Sequence[CurveGroup], path, suite: str, task: str, **kwargs) -> Optional[Path]:
@@ -139,3 +107,42 @@ def plot_transfer(groups: Sequence[CurveGroup], path, suite: str, task: str, **k
         return None
     title = f"{suite} / {task}: transfer learning curves"
     return plot_learning_curves(curves, path, title, **kwargs)
+
+
+def finetune_pairs(groups: Sequence[CurveGroup], suite: str, task: str) -> dict:
+    """(method, algo) -> the curves of its frozen and finetuned variants on (suite, task), for every
+    (method, algo) that has a finetuned variant with data."""
+    curves = [c for c in (plot_curve(g) for g in groups if g.suite == suite and g.task == task) if c]
+    pairs = {}
+    for c in curves:
+        method, algo, _ = split_label(c.label)
+        pairs.setdefault((method, algo), []).append(c)
+    return {k: v for k, v in pairs.items() if any(split_label(c.label)[2] for c in v)}
+
+
+def plot_finetune(groups: Sequence[CurveGroup], path, suite: str, task: str, dpi: int = DEFAULT_DPI,
+                  ylabel: str = DEFAULT_YLABEL) -> Optional[Path]:
+    """Frozen vs finetuned encoders on one (suite, task): one panel per method that has finetuned runs,
+    the frozen curve solid and the finetuned one dashed in the method's colour, panels sharing their
+    axes. None when no method on the pair has a finetuned run with data."""
+    pairs = finetune_pairs(groups, suite, task)
+    if not pairs:
+        return None
+    keys = sorted(pairs, key=lambda k: label_key(variant_label(*k)))
+    cols = min(3, len(keys))
+    rows = math.ceil(len(keys) / cols)
+    fig = _new_figure((max(480, 400 * cols), 80 + 320 * rows), dpi)
+    axes = fig.subplots(rows, cols, sharex=True, sharey=True, squeeze=False).ravel()
+    colours = assign_colours([c.label for k in keys for c in pairs[k]])
+    for ax, key in zip(axes, keys):
+        legend = {c.label: ("finetuned" if split_label(c.label)[2] else "frozen") for c in pairs[key]}
+        draw_curves(ax, pairs[key], colours, legend)
+        ax.set_title(variant_label(*key))
+        ax.legend(loc="best", frameon=False, fontsize="small")
+    for ax in axes[len(keys):]:
+        ax.set_visible(False)
+    fig.supxlabel("environment steps")
+    fig.supylabel(ylabel)
+    fig.suptitle(f"{suite} / {task}: frozen vs finetuned encoder")
+    fig.tight_layout()
+    return _save(fig, path, dpi)

@@ -148,16 +148,37 @@ def to_records(rows: Sequence[ReportRow]) -> list:
     return [{k: asdict(r)[k] for k in FIELDS} for r in rows]
 
 
-def format_csv(rows: Sequence[ReportRow]) -> str:
+def records_csv(records: Sequence[dict], fields: Sequence[str]) -> str:
+    """CSV of JSON-ready records: lists joined by spaces, dicts as key=value, floats in full."""
     out = io.StringIO()
     writer = csv.writer(out, lineterminator="\n")
-    writer.writerow(FIELDS)
-    for rec in to_records(rows):
-        rec["run_ids"] = " ".join(str(i) for i in rec["run_ids"])
-        rec["left_out"] = " ".join(f"{s.replace(' ', '_')}={n}" for s, n in sorted(rec["left_out"].items()))
-        writer.writerow(["" if rec[k] is None else (repr(rec[k]) if isinstance(rec[k], float) else rec[k])
-                         for k in FIELDS])
+    writer.writerow(fields)
+    for rec in records:
+        cells = []
+        for k in fields:
+            v = rec[k]
+            if isinstance(v, list):
+                v = " ".join(str(i) for i in v)
+            elif isinstance(v, dict):
+                v = " ".join(f"{str(s).replace(' ', '_')}={n}" for s, n in sorted(v.items()))
+            cells.append("" if v is None else (repr(v) if isinstance(v, float) else v))
+        writer.writerow(cells)
     return out.getvalue()
+
+
+def markdown_table(titles: Sequence[str], body: Sequence[Sequence[str]], numeric=()) -> str:
+    """A GitHub-flavoured pipe table; columns whose index is in `numeric` are right-aligned."""
+    lines = ["| " + " | ".join(titles) + " |",
+             "|" + "|".join("---:" if i in numeric else "---" for i in range(len(titles))) + "|"]
+    lines += ["| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |" for cells in body]
+    return "\n".join(lines) + "\n"
+
+
+NUMERIC_COLUMNS = {3, 4, 5, 6}
+
+
+def format_csv(rows: Sequence[ReportRow]) -> str:
+    return records_csv(to_records(rows), FIELDS)
 
 
 def format_json(rows: Sequence[ReportRow], **extra) -> str:
@@ -168,8 +189,4 @@ def format_json(rows: Sequence[ReportRow], **extra) -> str:
 def format_markdown(rows: Sequence[ReportRow]) -> str:
     """A GitHub-flavoured pipe table, ready to paste into docs/results.md."""
     titles, body = table_cells(rows)
-    numeric = {3, 4, 5, 6}
-    lines = ["| " + " | ".join(titles) + " |",
-             "|" + "|".join("---:" if i in numeric else "---" for i in range(len(titles))) + "|"]
-    lines += ["| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |" for cells in body]
-    return "\n".join(lines) + "\n"
+    return markdown_table(titles, body, NUMERIC_COLUMNS)

@@ -1,0 +1,143 @@
+"""The paper's figure style, in one place for every plot of the report.
+
+Method families and their colours: task-induced methods (tarp-*, policy-bc) in shades of blue,
+unsupervised ones (vae, pred-o, pred-r+o, atc) in greens and browns, baselines (scratch, oracle,
+policy-transfer) in grey and purple. A method has one colour in every figure; its variants (a
+finetuned encoder, a non-default downstream algorithm) keep that colour and change the line style.
+"""
+
+from typing import Sequence
+
+# Method families, in the order figures and tables list them.
+TASK_INDUCED = "task-induced"
+UNSUPERVISED = "unsupervised"
+BASELINE = "baseline"
+OTHER = "other"
+FAMILY_ORDER = (TASK_INDUCED, UNSUPERVISED, BASELINE, OTHER)
+TASK_INDUCED_METHODS = {"policy-bc"}  # besides every tarp-* method
+UNSUPERVISED_METHODS = {"atc", "vae", "pred-o", "pred-r+o"}
+BASELINE_METHODS = {"scratch", "oracle", "policy-transfer"}
+
+# Fixed colours for the methods we know, so a method looks the same in every figure.
+KNOWN_COLOURS = {
+    "tarp-bc": "#0F52BA",      # the paper's sapphire
+    "tarp-v": "#5DA5E8",
+    "tarp-cql": "#17307A",
+    "tarp-bisim": "#7FB8F0",
+    "tarp-v+bc": "#2E6FD0",
+    "policy-bc": "#4A7BA6",
+    "atc": "#2E8B57",
+    "vae": "#8B5A2B",
+    "pred-o": "#6B8E23",
+    "pred-r+o": "#A0522D",
+    "scratch": "#7F7F7F",
+    "oracle": "#6A3D9A",
+    "policy-transfer": "#B39DDB",
+}
+# Further colours per family, handed out in order to methods without a fixed colour.
+SPARE_COLOURS = {
+    TASK_INDUCED: ("#004C99", "#4169E1", "#89CFF0", "#1F3A93"),
+    UNSUPERVISED: ("#556B2F", "#C19A6B", "#228B22", "#704214"),
+    BASELINE: ("#404040", "#9E67AB", "#B0B0B0"),
+    OTHER: ("#D62728", "#FF7F0E", "#E377C2", "#BCBD22", "#17BECF"),
+}
+BAND_ALPHA = 0.2    # the 95% bootstrap band under each mean curve
+LINE_WIDTH = 2.0
+DEFAULT_SIZE_PX = (960, 600)
+DEFAULT_DPI = 120
+
+# Label variants: "tarp-bc (sqil, finetuned)" is tarp-bc trained with SQIL on a finetuned encoder.
+FINETUNED = "finetuned"
+FINETUNE_SUFFIX = f" ({FINETUNED})"
+# Each suite trains exactly one of these by default (SAC on continuous, PPO on discrete actions; the
+# transfer refuses the other), so a run that records either one used its suite's default.
+DEFAULT_ALGOS = {"sac", "ppo"}
+
+
+def variant_label(method: str, algo=None, finetune: bool = False) -> str:
+    """The label a run is grouped and drawn under: the method, plus what differs from the default."""
+    parts = []
+    if algo and str(algo) not in DEFAULT_ALGOS:
+        parts.append(str(algo))
+    if finetune:
+        parts.append(FINETUNED)
+    return f"{method} ({', '.join(parts)})" if parts else method
+
+
+def split_label(label: str) -> tuple:
+    """'tarp-bc (sqil, finetuned)' -> ('tarp-bc', 'sqil' or None, finetuned?)."""
+    label = label or ""
+    if not label.endswith(")") or " (" not in label:
+        return label, None, False
+    method, inside = label[:-1].rsplit(" (", 1)
+    parts = [p.strip() for p in inside.split(",")]
+    finetune = FINETUNED in parts
+    others = [p for p in parts if p != FINETUNED]
+    return method, (", ".join(others) or None), finetune
+
+
+def base_method(label: str) -> str:
+    return split_label(label)[0]
+
+
+def method_family(method: str) -> str:
+    """task-induced (tarp-*, policy-bc), unsupervised (atc, vae, pred-*), baseline, or other."""
+    method = base_method(method or "")
+    if method.startswith("tarp") or method in TASK_INDUCED_METHODS:
+        return TASK_INDUCED
+    if method in UNSUPERVISED_METHODS or method.startswith("pred-"):
+        return UNSUPERVISED
+    if method in BASELINE_METHODS:
+        return BASELINE
+    return OTHER
+
+
+def label_key(label: str) -> tuple:
+    """Sort key: family, method, then the default variant before the others."""
+    method, algo, finetune = split_label(label or "")
+    return (FAMILY_ORDER.index(method_family(method)), method, algo or "", finetune, label or "")
+
+
+def legend_order(labels: Sequence[str]) -> list:
+    """Task-induced first, then unsupervised, then baselines, others; alphabetical inside each,
+    a method's variants right after it."""
+    return sorted(labels, key=label_key)
+
+
+def assign_colours(labels: Sequence[str]) -> dict:
+    """label -> colour; variants of one method share its colour, unknown methods take spares in order."""
+    colours, spare_used = {}, {f: 0 for f in FAMILY_ORDER}
+    for method in sorted({base_method(l) for l in labels}):
+        if method in KNOWN_COLOURS:
+            colours[method] = KNOWN_COLOURS[method]
+        else:
+            family = method_family(method)
+            spares = SPARE_COLOURS[family]
+            colours[method] = spares[spare_used[family] % len(spares)]
+            spare_used[family] += 1
+    return {label: colours[base_method(label)] for label in labels}
+
+
+def line_style(label: str) -> str:
+    """Solid for the default variant, dashed finetuned, dotted another algorithm, dash-dot both."""
+    _, algo, finetune = split_label(label)
+    if algo and finetune:
+        return "-."
+    if algo:
+        return ":"
+    return "--" if finetune else "-"
+
+
+def style_axes(ax) -> None:
+    """The grid and spines every figure shares."""
+    ax.grid(True, alpha=0.3)
+    ax.spines[["top", "right"]].set_visible(False)
+
+
+def steps_formatter(x, _pos=None) -> str:
+    """Axis ticks for environment steps: 50k, 1.5M."""
+    if abs(x) >= 1e6:
+        return f"{x / 1e6:g}M"
+    if abs(x) >= 1e3:
+        return f"{x / 1e3:g}k"
+    return f"{x:g}"
