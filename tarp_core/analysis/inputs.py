@@ -1,0 +1,150 @@
+"""The encoder under analysis, the episodes it is analysed on, and its features of them.
+
+An encoder is a pretrain run id or an encoder checkpoint path (through tarp_core.encoders, the
+one loader), or `scratch`: a randomly initialised encoder (seeded), the paper's lower reference.
+Its data are explicit dataset files or folders, or by default the datasets its pretrain run
+read (the store's run_datasets). Frames stay uint8 in one array (tarp_core.data.offline) and are
+stacked by index per batch, exactly as pretraining and the env stack them.
+"""
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import List, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+
+from tarp_core.data.offline import OfflineData
+from tarp_core.errors import BadInput
+from tarp_core.nets.encoder import ConvEncoder
+from tarp_core.progress import ProgressFn, no_progress
+
+SCRATCH = "scratch"
+ENCODE_BATCH = 256
+
+
+@dataclass
+class AnalysisInput:
+    """An encoder (eval mode, CPU) and the data it is analysed on."""
+
+    encoder: ConvEncoder
+    method: str                    # the encoder's method ("scratch" for a random encoder)
+    source: str                    # the encoder as the user named it
+    parent_run: Optional[int]      # the pretrain run it came from, when this store holds it
+    checkpoint: Optional[str]      # absolute path of its checkpoint (None for scratch)
+    files: List[str]
+    data: OfflineData
+
+    @property
+    def suite(self) -> str:
+        return self.data.info.suite
+
+
+def _checkpoint_path(source, store, parent: Optional[int]) -> Optional[str]:
+    if os.path.exists(str(source)):
+        path = Path(source)
+        return str((path / "encoder.pt" if path.is_dir() else path).resolve())
+    if parent is not None:
+        return store.get_run(parent).checkpoint_path
+    return None
+
+
+def _pretrain_datasets(store, parent: Optional[int], who: str) -> List[str]:
+    """The dataset files the encoder's pretrain run read, as recorded in the store."""
+    records = store.run_datasets(parent) if parent is not None and store is not None else []
+    if not records:
+        where = f"pretrain run {parent} records no datasets" if parent is not None else \
+            f"encoder of {who} has no pretrain run in this store to take its datasets from"
+        raise BadInput(f"{where}; name the dataset files with --data")
+    missing = [r.path for r in records if not os.path.exists(r.path)]
+    if missing:
+        raise BadInput(f"the datasets of pretrain run {parent} are gone: {', '.join(missing)}; "
+                       "name the dataset files with --data")
+    return [r.path for r in records]
+
+
+def load_analysis_input(store, encoder, data: Optional[Sequence[str]] = None, seed: int = 0,
+                        progress: ProgressFn = no_progress) -> AnalysisInput:
+    """Resolve `encoder` (run id, checkpoint path or "scratch") and load the data to analyse it on.
+
+    BadInput for a missing encoder or dataset, an encoder whose image size, channels or frame
+    stack do not fit the datasets, or an encoder without recorded datasets when `data` is None.
+    """
+    from tarp_core.data.hdf5 import validate_dataset
+    from tarp_core.data.offline import default_datasets, default_suite, find_datasets
+    from tarp_core.encoders import load_checkpoint, load_encoder
+    from tarp_core.envs import get_suite
+
+    source = str(encoder)
+    if source == SCRATCH:
+        files = find_datasets(data) if data else default_datasets(get_suite(default_suite()))
+        ckpt, who, parent = None, SCRATCH, None
+        frame_stack = get_suite(validate_dataset(files[0])["suite"]).frame_stack
+    else:
+        ckpt, who = load_checkpoint(source, store)
+        parent = ckpt.get("run_id")
+        if parent is not None and (store is None or not store.list_runs(ids=[parent])):
+            parent = None  # a checkpoint from another store: its run id means nothing here
+        files = find_datasets(data) if data else _pretrain_datasets(store, parent, who)
+        frame_stack = int(ckpt["spec"]["frame_stack"])
+    if not files:
+        raise BadInput("no dataset files given")
+    loaded = OfflineData.load(files, frame_stack=frame_stack, progress=progress)
+    info = loaded.info
+    if ckpt is None:
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(int(seed))
+            net = ConvEncoder(image_size=info.image_size, in_channels=info.channels * frame_stack,
+                              frame_stack=frame_stack).eval()
+        method = SCRATCH
+    else:
+        expect = {"image_size": info.image_size, "channels": info.channels, "frame_stack": frame_stack}
+        try:
+            net, ckpt = load_encoder(source, store=store, expect=expect)
+        except BadInput as err:  # name what does not fit: the datasets, not an environment
+            raise BadInput(str(err).replace("the environment gives", "the datasets hold")) from None
+        method = ckpt.get("method") or "pretrained"
+    net.requires_grad_(False)
+    return AnalysisInput(net, method, source, parent, _checkpoint_path(source, store, parent)
+                         if ckpt is not None else None, [str(f) for f in files], loaded)
+
+
+def split_episodes(num_episodes: int, held_out: float = 0.2, seed: int = 0) -> Tuple[np.ndarray, np.ndarray]:
+    """(train, held-out) episode indices, sorted; a seeded permutation, at least one episode each."""
+    if not 0.0 < held_out < 1.0:
+        raise BadInput(f"held_out must lie strictly between 0 and 1, got {held_out}")
+    if num_episodes < 2:
+        raise BadInput(f"probing splits episodes into train and held-out ones; the datasets hold "
+                       f"{num_episodes} episode")
+    order = np.random.default_rng(int(seed)).permutation(num_episodes)
+    n_test = min(num_episodes - 1, max(1, int(round(held_out * num_episodes))))
+    return np.sort(order[n_test:]), np.sort(order[:n_test])
+
+
+def episode_frames(data: OfflineData, episodes: Sequence[int]) -> Tuple[torch.Tensor, torch.Tensor]:
+    """Global indices of every frame of these episodes, and of each frame's episode start."""
+    bounds = data.episode_frames[np.asarray(episodes, np.int64)]
+    frame = np.concatenate([np.arange(a, b + 1) for a, b in bounds]) if len(bounds) else np.zeros(0, np.int64)
+    first = np.concatenate([np.full(b - a + 1, a) for a, b in bounds]) if len(bounds) else np.zeros(0, np.int64)
+    return torch.from_numpy(frame.astype(np.int64)), torch.from_numpy(first.astype(np.int64))
+
+
+def frame_starts(data: OfflineData, frame: np.ndarray) -> np.ndarray:
+    """The first global frame index of the episode that holds each frame."""
+    starts = data.episode_frames[:, 0]
+    return starts[np.searchsorted(starts, np.asarray(frame), side="right") - 1]
+
+
+@torch.no_grad()
+def encode_frames(encoder: ConvEncoder, data: OfflineData, frame: torch.Tensor, first: torch.Tensor,
+                  batch_size: int = ENCODE_BATCH, progress: ProgressFn = no_progress,
+                  phase: str = "encode frames") -> torch.Tensor:
+    """Features (N, latent) float32 of the frame stacks ending at `frame`; uint8 until each batch."""
+    encoder.eval()
+    out = torch.empty(len(frame), encoder.latent)
+    for start in range(0, len(frame), batch_size):
+        stop = min(start + batch_size, len(frame))
+        out[start:stop] = encoder(data.stack(frame[start:stop], first[start:stop]))
+        progress(phase, stop, len(frame))
+    return out

@@ -1,0 +1,187 @@
+"""Probing networks on a frozen encoder's features (paper section 5, figure 7a-b).
+
+Episodes are split (seeded) into train and held-out ones, so no held-out frame shares an episode,
+and hence a background video, with a training frame. Every frame of those episodes is encoded
+once, under no_grad; features are standardised with the training frames' mean and std. Then an
+MLP (2 x 256 by default) is trained on them with Adam:
+
+- `state`: regresses infos/state, each dimension standardised with the training frames' mean and
+  std, so the held-out MSE is normalised per dimension (1.0 = predicting the training mean).
+  Logged: probe/state_mse (mean over dimensions) and probe/state_mse/<i>.
+- `background`: classifies infos/background_id. Logged: probe/background_accuracy on the held-out
+  frames and probe/background_chance, the frequency of the held-out split's most common class.
+
+Each probe is a store run of kind "probe": method = the encoder's, parent = its pretrain run.
+"""
+
+from pathlib import Path
+from typing import Callable, Dict, Mapping, Optional, Sequence
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from tarp_core.analysis.inputs import encode_frames, episode_frames, load_analysis_input, split_episodes
+from tarp_core.config import apply_overrides
+from tarp_core.errors import BadInput, unknown
+from tarp_core.nets.mlp import mlp
+from tarp_core.progress import ProgressFn, no_progress
+
+TARGETS = ("state", "background")
+PROBE_DEFAULTS = {
+    "steps": 2000,
+    "batch_size": 256,
+    "lr": 1e-3,
+    "hidden": 256,
+    "layers": 2,
+    "held_out": 0.2,     # fraction of episodes held out
+    "log_every": 100,
+    "seed": 0,
+}
+EVAL_BATCH = 4096
+STATE_KEY = "probe/state_mse"
+ACCURACY_KEY = "probe/background_accuracy"
+CHANCE_KEY = "probe/background_chance"
+HEADLINE = {"state": STATE_KEY, "background": ACCURACY_KEY}
+
+
+def probe_config(target: str, overrides: Optional[Mapping] = None) -> Dict:
+    """The probe's hyperparameters with `overrides` applied; BadInput for an unknown target or key."""
+    if target not in TARGETS:
+        raise unknown("probe target", target, TARGETS)
+    config = apply_overrides(PROBE_DEFAULTS, overrides or {})
+    for key in ("steps", "batch_size", "hidden", "log_every"):
+        if int(config[key]) < 1 or int(config[key]) != config[key]:
+            raise BadInput(f"hyperparameter {key} must be a positive integer, got {config[key]!r}")
+    if int(config["layers"]) < 0:
+        raise BadInput(f"hyperparameter layers must be >= 0, got {config['layers']!r}")
+    if not 0.0 < float(config["held_out"]) < 1.0:
+        raise BadInput(f"hyperparameter held_out must lie strictly between 0 and 1, got {config['held_out']!r}")
+    if not float(config["lr"]) > 0:
+        raise BadInput(f"hyperparameter lr must be positive, got {config['lr']!r}")
+    return {"target": target, **config}
+
+
+def _standardise(train: torch.Tensor, *others: torch.Tensor):
+    """Scale by the training rows' mean and std (a dimension without spread keeps std 1)."""
+    mean, std = train.mean(0), train.std(0, unbiased=False)
+    std = torch.where(std > 1e-6, std, torch.ones_like(std))
+    return [(x - mean) / std for x in (train, *others)]
+
+
+@torch.no_grad()
+def _predict(net: nn.Module, x: torch.Tensor) -> torch.Tensor:
+    return torch.cat([net(x[i:i + EVAL_BATCH]) for i in range(0, len(x), EVAL_BATCH)]) if len(x) else x
+
+
+def train_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Tensor, test_y: torch.Tensor,
+                target: str, config: Mapping, log: Optional[Callable[[int, Dict], None]] = None,
+                progress: ProgressFn = no_progress) -> Dict[str, float]:
+    """Train a probe on (features, targets) and return its final held-out metrics.
+
+    state: `train_y`/`test_y` are float (N, S) raw states; background: int64 (N,) class indices.
+    `log(step, metrics)` receives the training loss and held-out metric every log_every steps (and
+    at the last step); the returned metrics add the per-dimension MSEs, the metric on the training
+    frames (<key>_train) and, for background, the chance level.
+    """
+    steps, batch_size, log_every = int(config["steps"]), int(config["batch_size"]), int(config["log_every"])
+    train_x, test_x = _standardise(train_x.float(), test_x.float())
+    if target == "state":
+        train_y, test_y = _standardise(train_y.float(), test_y.float())
+        out_dim = train_y.shape[1]
+    else:
+        out_dim = int(max(train_y.max(), test_y.max())) + 1
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(int(config["seed"]))
+        net = mlp(train_x.shape[1], int(config["hidden"]), out_dim, layers=int(config["layers"]))
+    generator = torch.Generator().manual_seed(int(config["seed"]))
+    optimizer = torch.optim.Adam(net.parameters(), lr=float(config["lr"]))
+
+    def loss_of(pred, y):
+        return F.mse_loss(pred, y) if target == "state" else F.cross_entropy(pred, y)
+
+    def evaluate(x, y) -> Dict[str, float]:
+        pred = _predict(net, x)
+        if target == "state":
+            per_dim = ((pred - y) ** 2).mean(0)
+            return {STATE_KEY: float(per_dim.mean()), **{f"{STATE_KEY}/{i}": float(v) for i, v in enumerate(per_dim)}}
+        return {ACCURACY_KEY: float((pred.argmax(1) == y).float().mean())}
+
+    phase, headline = f"probe {target}", HEADLINE[target]
+    window, count, metrics = 0.0, 0, {}
+    for step in range(1, steps + 1):
+        idx = torch.randint(len(train_x), (batch_size,), generator=generator)
+        loss = loss_of(net(train_x[idx]), train_y[idx])
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        window, count = window + float(loss.detach()), count + 1
+        if step % log_every == 0 or step == steps:
+            metrics = evaluate(test_x, test_y)
+            logged = {"probe/train_loss": window / count, headline: metrics[headline]}
+            if log is not None:
+                log(step, logged)
+            window, count = 0.0, 0
+            progress(phase, step, steps, **{headline.split("/")[-1]: metrics[headline]})
+    metrics[f"{headline}_train"] = evaluate(train_x, train_y)[headline]  # the fit, to tell over- from underfitting
+    if target == "background":
+        metrics[CHANCE_KEY] = float(torch.bincount(test_y).max()) / len(test_y)
+    return metrics
+
+
+def probe(store, encoder, target: str, data: Optional[Sequence[str]] = None,
+          overrides: Optional[Mapping] = None, threads: int = 2, progress: ProgressFn = no_progress) -> Dict:
+    """Train one probe on a frozen encoder and record it as a run of kind "probe".
+
+    `encoder` is a pretrain run id, an encoder checkpoint path or "scratch"; `data` dataset files
+    or folders (default: the datasets of the encoder's pretrain run). Bad input is refused before
+    the run starts. Returns {"run_id", "target", "method", "encoder", "parent_run", "suite",
+    "datasets", "metrics", "train_episodes", "held_out_episodes", "train_frames", "held_out_frames"}.
+    """
+    from tarp_core.data.offline import register_datasets
+
+    config = probe_config(target, overrides)
+    inp = load_analysis_input(store, encoder, data, seed=config["seed"], progress=progress)
+    loaded = inp.data
+    if target == "background":
+        ids = np.unique(loaded.background_ids)
+        if len(ids) < 2:
+            raise BadInput(f"the datasets show one background (id {ids[0]}): the background probe needs data "
+                           "collected with distractors (e.g. tarp collect --distractors images)")
+    train_eps, test_eps = split_episodes(loaded.info.episodes, config["held_out"], config["seed"])
+    dataset_ids = register_datasets(store, inp.files)
+    run_config = {**config, "encoder": inp.source, "encoder_checkpoint": inp.checkpoint,
+                  "datasets": [str(Path(f).resolve()) for f in inp.files]}
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(int(threads))
+    try:
+        with store.run(kind="probe", method=inp.method, suite=inp.suite, seed=int(config["seed"]),
+                       config=run_config, parent_id=inp.parent_run) as run:
+            for dataset_id in dataset_ids:
+                run.use_dataset(dataset_id)
+            split = {}
+            for name, episodes in (("train", train_eps), ("held-out", test_eps)):
+                frame, first = episode_frames(loaded, episodes)
+                x = encode_frames(inp.encoder, loaded, frame, first, progress=progress, phase=f"encode {name}")
+                if target == "state":
+                    y = torch.from_numpy(loaded.states[frame.numpy()])
+                else:  # background ids -> class indices 0..K-1 (ids may be -1 or sparse)
+                    y = torch.from_numpy(np.searchsorted(ids, loaded.background_ids[frame.numpy()]).astype(np.int64))
+                split[name] = (x, y)
+            metrics = train_probe(*split["train"], *split["held-out"], target, config, log=run.log,
+                                  progress=progress)
+            metrics.update({"probe/train_frames": len(split["train"][0]),
+                            "probe/held_out_frames": len(split["held-out"][0]),
+                            "probe/held_out_episodes": len(test_eps)})
+            if target == "background":
+                metrics["probe/background_classes"] = len(ids)
+            # The headline was logged at the last step already; the rest joins it there.
+            run.log(int(config["steps"]), {k: v for k, v in metrics.items() if k != HEADLINE[target]})
+    finally:
+        torch.set_num_threads(previous)
+    return {"run_id": run.id, "target": target, "method": inp.method, "encoder": inp.source,
+            "parent_run": inp.parent_run, "suite": inp.suite, "datasets": inp.files, "metrics": metrics,
+            "train_episodes": len(train_eps), "held_out_episodes": len(test_eps),
+            "train_frames": metrics["probe/train_frames"], "held_out_frames": metrics["probe/held_out_frames"]}

@@ -1,0 +1,171 @@
+"""Input saliency of a frozen encoder (paper section 5, figure 6).
+
+The saliency of a pixel is the absolute gradient of the representation's size (the L2 norm of
+the latent, or its sum) with respect to that pixel's value, averaged over the channels of the
+frame stack; `mean_map` averages it over the batch of frames. Frames are drawn with a seeded
+generator from the frames of the datasets (those at least frame_stack - 1 steps into their
+episode, so each stack holds distinct frames), so every encoder analysed on the same datasets
+with the same seed sees the SAME frames, and a report can lay methods side by side.
+
+Each analysis is a store run of kind "probe" with config target "saliency"; its PNG (frames with
+the saliency drawn over them) is an artifact of kind "saliency", its raw maps (.npz) one of kind
+"saliency-maps".
+"""
+
+import os
+from pathlib import Path
+from typing import Dict, Optional, Sequence
+
+import numpy as np
+import torch
+
+from tarp_core.analysis.inputs import frame_starts, load_analysis_input
+from tarp_core.data.offline import OfflineData
+from tarp_core.errors import BadInput, unknown
+from tarp_core.progress import ProgressFn, no_progress
+
+SALIENCY_TARGET = "saliency"
+REDUCTIONS = ("l2", "sum")
+DEFAULT_FRAMES = 8
+DEFAULT_OUT = Path("reports") / "saliency"
+PNG_KIND, MAPS_KIND = "saliency", "saliency-maps"
+MEAN_KEY = "saliency/mean_abs_grad"
+OVERLAY_ALPHA = 0.55
+
+
+def choose_frames(data: OfflineData, count: int, seed: int = 0) -> np.ndarray:
+    """`count` global frame indices (sorted), drawn without replacement by a seeded generator."""
+    if count < 1:
+        raise BadInput(f"--frames must be at least 1, got {count}")
+    frames = np.arange(len(data.frames))
+    into_episode = frames - frame_starts(data, frames)
+    candidates = frames[into_episode >= data.frame_stack - 1]
+    if len(candidates) < count:
+        candidates = frames
+    if len(candidates) < count:
+        raise BadInput(f"--frames {count} is more than the {len(candidates)} frames of the datasets")
+    return np.sort(np.random.default_rng(int(seed)).choice(candidates, size=count, replace=False))
+
+
+def saliency_maps(encoder: torch.nn.Module, stacks: torch.Tensor, reduce: str = "l2") -> np.ndarray:
+    """(B, H, W) float32 mean absolute gradient of each stack's representation size w.r.t. its pixels."""
+    if reduce not in REDUCTIONS:
+        raise unknown("saliency reduction", reduce, REDUCTIONS)
+    x = stacks.float().requires_grad_(True)      # pixel values 0..255, as the encoder scales them
+    z = encoder(x)
+    size = z.norm(dim=1) if reduce == "l2" else z.sum(dim=1)
+    # Samples do not interact in the encoder, so one backward pass gives every sample's gradient.
+    (grad,) = torch.autograd.grad(size.sum(), x)
+    return grad.abs().mean(dim=1).numpy().astype(np.float32)
+
+
+def display_scale(maps: np.ndarray) -> float:
+    """The value drawn at full heat: the 99th percentile of an encoder's maps (robust to a few hot pixels)."""
+    scale = float(np.percentile(maps, 99)) if maps.size else 0.0
+    return scale if scale > 0 else float(maps.max()) or 1.0
+
+
+def draw_frame(ax, frame: np.ndarray) -> None:
+    """An (H, W, C) uint8 frame without axes (one channel drawn in grey)."""
+    if frame.shape[-1] == 1:
+        ax.imshow(frame[..., 0], cmap="gray", vmin=0, vmax=255, interpolation="nearest")
+    else:
+        ax.imshow(frame, interpolation="nearest")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def draw_overlay(ax, frame: np.ndarray, heat: np.ndarray, scale: float) -> None:
+    """The frame with the saliency (0..scale) drawn over it as a heat map."""
+    draw_frame(ax, frame)
+    ax.imshow(np.clip(heat / scale, 0.0, 1.0), cmap="jet", alpha=OVERLAY_ALPHA, vmin=0.0, vmax=1.0,
+              interpolation="bilinear")
+
+
+def save_png(fig, path: Path) -> Path:
+    """Write the figure to `path` through a temporary name, so a failure leaves no partial PNG."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    FigureCanvasAgg(fig)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".partial")
+    fig.savefig(tmp, format="png")
+    os.replace(tmp, path)
+    return path
+
+
+def write_saliency_png(frames: np.ndarray, maps: np.ndarray, path, title: str) -> Path:
+    """Two rows: the frames (newest frame of each stack), then the saliency drawn over them."""
+    from matplotlib.figure import Figure
+
+    n = len(frames)
+    fig = Figure(figsize=(1.6 * n, 3.6), dpi=100)
+    scale = display_scale(maps)
+    for i in range(n):
+        top, bottom = fig.add_subplot(2, n, i + 1), fig.add_subplot(2, n, n + i + 1)
+        draw_frame(top, frames[i])
+        draw_overlay(bottom, frames[i], maps[i], scale)
+    fig.suptitle(title, fontsize=9)
+    fig.tight_layout()
+    return save_png(fig, Path(path))
+
+
+def saliency(store, encoder, data: Optional[Sequence[str]] = None, frames: int = DEFAULT_FRAMES,
+             seed: int = 0, reduce: str = "l2", out=None, threads: int = 2,
+             progress: ProgressFn = no_progress) -> Dict:
+    """Saliency maps of one encoder on seeded frames, recorded as a probe run with target "saliency".
+
+    `encoder`: pretrain run id, checkpoint path or "scratch"; `data`: dataset files (default: the
+    encoder's pretraining datasets). Writes <out>/saliency-<run id>-<method>.png and .npz (out
+    defaults to reports/saliency/). Returns {"run_id", "method", "encoder", "parent_run", "suite",
+    "datasets", "frames", "png", "maps", "mean_abs_grad"}.
+    """
+    from tarp_core.data.offline import register_datasets
+
+    if reduce not in REDUCTIONS:
+        raise unknown("saliency reduction", reduce, REDUCTIONS)
+    if frames < 1:
+        raise BadInput(f"--frames must be at least 1, got {frames}")
+    inp = load_analysis_input(store, encoder, data, seed=seed, progress=progress)
+    loaded = inp.data
+    index = choose_frames(loaded, frames, seed)
+    first = frame_starts(loaded, index)
+    config = {"target": SALIENCY_TARGET, "frames": int(frames), "seed": int(seed), "reduce": reduce,
+              "encoder": inp.source, "encoder_checkpoint": inp.checkpoint,
+              "datasets": [str(Path(f).resolve()) for f in inp.files]}
+    dataset_ids = register_datasets(store, inp.files)
+    out = Path(out) if out is not None else DEFAULT_OUT
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(int(threads))
+    try:
+        with store.run(kind="probe", method=inp.method, suite=inp.suite, seed=int(seed), config=config,
+                       parent_id=inp.parent_run) as run:
+            for dataset_id in dataset_ids:
+                run.use_dataset(dataset_id)
+            stacks = loaded.stack(torch.from_numpy(index), torch.from_numpy(first))
+            maps = saliency_maps(inp.encoder, stacks, reduce)
+            progress("saliency", len(index), len(index))
+            channels = loaded.info.channels
+            shown = stacks[:, -channels:].permute(0, 2, 3, 1).numpy()   # newest frame of each stack, HWC
+            episode = np.searchsorted(loaded.episode_frames[:, 0], index, side="right") - 1
+            stem = f"saliency-{run.id}-{inp.method}"
+            maps_path = out / f"{stem}.npz"
+            out.mkdir(parents=True, exist_ok=True)
+            tmp = out / f"{stem}.partial.npz"
+            np.savez_compressed(tmp, frames=shown, maps=maps, mean_map=maps.mean(0), frame_index=index,
+                                episode=episode, step=index - first, files=np.asarray(inp.files),
+                                method=inp.method, encoder=inp.source, run_id=run.id, reduce=reduce, seed=seed)
+            os.replace(tmp, maps_path)
+            of = "||z||" if reduce == "l2" else "sum(z)"
+            png = write_saliency_png(shown, maps, out / f"{stem}.png",
+                                     f"{inp.method} (encoder {inp.source}): |d {of} / d pixel|")
+            run.add_artifact(PNG_KIND, png)
+            run.add_artifact(MAPS_KIND, maps_path)
+            mean = float(maps.mean())
+            run.log(0, {MEAN_KEY: mean, "saliency/frames": len(index)})
+    finally:
+        torch.set_num_threads(previous)
+    return {"run_id": run.id, "method": inp.method, "encoder": inp.source, "parent_run": inp.parent_run,
+            "suite": inp.suite, "datasets": inp.files, "frames": [int(i) for i in index], "png": str(png),
+            "maps": str(maps_path), "mean_abs_grad": mean}

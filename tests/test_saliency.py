@@ -1,0 +1,97 @@
+"""Saliency maps of frozen encoders (tarp saliency) and the side-by-side report, on tiny real data."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from helpers import SMALL
+from tarp_core.analysis import choose_frames, load_analysis_input, saliency, saliency_maps
+from tarp_core.analysis.inputs import frame_starts
+from tarp_core.errors import BadInput
+from tarp_core.report.analysis import plot_saliency
+from test_probe import cli, pretrained_encoder
+
+torch.set_num_threads(1)
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    return pretrained_encoder(tmp_path_factory.mktemp("saliency"), steps=100)
+
+
+def test_maps_are_non_negative_on_the_same_frames_for_every_encoder(trained, tmp_path):
+    store, encoder_run, files = trained
+    bc = saliency(store, encoder_run, frames=4, out=tmp_path, threads=1)
+    scratch = saliency(store, "scratch", data=files, frames=4, out=tmp_path, threads=1)
+    assert bc["frames"] == scratch["frames"]          # same datasets and seed: the same frames
+
+    maps = np.load(bc["maps"])
+    assert maps["maps"].shape == (4, SMALL, SMALL) and maps["frames"].shape == (4, SMALL, SMALL, 3)
+    assert (maps["maps"] >= 0).all() and np.isfinite(maps["maps"]).all() and maps["maps"].max() > 0
+    assert maps["mean_map"].shape == (SMALL, SMALL) and str(maps["method"]) == "tarp-bc"
+    assert (maps["step"] >= 2).all()                  # every stack holds three distinct frames
+    with Image.open(bc["png"]) as image:
+        assert image.format == "PNG" and image.size[0] > 4 * 50
+
+    # The square (the state tarp-bc learnt to act on) draws more saliency than the noise around it,
+    # and more than it does for a random encoder (measured: 1.96 vs 0.99).
+    def on_square(found):
+        m = np.load(found["maps"])
+        square = m["frames"].min(-1) > 200
+        return m["maps"][square].mean() / m["maps"][~square].mean()
+
+    assert on_square(bc) > 1.5 and on_square(bc) > 1.3 * on_square(scratch)
+
+    run = store.get_run(bc["run_id"])
+    assert (run.kind, run.method, run.parent_id, run.config["target"]) == ("probe", "tarp-bc", encoder_run,
+                                                                          "saliency")
+    assert [a.kind for a in store.artifacts(run.id)] == ["saliency", "saliency-maps"]
+    assert store.last_metrics(run.id)["saliency/mean_abs_grad"].value == pytest.approx(bc["mean_abs_grad"])
+
+    figure = plot_saliency(store, None, tmp_path / "side-by-side.png")  # the latest run of each method
+    with Image.open(figure) as image:
+        assert image.format == "PNG" and image.size[0] > 3 * 150 and image.size[1] > 4 * 150
+
+    other = saliency(store, encoder_run, frames=4, seed=1, out=tmp_path, threads=1)
+    with pytest.raises(BadInput, match="different frames"):
+        plot_saliency(store, [bc["run_id"], other["run_id"]], tmp_path / "mixed.png")
+    with pytest.raises(BadInput, match="not a saliency run"):
+        plot_saliency(store, [encoder_run], tmp_path / "wrong.png")
+
+
+def test_maps_are_the_mean_absolute_gradient_over_the_stacks_channels(trained):
+    store, encoder_run, _ = trained
+    inp = load_analysis_input(store, encoder_run)
+    index = choose_frames(inp.data, 2, seed=3)
+    np.testing.assert_array_equal(index, choose_frames(inp.data, 2, seed=3))  # seeded: the same frames
+    stacks = inp.data.stack(torch.from_numpy(index), torch.from_numpy(frame_starts(inp.data, index)))
+    maps = saliency_maps(inp.encoder, stacks)
+    enc, x = inp.encoder.double(), stacks[:1].double()
+    y, xx, eps = 7, 9, 1e-4
+    slopes = []
+    for c in range(x.shape[1]):  # finite differences of ||z|| per channel of the pixel
+        bumped = x.clone()
+        bumped[0, c, y, xx] += eps
+        slopes.append(float(enc(bumped).norm() - enc(x).norm()) / eps)
+    assert maps[0, y, xx] == pytest.approx(np.mean(np.abs(slopes)), rel=1e-2)
+
+
+def test_cli_saliency_and_its_bad_input(trained, tmp_path, monkeypatch, capsys):
+    store, encoder_run, _ = trained
+    monkeypatch.chdir(tmp_path)
+    db = store.url.replace("sqlite:///", "")
+    code, out, err = cli(db, monkeypatch, capsys, "saliency", "--encoder", str(encoder_run), "--frames", "2",
+                         "--threads", "1", "--out", str(tmp_path / "maps"), "--json")
+    assert code == 0, err
+    result = json.loads(out)
+    assert (tmp_path / "maps" / f"saliency-{result['run_id']}-tarp-bc.png").exists()
+
+    code, _, err = cli(tmp_path / "runs.db", monkeypatch, capsys, "saliency", "--encoder", "nope.pt")
+    assert code == 2 and "encoder checkpoint not found: nope.pt" in err
+    code, _, err = cli(tmp_path / "runs.db", monkeypatch, capsys, "saliency", "--encoder", "1", "--reduce", "max")
+    assert code == 2 and err.strip() == "error: unknown saliency reduction 'max'; accepted: l2, sum"
+    code, _, err = cli(db, monkeypatch, capsys, "saliency", "--encoder", str(encoder_run), "--frames", "100000")
+    assert code == 2 and "more than the" in err
