@@ -108,7 +108,10 @@ def plan(recipe: Recipe, scale: str) -> List[Job]:
     _transfer_jobs(recipe, suite, budget, data, encoders, seeds, jobs)
     _analysis_jobs(recipe, budget, data, encoders, jobs)
     order = {stage: i for i, stage in enumerate(STAGES)}
-    return sorted(jobs, key=lambda job: order[job.stage])  # stable: the recipe's order within a stage
+    unique = {}
+    for job in jobs:  # two data groups may hold the same collection: it runs once
+        unique.setdefault(job.key, job)
+    return sorted(unique.values(), key=lambda job: order[job.stage])  # stable within a stage
 
 
 def _tasks(suite, spec) -> List[str]:
@@ -203,6 +206,8 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, seeds, jobs) -> None:
     if entry is None:
         return
     tasks = _tasks(suite, entry.get("tasks", "target"))
+    if budget["target_tasks"]:
+        tasks = tasks[:int(budget["target_tasks"])]
     algo = entry.get("algo", "sac")
     if algo not in ALGOS:
         raise unknown(f"recipe {recipe.name}: algo", algo, ALGOS)

@@ -17,23 +17,14 @@ from typing import Dict, Union
 import numpy as np
 import torch
 
-from tarp_core.envs import get_suite, make
+from tarp_core.envs import get_suite
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.evaluate import evaluate_policy
 from tarp_core.rl.ppo import PPO, Rollout, train
-from tarp_core.rl.transfer import Representation, resolve_representation
+from tarp_core.rl.transfer import Representation, make_transfer_env, resolve_representation
 
 KINDS = ("oracle", "frozen", "trained")
-
-
-def _make_env(suite, task, seed, distractors, observation, episode_steps):
-    env = make(suite, task, seed=seed, distractors=distractors, observation=observation)
-    if episode_steps is not None:
-        from gymnasium.wrappers import TimeLimit
-
-        env = TimeLimit(env, max_episode_steps=int(episode_steps))
-    return env
 
 
 class _Agent:
@@ -100,8 +91,8 @@ def ppo_transfer(suite: str, task: str, source: Union[str, Representation], conf
     torch.manual_seed(seed)
     observation = "state" if rep.kind == "oracle" else "pixels"
     episode_steps = config.get("episode_steps")
-    env = _make_env(suite, task, seed, distractors, observation, episode_steps)
-    eval_env = _make_env(suite, task, seed + 10_000, distractors, observation, episode_steps)
+    env = make_transfer_env(suite, task, seed, distractors, observation, episode_steps)
+    eval_env = make_transfer_env(suite, task, seed + 10_000, distractors, observation, episode_steps)
     try:
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise BadInput(f"PPO transfer needs discrete actions, but {suite} has {env.action_space}; "
@@ -109,7 +100,7 @@ def ppo_transfer(suite: str, task: str, source: Union[str, Representation], conf
         repeat = s.action_repeat
         source_name = source if isinstance(source, str) else rep.label
         config = dict(config, encoder=str(source_name), finetune=bool(finetune), distractors=distractors,
-                      representation=rep.kind, action_repeat=repeat, learner="ppo")
+                      representation=rep.kind, action_repeat=repeat, learner="ppo", algo="ppo")
         first_info = env.reset(seed=seed)[1]
         state_dim = first_info["state"].shape[0]
         agent = _Agent(rep, env, state_dim, config)

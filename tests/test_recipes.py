@@ -1,0 +1,137 @@
+"""Recipes: every file plans at every scale, bad files are refused, and a run resumes what it stopped."""
+
+import subprocess
+import sys
+from collections import Counter, defaultdict
+
+import pytest
+
+from tarp_core.errors import BadInput
+from tarp_core.objectives import OBJECTIVES
+from tarp_core.recipes import SCALES, load_recipe, plan, recipe_names, run_recipe
+from tarp_core.store import Store
+
+PAPER_RECIPES = {"transfer-dmc", "transfer-metaworld", "transfer-driving", "transfer-doom", "probing-dmc",
+                 "imitation-dmc", "finetune-dmc", "finetune-metaworld", "finetune-driving", "finetune-doom",
+                 "num-tasks-metaworld", "data-quality-dmc", "multi-source-dmc", "multi-source-driving"}
+
+
+def test_the_issue_recipes_exist_and_plan_at_every_scale():
+    assert PAPER_RECIPES <= set(recipe_names())
+    for name in recipe_names():
+        recipe = load_recipe(name)
+        for scale in SCALES:
+            jobs = plan(recipe, scale)
+            keys = [j.key for j in jobs]
+            assert len(keys) == len(set(keys)), f"{name}: duplicate jobs"
+            stages = [j.stage for j in jobs]
+            assert stages == sorted(stages, key=["expert", "collect", "pretrain", "transfer", "probe",
+                                                 "saliency"].index)
+            earlier = set()
+            for job in jobs:  # every job needs only jobs planned before it
+                assert all(k in earlier for keys in job.needs.values() for k in keys), job.key
+                earlier.add(job.key)
+
+
+def test_transfer_recipes_cover_every_method_and_baseline():
+    methods = set(OBJECTIVES) - {"policy-bc"}
+    jobs = plan(load_recipe("transfer-dmc"), "small")
+    sources = {j.params["source"] for j in jobs if j.stage == "transfer"}
+    assert sources == methods | {"scratch", "oracle", "policy-transfer"}
+    assert Counter(j.params["seed"] for j in jobs if j.stage == "transfer") == {0: 12, 1: 12, 2: 12}
+    doom = {j.params["source"] for j in plan(load_recipe("transfer-doom"), "small") if j.stage == "transfer"}
+    assert doom == methods | {"scratch", "oracle"}  # policy-transfer needs a SAC policy
+    metaworld = plan(load_recipe("transfer-metaworld"), "small")
+    assert len({j.params["task"] for j in metaworld if j.stage == "transfer"}) == 6
+    assert len({j.params["task"] for j in plan(load_recipe("transfer-metaworld"), "tiny") if j.stage == "transfer"}) == 1
+
+
+def test_num_tasks_holds_the_total_data_constant():
+    jobs = plan(load_recipe("num-tasks-metaworld"), "small")
+    total = defaultdict(int)
+    for job in jobs:
+        if job.stage == "pretrain":
+            files = job.needs["files"]
+            by_key = {j.key: j for j in jobs}
+            total[job.tags["data"]] = (len(files), sum(by_key[k].params["episodes"] for k in files))
+    assert sorted(total) == ["15 tasks", "3 tasks", "6 tasks", "9 tasks"]
+    assert {n for n, _ in total.values()} == {3, 6, 9, 15}
+    assert {episodes for _, episodes in total.values()} == {90}
+
+
+def test_data_quality_and_multi_source_variants():
+    jobs = plan(load_recipe("data-quality-dmc"), "tiny")
+    assert {j.params["policy"] for j in jobs if j.stage == "collect"} == {"expert", "partial", "random"}
+    assert [j.stage for j in jobs][0] == "expert"  # the partially trained experts come first
+    variants = {(j.params["source"], j.tags.get("data")) for j in jobs if j.stage == "transfer"}
+    assert ("tarp-cql", "random") in variants and ("tarp-bc", "partially trained") in variants
+    multi = plan(load_recipe("multi-source-dmc"), "tiny")
+    pretrain = {j.params["method"]: j for j in multi if j.stage == "pretrain"}
+    collects = {j.key: j.params for j in multi if j.stage == "collect"}
+    mixed = {(collects[k]["task"], collects[k]["supervision"]) for k in pretrain["tarp-v+bc"].needs["files"]}
+    assert mixed == {("stand", "rewards"), ("walk", "demonstrations"), ("walk_back", "demonstrations")}
+    assert {collects[k]["task"] for k in pretrain["tarp-bc"].needs["files"]} == {"walk", "walk_back"}
+
+
+@pytest.mark.parametrize("text, message", [
+    ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\nbogus = 1\n', "unknown entries bogus"),
+    ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\n[[data]]\nname = "e"\n'
+     '[[pretrain]]\nmethods = ["tarp-xx"]\ndata = "e"\n', "unknown method 'tarp-xx'"),
+    ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\n[[data]]\nname = "e"\n'
+     '[[pretrain]]\nmethods = ["atc"]\ndata = "nope"\n', "data group 'nope'; defined: e"),
+    ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\n[scales.tiny]\nspeed = 2\n',
+     "unknown budget 'speed'"),
+    ('description = "x"\nsuite = "dmc"\nplot = "transfer"\n', "needs a text entry 'figure'"),
+    ('description = "x\n', "is not valid TOML"),
+])
+def test_bad_recipe_files_are_refused(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(BadInput, match=message):
+        load_recipe(str(path))
+
+
+def test_cli_refuses_an_unknown_recipe_and_scale(tmp_path):
+    def tarp(*args):
+        return subprocess.run([sys.executable, "-m", "tarp_cli", "--db", f"sqlite:///{tmp_path}/runs.db", *args],
+                              capture_output=True, text=True, cwd=tmp_path)
+    bad = tarp("experiment", "run", "no-such-recipe", "--scale", "tiny")
+    assert bad.returncode == 2 and "unknown recipe 'no-such-recipe'" in bad.stderr and "transfer-dmc" in bad.stderr
+    assert "Traceback" not in bad.stderr
+    scale = tarp("experiment", "show", "transfer-dmc", "--scale", "huge")
+    assert scale.returncode == 2 and "unknown scale 'huge'" in scale.stderr
+    listed = tarp("experiment", "list", "--json")
+    assert listed.returncode == 0 and '"probing-dmc"' in listed.stdout
+
+
+class _StopAtFirstTransfer(Exception):
+    pass
+
+
+def test_an_interrupted_recipe_resumes_and_reuses_completed_runs(tmp_path):
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    recipe = load_recipe("multi-source-dmc")
+
+    def interrupt(phase, done, total=None, **fields):
+        if phase.startswith("transfer tarp-v "):
+            raise KeyboardInterrupt  # as Ctrl-C in the middle of the second transfer
+
+    with pytest.raises(KeyboardInterrupt):
+        run_recipe(recipe, "tiny", store, root=tmp_path, progress=interrupt)
+    before = store.list_runs()
+    assert Counter(r.kind for r in before)["pretrain"] == 3
+    assert [r.status for r in before if r.kind == "transfer"] == ["completed", "interrupted"]
+
+    result = run_recipe(recipe, "tiny", store, root=tmp_path)
+    statuses = {j.key: j.status for j in result.jobs}
+    assert statuses["transfer tarp-v+bc [mixed] run seed 0"] == "reused"
+    assert statuses["transfer tarp-v [rewards: stand] run seed 0"] == "done"
+    assert all(s == "reused" for k, s in statuses.items() if k.startswith(("collect", "pretrain")))
+    after = store.list_runs()
+    assert Counter(r.kind for r in after)["pretrain"] == 3  # nothing pretrained twice
+    assert sum(r.kind == "transfer" and r.status == "completed" for r in after) == 4
+    # Every run the recipe made or reused is tagged with it and with its variant.
+    tagged = store.tagged_runs("recipe", "multi-source-dmc")
+    assert {r.id for r in after if r.kind in ("pretrain", "transfer") and r.status == "completed"} <= set(tagged)
+    mixed = [j for j in result.jobs if j.key == "transfer tarp-v+bc [mixed] run seed 0"][0]
+    assert store.run_tags(mixed.run_id)["multi-source-dmc/data"] == ["mixed"]
