@@ -40,7 +40,7 @@ def probe_command(
     score it on held-out episodes. The probe is a run of kind probe in the store (parent: the encoder's
     pretrain run); compare methods with: tarp report --plot probe.
     """
-    from tarp_core.analysis.probe import probe, probe_config
+    from tarp_core.analysis.probe import probe, probe_config, probe_summary
     from tarp_core.config import parse_overrides
 
     values: Dict = parse_overrides(overrides or [])
@@ -49,10 +49,10 @@ def probe_command(
     if seed is not None:
         values["seed"] = seed
     probe_config(target, values)  # an unknown target or hyperparameter is refused before anything is read
-
+    store = get_store()
     with rich_progress("steps") as progress:
-        result = probe(get_store(), encoder, target, data=data, overrides=values, threads=threads,
-                       progress=progress)
+        run_id = probe(encoder, target, store, files=data, overrides=values, threads=threads, progress=progress)
+    result = probe_summary(store, run_id)
 
     if as_json:
         typer.echo(json.dumps(result, indent=2))

@@ -37,14 +37,16 @@ def saliency_command(
     input pixel, over the frames. Recorded as a probe run (config target saliency) with the PNG and the
     maps as artifacts; lay methods side by side with: tarp report --plot saliency.
     """
-    from tarp_core.analysis.saliency import REDUCTIONS, saliency
+    from tarp_core.analysis.saliency import REDUCTIONS, saliency, saliency_summary
     from tarp_core.errors import unknown
 
     if reduce not in REDUCTIONS:
         raise unknown("saliency reduction", reduce, REDUCTIONS)
+    store = get_store()
     with rich_progress("frames") as progress:
-        result = saliency(get_store(), encoder, data=data, frames=frames, seed=seed, reduce=reduce, out=out,
+        run_id = saliency(encoder, store, files=data, frames=frames, seed=seed, reduce=reduce, out_dir=out,
                           threads=threads, progress=progress)
+    result = saliency_summary(store, run_id)
     if as_json:
         typer.echo(json.dumps(result, indent=2))
         return

@@ -18,7 +18,7 @@ from PIL import Image
 from helpers import SMALL, square_episode
 from tarp_cli.context import state
 from tarp_cli.main import app
-from tarp_core.analysis import load_analysis_input, probe, split_episodes, train_probe
+from tarp_core.analysis import find_probe, load_analysis_input, probe, probe_summary, split_episodes, train_probe
 from tarp_core.analysis.inputs import episode_frames
 from tarp_core.data.hdf5 import DatasetWriter
 from tarp_core.encoders import save_encoder
@@ -67,7 +67,7 @@ def trained(tmp_path_factory):
 
 def test_state_probe_beats_constant_features_and_lands_in_the_store(trained):
     store, encoder_run, files = trained
-    result = probe(store, encoder_run, "state", overrides=PROBE, threads=1)
+    result = probe_summary(store, probe(encoder_run, "state", store, overrides=PROBE, threads=1))
     mse = result["metrics"]["probe/state_mse"]
 
     # The same probe on constant features can only learn to predict the training mean.
@@ -99,10 +99,15 @@ def test_state_probe_beats_constant_features_and_lands_in_the_store(trained):
     assert result["held_out_episodes"] == 4 and result["train_episodes"] == 16
     assert result["held_out_frames"] == 4 * 31
 
+    # A recipe resuming finds the completed probe by encoder, target, data and config.
+    assert find_probe(store, encoder_run, "state", files, steps=300, overrides={"log_every": 100}) == run.id
+    assert find_probe(store, encoder_run, "state", files, steps=301, overrides={"log_every": 100}) is None
+    assert find_probe(store, encoder_run, "background", files, steps=300, overrides={"log_every": 100}) is None
+
 
 def test_background_probe_beats_chance_when_the_background_is_visible(trained, tmp_path):
     store, encoder_run, files = trained
-    result = probe(store, "scratch", "background", data=files, overrides=PROBE, threads=1)
+    result = probe_summary(store, probe("scratch", "background", store, files=files, overrides=PROBE, threads=1))
     m = result["metrics"]
     assert m["probe/background_classes"] == 4
     assert 0.25 <= m["probe/background_chance"] < 1.0
@@ -113,14 +118,14 @@ def test_background_probe_beats_chance_when_the_background_is_visible(trained, t
     one = write_backgrounds(tmp_path / "walk-expert.h5", backgrounds=1, episodes=4, steps=5)
     before = len(store.list_runs())
     with pytest.raises(BadInput, match="one background"):
-        probe(store, encoder_run, "background", data=[one], overrides=PROBE)
+        probe(encoder_run, "background", store, files=[one], overrides=PROBE)
     assert len(store.list_runs()) == before  # refused before a run starts
 
 
 def test_probe_rows_and_plot(trained, tmp_path):
     store, encoder_run, files = trained
     for seed in (1, 2):
-        probe(store, encoder_run, "state", overrides={**PROBE, "steps": 100, "seed": seed}, threads=1)
+        probe(encoder_run, "state", store, steps=100, seed=seed, overrides=PROBE, threads=1)
     rows = probe_rows(store, suite="dmc")
     state_rows = {r.method: r for r in rows if r.target == "state"}
     assert state_rows["tarp-bc"].seeds >= 2 and state_rows["tarp-bc"].metric == "probe/state_mse"

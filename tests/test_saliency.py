@@ -8,7 +8,8 @@ import torch
 from PIL import Image
 
 from helpers import SMALL
-from tarp_core.analysis import choose_frames, load_analysis_input, saliency, saliency_maps
+from tarp_core.analysis import (choose_frames, find_saliency, load_analysis_input, saliency, saliency_maps,
+                                saliency_summary)
 from tarp_core.analysis.inputs import frame_starts
 from tarp_core.errors import BadInput
 from tarp_core.report.analysis import plot_saliency
@@ -24,8 +25,8 @@ def trained(tmp_path_factory):
 
 def test_maps_are_non_negative_on_the_same_frames_for_every_encoder(trained, tmp_path):
     store, encoder_run, files = trained
-    bc = saliency(store, encoder_run, frames=4, out=tmp_path, threads=1)
-    scratch = saliency(store, "scratch", data=files, frames=4, out=tmp_path, threads=1)
+    bc = saliency_summary(store, saliency(encoder_run, store, frames=4, out_dir=tmp_path, threads=1))
+    scratch = saliency_summary(store, saliency("scratch", store, files=files, frames=4, out_dir=tmp_path, threads=1))
     assert bc["frames"] == scratch["frames"]          # same datasets and seed: the same frames
 
     maps = np.load(bc["maps"])
@@ -55,9 +56,11 @@ def test_maps_are_non_negative_on_the_same_frames_for_every_encoder(trained, tmp
     with Image.open(figure) as image:
         assert image.format == "PNG" and image.size[0] > 3 * 150 and image.size[1] > 4 * 150
 
-    other = saliency(store, encoder_run, frames=4, seed=1, out=tmp_path, threads=1)
+    assert find_saliency(store, encoder_run, files, frames=4) == bc["run_id"]
+    assert find_saliency(store, encoder_run, files, frames=4, seed=1) is None
+    other = saliency(encoder_run, store, frames=4, seed=1, out_dir=tmp_path, threads=1)
     with pytest.raises(BadInput, match="different frames"):
-        plot_saliency(store, [bc["run_id"], other["run_id"]], tmp_path / "mixed.png")
+        plot_saliency(store, [bc["run_id"], other], tmp_path / "mixed.png")
     with pytest.raises(BadInput, match="not a saliency run"):
         plot_saliency(store, [encoder_run], tmp_path / "wrong.png")
 

@@ -130,19 +130,20 @@ def train_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Tens
     return metrics
 
 
-def probe(store, encoder, target: str, data: Optional[Sequence[str]] = None,
-          overrides: Optional[Mapping] = None, threads: int = 2, progress: ProgressFn = no_progress) -> Dict:
-    """Train one probe on a frozen encoder and record it as a run of kind "probe".
+def probe(encoder, target: str, store, files: Optional[Sequence[str]] = None, steps: Optional[int] = None,
+          seed: Optional[int] = None, overrides: Optional[Mapping] = None, threads: int = 2,
+          progress: ProgressFn = no_progress) -> int:
+    """Train one probe on a frozen encoder, record it as a run of kind "probe"; returns its run id.
 
-    `encoder` is a pretrain run id, an encoder checkpoint path or "scratch"; `data` dataset files
-    or folders (default: the datasets of the encoder's pretrain run). Bad input is refused before
-    the run starts. Returns {"run_id", "target", "method", "encoder", "parent_run", "suite",
-    "datasets", "metrics", "train_episodes", "held_out_episodes", "train_frames", "held_out_frames"}.
+    `encoder` is a pretrain run id, an encoder checkpoint path or "scratch"; `files` dataset files
+    or folders (default: the datasets of the encoder's pretrain run); `steps` and `seed` override
+    the hyperparameters as `overrides` can. Bad input is refused before the run starts. Final
+    metrics are logged at the last step; `probe_summary` reads them back.
     """
     from tarp_core.data.offline import register_datasets
 
-    config = probe_config(target, overrides)
-    inp = load_analysis_input(store, encoder, data, seed=config["seed"], progress=progress)
+    config = probe_config(target, _with(overrides, steps=steps, seed=seed))
+    inp = load_analysis_input(store, encoder, files, seed=config["seed"], progress=progress)
     loaded = inp.data
     if target == "background":
         ids = np.unique(loaded.background_ids)
@@ -152,7 +153,7 @@ def probe(store, encoder, target: str, data: Optional[Sequence[str]] = None,
     train_eps, test_eps = split_episodes(loaded.info.episodes, config["held_out"], config["seed"])
     dataset_ids = register_datasets(store, inp.files)
     run_config = {**config, "encoder": inp.source, "encoder_checkpoint": inp.checkpoint,
-                  "datasets": [str(Path(f).resolve()) for f in inp.files]}
+                  "datasets": resolved(inp.files)}
 
     previous = torch.get_num_threads()
     torch.set_num_threads(int(threads))
@@ -174,14 +175,54 @@ def probe(store, encoder, target: str, data: Optional[Sequence[str]] = None,
                                   progress=progress)
             metrics.update({"probe/train_frames": len(split["train"][0]),
                             "probe/held_out_frames": len(split["held-out"][0]),
-                            "probe/held_out_episodes": len(test_eps)})
+                            "probe/train_episodes": len(train_eps), "probe/held_out_episodes": len(test_eps)})
             if target == "background":
                 metrics["probe/background_classes"] = len(ids)
             # The headline was logged at the last step already; the rest joins it there.
             run.log(int(config["steps"]), {k: v for k, v in metrics.items() if k != HEADLINE[target]})
     finally:
         torch.set_num_threads(previous)
-    return {"run_id": run.id, "target": target, "method": inp.method, "encoder": inp.source,
-            "parent_run": inp.parent_run, "suite": inp.suite, "datasets": inp.files, "metrics": metrics,
-            "train_episodes": len(train_eps), "held_out_episodes": len(test_eps),
-            "train_frames": metrics["probe/train_frames"], "held_out_frames": metrics["probe/held_out_frames"]}
+    return run.id
+
+
+def _with(overrides: Optional[Mapping], **values) -> Dict:
+    """`overrides` plus the values given (not None)."""
+    return {**(overrides or {}), **{k: v for k, v in values.items() if v is not None}}
+
+
+def resolved(files: Sequence[str]) -> list:
+    """Absolute paths of dataset files, as runs record them (so a later lookup matches from any folder)."""
+    from tarp_core.data.offline import find_datasets
+
+    return [str(Path(f).resolve()) for f in find_datasets(files)]
+
+
+def find_analysis(store, wanted: Mapping) -> Optional[int]:
+    """The latest completed probe run whose config holds every entry of `wanted`, or None."""
+    from tarp_core.store.store import normalize_config
+
+    wanted = normalize_config(wanted)
+    for run in reversed(store.list_runs(kind="probe", status="completed")):
+        if all(k in run.config and run.config[k] == v for k, v in wanted.items()):
+            return run.id
+    return None
+
+
+def find_probe(store, encoder, target: str, files: Sequence[str], steps: Optional[int] = None,
+               seed: Optional[int] = None, overrides: Optional[Mapping] = None) -> Optional[int]:
+    """The run id of a completed probe with this encoder, target, data and config, or None (for resuming)."""
+    config = probe_config(target, _with(overrides, steps=steps, seed=seed))
+    return find_analysis(store, {**config, "encoder": str(encoder), "datasets": resolved(files)})
+
+
+def probe_summary(store, run_id: int) -> Dict:
+    """What a probe run found: {"run_id", "target", "method", "encoder", "parent_run", "suite", "seed",
+    "datasets", "metrics" (final values), "train_episodes", "held_out_episodes", "train_frames",
+    "held_out_frames"}."""
+    run = store.get_run(run_id)
+    metrics = {k: m.value for k, m in store.last_metrics(run_id).items() if k != "probe/train_loss"}
+    counts = {name: int(metrics.pop(f"probe/{name}")) for name in
+              ("train_episodes", "held_out_episodes", "train_frames", "held_out_frames") if f"probe/{name}" in metrics}
+    return {"run_id": run.id, "target": run.config.get("target"), "method": run.method,
+            "encoder": run.config.get("encoder"), "parent_run": run.parent_id, "suite": run.suite, "seed": run.seed,
+            "datasets": run.config.get("datasets", []), "metrics": metrics, **counts}

@@ -110,15 +110,15 @@ def write_saliency_png(frames: np.ndarray, maps: np.ndarray, path, title: str) -
     return save_png(fig, Path(path))
 
 
-def saliency(store, encoder, data: Optional[Sequence[str]] = None, frames: int = DEFAULT_FRAMES,
-             seed: int = 0, reduce: str = "l2", out=None, threads: int = 2,
-             progress: ProgressFn = no_progress) -> Dict:
-    """Saliency maps of one encoder on seeded frames, recorded as a probe run with target "saliency".
+def saliency(encoder, store, files: Optional[Sequence[str]] = None, frames: int = DEFAULT_FRAMES,
+             seed: int = 0, reduce: str = "l2", out_dir=None, threads: int = 2,
+             progress: ProgressFn = no_progress) -> int:
+    """Saliency maps of one encoder on seeded frames, recorded as a probe run with target "saliency";
+    returns its run id.
 
-    `encoder`: pretrain run id, checkpoint path or "scratch"; `data`: dataset files (default: the
-    encoder's pretraining datasets). Writes <out>/saliency-<run id>-<method>.png and .npz (out
-    defaults to reports/saliency/). Returns {"run_id", "method", "encoder", "parent_run", "suite",
-    "datasets", "frames", "png", "maps", "mean_abs_grad"}.
+    `encoder`: pretrain run id, checkpoint path or "scratch"; `files`: dataset files (default: the
+    encoder's pretraining datasets). Writes <out_dir>/saliency-<run id>-<method>.png and .npz
+    (out_dir defaults to reports/saliency/), artifacts of the run; `saliency_summary` reads them back.
     """
     from tarp_core.data.offline import register_datasets
 
@@ -126,15 +126,13 @@ def saliency(store, encoder, data: Optional[Sequence[str]] = None, frames: int =
         raise unknown("saliency reduction", reduce, REDUCTIONS)
     if frames < 1:
         raise BadInput(f"--frames must be at least 1, got {frames}")
-    inp = load_analysis_input(store, encoder, data, seed=seed, progress=progress)
+    inp = load_analysis_input(store, encoder, files, seed=seed, progress=progress)
     loaded = inp.data
     index = choose_frames(loaded, frames, seed)
     first = frame_starts(loaded, index)
-    config = {"target": SALIENCY_TARGET, "frames": int(frames), "seed": int(seed), "reduce": reduce,
-              "encoder": inp.source, "encoder_checkpoint": inp.checkpoint,
-              "datasets": [str(Path(f).resolve()) for f in inp.files]}
+    config = {**_wanted(inp.source, inp.files, frames, seed, reduce), "encoder_checkpoint": inp.checkpoint}
     dataset_ids = register_datasets(store, inp.files)
-    out = Path(out) if out is not None else DEFAULT_OUT
+    out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
 
     previous = torch.get_num_threads()
     torch.set_num_threads(int(threads))
@@ -166,6 +164,37 @@ def saliency(store, encoder, data: Optional[Sequence[str]] = None, frames: int =
             run.log(0, {MEAN_KEY: mean, "saliency/frames": len(index)})
     finally:
         torch.set_num_threads(previous)
-    return {"run_id": run.id, "method": inp.method, "encoder": inp.source, "parent_run": inp.parent_run,
-            "suite": inp.suite, "datasets": inp.files, "frames": [int(i) for i in index], "png": str(png),
-            "maps": str(maps_path), "mean_abs_grad": mean}
+    return run.id
+
+
+def _wanted(encoder, files, frames, seed, reduce) -> Dict:
+    from tarp_core.analysis.probe import resolved
+
+    return {"target": SALIENCY_TARGET, "frames": int(frames), "seed": int(seed), "reduce": reduce,
+            "encoder": str(encoder), "datasets": resolved(files)}
+
+
+def find_saliency(store, encoder, files: Sequence[str], frames: int = DEFAULT_FRAMES, seed: int = 0,
+                  reduce: str = "l2") -> Optional[int]:
+    """The run id of completed saliency maps of this encoder, data, frames and seed, or None."""
+    from tarp_core.analysis.probe import find_analysis
+
+    return find_analysis(store, _wanted(encoder, files, frames, seed, reduce))
+
+
+def saliency_summary(store, run_id: int) -> Dict:
+    """{"run_id", "method", "encoder", "parent_run", "suite", "datasets", "frames" (global frame indices),
+    "png", "maps", "mean_abs_grad"} of a saliency run."""
+    run = store.get_run(run_id)
+    if run.kind != "probe" or run.config.get("target") != SALIENCY_TARGET:
+        raise BadInput(f"run {run_id} is not a saliency run (tarp saliency makes them)")
+    paths = {a.kind: a.path for a in store.artifacts(run_id)}
+    if MAPS_KIND not in paths or PNG_KIND not in paths:
+        raise BadInput(f"saliency run {run_id} ({run.status}) has no maps recorded")
+    with np.load(paths[MAPS_KIND]) as maps:
+        index = [int(i) for i in maps["frame_index"]]
+    last = store.last_metrics(run_id)
+    return {"run_id": run.id, "method": run.method, "encoder": run.config.get("encoder"),
+            "parent_run": run.parent_id, "suite": run.suite, "datasets": run.config.get("datasets", []),
+            "frames": index, "png": paths[PNG_KIND], "maps": paths[MAPS_KIND],
+            "mean_abs_grad": last[MEAN_KEY].value if MEAN_KEY in last else None}
