@@ -3,7 +3,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 export MUJOCO_GL ?= egl
 
-.PHONY: install demo test test-slow bench clean
+.PHONY: install chromium demo test test-slow bench clean
 
 $(BIN)/.installed: pyproject.toml
 	python3 -m venv $(VENV)
@@ -13,7 +13,17 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install --quiet -e '.[test,doom]'
 	touch $@
 
-install: $(BIN)/.installed
+install: $(BIN)/.installed chromium
+
+# Headless Chromium for the HTML report's browser check (tests/test_report_html.py). Installed from
+# the distribution when missing and we are root (CI runs as root on a fresh machine); a failed
+# install only makes that one test skip.
+chromium:
+	@if command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		(apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium) \
+			|| echo "chromium could not be installed: the HTML report's browser check will skip"; \
+	else echo "chromium not found (install it as root: apt-get install chromium); the browser check will skip"; fi
 
 demo: install
 	$(BIN)/tarp demo
