@@ -69,6 +69,7 @@ def probe_command(
         console.print("  per dimension: " + " ".join(f"{m[k]:.3g}" for k in dims), highlight=False)
     else:
         console.print(f"  held-out background accuracy {m['probe/background_accuracy']:.4g} (chance "
-                      f"{m['probe/background_chance']:.4g}, {int(m['probe/background_classes'])} backgrounds); "
+                      f"{m['probe/background_chance']:.4g}, {int(m['probe/background_classes'])} backgrounds, "
+                      f"{m['probe/background_seen']:.0%} of held-out frames on backgrounds seen in training); "
                       f"train {m['probe/background_accuracy_train']:.4g}", highlight=False)
     console.print("compare methods with: tarp report --plot probe", highlight=False)

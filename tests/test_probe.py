@@ -111,6 +111,7 @@ def test_background_probe_beats_chance_when_the_background_is_visible(trained, t
     m = result["metrics"]
     assert m["probe/background_classes"] == 4
     assert 0.25 <= m["probe/background_chance"] < 1.0
+    assert m["probe/background_seen"] == 1.0   # 4 backgrounds, each in many training episodes
     assert m["probe/background_accuracy"] > m["probe/background_chance"] + 0.2, m
     run = store.get_run(result["run_id"])
     assert (run.method, run.parent_id, run.config["target"]) == ("scratch", None, "background")
@@ -163,6 +164,11 @@ def test_cli_probe_and_its_bad_input(trained, tmp_path, monkeypatch, capsys):
     assert code == 0, err
     result = json.loads(out)
     assert result["method"] == "tarp-bc" and store.get_run(result["run_id"]).kind == "probe"
+    assert set(result["metrics"]) >= {"probe/background_accuracy", "probe/background_chance", "probe/background_seen"}
+    code, out, err = cli(store.url.replace("sqlite:///", ""), monkeypatch, capsys, "probe", "--encoder",
+                         str(encoder_run), "--target", "state", "--steps", "20", "--threads", "1")
+    assert code == 0, err
+    assert "held-out state MSE (normalised per dimension)" in out and "per dimension:" in out
 
     code, _, err = cli(tmp_path / "runs.db", monkeypatch, capsys, "probe", "--encoder", "1", "--target", "colour")
     assert code == 2 and err.strip() == "error: unknown probe target 'colour'; accepted: state, background"

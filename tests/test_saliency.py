@@ -91,6 +91,10 @@ def test_cli_saliency_and_its_bad_input(trained, tmp_path, monkeypatch, capsys):
     assert code == 0, err
     result = json.loads(out)
     assert (tmp_path / "maps" / f"saliency-{result['run_id']}-tarp-bc.png").exists()
+    code, out, err = cli(db, monkeypatch, capsys, "saliency", "--encoder", str(encoder_run), "--frames", "2",
+                         "--threads", "1", "--reduce", "sum")
+    assert code == 0, err
+    assert "on 2 frames" in out and (tmp_path / "reports" / "saliency").is_dir()
 
     code, _, err = cli(tmp_path / "runs.db", monkeypatch, capsys, "saliency", "--encoder", "nope.pt")
     assert code == 2 and "encoder checkpoint not found: nope.pt" in err

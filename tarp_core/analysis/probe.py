@@ -9,7 +9,9 @@ MLP (2 x 256 by default) is trained on them with Adam:
   std, so the held-out MSE is normalised per dimension (1.0 = predicting the training mean).
   Logged: probe/state_mse (mean over dimensions) and probe/state_mse/<i>.
 - `background`: classifies infos/background_id. Logged: probe/background_accuracy on the held-out
-  frames and probe/background_chance, the frequency of the held-out split's most common class.
+  frames, probe/background_chance, the frequency of the held-out split's most common class, and
+  probe/background_seen, the fraction of held-out frames whose background some training episode
+  shows (a background never seen in training cannot be classified: the accuracy's ceiling).
 
 Each probe is a store run of kind "probe": method = the encoder's, parent = its pretrain run.
 """
@@ -178,6 +180,9 @@ def probe(encoder, target: str, store, files: Optional[Sequence[str]] = None, st
                             "probe/train_episodes": len(train_eps), "probe/held_out_episodes": len(test_eps)})
             if target == "background":
                 metrics["probe/background_classes"] = len(ids)
+                # A background no training episode shows cannot be classified: the accuracy's ceiling.
+                seen = torch.isin(split["held-out"][1], split["train"][1])
+                metrics["probe/background_seen"] = float(seen.float().mean())
             # The headline was logged at the last step already; the rest joins it there.
             run.log(int(config["steps"]), {k: v for k, v in metrics.items() if k != HEADLINE[target]})
     finally:
