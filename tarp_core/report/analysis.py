@@ -130,13 +130,13 @@ def plot_probe(rows: Sequence[ProbeRow], out_path) -> Path:
         chances = [r.chance for r in panel if r.chance is not None]
         if target == "background" and chances:
             ax.axhline(float(np.mean(chances)), color="black", linestyle="--", linewidth=1.2, label="chance")
-            ax.legend(loc="upper right", frameon=False)
+            ax.legend(loc="lower right", frameon=True, framealpha=0.9)
         if target == "background":
             ax.set_ylim(0.0, 1.05)
         elif target == "state":
             ax.axhline(1.0, color="grey", linestyle=":", linewidth=1.0)  # predicting the mean
         ax.set_xticks(x)
-        ax.set_xticklabels([f"{r.method}\n({r.seeds})" for r in panel], fontsize=8, rotation=30, ha="right")
+        ax.set_xticklabels([f"{r.method}\n(n={r.seeds})" for r in panel], fontsize=8, rotation=30, ha="right")
         _, title, ylabel = PROBE_METRICS[target]
         ax.set_title(f"{suite + ': ' if suite else ''}{title}", fontsize=10)
         ax.set_ylabel(f"{ylabel} (mean over seeds, 95% CI)", fontsize=8)
