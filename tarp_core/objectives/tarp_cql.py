@@ -17,6 +17,18 @@ The encoder is trained by the critic and the actor losses; it is the encoder of 
 policy, and the one transferred. next_obs is encoded without gradient by the same encoder.
 Logs cql/critic_loss (Bellman error, mean of the two Qs), cql/cql_term, cql/actor_loss,
 cql/alpha (the mean entropy temperature, not the CQL weight), cql/q_data and cql/entropy.
+
+Discrete actions (the doom suite) use discrete SAC (Christodoulou 2019) with the discrete
+CQL(H) regulariser, rather than a double-DQN target, because it keeps the continuous version's
+structure and what trains the encoder (the critic and the actor losses): the same heads (a
+categorical policy, two Q heads with targets, a tuned temperature) and losses, each Q head outputting one value per action, so the expectations
+over pi and the logsumexp over actions are exact sums instead of samples:
+
+  critic:      for each Q: (Q(s,a) - y)^2 + cql.alpha * [logsumexp_a Q(s,a) - Q(s,a_data)],
+               y = r + gamma (1 - terminal) sum_a' pi(a'|s') (min target Q(s',a') - temperature log pi(a'|s'));
+  actor:       sum_a pi(a|s) (temperature log pi(a|s) - min Q(s,a)), Q held fixed;
+  temperature: -log temperature * (target entropy - H(pi(.|s))), target entropy
+               cql.target_entropy_scale * DISCRETE_ENTROPY_FRACTION * log |A|.
 """
 
 import copy
@@ -32,6 +44,11 @@ from tarp_core.nets.distributions import tanh_gaussian
 from tarp_core.objectives.base import Objective
 
 LOG_STD_RANGE = (-5.0, 2.0)
+# Discrete target entropy as a fraction of the uniform policy's log |A|. Christodoulou's 0.98
+# asks for a near-uniform policy, so the temperature keeps growing once CQL separates the Q
+# values (and the soft values, the Bellman targets, grow with it); half leaves room for a
+# peaked policy. Not tuned: chosen by that argument, not by a long-run comparison.
+DISCRETE_ENTROPY_FRACTION = 0.5
 
 
 class TaskCritics(nn.Module):
@@ -83,6 +100,21 @@ class TaskPolicy(nn.Module):
         return tanh_gaussian(mean.unsqueeze(1), log_std.unsqueeze(1), noise)
 
 
+class DiscreteHeads(nn.Module):
+    """Per task a categorical policy (logits over the actions) and two Q heads (one value per
+    action), as batched members: the policy of tasks members, the critics of 2*tasks."""
+
+    def __init__(self, tasks: int, latent: int, num_actions: int, hidden: int, layers: int, members: int):
+        super().__init__()
+        self.tasks, self.members = tasks, members
+        self.net = BatchedMLP(members, latent, hidden, num_actions, layers=layers)
+
+    def forward(self, z: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
+        """z (B, latent), task (B,) -> (members // tasks, B, actions): each sample's own task's heads."""
+        out = self.net(z.unsqueeze(0).expand(self.members, -1, -1))
+        return out.view(self.members // self.tasks, self.tasks, len(task), -1)[:, task, torch.arange(len(task))]
+
+
 class TarpCQL(Objective):
     name = "tarp-cql"
     requires = frozenset({"rewards"})
@@ -91,23 +123,29 @@ class TarpCQL(Objective):
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        if info.discrete:
-            raise BadInput(f"{self.name} needs continuous actions; the datasets have "
-                           f"{info.num_actions} discrete actions")
         hidden = int(config.get("hidden", 256))
         layers = int(config.get("cql.layers", 1))
         tasks, actions = info.num_tasks, info.action_dim
+        self.discrete = info.discrete
         self.alpha = float(config.get("cql.alpha", 3.0))
-        self.samples = int(config.get("cql.action_samples", 1))
+        self.samples = int(config.get("cql.action_samples", 1))  # continuous only: discrete sums all actions
         self.gamma = float(config.get("cql.gamma", 0.99))
         self.tau = float(config.get("cql.tau", 0.005))
-        self.target_entropy = -float(config.get("cql.target_entropy_scale", 1.0)) * actions
-        self.policy = TaskPolicy(tasks, self.latent, actions, hidden, layers)
-        self.critics = TaskCritics(tasks, self.latent, actions, hidden, layers)
+        scale = float(config.get("cql.target_entropy_scale", 1.0))
+        if self.discrete:
+            if not info.num_actions or info.num_actions < 2:
+                raise BadInput(f"{self.name} needs at least 2 discrete actions; the datasets have {info.num_actions}")
+            self.target_entropy = scale * DISCRETE_ENTROPY_FRACTION * math.log(info.num_actions)
+            self.policy = DiscreteHeads(tasks, self.latent, info.num_actions, hidden, layers, members=tasks)
+            self.critics = DiscreteHeads(tasks, self.latent, info.num_actions, hidden, layers, members=2 * tasks)
+        else:
+            self.target_entropy = -scale * actions
+            self.policy = TaskPolicy(tasks, self.latent, actions, hidden, layers)
+            self.critics = TaskCritics(tasks, self.latent, actions, hidden, layers)
+            self.uniform_log_density = -actions * math.log(2.0)  # uniform on [-1, 1]^A
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.log_temperature = nn.Parameter(
             torch.full((tasks,), math.log(float(config.get("cql.initial_temperature", 1.0)))))
-        self.uniform_log_density = -actions * math.log(2.0)  # uniform on [-1, 1]^A
 
     @property
     def sample_kwargs(self):
@@ -119,6 +157,8 @@ class TarpCQL(Objective):
         return functional_call(self.critics, params, (z, actions, task))
 
     def loss(self, batch):
+        if self.discrete:
+            return self._discrete_loss(batch)
         task, action, n = batch["task"], batch["action"], self.samples
         temperature = self.log_temperature.exp()[task]
         z = self.encoder(batch["obs"])
@@ -151,6 +191,38 @@ class TarpCQL(Objective):
         return loss, {"cql/critic_loss": bellman.mean().item(), "cql/cql_term": cql_term.mean().item(),
                       "cql/actor_loss": actor_loss.item(), "cql/alpha": self.log_temperature.exp().mean().item(),
                       "cql/q_data": q_data.mean().item(), "cql/entropy": -log_prob.mean().item()}
+
+    def _discrete_loss(self, batch):
+        """Discrete SAC + CQL(H), exact over the actions (see the module docstring)."""
+        task, action = batch["task"], batch["action"]
+        temperature = self.log_temperature.exp()[task]
+        z = self.encoder(batch["obs"])
+        with torch.no_grad():
+            z_next = self.encoder(batch["next_obs"])
+            next_log_pi = torch.log_softmax(self.policy(z_next, task)[0], -1)      # (B, A)
+            target_q = self.target_critics(z_next, task).min(0).values               # (B, A)
+            next_v = (next_log_pi.exp() * (target_q - temperature.unsqueeze(1) * next_log_pi)).sum(-1)
+            y = batch["reward"] + self.gamma * (1.0 - batch["terminal"].float()) * next_v
+
+        q = self.critics(z, task)                                                    # (2, B, A)
+        q_data = q.gather(2, action.view(1, -1, 1).expand(2, -1, 1))[..., 0]        # (2, B)
+        cql_term = (torch.logsumexp(q, -1) - q_data).mean(1)                        # (2,)
+        bellman = ((q_data - y) ** 2).mean(1)                                        # (2,)
+        critic_loss = (bellman + self.alpha * cql_term).sum()
+
+        # The actor reads the Q values without gradient (as _fixed_critics does for continuous
+        # actions); its gradient reaches the encoder through the policy logits.
+        log_pi = torch.log_softmax(self.policy(z, task)[0], -1)
+        pi = log_pi.exp()
+        q_policy = q.detach().min(0).values
+        actor_loss = (pi * (temperature.detach().unsqueeze(1) * log_pi - q_policy)).sum(-1).mean()
+        entropy = -(pi * log_pi).sum(-1)
+        temperature_loss = -(self.log_temperature[task] * (self.target_entropy - entropy.detach())).mean()
+
+        loss = critic_loss + actor_loss + temperature_loss
+        return loss, {"cql/critic_loss": bellman.mean().item(), "cql/cql_term": cql_term.mean().item(),
+                      "cql/actor_loss": actor_loss.item(), "cql/alpha": self.log_temperature.exp().mean().item(),
+                      "cql/q_data": q_data.mean().item(), "cql/entropy": entropy.mean().item()}
 
     @torch.no_grad()
     def after_step(self):
