@@ -7,7 +7,7 @@ from typing import Optional
 import typer
 
 FORMATS = ("table", "csv", "json", "markdown")
-PLOTS = ("transfer", "finetune")
+PLOTS = ("transfer", "finetune", "probe", "saliency")
 TABLES = ("transfer", "aggregate")
 METRICS = {"return": "eval/return", "success": "eval/success"}
 
@@ -35,7 +35,9 @@ def register(app: typer.Typer) -> None:
             None, "--plot", metavar="KIND",
             help="Also draw a figure: 'transfer' writes one PNG per (suite, task), one curve per method, "
                  "mean over seeds with a 95% bootstrap band; 'finetune' one PNG per (suite, task) with "
-                 "finetuned runs, frozen vs finetuned encoder per method."),
+                 "finetuned runs, frozen vs finetuned encoder per method; 'probe' a bar chart of the probe "
+                 "runs (tarp probe) with their table; 'saliency' the saliency maps of the latest saliency run "
+                 "of each method (or of --runs) side by side on the same frames."),
         table: str = typer.Option(
             "transfer", "--table", metavar="TABLE",
             help="transfer: a row per method and task; aggregate: a row per method and suite over all "
@@ -52,10 +54,13 @@ def register(app: typer.Typer) -> None:
         task: Optional[str] = typer.Option(None, "--task", help="Only runs on this target task (e.g. run)."),
         runs: Optional[str] = typer.Option(None, "--runs", metavar="IDS",
                                            help="Only these transfer run ids, comma-separated: 1,2,3."),
+        recipe: Optional[str] = typer.Option(
+            None, "--recipe", metavar="NAME",
+            help="Only the runs recipe NAME made or reused (tarp experiment run tags them)."),
         out: Optional[str] = typer.Option(
             None, "--out", metavar="PATH",
             help="Where the PNG goes: a .png file (one suite/task only) or a folder "
-                 "(default: reports/transfer-SUITE-TASK.png)."),
+                 "(default: reports/KIND-SUITE-TASK.png; reports/probe.png, reports/saliency.png)."),
         fmt: str = typer.Option("table", "--format", metavar="FORMAT",
                                 help="Output: table, csv, json or markdown (for docs/results.md)."),
         as_json: bool = typer.Option(False, "--json", help="Same as --format json."),
@@ -101,8 +106,24 @@ def register(app: typer.Typer) -> None:
 
             path = write_html_report(get_store(), html_dir, suite=suite, task=task, run_ids=run_ids,
                                      include_incomplete=include_incomplete, metric=METRICS[metric],
-                                     fraction=fraction)
+                                     fraction=fraction, recipe=recipe)
             typer.echo(json.dumps({"html": str(path)}) if fmt == "json" else f"wrote {path}")
+            return
+
+        if recipe is not None:
+            from tarp_core.report import recipe_runs
+
+            kind = "probe" if plot in ("probe", "saliency") else "transfer"
+            run_ids = recipe_runs(get_store(), recipe, kind, run_ids)
+            if not run_ids:
+                raise BadInput(f"recipe {recipe} has no {kind} runs"
+                               + (" among --runs" if runs else ""))
+        if plot in ("probe", "saliency"):
+            if plot == "saliency" and recipe is not None:
+                run_ids = [r.id for r in get_store().list_runs(ids=run_ids) if r.config.get("target") == "saliency"]
+                if not run_ids:
+                    raise BadInput(f"recipe {recipe} has no saliency runs")
+            _analysis_plot(get_store(), plot, out, suite, run_ids, fmt)
             return
 
         # The aggregate normalises by default (its optimality gap needs 1 = best); curves and the
@@ -120,6 +141,39 @@ def register(app: typer.Typer) -> None:
             _print_aggregate(result, rows, written, fmt, include_incomplete)
             return
         _print(result, written, fmt, include_incomplete)
+
+
+def _analysis_plot(store, plot: str, out, suite, run_ids, fmt: str) -> None:
+    """--plot probe|saliency: analysis.py's figures of the probe runs (kind probe)."""
+    from pathlib import Path
+
+    from tarp_core.report import DEFAULT_REPORT_DIR
+    from tarp_core.report.analysis import plot_probe, plot_saliency, probe_rows
+    from tarp_core.report.tables import probe_cells, records_csv
+
+    target = DEFAULT_REPORT_DIR if out is None else Path(out)
+    if target.suffix.lower() != ".png":
+        target = target / f"{plot}.png"
+    if plot == "saliency":
+        path = plot_saliency(store, run_ids, target)
+        typer.echo(json.dumps({"plots": [str(path)]}) if fmt == "json" else f"wrote {path}")
+        return
+    rows = probe_rows(store, run_ids=run_ids, suite=suite)
+    path = plot_probe(rows, target)
+    records = [r.to_json() for r in rows]
+    if fmt == "json":
+        typer.echo(json.dumps({"rows": records, "plots": [str(path)]}, indent=2))
+        return
+    titles, body, numeric = probe_cells(rows)
+    if fmt == "csv":
+        _emit(records_csv(records, list(records[0])), [f"wrote {path}"], fmt)
+    elif fmt == "markdown":
+        from tarp_core.report.tables import markdown_table
+
+        _emit(markdown_table(titles, body, numeric), [f"wrote {path}"], fmt)
+    else:
+        _print_table("probe results (held-out metric, mean over seeds)", titles, body, numeric)
+        typer.echo(f"wrote {path}")
 
 
 def _notes(result, written, include_incomplete: bool) -> list:

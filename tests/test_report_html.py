@@ -48,6 +48,10 @@ def add_analysis_runs(url, folder: Path):
             np.savez_compressed(path, frames=frames, maps=rng.random((2, 16, 16)))
             run.add_artifact("saliency-maps", path)
             run.log(0, {"saliency/mean_abs_grad": 0.1})
+    # a recipe's runs: tarp-bc on walk and its state probes
+    for run in store.list_runs(method="tarp-bc"):
+        if run.task == "walk" or run.config.get("target") == "state":
+            store.tag_run(run.id, {"recipe": "tiny-study"})
     store.close()
 
 
@@ -147,6 +151,17 @@ def test_filters_and_nothing_to_report(store_url, tmp_path):
         write_html_report(Store(store_url), tmp_path / "file")
 
 
+def test_a_recipes_runs_only(store_url, tmp_path):
+    page = write_html_report(Store(store_url), tmp_path / "recipe", recipe="tiny-study", now=NOW)
+    parsed = _parse(page)
+    assert "<title>tarp report: recipe tiny-study</title>" in page.read_text(encoding="utf-8")
+    assert parsed.headings == ["Transfer: dmc / walk", "Aggregates over seeds and tasks",
+                               "Probing the frozen representations"]
+    assert "atc" not in parsed.cells and "background" not in parsed.cells
+    with pytest.raises(BadInput, match="no runs are tagged recipe=nope"):
+        write_html_report(Store(store_url), tmp_path / "nope", recipe="nope")
+
+
 def test_cli_html(store_url, tmp_path):
     env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONPATH": str(REPO)}
     done = subprocess.run([sys.executable, "-m", "tarp_cli", "--db", store_url, "report", "--html",
@@ -210,3 +225,32 @@ window.addEventListener("load", function () {
     for method in ("tarp-bc", "atc"):
         assert _near(shot, KNOWN_COLOURS[method]) > 300, method
         assert _near(without, KNOWN_COLOURS[method]) == 0, method
+
+
+def test_cli_probe_and_saliency_plots(store_url, tmp_path):
+    env = {**os.environ, "MUJOCO_GL": "egl", "PYTHONPATH": str(REPO)}
+
+    def tarp(*args):
+        return subprocess.run([sys.executable, "-m", "tarp_cli", "--db", store_url, "report", *args], cwd=tmp_path,
+                              env=env, capture_output=True, text=True, timeout=120)
+
+    probe = tarp("--plot", "probe", "--json")
+    assert probe.returncode == 0, probe.stderr
+    doc = json.loads(probe.stdout)
+    assert doc["plots"] == ["reports/probe.png"] and Image.open(tmp_path / "reports" / "probe.png").size[0] > 100
+    state = {r["method"]: r for r in doc["rows"] if r["target"] == "state"}
+    assert state["tarp-bc"]["mean"] == pytest.approx(0.35) and state["atc"]["lo"] is None
+    table = tarp("--plot", "probe", "--format", "markdown", "--out", str(tmp_path / "figs"))
+    assert table.returncode == 0 and "| dmc | tarp-bc | background | probe/background_accuracy | 1 | 0.500 | 0.250 |" \
+        in table.stdout, table.stderr
+    assert (tmp_path / "figs" / "probe.png").exists()
+    saliency = tarp("--plot", "saliency", "--out", str(tmp_path / "sal.png"))
+    assert saliency.returncode == 0 and saliency.stdout.strip() == f"wrote {tmp_path / 'sal.png'}", saliency.stderr
+    _decode("data:image/png;base64," + base64.b64encode((tmp_path / "sal.png").read_bytes()).decode())
+    bad = tarp("--plot", "saliency", "--runs", "1")  # run 1 is a transfer run
+    assert bad.returncode == 2 and "not a saliency run" in bad.stderr
+    recipe = tarp("--plot", "saliency", "--recipe", "tiny-study")
+    assert recipe.returncode == 2 and "recipe tiny-study has no saliency runs" in recipe.stderr
+    rows = tarp("--recipe", "tiny-study", "--table", "aggregate", "--json")
+    assert rows.returncode == 0, rows.stderr
+    assert [(r["method"], r["tasks"], r["runs"]) for r in json.loads(rows.stdout)["rows"]] == [("tarp-bc", 1, 3)]

@@ -98,6 +98,19 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
                           best={f"{s}/{t}": v for (s, t), v in best.items()})
 
 
+RECIPE_TAG = "recipe"  # the tag `tarp experiment run` puts on every run a recipe made or reused
+
+
+def recipe_runs(store, recipe: str, kind: str, run_ids: Optional[Sequence[int]] = None) -> list:
+    """Ids of the `kind` runs tagged with `recipe` (and among `run_ids`, when given). BadInput when the
+    recipe tagged no run at all."""
+    tagged = store.tagged_runs(RECIPE_TAG, recipe)
+    if not tagged:
+        raise BadInput(f"no runs are tagged recipe={recipe} (tarp experiment run {recipe} tags the runs it makes)")
+    wanted = set(run_ids) if run_ids else None
+    return [r.id for r in store.list_runs(kind=kind, ids=tagged) if wanted is None or r.id in wanted]
+
+
 def _slug(text) -> str:
     return re.sub(r"[^A-Za-z0-9_.+-]+", "_", str(text)) or "_"
 

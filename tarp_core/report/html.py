@@ -12,7 +12,6 @@ import base64
 import html
 import importlib
 import importlib.util
-import math
 import os
 import tempfile
 from collections import Counter
@@ -25,7 +24,7 @@ from tarp_core.errors import BadInput
 from tarp_core.report.aggregate_table import DEFAULT_FRACTION, aggregate_cells, build_aggregate_rows
 from tarp_core.report.curves import EVAL_KEY
 from tarp_core.report.normalise import ALL_TASKS
-from tarp_core.report.tables import NUMERIC_COLUMNS, table_cells
+from tarp_core.report.tables import NUMERIC_COLUMNS, probe_cells, table_cells
 
 ANALYSIS_MODULE = "tarp_core.report.analysis"
 PROBE_KIND = "probe"
@@ -109,6 +108,7 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List
     from tarp_core.report import transfer_report, write_finetune_plots, write_transfer_plots
 
     metric = filters.get("metric", EVAL_KEY)
+    filters = {k: filters.get(k) for k in ("suite", "task", "run_ids", "include_incomplete", "metric")}
     try:
         report = transfer_report(store, **filters)
     except BadInput as err:
@@ -169,22 +169,12 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List
     return sections
 
 
-def probe_cells(rows) -> tuple:
-    """(titles, body, numeric) of analysis.py's probe rows."""
-    def ci(r):
-        bounds = "" if r.lo is None or not math.isfinite(r.lo) else f" [{r.lo:.3f}, {r.hi:.3f}]"
-        return f"{r.mean:.3f}{bounds}"
-    titles = ["suite", "method", "target", "metric", "seeds", "mean [95% CI]", "chance"]
-    body = [[r.suite or "-", r.method, r.target, r.metric, str(r.seeds), ci(r),
-             "-" if r.chance is None else f"{r.chance:.3f}"] for r in rows]
-    return titles, body, {4, 5, 6}
-
-
 def _analysis_sections(store, tmp: Path, filters: dict) -> List[Section]:
     """Probe and saliency figures, through analysis.py's functions, when both it and probe runs exist."""
     if importlib.util.find_spec(ANALYSIS_MODULE) is None:
         return []
-    probes = [r for r in store.list_runs(kind=PROBE_KIND, suite=filters.get("suite"), status="completed")]
+    probes = store.list_runs(kind=PROBE_KIND, suite=filters.get("suite"), status="completed",
+                             ids=filters.get("probe_ids"))
     if not probes:
         return []
     analysis = importlib.import_module(ANALYSIS_MODULE)
@@ -196,7 +186,7 @@ def _analysis_sections(store, tmp: Path, filters: dict) -> List[Section]:
                     "classifying the background video against chance; mean over seeds with a 95% bootstrap "
                     "interval.")
         try:
-            rows = analysis.probe_rows(store, suite=filters.get("suite"))
+            rows = analysis.probe_rows(store, run_ids=filters.get("probe_ids"), suite=filters.get("suite"))
             s.figure(analysis.plot_probe(rows, tmp / "probe.png"), "probe results per method")
             s.table(*probe_cells(rows))
         except Exception as err:  # another module's failure must not take the whole page down
@@ -207,7 +197,10 @@ def _analysis_sections(store, tmp: Path, filters: dict) -> List[Section]:
                                 "pixels, drawn over the same frames for every method (the latest saliency run "
                                 "of each method).")
         try:
-            s.figure(analysis.plot_saliency(store, None, tmp / "saliency.png"), "saliency maps")
+            ids = None  # by default the latest of each method, on the same frames
+            if filters.get("probe_ids") is not None:
+                ids = [r.id for r in probes if r.config.get("target") == SALIENCY_TARGET]
+            s.figure(analysis.plot_saliency(store, ids, tmp / "saliency.png"), "saliency maps")
         except Exception as err:
             s.note(f"could not draw the saliency maps: {type(err).__name__}: {err}")
         sections.append(s)
@@ -231,22 +224,33 @@ def _run_summary(store) -> str:
 
 def write_html_report(store, out_dir, suite: Optional[str] = None, task: Optional[str] = None,
                       run_ids: Optional[Sequence[int]] = None, include_incomplete: bool = False,
-                      metric: str = EVAL_KEY, fraction: float = DEFAULT_FRACTION,
-                      title: str = "tarp report", now: Optional[datetime] = None) -> Path:
-    """Write out_dir/index.html; returns its path. BadInput when the store has nothing to show."""
+                      metric: str = EVAL_KEY, fraction: float = DEFAULT_FRACTION, recipe: Optional[str] = None,
+                      title: Optional[str] = None, now: Optional[datetime] = None) -> Path:
+    """Write out_dir/index.html; returns its path. `recipe` keeps the runs that recipe tagged. BadInput
+    when the selection has nothing to show."""
+    from tarp_core.report import recipe_runs
+
     filters = {"suite": suite, "task": task, "run_ids": run_ids, "include_incomplete": include_incomplete,
                "metric": metric}
+    title = title or ("tarp report" + (f": recipe {recipe}" if recipe else ""))
+    transfer_section = []
+    if recipe:
+        filters["probe_ids"] = recipe_runs(store, recipe, PROBE_KIND, run_ids)
+        filters["run_ids"] = recipe_runs(store, recipe, "transfer", run_ids)
+        if not filters["run_ids"]:  # an analysis-only recipe: no transfer section at all
+            transfer_section = [Section("Transfer", f"Recipe {recipe} has no transfer runs.")]
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise BadInput(f"--html {str(out)!r} is a file; give a folder (the page is written as index.html in it)")
     with tempfile.TemporaryDirectory(prefix="tarp-report-") as tmp:
         tmp = Path(tmp)
-        sections = _transfer_sections(store, tmp, filters, fraction) + _analysis_sections(store, tmp, filters)
+        sections = ((transfer_section or _transfer_sections(store, tmp, filters, fraction))
+                    + _analysis_sections(store, tmp, filters))
         if not any(item for s in sections for item in s.items):
             raise BadInput("nothing to report: " + " ".join(s.text for s in sections) if sections
                            else "nothing to report: the store has no transfer or probe runs")
         now = now or datetime.now(timezone.utc)
-        chosen = ", ".join(f"{k}={v}" for k, v in (("suite", suite), ("task", task),
+        chosen = ", ".join(f"{k}={v}" for k, v in (("recipe", recipe), ("suite", suite), ("task", task),
                                                      ("runs", ",".join(map(str, run_ids or [])) or None))
                            if v) or "all runs"
         meta = [f"store: {getattr(store, 'display_url', store.url)}",

@@ -141,6 +141,17 @@ def table_cells(rows: Sequence[ReportRow]) -> tuple:
     return titles, body
 
 
+def probe_cells(rows) -> tuple:
+    """(titles, body, numeric columns) of the probe rows of analysis.py (probe_rows)."""
+    def ci(r):
+        bounds = "" if r.lo is None or not math.isfinite(r.lo) else f" [{r.lo:.3f}, {r.hi:.3f}]"
+        return f"{r.mean:.3f}{bounds}"
+    titles = ["suite", "method", "target", "metric", "seeds", "mean [95% CI]", "chance"]
+    body = [[r.suite or "-", r.method, r.target, r.metric, str(r.seeds), ci(r),
+             "-" if r.chance is None else f"{r.chance:.3f}"] for r in rows]
+    return titles, body, {4, 5, 6}
+
+
 # --- machine-readable forms ---
 
 def to_records(rows: Sequence[ReportRow]) -> list:
