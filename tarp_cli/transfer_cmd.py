@@ -1,7 +1,8 @@
-"""`tarp transfer`: downstream SAC on a target task with a pretrained, scratch or oracle representation,
-or the policy-transfer baseline."""
+"""`tarp transfer`: downstream SAC (or SQIL from expert demonstrations; PPO on discrete suites) on a target
+task with a pretrained, scratch or oracle representation, or the policy-transfer baseline."""
 
 import json
+import os
 from typing import List, Optional
 
 import typer
@@ -42,10 +43,19 @@ def transfer(
     distractors: str = typer.Option("images", "--distractors", help="images | davis:<dir> | noise | none"),
     set_: List[str] = typer.Option([], "--set", help="Override a hyperparameter, key=value (repeatable)."),
     threads: int = typer.Option(2, "--threads", help="Torch threads."),
+    algo: Optional[str] = typer.Option(None, "--algo",
+                                       help="sac (RL from the task reward) or sqil (soft Q imitation of expert "
+                                            "demonstrations: demo steps reward 1, the agent's own 0; the task "
+                                            "return is only evaluated). Default: sac, or PPO on suites with "
+                                            "discrete actions."),
+    demos: Optional[str] = typer.Option(None, "--demos",
+                                        help="SQIL's demonstrations: a dataset file of the target task (default: "
+                                             "the store's newest expert dataset of it, from `tarp collect --tasks "
+                                             "<task> --policy expert --supervision demonstrations`)."),
     as_json: bool = typer.Option(False, "--json", help="Print the run ids and final returns as JSON."),
 ):
-    """Train SAC (PPO on suites with discrete actions) on the target task; the learning curve (env steps vs
-    eval return) goes into the store."""
+    """Train SAC (PPO on suites with discrete actions, SQIL with --algo sqil) on the target task; the learning
+    curve (env steps vs eval return) goes into the store."""
     import torch
 
     from tarp_core.config import parse_overrides, sac_config
@@ -62,7 +72,20 @@ def transfer(
     overrides = parse_overrides(set_)
     if steps is not None:
         overrides["steps"] = steps
-    if suite.discrete:  # PPO (appendix D's ViZDoom learner) for discrete actions
+    if algo not in (None, "sac", "sqil"):
+        raise BadInput(f"unknown --algo {algo!r}; accepted: sac, sqil")
+    if algo is not None and suite.discrete:
+        raise BadInput(f"--algo {algo} needs continuous actions; suite {env} has discrete actions (PPO, no --algo)")
+    if algo == "sqil" and is_policy_transfer(encoder):
+        raise BadInput("--algo sqil learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")
+    if demos is not None and algo != "sqil":
+        raise BadInput("--demos is for --algo sqil")
+    if algo == "sqil":
+        from tarp_core.config import sqil_config
+        from tarp_core.rl.sqil import sqil_transfer
+
+        config = sqil_config(env, size, overrides)
+    elif suite.discrete:  # PPO (appendix D's ViZDoom learner) for discrete actions
         from tarp_core.config import ppo_config
         from tarp_core.rl.ppo_transfer import ppo_transfer as run_transfer
 
@@ -75,6 +98,13 @@ def transfer(
     torch.set_num_threads(threads)
     # Refuse a bad encoder before any run starts (policy-transfer: pretrain its policy if the store has none).
     resolve_representation(encoder, env, finetune, store, config=config, pretrain_missing=False)
+    if algo == "sqil":  # refuse missing demos before any run starts, then read them once per seed
+        from tarp_core.rl.sqil import default_demos
+
+        demos = os.path.abspath(demos) if demos is not None else default_demos(store, env, task)
+
+        def run_transfer(env, task, encoder, config, **kwargs):
+            return sqil_transfer(env, task, encoder, config, demos=demos, **kwargs)
     results = []
     with rich_progress("env steps") as progress:
         if is_policy_transfer(encoder):  # pretrain the policy once, before the first seed

@@ -151,6 +151,7 @@ TRANSFER_COMMON = {
     "steps": 100000,          # environment steps (agent steps x action repeat)
     "eval_every": 10000,      # environment steps between evaluations
     "eval_episodes": 5,
+    "episode_steps": None,    # cap on agent steps per episode (None: the env's own limit; quick runs)
     "size": "small",
 }
 
@@ -220,6 +221,18 @@ def sac_config(suite: str, size: str = "small", overrides: Optional[Mapping] = N
         raise unknown("size preset", size, sorted(SAC_SIZE))
     base = _merge(SAC_COMMON, SAC_SUITE.get(suite, {}), SAC_SIZE[size], TRANSFER_COMMON, {"size": size})
     return apply_overrides(base, overrides or {})
+
+
+# SQIL (Reddy et al. 2019) on the downstream SAC: the paper (figure 7c) lists no SQIL values of its own;
+# Reddy et al. balance every batch between demonstrations and the agent's replay.
+SQIL_COMMON = {
+    "sqil.demo_fraction": 0.5,          # share of each update batch drawn from the demonstrations
+}
+
+
+def sqil_config(suite: str, size: str = "small", overrides: Optional[Mapping] = None) -> Dict:
+    """sac_config plus the SQIL keys (overrides may name either)."""
+    return apply_overrides(_merge(sac_config(suite, size), SQIL_COMMON), overrides or {})
 
 
 def expert_config(overrides: Optional[Mapping] = None) -> Dict:

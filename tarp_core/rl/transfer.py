@@ -1,4 +1,5 @@
-"""Downstream transfer: SAC on a target task with a pretrained, scratch or oracle representation.
+"""Downstream transfer: SAC (or SQIL, tarp_core.rl.sqil) on a target task with a pretrained, scratch or
+oracle representation.
 
 Every step count here is in environment steps (agent steps x action repeat), the x
 axis of the learning curves. With a frozen encoder each observation is encoded once
@@ -79,7 +80,7 @@ class _Agent:
     """Couples SAC with its representation: what to store, how to act."""
 
     def __init__(self, rep: Representation, env, state_dim: int, frame_stack: int, config: Dict):
-        self.rep = rep
+        self.rep, self.state_dim = rep, state_dim
         action_dim = env.action_space.shape[0]
         capacity = int(config["sac.buffer_size"])
         self.low, self.high = env.action_space.low, env.action_space.high
@@ -129,12 +130,26 @@ class _Agent:
         return lambda obs, info: self.act(self.observe(obs, info), deterministic=True)
 
 
+def make_transfer_env(suite, task, seed, distractors, observation, episode_steps=None):
+    """The target task's env; `episode_steps` (config "episode_steps") caps an episode's agent steps."""
+    env = make(suite, task, seed=seed, distractors=distractors, observation=observation)
+    if episode_steps is not None:
+        from gymnasium.wrappers import TimeLimit
+
+        env = TimeLimit(env, max_episode_steps=int(episode_steps))
+    return env
+
+
 def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, finetune: bool = False,
              distractors: str = "images", store=None, progress: ProgressFn = no_progress,
-             checkpoint_root: Path = Path("checkpoints")):
+             checkpoint_root: Path = Path("checkpoints"), imitation=None):
     """Train SAC on `task` with the representation named by `source`; returns the run's id.
 
     The learning curve goes to the store as metric "eval/return" at step = env steps.
+    `imitation` (tarp_core.rl.sqil.SQILDemos) turns SAC into SQIL: it reads its demo files, adds
+    its entries to the run's config (algo "sqil"), fills its demonstration buffer in the agent's
+    representation, records its datasets in the run and forms every update batch from demos and
+    agent replay.
     """
     from tarp_core.store import Store
 
@@ -142,25 +157,36 @@ def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, fi
     s = get_suite(suite)
     s.check_task(task)
     rep = resolve_representation(source, suite, finetune, store, config=config, progress=progress)
+    if imitation is not None:
+        if rep.actor is not None:
+            raise BadInput("SQIL learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")
+        imitation.prepare(store, suite, task)  # read, check and register the demos before any run starts
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     observation = "state" if rep.kind == "oracle" else "pixels"
-    env = make(suite, task, seed=seed, distractors=distractors, observation=observation)
-    eval_env = make(suite, task, seed=seed + 10_000, distractors=distractors, observation=observation)
+    episode_steps = config.get("episode_steps")
+    env = make_transfer_env(suite, task, seed, distractors, observation, episode_steps)
+    eval_env = make_transfer_env(suite, task, seed + 10_000, distractors, observation, episode_steps)
     repeat = s.action_repeat
     config = dict(config, encoder=str(source), finetune=bool(finetune) or rep.actor is not None,
-                  distractors=distractors,
-                  representation=rep.kind, action_repeat=repeat)
+                  distractors=distractors, representation=rep.kind, action_repeat=repeat, algo="sac")
+    config.update(imitation.config if imitation is not None else {})  # algo "sqil", its demos
     first_info = env.reset(seed=seed)[1]
     state_dim = first_info["state"].shape[0]
     agent = _Agent(rep, env, state_dim, s.frame_stack, config)
+    if imitation is not None:
+        imitation.attach(agent)  # demo transitions in the agent's representation (encoded once)
     total = int(config["steps"])
     initial, eval_every = int(config["sac.initial_steps"]), int(config["eval_every"])
     batch, update_every = int(config["sac.batch_size"]), int(config["sac.update_every"])
     gamma, episodes = float(config["sac.gamma"]), int(config["eval_episodes"])
 
+    algo = config["algo"]
     with store.run(kind="transfer", method=rep.label, suite=suite, task=task, seed=seed, config=config,
                    parent_id=rep.parent_run) as run:
+        for dataset_id in (imitation.dataset_ids if imitation is not None else ()):
+            run.use_dataset(dataset_id)
+
         def evaluate(env_steps):
             result = evaluate_policy(eval_env, agent.eval_policy(), episodes, seed=seed * 1000 + env_steps,
                                      has_success="success" in first_info)
@@ -192,14 +218,17 @@ def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, fi
             else:
                 obs, x = next_obs, next_x
             if env_steps >= initial and agent_steps % update_every == 0:
-                o, a, r, not_done, o2 = agent.replay.sample(batch, rng)
+                if imitation is None:
+                    o, a, r, not_done, o2 = agent.replay.sample(batch, rng)
+                else:  # SQIL: demos (reward 1) and the agent's own steps (reward 0)
+                    o, a, r, not_done, o2 = imitation.sample(agent.replay, batch, rng)
                 metrics = agent.sac.update(o, a, r, gamma * not_done, o2)
                 if agent_steps % 500 == 0:
-                    run.log(env_steps, {f"sac/{k}": float(v) for k, v in metrics.items()})
+                    run.log(env_steps, {f"{algo}/{k}": float(v) for k, v in metrics.items()})
             if env_steps % eval_every < repeat:
                 last_eval = evaluate(env_steps)
-            progress(f"transfer {rep.label} {task} seed {seed}", env_steps, total, ret=last_eval,
-                     sps=env_steps / max(time.time() - started, 1e-9))
+            progress(f"transfer {rep.label}{'' if algo == 'sac' else ' ' + algo} {task} seed {seed}", env_steps, total,
+                     ret=last_eval, sps=env_steps / max(time.time() - started, 1e-9))
         if total % eval_every >= repeat:
             evaluate(env_steps)
         out = Path(checkpoint_root) / f"transfer-{run.id}"

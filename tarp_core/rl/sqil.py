@@ -1,0 +1,182 @@
+"""Soft Q imitation learning (SQIL, Reddy et al. 2019) on the downstream SAC of tarp_core.rl.transfer.
+
+SQIL is SAC with one change: rewards. Demonstration transitions get reward 1, the agent's own
+transitions reward 0, and every update batch is half demonstrations, half agent replay
+(`sqil.demo_fraction`). The env's reward is never learned from; it is only measured, as
+eval/return, like every transfer, so `tarp report --plot transfer` draws SQIL curves too.
+
+The demonstrations are one HDF5 dataset of the target task, collected with
+`tarp collect --tasks <task> --policy expert --supervision demonstrations` (rewards, if the
+file has them, are ignored). They are held in the agent's representation: the oracle state,
+features of the frozen encoder (each demo frame stack encoded once, in batches), or, when the
+encoder is trained (scratch, --finetune), uint8 frame stacks built per batch as the agent's
+own replay does.
+"""
+
+import os
+from pathlib import Path
+from typing import Dict, Optional, Sequence, Union
+
+import numpy as np
+import torch
+
+from tarp_core.config import SQIL_COMMON
+from tarp_core.envs import get_suite
+from tarp_core.errors import BadInput
+from tarp_core.progress import ProgressFn, no_progress
+from tarp_core.rl.replay import FeatureReplay
+
+ENCODE_BATCH = 256  # frame stacks per encoder call when demos are encoded
+
+
+def collect_hint(suite: str, task: str) -> str:
+    return f"tarp collect --env {suite} --tasks {task} --policy expert --supervision demonstrations"
+
+
+def default_demos(store, suite: str, task: str) -> str:
+    """The newest expert dataset of (suite, task) the store knows whose file still exists."""
+    records = [r for r in store.list_datasets(suite=suite, task=task)
+               if r.policy == "expert" and os.path.exists(r.path)]
+    if not records:
+        raise BadInput(f"no expert demonstrations of {suite} task {task} in the store; collect them with "
+                       f"`{collect_hint(suite, task)}` or name a dataset file with --demos")
+    return max(records, key=lambda r: (r.updated_at or r.created_at, r.id)).path
+
+
+class _FrameDemos:
+    """Demo transitions as uint8 frame stacks, gathered by index at each batch (trained encoders)."""
+
+    def __init__(self, data, actions: np.ndarray, not_done: np.ndarray):
+        self.data = data
+        self.frame = data._steps["frame"].numpy()
+        self.first = data._steps["first"].numpy()
+        self.action, self.not_done = actions, not_done
+
+    @property
+    def size(self) -> int:
+        return len(self.frame)
+
+    def sample(self, batch_size: int, rng: np.random.Generator):
+        idx = rng.integers(0, self.size, batch_size)
+        frame, first = torch.from_numpy(self.frame[idx]), torch.from_numpy(self.first[idx])
+        t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).unsqueeze(0)  # noqa: E731
+        return (self.data.stack(frame, first).unsqueeze(0), t(self.action[idx]), torch.ones(1, batch_size),
+                t(self.not_done[idx]), self.data.stack(frame + 1, first).unsqueeze(0))
+
+
+@torch.no_grad()
+def encode_frames(data, encoder, batch: int = ENCODE_BATCH) -> np.ndarray:
+    """Features (N, D) of every frame's stack; stacks are built (uint8) one batch at a time."""
+    starts, ends = data.episode_frames[:, 0], data.episode_frames[:, 1]
+    first = torch.from_numpy(np.repeat(starts, ends - starts + 1))
+    out = np.empty((len(first), encoder.latent), np.float32)
+    for i in range(0, len(first), batch):
+        frames = torch.arange(i, min(i + batch, len(first)))
+        out[i:i + len(frames)] = encoder(data.stack(frames, first[frames])).numpy()
+    return out
+
+
+class SQILDemos:
+    """The demonstrations of one SQIL run: what transfer() records and how it forms batches.
+
+    `demos` is a dataset file (or a sequence of them) of the target task; `config` the run's
+    config ("sqil.demo_fraction"). transfer() calls prepare (before the run: read, check and
+    register the files), attach (the demo buffer in the agent's representation) and sample.
+    """
+
+    def __init__(self, demos: Union[str, os.PathLike, Sequence], config: Optional[Dict] = None):
+        paths = [demos] if isinstance(demos, (str, os.PathLike)) else list(demos)
+        self.paths = [os.path.abspath(str(p)) for p in paths]
+        if not self.paths:
+            raise BadInput("SQIL needs a demonstration dataset")
+        self.fraction = float({**SQIL_COMMON, **(config or {})}["sqil.demo_fraction"])
+        if not 0.0 < self.fraction < 1.0:
+            raise BadInput(f"sqil.demo_fraction must be between 0 and 1 (exclusive), got {self.fraction}")
+        self.data, self.buffer, self.dataset_ids, self.config = None, None, (), {}
+
+    def prepare(self, store, suite: str, task: str) -> None:
+        """Read the files (refusing another suite or task, or discrete actions) and register them."""
+        from tarp_core.data.offline import OfflineData, register_datasets
+
+        s = get_suite(suite)
+        for path in self.paths:
+            if not os.path.isfile(path):
+                raise BadInput(f"demonstration file not found: {path}")
+        data = OfflineData.load(self.paths, frame_stack=s.frame_stack)
+        info = data.info
+        for path, file_task in zip(self.paths, info.file_tasks):
+            if info.suite != suite or file_task != task:
+                raise BadInput(f"{path} holds {info.suite} task {file_task}, but SQIL's target is {suite} task "
+                               f"{task}; collect demonstrations with `{collect_hint(suite, task)}`")
+        if info.discrete:
+            raise BadInput(f"{self.paths[0]} has discrete actions; SQIL here builds on SAC (continuous actions)")
+        if (info.image_size, info.channels) != (s.image_size, s.channels):
+            raise BadInput(f"{self.paths[0]} has {info.image_size}x{info.image_size}x{info.channels} frames, "
+                           f"the {suite} env {s.image_size}x{s.image_size}x{s.channels}")
+        self.data = data
+        self.dataset_ids = tuple(register_datasets(store, self.paths))
+        one = len(self.paths) == 1
+        self.config = {"algo": "sqil", "sqil.demo_fraction": self.fraction,
+                       "demos": self.paths[0] if one else self.paths,
+                       "demo_dataset": self.dataset_ids[0] if one else list(self.dataset_ids),
+                       "demo_episodes": int(info.episodes), "demo_steps": int(info.steps)}
+
+    def attach(self, agent) -> None:
+        """Fill the demo buffer in `agent`'s representation (a transfer._Agent)."""
+        data, kind = self.data, agent.rep.kind
+        steps = data._steps  # per-step arrays of OfflineData, in episode order
+        if data.info.action_dim != agent.low.shape[0]:
+            raise BadInput(f"the demonstrations have {data.info.action_dim}-d actions, the env "
+                           f"{agent.low.shape[0]}-d")
+        actions = np.clip(agent.normalise(steps["action"].numpy()), -1.0, 1.0).astype(np.float32)
+        not_done = 1.0 - steps["terminal"].numpy().astype(np.float32)
+        if kind == "trained":
+            self.buffer = _FrameDemos(data, actions, not_done)
+            return
+        if kind == "oracle":
+            rows = data.states
+            if rows.shape[1] != agent.state_dim:
+                raise BadInput(f"the demonstrations' states are {rows.shape[1]}-d, the env's {agent.state_dim}-d")
+        else:  # frozen: every frame stack encoded once; the frames are not kept
+            rows = encode_frames(data, agent.rep.encoder)
+        frame = steps["frame"].numpy()
+        n = len(frame)
+        self.buffer = FeatureReplay(n, 1, rows.shape[1], actions.shape[1])
+        self.buffer.load_state_dict({"obs": rows[frame][:, None], "next_obs": rows[frame + 1][:, None],
+                                     "action": actions[:, None], "reward": np.ones((n, 1), np.float32),
+                                     "not_done": not_done[:, None], "size": n, "next": 0})
+        self.data = None  # features only from here on: free the frames
+
+    def sample(self, replay, batch_size: int, rng: np.random.Generator):
+        """(obs, action, reward, not_done, next_obs), member axis 1: demos with reward 1, then agent
+        steps with reward 0 (the env reward in `replay` is not used)."""
+        demo_n = min(max(int(round(batch_size * self.fraction)), 1), batch_size - 1)
+        demo = self.buffer.sample(demo_n, rng)
+        own = list(replay.sample(batch_size - demo_n, rng))
+        own[2] = torch.zeros_like(own[2])
+        return tuple(torch.cat([d, o], dim=1) for d, o in zip(demo, own))
+
+
+def sqil_transfer(suite: str, task: str, source: str, config: Dict, demos: Optional[str] = None, seed: int = 0,
+                  finetune: bool = False, distractors: str = "images", store=None,
+                  progress: ProgressFn = no_progress, checkpoint_root: Path = Path("checkpoints")) -> int:
+    """SQIL on `task` with the representation named by `source`; returns the run id.
+
+    `config` is tarp_core.config.sqil_config(...); `demos` a dataset file or several (default: the
+    store's newest expert dataset of the task). The run records algo "sqil" and uses the demo dataset.
+    """
+    from tarp_core.rl.policy_transfer import is_policy_transfer
+    from tarp_core.rl.transfer import transfer
+    from tarp_core.store import Store
+
+    store = store or Store()
+    s = get_suite(suite)
+    s.check_task(task)
+    if s.discrete:
+        raise BadInput(f"SQIL builds on SAC (continuous actions); suite {suite} has discrete actions")
+    if is_policy_transfer(source):
+        raise BadInput("SQIL learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")
+    config = {**SQIL_COMMON, **config}
+    imitation = SQILDemos(demos if demos is not None else default_demos(store, suite, task), config)
+    return transfer(suite, task, source, config, seed=seed, finetune=finetune, distractors=distractors, store=store,
+                    progress=progress, checkpoint_root=checkpoint_root, imitation=imitation)
