@@ -7,7 +7,7 @@ from typing import Optional
 import typer
 
 FORMATS = ("table", "csv", "json", "markdown")
-PLOTS = ("transfer", "finetune", "probe", "saliency")
+PLOTS = ("transfer", "finetune", "probe", "saliency", "num-tasks", "data-quality", "multi-source")
 TABLES = ("transfer", "aggregate")
 METRICS = {"return": "eval/return", "success": "eval/success"}
 
@@ -37,7 +37,9 @@ def register(app: typer.Typer) -> None:
                  "mean over seeds with a 95% bootstrap band; 'finetune' one PNG per (suite, task) with "
                  "finetuned runs, frozen vs finetuned encoder per method; 'probe' a bar chart of the probe "
                  "runs (tarp probe) with their table; 'saliency' the saliency maps of the latest saliency run "
-                 "of each method (or of --runs) side by side on the same frames."),
+                 "of each method (or of --runs) side by side on the same frames; 'num-tasks', 'data-quality', "
+                 "'multi-source' the transfer curves of those recipes' runs (tarp experiment run), one per "
+                 "method and pretraining-data variant, e.g. 'tarp-bc [random]'."),
         table: str = typer.Option(
             "transfer", "--table", metavar="TABLE",
             help="transfer: a row per method and task; aggregate: a row per method and suite over all "
@@ -81,8 +83,8 @@ def register(app: typer.Typer) -> None:
         """Print the transfer or aggregate table; --plot writes PNGs, --html the one-page report."""
         from tarp_cli.context import get_store
         from tarp_core.errors import BadInput, unknown
-        from tarp_core.report import (build_aggregate_rows, parse_run_ids, transfer_report,
-                                      write_finetune_plots, write_transfer_plots)
+        from tarp_core.report import (VARIANT_PLOTS, build_aggregate_rows, parse_run_ids, transfer_report,
+                                      write_finetune_plots, write_plots)
 
         fmt = "json" if as_json else fmt.lower()
         if fmt not in FORMATS:
@@ -110,14 +112,24 @@ def register(app: typer.Typer) -> None:
             typer.echo(json.dumps({"html": str(path)}) if fmt == "json" else f"wrote {path}")
             return
 
-        if recipe is not None:
-            from tarp_core.report import recipe_runs
+        variants = None
+        if recipe is not None or plot in VARIANT_PLOTS:
+            from tarp_core.report import recipe_runs, recipe_variants, recipes_with_plot
 
             kind = "probe" if plot in ("probe", "saliency") else "transfer"
-            run_ids = recipe_runs(get_store(), recipe, kind, run_ids)
-            if not run_ids:
-                raise BadInput(f"recipe {recipe} has no {kind} runs"
-                               + (" among --runs" if runs else ""))
+            # A data-variant figure without --recipe shows every recipe of that figure that has runs.
+            names = [recipe] if recipe is not None else [
+                n for n in recipes_with_plot(plot) if get_store().tagged_runs("recipe", n)]
+            if not names:
+                raise BadInput(f"no runs of a {plot} recipe in the store (tarp experiment run "
+                               f"{' or '.join(recipes_with_plot(plot))} makes them)")
+            chosen = {i for n in names for i in recipe_runs(get_store(), n, kind, run_ids)}
+            if not chosen:
+                raise BadInput(f"recipe {' / '.join(names)} has no {kind} runs" + (" among --runs" if runs else ""))
+            run_ids = sorted(chosen)
+            variants = {}
+            for n in names:
+                variants.update(recipe_variants(get_store(), n, run_ids))
         if plot in ("probe", "saliency"):
             if plot == "saliency" and recipe is not None:
                 run_ids = [r.id for r in get_store().list_runs(ids=run_ids) if r.config.get("target") == "saliency"]
@@ -132,9 +144,11 @@ def register(app: typer.Typer) -> None:
         scores_normalised = normalise if normalise is not None else metric == "return"
         result = transfer_report(get_store(), suite=suite, task=task, run_ids=run_ids,
                                  include_incomplete=include_incomplete, metric=METRICS[metric],
-                                 normalise=curves_normalised)
-        writers = {"transfer": write_transfer_plots, "finetune": write_finetune_plots}
-        written = writers[plot](result, out=out) if plot else []
+                                 normalise=curves_normalised, variants=variants)
+        if plot == "finetune":
+            written = write_finetune_plots(result, out=out)
+        else:
+            written = write_plots(result, plot, out=out) if plot else []
         if table == "aggregate":
             rows = build_aggregate_rows(result.groups, fraction=fraction, normalise=scores_normalised,
                                         gap=scores_normalised or metric == "success")
@@ -245,11 +259,12 @@ def _print_aggregate(result, rows, written, fmt: str, include_incomplete: bool) 
 
 def _print_table(title: str, titles, body, numeric) -> None:
     from rich.console import Console
+    from rich.markup import escape
     from rich.table import Table
 
     table = Table(title=title, title_justify="left")
     for i, name in enumerate(titles):
         table.add_column(name, justify="right" if i in numeric else "left")
     for cells in body:
-        table.add_row(*cells)
+        table.add_row(*(escape(str(c)) for c in cells))  # labels hold brackets: "tarp-bc [random]"
     Console(width=max(Console().width, 140)).print(table)

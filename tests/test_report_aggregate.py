@@ -19,7 +19,8 @@ from tarp_core.report.aggregate import (aggregate_mean, iqm, iqm_of, mean_of, op
                                         stratified_resamples)
 from tarp_core.report.aggregate_table import format_aggregate_csv, format_aggregate_markdown
 from tarp_core.report.curves import run_label
-from tarp_core.report.style import KNOWN_COLOURS, line_style, method_family, split_label
+from tarp_core.report.style import (KNOWN_COLOURS, assign_colours, legend_order, line_style, method_family,
+                                    split_data_variant, split_label)
 from tarp_core.store import Store
 
 REPO = Path(__file__).resolve().parents[1]
@@ -103,6 +104,20 @@ def test_labels_group_finetuned_and_non_default_algorithms():
         r, g, b = (int(KNOWN_COLOURS[method][i:i + 2], 16) for i in (1, 3, 5))
         assert b > r and b > g, method  # task-induced: blues
 
+
+
+def test_data_variants_keep_the_method_and_get_ordered_shades():
+    labels = ["tarp-bc [15 tasks]", "tarp-bc [3 tasks]", "tarp-bc [9 tasks]", "atc", "scratch"]
+    assert split_label("tarp-bc (finetuned) [random]") == ("tarp-bc", None, True)
+    assert split_data_variant("tarp-bc (finetuned) [random]") == ("tarp-bc (finetuned)", "random")
+    assert legend_order(labels) == ["tarp-bc [3 tasks]", "tarp-bc [9 tasks]", "tarp-bc [15 tasks]", "atc", "scratch"]
+    colours = assign_colours(labels)
+    shades = [colours[f"tarp-bc [{n} tasks]"] for n in (3, 9, 15)]
+    assert len(set(shades)) == 3  # one shade per variant, darkest first
+    brightness = [sum(int(c[i:i + 2], 16) for i in (1, 3, 5)) for c in shades]
+    assert brightness == sorted(brightness)
+    assert colours["atc"] == KNOWN_COLOURS["atc"] and colours["scratch"] == KNOWN_COLOURS["scratch"]
+    assert assign_colours(["vae [expert]"]) == {"vae [expert]": KNOWN_COLOURS["vae"]}  # one variant: its colour
 
 # ---- a real store --------------------------------------------------------------------------------
 

@@ -196,7 +196,7 @@ def _completed_pretrain(store, method, suite, config, files) -> Optional[int]:
 
 
 def _transfer(job, inputs, store, context, progress):
-    from tarp_core.config import ppo_config, sac_config
+    from tarp_core.config import ppo_config, sac_config, sqil_config
     from tarp_core.envs import get_suite
 
     p = job.params
@@ -205,7 +205,8 @@ def _transfer(job, inputs, store, context, progress):
     if "encoder" in job.needs:
         run_id = inputs["encoder"][0]
         source = f"policy-transfer:{run_id}" if source == "policy-transfer" else str(run_id)
-    config = (ppo_config if suite.discrete else sac_config)(p["suite"], p["size"], p["overrides"])
+    make_config = ppo_config if suite.discrete else sqil_config if p["algo"] == "sqil" else sac_config
+    config = make_config(p["suite"], p["size"], p["overrides"])
     wanted = {**config, "encoder": source, "distractors": "images", "algo": "ppo" if suite.discrete else p["algo"]}
     if not source.startswith("policy-transfer"):
         wanted["finetune"] = p["finetune"]
@@ -218,15 +219,16 @@ def _transfer(job, inputs, store, context, progress):
         run_id = ppo_transfer(p["suite"], p["task"], source, config, seed=p["seed"], finetune=p["finetune"],
                               distractors="images", store=store, progress=progress)
     else:
+        from tarp_core.rl.sqil import sqil_transfer
         from tarp_core.rl.transfer import transfer
 
-        imitation = None
         if p["algo"] == "sqil":
-            from tarp_core.rl.sqil import SQILDemos
-
-            imitation = SQILDemos(inputs["demos"], config)
-        run_id = transfer(p["suite"], p["task"], source, config, seed=p["seed"], finetune=p["finetune"],
-                          distractors="images", store=store, progress=progress, imitation=imitation)
+            run_id = sqil_transfer(p["suite"], p["task"], source, config, demos=[str(f) for f in inputs["demos"]],
+                                   seed=p["seed"], finetune=p["finetune"], distractors="images", store=store,
+                                   progress=progress)
+        else:
+            run_id = transfer(p["suite"], p["task"], source, config, seed=p["seed"], finetune=p["finetune"],
+                              distractors="images", store=store, progress=progress)
     return "done", run_id, run_id
 
 
@@ -238,7 +240,8 @@ def _probe(job, inputs, store, context, progress):
     found = find_probe(store, encoder, p["target"], files, p["steps"])
     if found is not None:
         return "reused", found, found
-    run_id = probe(encoder, p["target"], files=files, steps=p["steps"], store=store, progress=progress)
+    run_id = probe(encoder, p["target"], store, files=files, steps=p["steps"], threads=context["threads"],
+                   progress=progress)
     return "done", run_id, run_id
 
 
@@ -251,7 +254,8 @@ def _saliency(job, inputs, store, context, progress):
     if found is not None:
         return "reused", found, found
     out = Path(context["root"]) / "saliency"
-    run_id = saliency(encoder, files=files, frames=p["frames"], out_dir=out, store=store, progress=progress)
+    run_id = saliency(encoder, store, files=files, frames=p["frames"], out_dir=out, threads=context["threads"],
+                      progress=progress)
     return "done", run_id, run_id
 
 

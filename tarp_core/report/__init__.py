@@ -43,6 +43,9 @@ __all__ = [
     "PLOT_KINDS",
 ]
 PLOT_KINDS = {"transfer": plot_transfer, "finetune": plot_finetune}
+# Figures that compare a recipe's pretraining-data variants: transfer curves labelled "method [variant]".
+VARIANT_PLOTS = ("num-tasks", "data-quality", "multi-source")
+PLOT_KINDS.update({kind: plot_transfer for kind in VARIANT_PLOTS})
 
 
 @dataclass
@@ -69,15 +72,17 @@ class TransferReport:
 
 def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = None,
                     run_ids: Optional[Sequence[int]] = None, include_incomplete: bool = False,
-                    metric: str = EVAL_KEY, normalise: bool = False, **stats_kwargs) -> TransferReport:
+                    metric: str = EVAL_KEY, normalise: bool = False, variants: Optional[dict] = None,
+                    **stats_kwargs) -> TransferReport:
     """Collect, group and summarise transfer runs' `metric` curves. BadInput when no run matches the
-    filters, or when runs match but none of the included ones has a curve.
+    filters, or when runs match but none of the included ones has a curve. `variants` (run id -> a
+    recipe's data variant, see recipe_variants) splits a method's runs by the data they came from.
 
     With `normalise` (Meta-World's convention, normalise.py) each task's curves are divided by the
     best return reached on it, and per-method rows averaged over the tasks are added.
     """
     groups = collect_transfer_curves(store, suite=suite, task=task, run_ids=run_ids,
-                                     include_incomplete=include_incomplete, key=metric)
+                                     include_incomplete=include_incomplete, key=metric, variants=variants)
     filters = describe_filters(suite, task, run_ids, include_incomplete)
     if not groups:
         raise BadInput(f"no transfer runs match {describe_filters(suite, task, run_ids)}")
@@ -109,6 +114,23 @@ def recipe_runs(store, recipe: str, kind: str, run_ids: Optional[Sequence[int]] 
         raise BadInput(f"no runs are tagged recipe={recipe} (tarp experiment run {recipe} tags the runs it makes)")
     wanted = set(run_ids) if run_ids else None
     return [r.id for r in store.list_runs(kind=kind, ids=tagged) if wanted is None or r.id in wanted]
+
+
+def recipe_variants(store, recipe: str, run_ids: Sequence[int]) -> dict:
+    """run id -> the data variant recipe `recipe` tagged it with (<recipe>/data), for the runs that have one."""
+    out = {}
+    for run_id in run_ids:
+        values = store.run_tags(run_id).get(f"{recipe}/data")
+        if values:
+            out[run_id] = values[0]
+    return out
+
+
+def recipes_with_plot(plot: str) -> list:
+    """The recipes whose figure is `plot` (e.g. data-quality: data-quality-dmc)."""
+    from tarp_core.recipes import load_recipe, recipe_names
+
+    return [name for name in recipe_names() if load_recipe(name).plot == plot]
 
 
 def _slug(text) -> str:

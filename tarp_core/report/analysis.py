@@ -6,7 +6,6 @@ saliency maps side by side on the same frames (figure 6).
     plot_saliency(store, None, "reports/saliency.png")   # latest saliency run of each method
 """
 
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
@@ -96,15 +95,9 @@ def probe_rows(store, run_ids: Optional[Sequence[int]] = None, suite: Optional[s
 
 
 def _save(fig, path) -> Path:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from tarp_core.analysis.saliency import save_png  # the one atomic PNG writer of the analyses
 
-    path = Path(path)
-    FigureCanvasAgg(fig)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".partial")
-    fig.savefig(tmp, format="png")
-    os.replace(tmp, path)
-    return path
+    return save_png(fig, Path(path))
 
 
 def plot_probe(rows: Sequence[ProbeRow], out_path) -> Path:

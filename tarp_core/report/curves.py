@@ -23,7 +23,7 @@ from tarp_core.errors import BadInput
 from tarp_core.report.style import (BASELINE, BASELINE_METHODS, FAMILY_ORDER, FINETUNE_SUFFIX,  # noqa: F401
                                     OTHER, TASK_INDUCED, UNSUPERVISED, UNSUPERVISED_METHODS,
                                     base_method, label_key, legend_order, method_family, split_label,
-                                    variant_label)
+                                    variant_label, with_data_variant)
 
 EVAL_KEY = "eval/return"
 TRANSFER_KIND = "transfer"
@@ -137,15 +137,17 @@ def describe_filters(suite=None, task=None, run_ids=None, include_incomplete=Non
     return " ".join(parts)
 
 
-def group_runs(records: Iterable, series: dict, include_incomplete: bool = False) -> list:
+def group_runs(records: Iterable, series: dict, include_incomplete: bool = False,
+               variants: Optional[dict] = None) -> list:
     """Group run records and their (steps, values) series into sorted CurveGroups.
 
-    `series` maps run id -> (steps, values); runs missing from it have no data.
+    `series` maps run id -> (steps, values); runs missing from it have no data. `variants` maps run
+    id -> a recipe's data variant, which joins the label ("tarp-bc [random]").
     """
     groups = {}
     for rec in sorted(records, key=lambda r: (r.suite or "", r.task or "", r.method or "", r.seed or 0, r.id)):
         config = rec.config if isinstance(rec.config, dict) else {}
-        label = run_label(rec.method, config)
+        label = with_data_variant(run_label(rec.method, config), (variants or {}).get(rec.id))
         key = (rec.suite, rec.task, label)
         group = groups.get(key)
         if group is None:
@@ -165,7 +167,7 @@ def group_runs(records: Iterable, series: dict, include_incomplete: bool = False
 
 def collect_transfer_curves(store, suite: Optional[str] = None, task: Optional[str] = None,
                             run_ids: Optional[Sequence[int]] = None, include_incomplete: bool = False,
-                            key: str = EVAL_KEY) -> list:
+                            key: str = EVAL_KEY, variants: Optional[dict] = None) -> list:
     """Transfer runs matching the filters, as CurveGroups (every status is counted; only completed
     runs contribute curves unless `include_incomplete`). An empty list means nothing matched.
 
@@ -183,4 +185,4 @@ def collect_transfer_curves(store, suite: Optional[str] = None, task: Optional[s
         return []
     wanted = [r.id for r in records if include_incomplete or r.status == COMPLETED]
     series = store.metric_series(wanted, key) if wanted else {}
-    return group_runs(records, series, include_incomplete=include_incomplete)
+    return group_runs(records, series, include_incomplete=include_incomplete, variants=variants)

@@ -6,6 +6,7 @@ policy-transfer) in grey and purple. A method has one colour in every figure; it
 finetuned encoder, a non-default downstream algorithm) keep that colour and change the line style.
 """
 
+import re
 from typing import Sequence
 
 # Method families, in the order figures and tables list them.
@@ -64,9 +65,23 @@ def variant_label(method: str, algo=None, finetune: bool = False) -> str:
     return f"{method} ({', '.join(parts)})" if parts else method
 
 
-def split_label(label: str) -> tuple:
-    """'tarp-bc (sqil, finetuned)' -> ('tarp-bc', 'sqil' or None, finetuned?)."""
+def with_data_variant(label: str, variant) -> str:
+    """A recipe's variant of the pretraining data appended to a label: 'tarp-bc [random]'."""
+    return f"{label} [{variant}]" if variant else label
+
+
+def split_data_variant(label: str) -> tuple:
+    """'tarp-bc (finetuned) [random]' -> ('tarp-bc (finetuned)', 'random'); no variant -> (label, None)."""
     label = label or ""
+    if label.endswith("]") and " [" in label:
+        rest, variant = label[:-1].rsplit(" [", 1)
+        return rest, variant
+    return label, None
+
+
+def split_label(label: str) -> tuple:
+    """'tarp-bc (sqil, finetuned)' -> ('tarp-bc', 'sqil' or None, finetuned?); a data variant is ignored."""
+    label = split_data_variant(label)[0]
     if not label.endswith(")") or " (" not in label:
         return label, None, False
     method, inside = label[:-1].rsplit(" (", 1)
@@ -92,10 +107,17 @@ def method_family(method: str) -> str:
     return OTHER
 
 
+def _natural(text: str) -> tuple:
+    """'9 tasks' before '15 tasks': numbers compare as numbers."""
+    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text or ""))
+
+
 def label_key(label: str) -> tuple:
-    """Sort key: family, method, then the default variant before the others."""
+    """Sort key: family, method, then the default variant before the others, data variants in order."""
     method, algo, finetune = split_label(label or "")
-    return (FAMILY_ORDER.index(method_family(method)), method, algo or "", finetune, label or "")
+    variant = split_data_variant(label or "")[1]
+    return (FAMILY_ORDER.index(method_family(method)), method, algo or "", finetune, _natural(variant or ""),
+            label or "")
 
 
 def legend_order(labels: Sequence[str]) -> list:
@@ -115,7 +137,31 @@ def assign_colours(labels: Sequence[str]) -> dict:
             spares = SPARE_COLOURS[family]
             colours[method] = spares[spare_used[family] % len(spares)]
             spare_used[family] += 1
-    return {label: colours[base_method(label)] for label in labels}
+    # Data variants of one method (a recipe's pretraining data) get shades of its colour, in order.
+    variants = {}
+    for label in legend_order(labels):
+        variant = split_data_variant(label)[1]
+        if variant is not None:
+            variants.setdefault(base_method(label), [])
+            if variant not in variants[base_method(label)]:
+                variants[base_method(label)].append(variant)
+    out = {}
+    for label in labels:
+        method, variant = base_method(label), split_data_variant(label)[1]
+        if variant is None or len(variants.get(method, [])) < 2:
+            out[label] = colours[method]
+        else:
+            order = variants[method]
+            out[label] = shade(colours[method], order.index(variant) / (len(order) - 1))
+    return out
+
+
+def shade(colour: str, amount: float) -> str:
+    """`colour` darkened (amount 0) to lightened (amount 1): the spread of a method's data variants."""
+    rgb = [int(colour[i:i + 2], 16) / 255 for i in (1, 3, 5)]
+    factor = -0.35 + 0.9 * amount  # -0.35: towards black, +0.55: towards white
+    mixed = [c + (1 - c) * factor if factor > 0 else c * (1 + factor) for c in rgb]
+    return "#" + "".join(f"{round(min(max(c, 0), 1) * 255):02X}" for c in mixed)
 
 
 def line_style(label: str) -> str:
