@@ -19,6 +19,8 @@ SCALES = ("tiny", "small", "paper")
 STAGES = ("expert", "collect", "pretrain", "transfer", "probe", "saliency")  # the order jobs run in
 BASELINES = ("scratch", "oracle", "policy-transfer")
 ALGOS = ("sac", "sqil")
+PLOTS = ("transfer", "finetune", "probe", "num-tasks", "data-quality", "multi-source")  # tarp report --plot
+COMPARED = ("data", "finetune")  # variant axes a figure can compare
 TOP_KEYS = {"description", "figure", "suite", "plot", "compare", "scales", "data", "pretrain", "transfer",
             "probe", "saliency"}
 
@@ -80,6 +82,10 @@ def load_recipe(name_or_path: str) -> Recipe:
     for key in ("description", "figure", "suite", "plot"):
         if not isinstance(raw.get(key), str):
             raise BadInput(f"recipe {name}: needs a text entry {key!r}")
+    if raw["plot"] not in PLOTS:
+        raise unknown(f"recipe {name}: plot", raw["plot"], PLOTS)
+    if raw.get("compare") not in (None,) + COMPARED:
+        raise unknown(f"recipe {name}: compare", raw.get("compare"), COMPARED)
     recipe = Recipe(name, raw["description"], raw["figure"], raw["suite"], raw["plot"], raw.get("compare"), raw)
     plan(recipe, "tiny")  # every reference resolves, every method and task exists
     return recipe

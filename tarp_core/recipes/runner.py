@@ -3,7 +3,7 @@ completed run with the same config and seed (then that run is reused), so an int
 resumes where it stopped. Every run the recipe made or reused is tagged recipe=<name> and
 <name>/<axis>=<variant>.
 
-Files land under `root`: datasets/recipes/<scale>-<episodes>ep[-demos]/<suite>/<task>-<policy>.h5 (the
+Files land under `root`: datasets/recipes/<scale>-<episodes>ep[-<max>steps][-demos]/<suite>/<task>-<policy>.h5 (the
 same collection settings give the same file, so recipes share data), checkpoints/ for encoders and
 checkpoints/recipes/partial-experts-<scale>/ for partially trained experts.
 """
@@ -156,7 +156,8 @@ def _collect(job, inputs, store, context, progress):
     policy = p["policy"]
     if policy == "partial":
         policy = "checkpoint:" + inputs["expert"][0][p["task"]]
-    folder = f"{p['scale']}-{p['episodes']}ep" + ("-demos" if p["supervision"] == "demonstrations" else "")
+    folder = (f"{p['scale']}-{p['episodes']}ep" + (f"-{p['max_steps']}steps" if p["max_steps"] else "")
+              + ("-demos" if p["supervision"] == "demonstrations" else ""))  # one folder per collection setting
     out_dir = Path(context["root"]) / "datasets" / "recipes" / folder
     before = dataset_path(out_dir, p["suite"], p["task"], policy)
     existed = before.is_file()
