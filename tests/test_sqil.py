@@ -111,6 +111,19 @@ def test_frozen_encoder_run_records_algo_and_demo_dataset(demo_store, short_eval
     assert store.get_run(sac_run).config["algo"] == "sac" and store.run_datasets(sac_run) == []
 
 
+def test_scratch_encoder_trains_on_demo_and_agent_frame_stacks(demo_store, short_eval, tmp_path):
+    """A trained encoder (scratch) replays uint8 frame stacks from both the demos and its own steps."""
+    _, store, path = demo_store
+    config = sqil_config("dmc", "small", dict(TINY, steps=300, eval_every=300, **{"sac.hidden": 32,
+                                                                                   "sac.batch_size": 16}))
+    run_id = sqil_transfer("dmc", "run", "scratch", config, demos=path, distractors="none", store=store,
+                           checkpoint_root=tmp_path / "ckpt")
+    run = store.get_run(run_id)
+    assert run.status == "completed" and run.config["representation"] == "trained" and run.method == "scratch"
+    agent = torch.load(tmp_path / "ckpt" / f"transfer-{run_id}" / "agent.pt", weights_only=False)
+    assert any(k.startswith("encoder.") for k in agent["sac"])  # the encoder trained with the critic
+
+
 def test_demo_features_are_the_encoder_on_env_frame_stacks(demo_store):
     """Demo frames are encoded in batches of stacks; each equals the encoder on that one stack."""
     _, _, path = demo_store
