@@ -108,7 +108,7 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List
     from tarp_core.report import transfer_report, write_finetune_plots, write_transfer_plots
 
     metric = filters.get("metric", EVAL_KEY)
-    filters = {k: filters.get(k) for k in ("suite", "task", "run_ids", "include_incomplete", "metric")}
+    filters = {k: filters.get(k) for k in ("suite", "task", "run_ids", "include_incomplete", "metric", "variants")}
     try:
         report = transfer_report(store, **filters)
     except BadInput as err:
@@ -228,7 +228,7 @@ def write_html_report(store, out_dir, suite: Optional[str] = None, task: Optiona
                       title: Optional[str] = None, now: Optional[datetime] = None) -> Path:
     """Write out_dir/index.html; returns its path. `recipe` keeps the runs that recipe tagged. BadInput
     when the selection has nothing to show."""
-    from tarp_core.report import recipe_runs
+    from tarp_core.report import recipe_runs, recipe_variants
 
     filters = {"suite": suite, "task": task, "run_ids": run_ids, "include_incomplete": include_incomplete,
                "metric": metric}
@@ -237,6 +237,7 @@ def write_html_report(store, out_dir, suite: Optional[str] = None, task: Optiona
     if recipe:
         filters["probe_ids"] = recipe_runs(store, recipe, PROBE_KIND, run_ids)
         filters["run_ids"] = recipe_runs(store, recipe, "transfer", run_ids)
+        filters["variants"] = recipe_variants(store, recipe, filters["run_ids"])  # "tarp-bc [random]"
         if not filters["run_ids"]:  # an analysis-only recipe: no transfer section at all
             transfer_section = [Section("Transfer", f"Recipe {recipe} has no transfer runs.")]
     out = Path(out_dir)
