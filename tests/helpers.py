@@ -1,8 +1,23 @@
-"""Pieces shared by the objective tests: the tiny square datasets and a stand-in store run."""
+"""Pieces shared by the tests: the tiny square datasets, a stand-in store run, the CLI in a fresh process."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 from test_offline_data import square_episode, write_squares
 
-__all__ = ["SMALL", "Recorder", "square_episode", "write_squares"]
+__all__ = ["SMALL", "Recorder", "run_tarp", "square_episode", "write_squares"]
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def run_tarp(cwd, *args, timeout=600):
+    """`tarp ARGS` in a fresh process in `cwd`, with the store cwd/runs.db; the CompletedProcess."""
+    env = dict(os.environ, TARP_DB=f"sqlite:///{Path(cwd) / 'runs.db'}")
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")
+    return subprocess.run([sys.executable, "-m", "tarp_cli", *args], cwd=cwd, env=env, capture_output=True,
+                          text=True, timeout=timeout)
 
 SMALL = 32  # 32x32 square frames keep the learning tests fast
 

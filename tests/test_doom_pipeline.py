@@ -24,6 +24,8 @@ from tarp_core.objectives.trainer import pretrain
 from tarp_core.rl.ppo_transfer import ppo_transfer
 from tarp_core.store import Store
 
+from helpers import run_tarp as tarp
+
 pytest.importorskip("vizdoom", reason="vizdoom is not installed (pip install 'tarp[doom]')")
 
 REPO = Path(__file__).resolve().parents[1]
@@ -92,13 +94,6 @@ def test_ppo_transfer_with_the_pretrained_encoder(chain, finetune):
     if finetune:
         pretrained = torch.load(summary["checkpoint"], weights_only=False)["encoder"]
         assert not torch.equal(agent["ppo"]["encoder.linear.weight"], pretrained["linear.weight"])
-
-
-def tarp(cwd, *args, timeout=600):
-    env = dict(os.environ, TARP_DB=f"sqlite:///{cwd / 'runs.db'}")
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")
-    return subprocess.run([sys.executable, "-m", "tarp_cli", *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=timeout)
 
 
 @pytest.mark.slow

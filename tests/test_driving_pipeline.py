@@ -3,10 +3,6 @@ intersection tasks -> TARP-BC (the driving preset's 8-step LSTM action sequences
 to the unseen curvy road with the pretrained encoder frozen."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,7 +16,8 @@ from tarp_core.objectives.trainer import pretrain
 from tarp_core.rl.transfer import transfer
 from tarp_core.store import Store
 
-REPO = Path(__file__).resolve().parents[1]
+from helpers import run_tarp as tarp
+
 TASKS = ("straight", "right_turn", "left_turn")
 STEPS = 12  # agent steps per collected episode: longer than the BC sequence of 8
 TINY_PRETRAIN = {"steps": 3, "batch_size": 8, "log_every": 1, "checkpoint_every": 3, "threads": 1}
@@ -68,13 +65,6 @@ def test_collect_pretrain_transfer_chain(tmp_path, monkeypatch):
     assert run.status == "completed" and run.config["representation"] == "frozen"
     steps, returns = store.metric_series([run_id], "eval/return")[run_id]
     assert list(steps) == [0, 100, 200] and all(r == r for r in returns)  # no NaN
-
-
-def tarp(cwd, *args, timeout=600):
-    env = dict(os.environ, TARP_DB=f"sqlite:///{cwd / 'runs.db'}")
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")
-    return subprocess.run([sys.executable, "-m", "tarp_cli", *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=timeout)
 
 
 @pytest.mark.slow

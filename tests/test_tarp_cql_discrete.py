@@ -4,10 +4,6 @@ Skipped when vizdoom is not installed."""
 
 import json
 import math
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,10 +20,10 @@ from tarp_core.objectives.trainer import train
 from tarp_core.store import Store
 
 from helpers import Recorder
+from helpers import run_tarp as tarp
 
 pytest.importorskip("vizdoom", reason="vizdoom is not installed (pip install 'tarp[doom]')")
 
-REPO = Path(__file__).resolve().parents[1]
 STEPS = 40  # agent steps per collected episode
 TINY = {"batch_size": 16, "lr": 1e-3, "log_every": 1, "checkpoint_every": 0, "hidden": 64, "latent": 64,
         "threads": 1, "seed": 0, "augment.shift": 0}
@@ -95,13 +91,6 @@ def test_loss_falls_and_the_cql_gap_shrinks(doom, tmp_path):
     assert mean("cql/entropy", last) < math.log(len(ACTION_NAMES)) - 0.1
     online, target = objective.critics.net.linears[0].weight, objective.target_critics.net.linears[0].weight
     assert not torch.equal(online, target)
-
-
-def tarp(cwd, *args, timeout=600):
-    env = dict(os.environ, TARP_DB=f"sqlite:///{cwd / 'runs.db'}")
-    env["PYTHONPATH"] = str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")
-    return subprocess.run([sys.executable, "-m", "tarp_cli", *args], cwd=cwd, env=env, capture_output=True,
-                          text=True, timeout=timeout)
 
 
 @pytest.mark.slow
