@@ -221,13 +221,14 @@ def _print(result, written, fmt: str, include_incomplete: bool) -> None:
         typer.echo(format_json(result.rows, filters=result.filters, status_counts=dict(result.statuses),
                                plots=[str(p) for p in written]))
         return
+    metric = result.filters.get("metric", "eval/return")
     if fmt in ("csv", "markdown"):
-        _emit((format_csv if fmt == "csv" else format_markdown)(result.rows), notes, fmt)
+        _emit(format_csv(result.rows) if fmt == "csv" else format_markdown(result.rows, metric), notes, fmt)
         return
     from tarp_core.report import table_cells
     from tarp_core.report.tables import NUMERIC_COLUMNS
 
-    _print_table("transfer results", *table_cells(result.rows), NUMERIC_COLUMNS)
+    _print_table("transfer results", *table_cells(result.rows, metric), NUMERIC_COLUMNS)
     for note in notes:
         typer.echo(note)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from tarp_core.report import transfer_report
+from tarp_core.report import format_markdown, transfer_report
 from tarp_core.report.normalise import ALL_TASKS
 from tarp_core.store import Store
 
@@ -61,6 +61,8 @@ def test_success_metric_and_cli_defaults_to_normalised_for_metaworld(store_url, 
     rows = _rows(transfer_report(Store(store_url), suite="metaworld", metric="eval/success"))
     assert rows[("door-unlock", "tarp-bc")].return_last_mean == pytest.approx(0.5)
     assert (ALL_TASKS, "tarp-bc") not in rows  # not normalised: no average over tasks
+    titles = format_markdown(list(rows.values()), "eval/success").splitlines()[0]
+    assert "success rate @ last step" in titles and "mean success rate" in titles and "return" not in titles
 
     env = dict(os.environ, TARP_DB=store_url, PYTHONPATH=str(REPO))
     out = subprocess.run([sys.executable, "-m", "tarp_cli", "report", "--suite", "metaworld", "--json"],

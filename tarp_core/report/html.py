@@ -125,7 +125,7 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List
         png = plots.get(f"transfer-{_slug(suite)}-{_slug(task)}.png")
         if png:
             s.figure(png, f"{suite} / {task}: transfer learning curves")
-        titles, body = table_cells([r for r in report.rows if (r.suite, r.task) == (suite, task)])
+        titles, body = table_cells([r for r in report.rows if (r.suite, r.task) == (suite, task)], metric)
         s.table(titles, body, NUMERIC_COLUMNS)
         sections.append(s)
 
@@ -141,7 +141,7 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List
         for png in write_transfer_plots(norm, out=tmp / f"mean-{_slug(suite)}"):
             if _slug(ALL_TASKS) in png.name:
                 s.figure(png, f"{suite}: normalised return, mean over tasks")
-        titles, body = table_cells([r for r in norm.rows if r.task == ALL_TASKS])
+        titles, body = table_cells([r for r in norm.rows if r.task == ALL_TASKS], metric)
         s.table(titles, body, NUMERIC_COLUMNS)
         sections.append(s)
 

@@ -29,6 +29,14 @@ TABLE_TITLES = ("suite", "task", "method", "seeds", RETURN_TITLE, AUC_TITLE, "en
 LEFT_OUT_TITLE = "runs left out"
 
 
+def table_titles(metric: str = "eval/return") -> tuple:
+    """The column titles, naming what the curves are: return, or success rate for eval/success."""
+    if not metric.endswith("success"):
+        return TABLE_TITLES
+    return ("suite", "task", "method", "seeds", RETURN_TITLE.replace("return", "success rate"),
+            AUC_TITLE.replace("mean return", "mean success rate"), "env steps")
+
+
 @dataclass
 class ReportRow:
     suite: str
@@ -125,10 +133,10 @@ def show_left_out(rows: Sequence[ReportRow]) -> bool:
     return any(r.left_out for r in rows)
 
 
-def table_cells(rows: Sequence[ReportRow]) -> tuple:
+def table_cells(rows: Sequence[ReportRow], metric: str = "eval/return") -> tuple:
     """(titles, rows of strings) for a plain table; a 'runs left out' column only when any are."""
     extra = show_left_out(rows)
-    titles = list(TABLE_TITLES) + ([LEFT_OUT_TITLE] if extra else [])
+    titles = list(table_titles(metric)) + ([LEFT_OUT_TITLE] if extra else [])
     body = []
     for r in rows:
         cells = [r.suite or "-", r.task or "-", r.method or "-", str(r.seeds),
@@ -197,7 +205,7 @@ def format_json(rows: Sequence[ReportRow], **extra) -> str:
     return json.dumps({**extra, "rows": to_records(rows)}, indent=2, sort_keys=False)
 
 
-def format_markdown(rows: Sequence[ReportRow]) -> str:
+def format_markdown(rows: Sequence[ReportRow], metric: str = "eval/return") -> str:
     """A GitHub-flavoured pipe table, ready to paste into docs/results.md."""
-    titles, body = table_cells(rows)
+    titles, body = table_cells(rows, metric)
     return markdown_table(titles, body, NUMERIC_COLUMNS)
