@@ -245,24 +245,33 @@ def _dmc_report(args, steps, rates, cpu_rates):
         "targets": {"ratio_to_dm_control_default": 5.0, "ratio_to_fast_no_distractor": 0.8},
     }
     if args.workers > 1:
-        parallel = measure_parallel(args.workers, steps["distracting (images)"] // args.rounds * 2)
-        result["workers"] = args.workers
-        result["parallel_steps_per_s"] = round(parallel, 1)
-        result["parallel_speedup"] = round(parallel / rate["distracting (images)"], 2)
+        _add_parallel(result, args, steps, rate, "distracting (images)")
 
     print(f"walker {TASK}, {IMAGE_SIZE}x{IMAGE_SIZE}, {FRAME_STACK} stacked frames, action repeat {ACTION_REPEAT}; "
           f"{args.rounds} interleaved rounds, one process per configuration; medians over rounds")
     print(f"{'configuration':<24}{'agent steps':>12}{'steps/s':>10}{'distracting is':>17}")
     for name, r in rate.items():
         print(f"{name:<24}{steps[name]:>12}{r:>10.1f}{ratio[name]:>16.2f}x")
-    if args.workers > 1:
-        print(f"{'distracting, ' + str(args.workers) + ' procs':<24}{'':>12}{result['parallel_steps_per_s']:>10.1f}"
-              f"   ({result['parallel_speedup']}x one process, all together)")
+    _print_parallel(args, result)
     ok_default = result["ratio_to_dm_control_default"] >= 5.0
     ok_fast = result["ratio_to_fast_no_distractor"] >= 0.8
     print(f"target >= 5x dm_control default: {'met' if ok_default else 'MISSED'}; "
           f"target >= 0.8x fast render: {'met' if ok_fast else 'MISSED'}")
     return result
+
+
+def _add_parallel(result, args, steps, rate, name):
+    """Measure `args.workers` processes of configuration `name` at once; record the rate and speedup."""
+    parallel = measure_parallel(args.workers, steps[name] // args.rounds * 2, name)
+    result["workers"] = args.workers
+    result["parallel_steps_per_s"] = round(parallel, 1)
+    result["parallel_speedup"] = round(parallel / rate[name], 2)
+
+
+def _print_parallel(args, result):
+    if args.workers > 1:
+        print(f"{'distracting, ' + str(args.workers) + ' procs':<24}{'':>12}{result['parallel_steps_per_s']:>10.1f}"
+              f"   ({result['parallel_speedup']}x one process, all together)")
 
 
 def _metaworld_report(args, steps, rates, cpu_rates):
@@ -280,20 +289,14 @@ def _metaworld_report(args, steps, rates, cpu_rates):
         "targets": {"distracting_steps_per_s": METAWORLD_TARGET_STEPS_PER_S},
     }
     if args.workers > 1:
-        parallel = measure_parallel(args.workers, steps["metaworld distracting"] // args.rounds * 2,
-                                    "metaworld distracting")
-        result["workers"] = args.workers
-        result["parallel_steps_per_s"] = round(parallel, 1)
-        result["parallel_speedup"] = round(parallel / rate["metaworld distracting"], 2)
+        _add_parallel(result, args, steps, rate, "metaworld distracting")
 
     print(f"metaworld {MW_TASK}, {IMAGE_SIZE}x{IMAGE_SIZE} corner camera, {FRAME_STACK} stacked frames, action repeat "
           f"{ACTION_REPEAT}; {args.rounds} interleaved rounds, one process per configuration; medians over rounds")
     print(f"{'configuration':<24}{'agent steps':>12}{'steps/s':>10}{'steps/CPU-s':>13}{'distracting is':>17}")
     for name, r in rate.items():
         print(f"{name:<24}{steps[name]:>12}{r:>10.1f}{cpu_rate[name]:>13.1f}{ratio[name]:>16.2f}x")
-    if args.workers > 1:
-        print(f"{'distracting, ' + str(args.workers) + ' procs':<24}{'':>12}{result['parallel_steps_per_s']:>10.1f}"
-              f"   ({result['parallel_speedup']}x one process, all together)")
+    _print_parallel(args, result)
     # steps/CPU-s is the rate with a core to itself: on a machine shared with other jobs (or under
     # nice) the wall-clock rate says more about the others than about the env.
     ok = rate["metaworld distracting"] >= METAWORLD_TARGET_STEPS_PER_S

@@ -5,9 +5,12 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+import torch
+
 from test_offline_data import square_episode, write_squares
 
-__all__ = ["SMALL", "Recorder", "run_tarp", "square_episode", "write_squares"]
+__all__ = ["SMALL", "Recorder", "one_thread", "run_tarp", "square_episode", "write_squares"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -45,3 +48,12 @@ class Recorder:
     def first(self, key):
         """The value of `key` at the first logged step."""
         return self.logs[0][1][key]
+
+
+@pytest.fixture
+def one_thread():
+    """Torch on one thread for the test, restored after (a module makes it autouse with a wrapper fixture)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

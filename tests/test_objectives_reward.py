@@ -18,17 +18,14 @@ from tarp_core.objectives.trainer import pretrain, train
 from tarp_core.rl.transfer import resolve_representation
 from tarp_core.store import Store
 
-from helpers import SMALL, Recorder, write_squares
+from helpers import SMALL, Recorder, write_squares, one_thread  # noqa: F401
 
 GAMMA = 0.4
 
 
 @pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+def _one_thread(one_thread):
     yield
-    torch.set_num_threads(threads)
 
 
 def config(**overrides):

@@ -19,7 +19,7 @@ from tarp_core.objectives import make_objective
 from tarp_core.objectives.trainer import train
 from tarp_core.store import Store
 
-from helpers import Recorder
+from helpers import Recorder, one_thread  # noqa: F401
 from helpers import run_tarp as tarp
 
 pytest.importorskip("vizdoom", reason="vizdoom is not installed (pip install 'tarp[doom]')")
@@ -32,11 +32,8 @@ TINY_PPO = {"eval_every": 128, "eval_episodes": 1, "episode_steps": 50, "ppo.buf
 
 
 @pytest.fixture(autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
+def _one_thread(one_thread):
     yield
-    torch.set_num_threads(threads)
 
 
 @pytest.fixture(scope="module")

@@ -74,16 +74,15 @@ def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, root: Path =
         for job, missing in blocked:
             outputs[job.key] = JobResult(job.key, stage, "blocked", error=f"needs {missing[0]}, which failed")
         parallel = workers > 1 and stage not in ("collect",)
-        for done in _execute([j for j, _ in ready], outputs, context, parallel, progress):
+        by_key = {j.key: j for j, _ in ready}
+        for done in _execute(list(by_key.values()), outputs, context, parallel, progress):
             outputs[done.key] = done
             if done.run_id is not None:
-                job = next(j for j, _ in ready if j.key == done.key)
                 store.tag_run(done.run_id, {"recipe": recipe.name,
-                                            **{f"{recipe.name}/{k}": v for k, v in job.tags.items()}})
-            finished = sum(1 for r in outputs.values())
-            what = {"done": f"done in {done.seconds:.0f} s", "reused": "reused", "failed": f"FAILED: {done.error}",
-                    "blocked": f"blocked: {done.error}"}[done.status]
-            log(f"[{finished}/{total}] {done.key}: {what}" + (f" (run {done.run_id})" if done.run_id else ""))
+                                            **{f"{recipe.name}/{k}": v for k, v in by_key[done.key].tags.items()}})
+            what = {"done": f"done in {done.seconds:.0f} s", "reused": "reused",
+                    "failed": f"FAILED: {done.error}"}[done.status]
+            log(f"[{len(outputs)}/{total}] {done.key}: {what}" + (f" (run {done.run_id})" if done.run_id else ""))
         for job, _ in blocked:
             log(f"[{len(outputs)}/{total}] {job.key}: blocked: {outputs[job.key].error}")
     result.jobs = [outputs[j.key] for j in jobs]
