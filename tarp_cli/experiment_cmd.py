@@ -1,6 +1,7 @@
 """`tarp experiment`: the paper's experiments as recipes (tarp_core/recipes/*.toml) run with one command."""
 
 import json
+from typing import Optional
 from pathlib import Path
 
 import typer
@@ -68,6 +69,9 @@ def run(
     workers: int = typer.Option(1, "--workers", min=1,
                                 help="Processes: independent runs of a stage run this many at a time (one torch "
                                      "thread each); collections use them as collection workers."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1,
+                                          help="Torch threads per run (default: 2 with one worker, 1 with "
+                                               "more). Use 1 when another job shares the cores."),
     root: Path = typer.Option(Path("."), "--root", help="Folder for datasets/, checkpoints/ and saliency/."),
     as_json: bool = typer.Option(False, "--json", help="Print every job's outcome as JSON."),
 ):
@@ -82,7 +86,7 @@ def run(
     recipe = load_recipe(name)
     store = get_store()
     with rich_progress("steps") as progress:
-        result = run_recipe(recipe, scale, store, workers=workers, root=root, progress=progress,
+        result = run_recipe(recipe, scale, store, workers=workers, threads=threads, root=root, progress=progress,
                             log=lambda line: console.print(escape(line), highlight=False))
     counts = result.counts()
     if as_json:

@@ -52,18 +52,21 @@ class RecipeResult:
         return out
 
 
-def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, root: Path = Path("."),
-               progress: ProgressFn = no_progress, log: LogFn = lambda line: None) -> RecipeResult:
+def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, threads: Optional[int] = None,
+               root: Path = Path("."), progress: ProgressFn = no_progress, log: LogFn = lambda line: None) -> RecipeResult:
     """Run every job of `recipe` at `scale`; `workers` processes run a stage's independent jobs at once
-    (collections use them as collection workers instead). A failed job blocks the jobs that need it,
-    not the others; the result lists both."""
+    (collections use them as collection workers instead); each run uses `threads` torch threads (default 2
+    with one worker, 1 with more). A failed job blocks the jobs that need it, not the others; the result
+    lists both."""
     if workers < 1:
         raise BadInput(f"--workers must be >= 1, got {workers}")
+    if threads is not None and threads < 1:
+        raise BadInput(f"--threads must be >= 1, got {threads}")
     jobs = plan(recipe, scale)
     result = RecipeResult(recipe.name, scale)
     outputs: Dict[str, JobResult] = {}
     context = {"store_url": store.url, "root": str(Path(root).resolve()), "workers": workers,
-               "threads": 1 if workers > 1 else 2}
+               "threads": threads or (1 if workers > 1 else 2)}
     total = len(jobs)
     for stage in STAGES:
         batch = [j for j in jobs if j.stage == stage]
