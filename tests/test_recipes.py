@@ -123,7 +123,10 @@ def test_an_interrupted_recipe_resumes_and_reuses_completed_runs(tmp_path):
     assert Counter(r.kind for r in before)["pretrain"] == 3
     assert [r.status for r in before if r.kind == "transfer"] == ["completed", "interrupted"]
 
-    result = run_recipe(recipe, "tiny", store, root=tmp_path)
+    with pytest.raises(BadInput, match="--threads must be >= 1"):
+        run_recipe(recipe, "tiny", store, root=tmp_path, threads=0)
+    # Resumed with another torch thread count: the thread count does not make a run different.
+    result = run_recipe(recipe, "tiny", store, root=tmp_path, threads=1)
     statuses = {j.key: j.status for j in result.jobs}
     assert statuses["transfer tarp-v+bc [mixed] run seed 0"] == "reused"
     assert statuses["transfer tarp-v [rewards: stand] run seed 0"] == "done"
