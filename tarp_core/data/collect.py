@@ -27,6 +27,7 @@ from tarp_core.data.hdf5 import (PARTIAL_SUFFIX, SUPERVISION, DatasetWriter, Epi
                                  dataset_checksum, open_dataset)
 from tarp_core.errors import BadInput, unknown
 from tarp_core.progress import ProgressFn, no_progress
+from tarp_core.workers import exit_with_parent
 
 DEFAULT_OUT_DIR = "datasets"
 # Set for worker processes before they start: one render thread and one math thread per worker.
@@ -242,6 +243,7 @@ def run_episode(env, policy, seed: int, supervision: str = "rewards",
 def _worker_main(plan_fields: dict, tasks, results) -> None:
     """A worker process: build env and policy, then collect the episode indices it is handed."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    exit_with_parent(interrupt=False)  # ... unless it was killed: then there is no one to collect for
     os.environ.update(WORKER_ENV)
     worker = plan_fields.pop("worker")
     try:

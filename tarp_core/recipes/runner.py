@@ -20,6 +20,7 @@ from typing import Callable, Dict, List, Optional
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.recipes.recipe import STAGES, Job, Recipe, plan
+from tarp_core.workers import exit_with_parent
 
 LogFn = Callable[[str], None]
 
@@ -100,7 +101,8 @@ def _execute(jobs: List[Job], outputs, context, parallel: bool, progress: Progre
             yield run_job(job, inputs(job), context, progress)
         return
     spawn = multiprocessing.get_context("spawn")  # no forked torch or renderer state
-    with ProcessPoolExecutor(max_workers=context["workers"], mp_context=spawn) as pool:
+    with ProcessPoolExecutor(max_workers=context["workers"], mp_context=spawn,
+                             initializer=exit_with_parent) as pool:
         pending = {pool.submit(run_job, job, inputs(job), context): job for job in jobs}
         while pending:
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)

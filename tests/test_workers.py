@@ -1,0 +1,85 @@
+"""Spawned workers end when the process that started them is killed with SIGKILL."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+# A parent that starts one spawned worker the way tarp does (a recipe's process pool, or a collection
+# worker that ignores SIGINT), then sleeps until it is killed.
+PARENT = '''
+import multiprocessing, os, signal, sys, time
+from concurrent.futures import ProcessPoolExecutor
+from tarp_core.workers import exit_with_parent
+
+def busy(marker):
+    open(f"{marker}.{os.getpid()}.pid", "w").close()
+    try:
+        while True:
+            time.sleep(0.05)
+    except KeyboardInterrupt:  # what a run in progress sees: it records itself interrupted
+        open(f"{marker}.interrupted", "w").close()
+        raise
+
+def collection_worker(marker):
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent(interrupt=False, poll_s=0.2)
+    busy(marker)
+
+if __name__ == "__main__":
+    ctx = multiprocessing.get_context("spawn")
+    marker = sys.argv[2]
+    if sys.argv[1] == "pool":
+        pool = ProcessPoolExecutor(1, mp_context=ctx, initializer=exit_with_parent, initargs=(True, 0.2, 5.0))
+        pool.submit(busy, marker)
+    else:
+        ctx.Process(target=collection_worker, args=(marker,)).start()
+    time.sleep(600)
+'''
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"  # a zombie has exited; only its parent (now init) has not reaped it
+
+
+def _wait_for(condition, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.1)
+    return condition()
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads process states from /proc")
+@pytest.mark.parametrize("kind", ["pool", "collection"])
+def test_a_worker_ends_when_its_parent_is_killed(tmp_path, kind):
+    script = tmp_path / "parent.py"
+    script.write_text(PARENT)
+    marker = tmp_path / "worker"
+    parent = subprocess.Popen([sys.executable, str(script), kind, str(marker)], cwd=tmp_path)
+    try:
+        assert _wait_for(lambda: list(tmp_path.glob("worker.*.pid")), 60), "the worker never started"
+        worker = int(next(tmp_path.glob("worker.*.pid")).name.split(".")[1])
+        assert _alive(worker)
+        os.kill(parent.pid, signal.SIGKILL)
+        parent.wait()
+        assert _wait_for(lambda: not _alive(worker), 20), "the worker outlived its killed parent"
+        # The pool worker was interrupted first (its run records itself); the collection worker,
+        # which ignores SIGINT, just exits.
+        assert (tmp_path / "worker.interrupted").exists() == (kind == "pool")
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+        for pid_file in tmp_path.glob("worker.*.pid"):
+            pid = int(pid_file.name.split(".")[1])
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
