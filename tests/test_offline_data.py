@@ -141,7 +141,7 @@ def test_discounted_returns():
 def test_returns_are_computed_per_episode_at_load(tmp_path):
     path = write_squares(tmp_path / "walk-expert.h5", "walk", episodes=2, steps=6)
     data = OfflineData.load([path], gamma=0.4)
-    s = data._steps
+    s = data.step_arrays
     for first in (0, 6):
         r = s["reward"][first:first + 6].numpy()
         np.testing.assert_allclose(s["return"][first:first + 6].numpy(), discounted_returns(r, 0.4), rtol=1e-6)

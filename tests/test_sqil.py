@@ -21,13 +21,15 @@ from tarp_core.rl.sqil import SQILDemos, encode_frames, sqil_transfer
 from tarp_core.rl.transfer import transfer
 from tarp_core.store import Store
 
+from helpers import one_thread  # noqa: F401
+
 TINY = {"steps": 1500, "sac.initial_steps": 100, "eval_every": 750, "eval_episodes": 1, "sac.hidden": 64,
         "sac.batch_size": 64, "sac.update_every": 1}
 
 
 @pytest.fixture(autouse=True)
-def one_thread():
-    torch.set_num_threads(1)
+def _one_thread(one_thread):
+    yield
 
 
 @pytest.fixture(scope="module")
@@ -71,8 +73,8 @@ def test_sqil_values_demonstrated_steps_above_its_own(demo_store, short_eval, tm
                            checkpoint_root=tmp_path / "ckpt")
     saved = torch.load(tmp_path / "ckpt" / f"transfer-{run_id}" / "agent.pt", weights_only=False)
     data = OfflineData.load([path])
-    frame = data._steps["frame"].numpy()
-    demo_states, demo_actions = torch.from_numpy(data.states[frame]), data._steps["action"]
+    frame = data.step_arrays["frame"].numpy()
+    demo_states, demo_actions = torch.from_numpy(data.states[frame]), data.step_arrays["action"]
     sac = SAC(demo_states.shape[1], demo_actions.shape[1], saved["config"])
     sac.load_state_dict(saved["sac"])
 

@@ -98,7 +98,7 @@ class OfflineData:
         self.episode_frames = episode_frames              # (E, 2) [first, last] global frame index
         self.states = states                              # (N, S) float32, per frame
         self.background_ids = background_ids              # (N,) int32, per frame
-        self._steps = {k: torch.from_numpy(v) for k, v in steps.items()}
+        self.step_arrays = {k: torch.from_numpy(v) for k, v in steps.items()}  # per step, episode order
         self.frame_stack = info.frame_stack
         self._stack_offsets = torch.arange(-(info.frame_stack - 1), 1)
 
@@ -238,7 +238,7 @@ class OfflineData:
     def sample(self, batch_size: int, generator: torch.Generator, horizon: int = 1,
                positive_offset: Optional[int] = None, next_obs: bool = False) -> Dict[str, torch.Tensor]:
         """A batch of `batch_size` steps drawn uniformly (see the module docstring for the keys)."""
-        s = self._steps
+        s = self.step_arrays
         idx = torch.randint(self.num_steps, (batch_size,), generator=generator)
         frame, first, last = s["frame"][idx], s["first"][idx], s["last"][idx]
         batch = {"obs": self.stack(frame, first), "action": s["action"][idx], "task": s["task"][idx]}

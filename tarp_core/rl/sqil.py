@@ -48,8 +48,8 @@ class _FrameDemos:
 
     def __init__(self, data, actions: np.ndarray, not_done: np.ndarray):
         self.data = data
-        self.frame = data._steps["frame"].numpy()
-        self.first = data._steps["first"].numpy()
+        self.frame = data.step_arrays["frame"].numpy()
+        self.first = data.step_arrays["first"].numpy()
         self.action, self.not_done = actions, not_done
 
     @property
@@ -124,7 +124,7 @@ class SQILDemos:
     def attach(self, agent) -> None:
         """Fill the demo buffer in `agent`'s representation (a transfer._Agent)."""
         data, kind = self.data, agent.rep.kind
-        steps = data._steps  # per-step arrays of OfflineData, in episode order
+        steps = data.step_arrays
         if data.info.action_dim != agent.low.shape[0]:
             raise BadInput(f"the demonstrations have {data.info.action_dim}-d actions, the env "
                            f"{agent.low.shape[0]}-d")
