@@ -84,6 +84,8 @@ def test_data_quality_and_multi_source_variants():
     ('description = "x"\nsuite = "dmc"\nplot = "transfer"\n', "needs a text entry 'figure'"),
     ('description = "x\n', "is not valid TOML"),
     ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "bars"\n', "unknown recipe bad: plot 'bars'"),
+    ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "probe"\n[[data]]\nname = "e"\n'
+     '[probe]\nencoders = ["oracle"]\ndata = "e"\n', r"\[probe\] encoder 'oracle'"),
 ])
 def test_bad_recipe_files_are_refused(tmp_path, text, message):
     path = tmp_path / "bad.toml"

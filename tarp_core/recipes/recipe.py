@@ -17,7 +17,8 @@ from tarp_core.errors import BadInput, unknown
 RECIPES_DIR = Path(__file__).resolve().parent
 SCALES = ("tiny", "small", "paper")
 STAGES = ("expert", "collect", "pretrain", "transfer", "probe", "saliency")  # the order jobs run in
-BASELINES = ("scratch", "oracle", "policy-transfer")
+SCRATCH = "scratch"  # a randomly initialised encoder
+BASELINES = (SCRATCH, "oracle", "policy-transfer")
 ALGOS = ("sac", "sqil")
 PLOTS = ("transfer", "finetune", "probe", "num-tasks", "data-quality", "multi-source")  # tarp report --plot
 COMPARED = ("data", "finetune")  # variant axes a figure can compare
@@ -257,14 +258,22 @@ def _analysis_jobs(recipe, budget, data, encoders, jobs) -> None:
         if entry is None:
             continue
         group = _group(recipe, data, entry.get("data", "probe"), f"[{stage}]")
-        chosen = [(m, job) for (m, _), job in encoders.items() if m != "policy-bc"]
+        names = entry.get("encoders", ["pretrained"])
+        for name in names:
+            if name not in ("pretrained", SCRATCH):
+                raise unknown(f"recipe {recipe.name}: [{stage}] encoder", name, ("pretrained", SCRATCH))
+        chosen = [(m, job) for (m, _), job in encoders.items() if m != "policy-bc"] if "pretrained" in names else []
+        if SCRATCH in names:
+            chosen.append((SCRATCH, None))  # a randomly initialised encoder: what no pretraining keeps
         targets = entry.get("targets", ["state", "background"]) if stage == "probe" else ["saliency"]
         for method, pretrain_job in chosen:
+            tags = dict(pretrain_job.tags) if pretrain_job is not None else {}
+            needs = {"encoder": (pretrain_job.key,)} if pretrain_job is not None else {}
             for target in targets:
-                key = " ".join(w for w in (stage, target, method, _variant(pretrain_job.tags)) if w)
-                params = {"target": target, "steps": int(budget["probe_steps"]), "frames": int(budget["saliency_frames"])}
-                jobs.append(Job(stage, key, params, needs={"encoder": (pretrain_job.key,), "files": tuple(group["keys"])},
-                                tags=dict(pretrain_job.tags)))
+                key = " ".join(w for w in (stage, target, method, _variant(tags)) if w)
+                params = {"target": target, "steps": int(budget["probe_steps"]),
+                          "frames": int(budget["saliency_frames"]), "encoder": method}
+                jobs.append(Job(stage, key, params, needs={**needs, "files": tuple(group["keys"])}, tags=tags))
 
 
 def _variant(tags: Mapping[str, str]) -> str:

@@ -237,11 +237,16 @@ def _transfer(job, inputs, store, context, progress):
     return "done", run_id, run_id
 
 
+def _analysed_encoder(job, inputs) -> str:
+    """The encoder a probe or saliency job analyses: its pretrain job's run, or a baseline (scratch)."""
+    return str(inputs["encoder"][0]) if "encoder" in job.needs else job.params["encoder"]
+
+
 def _probe(job, inputs, store, context, progress):
     from tarp_core.analysis.probe import find_probe, probe
 
     p = job.params
-    encoder, files = str(inputs["encoder"][0]), [str(f) for f in inputs["files"]]
+    encoder, files = _analysed_encoder(job, inputs), [str(f) for f in inputs["files"]]
     found = find_probe(store, encoder, p["target"], files, p["steps"])
     if found is not None:
         return "reused", found, found
@@ -254,7 +259,7 @@ def _saliency(job, inputs, store, context, progress):
     from tarp_core.analysis.saliency import find_saliency, saliency
 
     p = job.params
-    encoder, files = str(inputs["encoder"][0]), [str(f) for f in inputs["files"]]
+    encoder, files = _analysed_encoder(job, inputs), [str(f) for f in inputs["files"]]
     found = find_saliency(store, encoder, files, p["frames"])
     if found is not None:
         return "reused", found, found
