@@ -127,6 +127,7 @@ def test_probe_rows_and_plot(trained, tmp_path):
     store, encoder_run, files = trained
     for seed in (1, 2):
         probe(encoder_run, "state", store, steps=100, seed=seed, overrides=PROBE, threads=1)
+    probe(encoder_run, "background", store, steps=100, seed=1, overrides=PROBE, threads=1)
     rows = probe_rows(store, suite="dmc")
     state_rows = {r.method: r for r in rows if r.target == "state"}
     assert state_rows["tarp-bc"].seeds >= 2 and state_rows["tarp-bc"].metric == "probe/state_mse"
@@ -135,6 +136,9 @@ def test_probe_rows_and_plot(trained, tmp_path):
     assert tarp_bc.mean == pytest.approx(np.mean(tarp_bc.values))
     background = [r for r in rows if r.target == "background"]
     assert all(r.chance is not None for r in background)
+    # The ceiling: the share of held-out frames whose video a training episode showed, as the runs measured it.
+    seen = [store.last_metrics(i)["probe/background_seen"].value for r in background for i in r.run_ids]
+    assert background and background[0].ceiling == pytest.approx(np.mean(seen)) and 0 < background[0].ceiling <= 1
     json.dumps([r.to_json() for r in rows])  # NaN bounds of single-seed rows become null
 
     path = plot_probe(rows, tmp_path / "probe.png")

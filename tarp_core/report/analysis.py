@@ -24,6 +24,8 @@ PROBE_METRICS = {
     "background": ("probe/background_accuracy", "background classification", "held-out accuracy"),
 }
 CHANCE_KEY = "probe/background_chance"
+# The share of held-out frames whose video some training episode showed: the most a probe can get right.
+SEEN_KEY = "probe/background_seen"
 SALIENCY_TARGET = "saliency"
 MAPS_KIND = "saliency-maps"
 MAX_SALIENCY_FRAMES = 6
@@ -44,6 +46,7 @@ class ProbeRow:
     run_ids: List[int] = field(default_factory=list)
     values: List[float] = field(default_factory=list)
     chance: Optional[float] = None   # background: mean chance level of the runs' held-out splits
+    ceiling: Optional[float] = None  # background: mean share of held-out frames with a video seen in training
 
     def to_json(self) -> Dict:
         out = asdict(self)
@@ -77,19 +80,20 @@ def probe_rows(store, run_ids: Optional[Sequence[int]] = None, suite: Optional[s
         key = PROBE_METRICS[target][0]
         if key not in last:
             continue
-        chance = last[CHANCE_KEY].value if CHANCE_KEY in last else None
+        chance, seen = (last[k].value if k in last else None for k in (CHANCE_KEY, SEEN_KEY))
         groups.setdefault((run.suite, run.method or "pretrained", target), []).append(
-            (run.id, last[key].value, chance))
+            (run.id, last[key].value, chance, seen))
     if not groups:
         raise BadInput(f"no probe results match {_describe(suite, run_ids)}; run `tarp probe` first")
     rows = []
     for (row_suite, method, target), found in groups.items():
-        values = np.array([v for _, v, _ in found])
+        values = np.array([f[1] for f in found])
         band = bootstrap_ci(values)
-        chances = [c for _, _, c in found if c is not None]
+        chances, seen = ([f[k] for f in found if f[k] is not None] for k in (2, 3))
         rows.append(ProbeRow(row_suite, method, target, PROBE_METRICS[target][0], float(band.mean),
-                             float(band.lo), float(band.hi), len(found), [i for i, _, _ in found],
-                             values.tolist(), float(np.mean(chances)) if chances else None))
+                             float(band.lo), float(band.hi), len(found), [f[0] for f in found],
+                             values.tolist(), float(np.mean(chances)) if chances else None,
+                             float(np.mean(seen)) if seen else None))
     order = {m: i for i, m in enumerate(legend_order(sorted({r.method for r in rows})))}
     return sorted(rows, key=lambda r: (r.suite or "", list(PROBE_METRICS).index(r.target), order[r.method]))
 
@@ -102,14 +106,16 @@ def _save(fig, path) -> Path:
 
 def plot_probe(rows: Sequence[ProbeRow], out_path) -> Path:
     """One bar chart per (suite, target): a bar per method (mean over seeds, 95% CI whiskers, each
-    run a dot); the background panel draws the chance level as a dashed line. Returns the PNG path."""
+    run a dot); the background panel draws the chance level as a dashed line and the ceiling (the share of
+    held-out frames whose video was seen in training) as a dotted one. Returns the PNG path."""
     from matplotlib.figure import Figure
 
     if not rows:
         raise ValueError("no probe rows to plot")
     panels = sorted({(r.suite or "", r.target) for r in rows}, key=lambda p: (p[0], list(PROBE_METRICS).index(p[1])))
     colours = assign_colours(sorted({r.method for r in rows}))
-    fig = Figure(figsize=(4.8 * len(panels), 4.2), dpi=110)
+    bars = max(sum((r.suite or "", r.target) == p for r in rows) for p in panels)
+    fig = Figure(figsize=(max(4.8, 0.5 * bars + 1.2) * len(panels), 4.4), dpi=110)
     for p, (suite, target) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), p + 1)
         panel = [r for r in rows if (r.suite or "", r.target) == (suite, target)]
@@ -121,15 +127,21 @@ def plot_probe(rows: Sequence[ProbeRow], out_path) -> Path:
                             linewidth=1.2)
             ax.scatter(np.full(len(r.values), i), r.values, color="black", s=10, zorder=3, alpha=0.6)
         chances = [r.chance for r in panel if r.chance is not None]
+        ceilings = [r.ceiling for r in panel if r.ceiling is not None]
         if target == "background" and chances:
             ax.axhline(float(np.mean(chances)), color="black", linestyle="--", linewidth=1.2, label="chance")
-            ax.legend(loc="lower right", frameon=True, framealpha=0.9)
+        if target == "background" and ceilings:
+            ax.axhline(float(np.mean(ceilings)), color="black", linestyle=":", linewidth=1.2,
+                       label="ceiling (video seen in training)")
+        if target == "background" and (chances or ceilings):
+            ax.legend(loc="lower right", frameon=True, framealpha=0.9, fontsize=8)
         if target == "background":
             ax.set_ylim(0.0, 1.05)
         elif target == "state":
             ax.axhline(1.0, color="grey", linestyle=":", linewidth=1.0)  # predicting the mean
         ax.set_xticks(x)
-        ax.set_xticklabels([f"{r.method}\n(n={r.seeds})" for r in panel], fontsize=8, rotation=30, ha="right")
+        ax.set_xticklabels([f"{r.method} (n={r.seeds})" for r in panel], fontsize=8, rotation=40, ha="right",
+                           rotation_mode="anchor")
         _, title, ylabel = PROBE_METRICS[target]
         ax.set_title(f"{suite + ': ' if suite else ''}{title}", fontsize=10)
         ax.set_ylabel(f"{ylabel} (mean over seeds, 95% CI)", fontsize=8)

@@ -183,8 +183,8 @@ def _analysis_sections(store, tmp: Path, filters: dict) -> List[Section]:
         s = Section("Probing the frozen representations",
                     "A probe network trained on each encoder's frozen features over held-out episodes: the "
                     "normalised MSE of regressing the true state (1 = predicting the mean), and the accuracy of "
-                    "classifying the background video against chance; mean over seeds with a 95% bootstrap "
-                    "interval.")
+                    "classifying the background video against chance and the ceiling (the share of held-out "
+                    "frames whose video training showed); mean over seeds with a 95% bootstrap interval.")
         try:
             rows = analysis.probe_rows(store, run_ids=filters.get("probe_ids"), suite=filters.get("suite"))
             s.figure(analysis.plot_probe(rows, tmp / "probe.png"), "probe results per method")

@@ -154,10 +154,12 @@ def probe_cells(rows) -> tuple:
     def ci(r):
         bounds = "" if r.lo is None or not math.isfinite(r.lo) else f" [{r.lo:.3f}, {r.hi:.3f}]"
         return f"{r.mean:.3f}{bounds}"
-    titles = ["suite", "method", "target", "metric", "seeds", "mean [95% CI]", "chance"]
-    body = [[r.suite or "-", r.method, r.target, r.metric, str(r.seeds), ci(r),
-             "-" if r.chance is None else f"{r.chance:.3f}"] for r in rows]
-    return titles, body, {4, 5, 6}
+    def level(value):
+        return "-" if value is None else f"{value:.3f}"
+    titles = ["suite", "method", "target", "metric", "seeds", "mean [95% CI]", "chance", "ceiling"]
+    body = [[r.suite or "-", r.method, r.target, r.metric, str(r.seeds), ci(r), level(r.chance), level(r.ceiling)]
+            for r in rows]
+    return titles, body, {4, 5, 6, 7}
 
 
 # --- machine-readable forms ---
