@@ -41,8 +41,10 @@ def test_transfer_recipes_cover_every_method_and_baseline():
     assert Counter(j.params["seed"] for j in jobs if j.stage == "transfer") == {0: 12, 1: 12, 2: 12}
     doom = {j.params["source"] for j in plan(load_recipe("transfer-doom"), "small") if j.stage == "transfer"}
     assert doom == methods | {"scratch", "oracle"}  # policy-transfer needs a SAC policy
-    metaworld = plan(load_recipe("transfer-metaworld"), "small")
+    metaworld = plan(load_recipe("transfer-metaworld"), "paper")
     assert len({j.params["task"] for j in metaworld if j.stage == "transfer"}) == 6
+    small = [j for j in plan(load_recipe("transfer-metaworld"), "small") if j.stage == "transfer"]
+    assert len({j.params["task"] for j in small}) == 2 and {j.params["overrides"]["steps"] for j in small} == {20000}
     assert len({j.params["task"] for j in plan(load_recipe("transfer-metaworld"), "tiny") if j.stage == "transfer"}) == 1
 
 
