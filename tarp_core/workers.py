@@ -18,9 +18,13 @@ def exit_with_parent(interrupt: bool = True, poll_s: float = PARENT_POLL_S, grac
 
     With `interrupt`, a SIGINT first raises KeyboardInterrupt in the main thread so a run in progress
     is recorded as interrupted; the process exits `grace_s` later whatever happens. Without it (workers
-    that ignore SIGINT and keep no run of their own), the process exits at once.
+    that ignore SIGINT and keep no run of their own), the process exits at once. Call it from the main
+    thread (a pool initializer, a worker's entry point).
     """
     parent = os.getppid()
+    if interrupt and threading.current_thread() is threading.main_thread():
+        # A job started with `nohup ... &` inherits SIGINT ignored; the interruption must still land.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
 
     def watch():
         while os.getppid() == parent:
