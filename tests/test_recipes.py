@@ -5,6 +5,7 @@ import sys
 from collections import Counter, defaultdict
 
 import pytest
+import torch
 
 from tarp_core.errors import BadInput
 from tarp_core.objectives import OBJECTIVES
@@ -130,7 +131,11 @@ def test_an_interrupted_recipe_resumes_and_reuses_completed_runs(tmp_path):
     with pytest.raises(BadInput, match="--threads must be >= 1"):
         run_recipe(recipe, "tiny", store, root=tmp_path, threads=0)
     # Resumed with another torch thread count: the thread count does not make a run different.
-    result = run_recipe(recipe, "tiny", store, root=tmp_path, threads=1)
+    threads = torch.get_num_threads()
+    try:
+        result = run_recipe(recipe, "tiny", store, root=tmp_path, threads=1)
+    finally:
+        torch.set_num_threads(threads)  # in-process jobs set it; later tests' numbers depend on it
     statuses = {j.key: j.status for j in result.jobs}
     assert statuses["transfer tarp-v+bc [mixed] run seed 0"] == "reused"
     assert statuses["transfer tarp-v [rewards: stand] run seed 0"] == "done"
