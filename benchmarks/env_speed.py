@@ -244,8 +244,7 @@ def _dmc_report(args, steps, rates, cpu_rates):
         "ratio_to_fast_no_distractor": round(ratio["fast, no distractor"], 3),
         "targets": {"ratio_to_dm_control_default": 5.0, "ratio_to_fast_no_distractor": 0.8},
     }
-    if args.workers > 1:
-        _add_parallel(result, args, steps, rate, "distracting (images)")
+    _add_parallel(result, args, steps, rate, "distracting (images)")
 
     print(f"walker {TASK}, {IMAGE_SIZE}x{IMAGE_SIZE}, {FRAME_STACK} stacked frames, action repeat {ACTION_REPEAT}; "
           f"{args.rounds} interleaved rounds, one process per configuration; medians over rounds")
@@ -261,7 +260,9 @@ def _dmc_report(args, steps, rates, cpu_rates):
 
 
 def _add_parallel(result, args, steps, rate, name):
-    """Measure `args.workers` processes of configuration `name` at once; record the rate and speedup."""
+    """With --workers N > 1: measure N processes of configuration `name` at once; record rate and speedup."""
+    if args.workers <= 1:
+        return
     parallel = measure_parallel(args.workers, steps[name] // args.rounds * 2, name)
     result["workers"] = args.workers
     result["parallel_steps_per_s"] = round(parallel, 1)
@@ -269,7 +270,7 @@ def _add_parallel(result, args, steps, rate, name):
 
 
 def _print_parallel(args, result):
-    if args.workers > 1:
+    if "parallel_steps_per_s" in result:
         print(f"{'distracting, ' + str(args.workers) + ' procs':<24}{'':>12}{result['parallel_steps_per_s']:>10.1f}"
               f"   ({result['parallel_speedup']}x one process, all together)")
 
@@ -288,8 +289,7 @@ def _metaworld_report(args, steps, rates, cpu_rates):
         "ratio_to_fast_no_distractor": round(ratio["metaworld fast"], 3),
         "targets": {"distracting_steps_per_s": METAWORLD_TARGET_STEPS_PER_S},
     }
-    if args.workers > 1:
-        _add_parallel(result, args, steps, rate, "metaworld distracting")
+    _add_parallel(result, args, steps, rate, "metaworld distracting")
 
     print(f"metaworld {MW_TASK}, {IMAGE_SIZE}x{IMAGE_SIZE} corner camera, {FRAME_STACK} stacked frames, action repeat "
           f"{ACTION_REPEAT}; {args.rounds} interleaved rounds, one process per configuration; medians over rounds")

@@ -3,10 +3,6 @@ pretraining weightings -> TARP-BC with categorical heads -> PPO on the target we
 pretrained encoder frozen and finetuned. Skipped when vizdoom is not installed."""
 
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -28,7 +24,6 @@ from helpers import run_tarp as tarp
 
 pytest.importorskip("vizdoom", reason="vizdoom is not installed (pip install 'tarp[doom]')")
 
-REPO = Path(__file__).resolve().parents[1]
 STEPS = 40  # agent steps per collected episode
 TINY_PRETRAIN = {"steps": 30, "batch_size": 16, "lr": 1e-3, "log_every": 1, "checkpoint_every": 30, "threads": 1}
 TINY_PPO = {"steps": 256, "eval_every": 128, "eval_episodes": 1, "episode_steps": 50, "ppo.buffer_size": 64,
@@ -118,15 +113,11 @@ def test_ppo_transfer_refuses_policy_transfer_and_continuous_actions(chain):
 def test_cli_transfer_trains_ppo_on_discrete_actions(chain):
     root, _, _, summary = chain
     overrides = [a for k, v in TINY_PPO.items() if k != "steps" for a in ("--set", f"{k}={v}")]
-    env = dict(os.environ, TARP_DB=f"sqlite:///{root / 'runs.db'}",
-               PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    done = subprocess.run([sys.executable, "-m", "tarp_cli", "transfer", "--env", "doom", "--encoder",
-                           str(summary["run_id"]), "--steps", "128", "--threads", "1", "--json", *overrides],
-                          cwd=root, env=env, capture_output=True, text=True, timeout=600)
+    done = tarp(root, "transfer", "--env", "doom", "--encoder", str(summary["run_id"]), "--steps", "128",
+                "--threads", "1", "--json", *overrides)
     assert done.returncode == 0, done.stderr
     [result] = json.loads(done.stdout)
     run = Store(f"sqlite:///{root / 'runs.db'}").get_run(result["run_id"])
     assert run.task == "balanced" and "ppo.clip" in run.config and "sac.hidden" not in run.config
-    refused = subprocess.run([sys.executable, "-m", "tarp_cli", "transfer", "--env", "doom", "--encoder",
-                              "policy-transfer"], cwd=root, env=env, capture_output=True, text=True, timeout=120)
+    refused = tarp(root, "transfer", "--env", "doom", "--encoder", "policy-transfer", timeout=120)
     assert refused.returncode == 2 and "discrete actions (PPO)" in refused.stderr

@@ -1,16 +1,15 @@
 """Recipes: every file plans at every scale, bad files are refused, and a run resumes what it stopped."""
 
-import subprocess
-import sys
 from collections import Counter, defaultdict
 
 import pytest
-import torch
 
 from tarp_core.errors import BadInput
 from tarp_core.objectives import OBJECTIVES
 from tarp_core.recipes import SCALES, load_recipe, plan, recipe_names, run_recipe
 from tarp_core.store import Store
+
+from helpers import run_tarp
 
 PAPER_RECIPES = {"transfer-dmc", "transfer-metaworld", "transfer-driving", "transfer-doom", "probing-dmc",
                  "imitation-dmc", "finetune-dmc", "finetune-metaworld", "finetune-driving", "finetune-doom",
@@ -99,8 +98,7 @@ def test_bad_recipe_files_are_refused(tmp_path, text, message):
 
 def test_cli_refuses_an_unknown_recipe_and_scale(tmp_path):
     def tarp(*args):
-        return subprocess.run([sys.executable, "-m", "tarp_cli", "--db", f"sqlite:///{tmp_path}/runs.db", *args],
-                              capture_output=True, text=True, cwd=tmp_path)
+        return run_tarp(tmp_path, *args)
     bad = tarp("experiment", "run", "no-such-recipe", "--scale", "tiny")
     assert bad.returncode == 2 and "unknown recipe 'no-such-recipe'" in bad.stderr and "transfer-dmc" in bad.stderr
     assert "Traceback" not in bad.stderr
@@ -131,11 +129,7 @@ def test_an_interrupted_recipe_resumes_and_reuses_completed_runs(tmp_path):
     with pytest.raises(BadInput, match="--threads must be >= 1"):
         run_recipe(recipe, "tiny", store, root=tmp_path, threads=0)
     # Resumed with another torch thread count: the thread count does not make a run different.
-    threads = torch.get_num_threads()
-    try:
-        result = run_recipe(recipe, "tiny", store, root=tmp_path, threads=1)
-    finally:
-        torch.set_num_threads(threads)  # in-process jobs set it; later tests' numbers depend on it
+    result = run_recipe(recipe, "tiny", store, root=tmp_path, threads=1)
     statuses = {j.key: j.status for j in result.jobs}
     assert statuses["transfer tarp-v+bc [mixed] run seed 0"] == "reused"
     assert statuses["transfer tarp-v [rewards: stand] run seed 0"] == "done"

@@ -2,8 +2,6 @@
 records algo and its demo dataset in the run, and the CLI refuses what it cannot run."""
 
 import os
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -21,7 +19,7 @@ from tarp_core.rl.sqil import SQILDemos, encode_frames, sqil_transfer
 from tarp_core.rl.transfer import transfer
 from tarp_core.store import Store
 
-from helpers import one_thread  # noqa: F401
+from helpers import one_thread, run_tarp  # noqa: F401
 
 TINY = {"steps": 1500, "sac.initial_steps": 100, "eval_every": 750, "eval_episodes": 1, "sac.hidden": 64,
         "sac.batch_size": 64, "sac.update_every": 1}
@@ -174,9 +172,7 @@ def test_batches_are_half_demos_with_reward_one(demo_store):
 
 def tarp(args, cwd):
     """The real entry point in a fresh process, so that exit codes are the ones users see."""
-    env = dict(os.environ, MUJOCO_GL="egl")
-    return subprocess.run([sys.executable, "-m", "tarp_cli", "--db", f"sqlite:///{cwd}/runs.db", *args],
-                          cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+    return run_tarp(cwd, *args, timeout=300)
 
 
 def invoke(cwd, monkeypatch, *args):

@@ -117,6 +117,7 @@ def run_job(job: Job, inputs: Dict, context: Dict, progress: ProgressFn = no_pro
 
     from tarp_core.store import Store
 
+    previous_threads = torch.get_num_threads()  # restored: in-process jobs share the caller's torch
     torch.set_num_threads(context["threads"])
     store = Store(context["store_url"])
     started = time.monotonic()
@@ -127,6 +128,8 @@ def run_job(job: Job, inputs: Dict, context: Dict, progress: ProgressFn = no_pro
     except Exception as err:  # noqa: BLE001 - recorded, and the jobs that need it are blocked
         message = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         return JobResult(job.key, job.stage, "failed", seconds=time.monotonic() - started, error=message)
+    finally:
+        torch.set_num_threads(previous_threads)
     return JobResult(job.key, job.stage, status, output, run_id, time.monotonic() - started)
 
 

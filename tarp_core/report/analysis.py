@@ -87,15 +87,19 @@ def probe_rows(store, run_ids: Optional[Sequence[int]] = None, suite: Optional[s
         raise BadInput(f"no probe results match {_describe(suite, run_ids)}; run `tarp probe` first")
     rows = []
     for (row_suite, method, target), found in groups.items():
-        values = np.array([f[1] for f in found])
-        band = bootstrap_ci(values)
-        chances, seen = ([f[k] for f in found if f[k] is not None] for k in (2, 3))
+        ids, values, chances, seen = zip(*found)
+        band = bootstrap_ci(np.array(values))
         rows.append(ProbeRow(row_suite, method, target, PROBE_METRICS[target][0], float(band.mean),
-                             float(band.lo), float(band.hi), len(found), [f[0] for f in found],
-                             values.tolist(), float(np.mean(chances)) if chances else None,
-                             float(np.mean(seen)) if seen else None))
+                             float(band.lo), float(band.hi), len(found), list(ids), list(values),
+                             _mean_of_known(chances), _mean_of_known(seen)))
     order = {m: i for i, m in enumerate(legend_order(sorted({r.method for r in rows})))}
     return sorted(rows, key=lambda r: (r.suite or "", list(PROBE_METRICS).index(r.target), order[r.method]))
+
+
+def _mean_of_known(values) -> Optional[float]:
+    """The mean of the values that are not None; None when none is known."""
+    known = [v for v in values if v is not None]
+    return float(np.mean(known)) if known else None
 
 
 def _save(fig, path) -> Path:
