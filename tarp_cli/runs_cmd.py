@@ -18,7 +18,8 @@ console = Console()
 
 LIST_COLUMNS = ("id", "kind", "method", "suite", "task", "seed", "status", "started", "duration",
                 "parent")
-STATUS_STYLE = {"running": "cyan", "completed": "green", "failed": "red", "interrupted": "yellow"}
+STATUS_STYLE = {"running": "cyan", "completed": "green", "failed": "red", "interrupted": "yellow",
+                "abandoned": "magenta"}
 
 
 def register(app: typer.Typer) -> None:
@@ -32,7 +33,8 @@ def list_command(
     task: Optional[str] = typer.Option(None, "--task", help="Only runs on this task, e.g. run."),
     method: Optional[str] = typer.Option(None, "--method", help="Only runs of this method, e.g. atc."),
     status: Optional[str] = typer.Option(None, "--status",
-                                         help="running, completed, failed or interrupted."),
+                                         help="running, completed, failed, interrupted or abandoned "
+                                              "(recorded running, but its heartbeat stopped)."),
     parent: Optional[int] = typer.Option(None, "--parent", help="Only runs derived from this run id."),
     as_json: bool = typer.Option(False, "--json", help="Print a JSON list of runs (all fields)."),
 ):
@@ -168,9 +170,10 @@ def _when(moment: Optional[datetime], seconds: bool = False) -> str:
 
 
 def _heartbeat(run) -> str:
-    """The last heartbeat; for a running run also how long ago (a dead process stops beating)."""
+    """The last heartbeat; for a running or abandoned run also how long ago (a dead process stops
+    beating)."""
     text = _when(run.heartbeat_at, seconds=True)
-    if run.status == "running" and run.heartbeat_at is not None:
+    if run.status in ("running", "abandoned") and run.heartbeat_at is not None:
         age = (datetime.now(timezone.utc) - run.heartbeat_at).total_seconds()
         text += f" ({format_duration(age)} ago)"
     return text

@@ -138,3 +138,21 @@ def test_default_db_is_runs_db_in_the_working_directory(tmp_path):
     result = run_tarp(tmp_path, "runs", "list", "--json")
     assert result.returncode == 0 and json.loads(result.stdout) == []
     assert (tmp_path / "runs.db").exists()
+
+
+def test_a_run_whose_heartbeat_stopped_lists_as_abandoned(tmp_path, url, filled):
+    import sqlite3
+
+    with Store(url) as store:
+        dead = store.start_run("transfer", method="atc", suite="dmc", task="run", seed=2)
+        alive = store.start_run("transfer", method="atc", suite="dmc", task="run", seed=3)
+        dead._stop_heartbeat()
+    with sqlite3.connect(tmp_path / "runs.db") as conn:  # its process died an hour ago
+        conn.execute("UPDATE runs SET heartbeat_at = datetime('now', '-1 hour') WHERE id = ?", (dead.id,))
+    rows = json.loads(invoke(url, "list", "--status", "abandoned", "--json"))
+    assert [(r["id"], r["status"]) for r in rows] == [(dead.id, "abandoned")]
+    assert [r["id"] for r in json.loads(invoke(url, "list", "--status", "running", "--json"))] == [alive.id]
+    row = next(line for line in invoke(url, "list").splitlines() if line.split()[:1] == [str(dead.id)])
+    assert row.split()[6] == "abandoned"
+    assert "abandoned" in invoke(url, "show", str(dead.id))
+    alive.finish()

@@ -3,11 +3,15 @@
 import importlib.util
 import math
 import multiprocessing
+import os
 import pickle
+import signal
 import sqlite3
 import subprocess
 import sys
-from datetime import timezone
+import time
+import uuid
+from datetime import datetime, timedelta, timezone
 
 import numpy as np
 import pytest
@@ -17,6 +21,7 @@ import tarp_core
 from tarp_core.errors import BadInput
 from tarp_core.store import DatasetRecord, MetricRow, RunRecord, Store
 from tarp_core.store import engine as store_engine
+from tarp_core.store import store as store_module
 from tarp_core.store.models import Base
 
 SCHEMA_DIR = store_engine.schema_dir()
@@ -63,7 +68,7 @@ def test_upgrade_of_empty_db_matches_schema_sql(tmp_path, url):
     reference.executescript((SCHEMA_DIR / "schema.sql").read_text())
     assert migrated == _describe(reference)
     assert set(migrated) == {"alembic_version", "runs", "metrics", "datasets", "run_datasets", "artifacts",
-                             "run_tags"}
+                             "run_tags", "store_info"}
     assert ("ix_metrics_run_id_key_step", ("run_id", "key", "step"), 0) in migrated["metrics"]["indexes"]
 
 
@@ -453,3 +458,148 @@ def test_a_store_opened_before_fork_works_in_the_child_and_the_parent(store):
     assert [m.value for m in store.metrics(parent.id)] == [0.5, 0.75]
     with store._engine.connect() as conn:
         assert conn.execute(text("PRAGMA integrity_check")).scalar() == "ok"
+
+
+# ---- store identity ----------------------------------------------------------------------------
+
+def test_store_uid_is_made_once_per_database(tmp_path, url):
+    with Store(url) as first:
+        uid = first.uid
+    assert str(uuid.UUID(uid)) == uid
+    with Store(url) as again:
+        assert again.uid == uid
+    with Store(f"sqlite:///{tmp_path}/other.db") as other:
+        assert other.uid != uid
+
+
+def test_upgrading_a_0002_store_gives_it_a_uid_and_keeps_its_runs(tmp_path, url):
+    from alembic import command
+
+    engine = create_engine(url)
+    with engine.begin() as conn:
+        command.upgrade(store_engine._alembic_config(conn), "0002")
+        conn.execute(text("INSERT INTO runs (kind, config, status, created_at) "
+                          "VALUES ('probe', '{}', 'completed', '2026-01-01 00:00:00.000000')"))
+    engine.dispose()
+    with Store(url) as store:
+        assert str(uuid.UUID(store.uid)) == store.uid
+        (old,) = store.list_runs()
+        assert (old.kind, old.status, old.pid) == ("probe", "completed", None)
+        assert store.start_run("probe").record().pid == os.getpid()
+
+
+# ---- liveness and resumption --------------------------------------------------------------------
+
+_KILLED_CHILD = """
+import sys, time
+sys.path.insert(0, {root!r})
+from tarp_core.store import Store
+run = Store({url!r}).start_run("transfer", method="scratch", suite="dmc", task="run", seed=0,
+                               config={{"steps": 100}})
+for step in range(5):
+    run.log(step * 10, {{"eval/return": float(step)}})
+run.flush()
+print(run.id, flush=True)
+time.sleep(120)
+"""
+
+
+def _start_and_sigkill(url) -> int:
+    """A run started in a child process that is then killed with SIGKILL (no atexit, no finish)."""
+    child = subprocess.Popen([sys.executable, "-c", _KILLED_CHILD.format(root=str(SCHEMA_DIR.parent), url=url)],
+                             stdout=subprocess.PIPE, text=True)
+    try:
+        run_id = int(child.stdout.readline())
+    finally:
+        child.send_signal(signal.SIGKILL)
+        child.wait(timeout=30)
+    assert child.returncode == -signal.SIGKILL
+    return run_id
+
+
+def test_a_sigkilled_run_reads_abandoned_then_resumes_and_completes(url):
+    run_id = _start_and_sigkill(url)
+    with Store(url, abandoned_after_s=1.0) as store:
+        killed = store.get_run(run_id)
+        if killed.status == "running":  # its last heartbeat is younger than the threshold: wait
+            time.sleep(max(0.0, 1.05 - (datetime.now(timezone.utc) - killed.heartbeat_at).total_seconds()))
+        assert store.get_run(run_id).status == "abandoned"
+        assert [r.id for r in store.list_runs(status="abandoned")] == [run_id]
+        assert store.list_runs(status="running") == []
+        assert store.get_run(run_id).duration_s is not None
+
+        resumed = store.resume_run(run_id)
+        record = store.get_run(run_id)
+        assert (record.status, record.error, record.ended_at, record.pid) == ("running", None, None, os.getpid())
+        assert record.started_at == killed.started_at and record.heartbeat_at > killed.heartbeat_at
+        assert resumed.id == run_id and resumed.config == {"steps": 100}
+        assert [r.id for r in store.list_runs(status="running")] == [run_id]
+        with pytest.raises(BadInput, match=rf"^run {run_id} is running and cannot be resumed"):
+            store.resume_run(run_id)  # its new process is alive
+
+        assert resumed.truncate_metrics(20) == 2  # back to the checkpoint at step 20
+        resumed.log(30, {"eval/return": 3.5})
+        resumed.finish()
+        record = store.get_run(run_id)
+        assert record.status == "completed" and record.ended_at is not None
+        assert [(m.step, m.value) for m in store.metrics(run_id)] == [(0, 0.0), (10, 1.0), (20, 2.0), (30, 3.5)]
+        with pytest.raises(BadInput, match=rf"^run {run_id} is completed and cannot be resumed: it is done"):
+            store.resume_run(run_id)
+
+
+def test_resume_an_interrupted_or_failed_run_merges_config(store):
+    interrupted = store.start_run("pretrain", method="atc", config={"steps": 10, "lr": 1e-4})
+    interrupted.finish("interrupted", "KeyboardInterrupt")
+    failed = store.start_run("pretrain", method="vae")
+    failed.finish("failed", "RuntimeError: diverged")
+    again = store.resume_run(interrupted.id, config={"steps": 20})
+    assert again.config == {"steps": 20, "lr": 1e-4}
+    assert store.get_run(interrupted.id).config == {"steps": 20, "lr": 1e-4}
+    with again:
+        again.log(1, {"loss": 0.5})
+    assert store.get_run(interrupted.id).status == "completed"
+    with store.resume_run(failed.id):
+        assert (store.get_run(failed.id).status, store.get_run(failed.id).error) == ("running", None)
+    assert store.get_run(failed.id).status == "completed"
+    with pytest.raises(BadInput, match="^no run with id 999 in "):
+        store.resume_run(999)
+
+
+def test_a_live_run_is_not_abandoned_and_cannot_be_resumed(store):
+    live = store.start_run("transfer", method="atc")
+    assert store.get_run(live.id).status == "running"
+    with pytest.raises(BadInput, match=rf"^run {live.id} is running and cannot be resumed: its process is alive"):
+        store.resume_run(live.id)
+    live.finish()
+
+
+def test_the_heartbeat_thread_keeps_a_quiet_run_alive(url, monkeypatch):
+    monkeypatch.setattr(store_module, "HEARTBEAT_EVERY_S", 0.05)
+    with Store(url, abandoned_after_s=0.5) as store:
+        run = store.start_run("pretrain")  # logs nothing
+        first = store.get_run(run.id).heartbeat_at
+        time.sleep(0.8)
+        record = store.get_run(run.id)
+        assert record.status == "running" and record.heartbeat_at > first + timedelta(seconds=0.3)
+        run.finish()
+        ended = store.get_run(run.id)
+        time.sleep(0.2)
+        assert store.get_run(run.id).heartbeat_at == ended.heartbeat_at == ended.ended_at
+        assert not run._beater.is_alive()
+
+
+def test_truncate_metrics_drops_stored_and_buffered_rows_after_a_step(url):
+    with Store(url, flush_rows=4, flush_seconds=3600) as store:
+        run = store.start_run("transfer")
+        for step in range(10):  # 8 rows flushed in two batches, 2 still buffered
+            run.log(step, {"loss": float(step)})
+        other = store.start_run("transfer")
+        other.log(7, {"loss": 1.0})
+        other.finish()
+        assert run.truncate_metrics(5) == 2  # steps 6 and 7 were stored; 8 and 9 were buffered
+        run.log(6, {"loss": 60.0})
+        run.finish()
+        assert [(m.step, m.value) for m in store.metrics(run.id)] == [(s, float(s)) for s in range(6)] + [(6, 60.0)]
+        assert len(store.metrics(other.id)) == 1
+        with pytest.raises(RuntimeError, match="already ended"):
+            run.truncate_metrics(0)

@@ -52,6 +52,7 @@ class Run(Base):
     code_version: Mapped[Optional[str]] = mapped_column(String(64))
     parent_id: Mapped[Optional[int]] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"))
     checkpoint_path: Mapped[Optional[str]] = mapped_column(Text)
+    pid: Mapped[Optional[int]] = mapped_column(Integer)  # the process running it (set on start, resume)
 
     __table_args__ = (
         Index("ix_runs_kind_suite_task", "kind", "suite", "task"),
@@ -127,3 +128,13 @@ class RunTag(Base):
     value: Mapped[str] = mapped_column(String(255), primary_key=True)
 
     __table_args__ = (Index("ix_run_tags_key_value", "key", "value"),)
+
+
+class StoreInfo(Base):
+    """One row: the store's uid, a UUID made once per database by migration 0003, so that a file
+    written for a run (a checkpoint) can say which store that run lives in."""
+
+    __tablename__ = "store_info"
+
+    uid: Mapped[str] = mapped_column(String(36), primary_key=True)
+    created_at: Mapped[datetime] = mapped_column(Timestamp)

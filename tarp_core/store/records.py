@@ -5,8 +5,11 @@ from datetime import datetime, timezone
 from typing import Optional
 
 RUN_KINDS = ("collect", "expert", "pretrain", "transfer", "probe")
-RUN_STATUSES = ("running", "completed", "failed", "interrupted")
+# "abandoned" is never written: it is how a run recorded "running" reads once its heartbeat is older
+# than the store's abandoned_after_s (its process died without recording an end, e.g. SIGKILL).
+RUN_STATUSES = ("running", "completed", "failed", "interrupted", "abandoned")
 FINAL_STATUSES = ("completed", "failed", "interrupted")
+RESUMABLE_STATUSES = ("interrupted", "failed", "abandoned")
 SUPERVISIONS = ("rewards", "demonstrations")
 
 
@@ -44,22 +47,32 @@ class RunRecord:
     code_version: Optional[str]
     parent_id: Optional[int]
     checkpoint_path: Optional[str]
+    pid: Optional[int] = None
 
     @classmethod
-    def from_row(cls, row) -> "RunRecord":
+    def from_row(cls, row, abandoned_before: Optional[datetime] = None) -> "RunRecord":
+        """The record of a `runs` row; with `abandoned_before`, a running row whose last sign of
+        life (heartbeat, else start) is older than that moment reads as status "abandoned"."""
+        status = row.status
+        if status == "running" and abandoned_before is not None:
+            alive_at = utc(row.heartbeat_at or row.started_at or row.created_at)
+            if alive_at is not None and alive_at < abandoned_before:
+                status = "abandoned"
         return cls(id=row.id, kind=row.kind, method=row.method, suite=row.suite, task=row.task,
-                   seed=row.seed, config=dict(row.config or {}), status=row.status, error=row.error,
+                   seed=row.seed, config=dict(row.config or {}), status=status, error=row.error,
                    created_at=utc(row.created_at), started_at=utc(row.started_at),
                    ended_at=utc(row.ended_at), heartbeat_at=utc(row.heartbeat_at), host=row.host,
                    code_version=row.code_version, parent_id=row.parent_id,
-                   checkpoint_path=row.checkpoint_path)
+                   checkpoint_path=row.checkpoint_path, pid=getattr(row, "pid", None))
 
     @property
     def duration_s(self) -> Optional[float]:
-        """Seconds from start to end, or to now while the run is still running."""
+        """Seconds from start to end, or to now while the run is still running (to its last
+        heartbeat once it is abandoned)."""
         if self.started_at is None:
             return None
-        end = self.ended_at or datetime.now(timezone.utc)
+        end = self.ended_at or (self.heartbeat_at if self.status == "abandoned" else None) \
+            or datetime.now(timezone.utc)
         return max(0.0, (end - self.started_at).total_seconds())
 
     def to_json(self) -> dict:

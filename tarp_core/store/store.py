@@ -6,6 +6,10 @@
 
 A run is recorded as running when it starts, and as completed, failed (with the
 error) or interrupted when it ends. Metrics are buffered and written in batches.
+While a run is open its process renews the run's heartbeat (a background thread, every
+HEARTBEAT_EVERY_S); a run still recorded running whose heartbeat is older than
+ABANDONED_AFTER_S reads as "abandoned" (its process died without recording an end), and
+`Store.resume_run` sets an abandoned, interrupted or failed run running again.
 """
 
 import atexit
@@ -16,25 +20,33 @@ import re
 import socket
 import threading
 import time
+import weakref
 from contextlib import contextmanager
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from functools import lru_cache
 from pathlib import Path, PurePath
 from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
-from sqlalchemy import and_, func, insert, select, update
+from sqlalchemy import and_, delete, func, insert, or_, select, update
 
 from tarp_core.errors import BadInput, unknown
 from tarp_core.store.engine import create_store_engine, display_url, migrate, write_engine
-from tarp_core.store.models import Artifact, Dataset, Metric, Run, RunDataset, RunTag
-from tarp_core.store.records import (FINAL_STATUSES, RUN_KINDS, RUN_STATUSES, SUPERVISIONS,
-                                     ArtifactRecord, DatasetRecord, MetricRow, RunRecord)
+from tarp_core.store.models import Artifact, Dataset, Metric, Run, RunDataset, RunTag, StoreInfo
+from tarp_core.store.records import (FINAL_STATUSES, RESUMABLE_STATUSES, RUN_KINDS, RUN_STATUSES,
+                                     SUPERVISIONS, ArtifactRecord, DatasetRecord, MetricRow, RunRecord)
 
 RUNS, METRICS, DATASETS = Run.__table__, Metric.__table__, Dataset.__table__
 RUN_DATASETS, ARTIFACTS, RUN_TAGS = RunDataset.__table__, Artifact.__table__, RunTag.__table__
+STORE_INFO = StoreInfo.__table__
 
+# An open run's process writes its heartbeat at least this often (a background thread does it
+# when the run logs nothing for that long).
 HEARTBEAT_EVERY_S = 10.0
+# A run recorded running whose heartbeat is older than this reads as abandoned: three missed
+# beats plus a margin for a busy machine and for clock skew between the hosts of one store.
+# Read at each query, so a test may patch it; a Store(abandoned_after_s=...) overrides it.
+ABANDONED_AFTER_S = 3 * HEARTBEAT_EVERY_S + 30.0
 MAX_KEY_LENGTH = 128
 
 
@@ -51,24 +63,47 @@ class Store:
     """
 
     def __init__(self, url: str = "sqlite:///runs.db", *, flush_rows: int = 200,
-                 flush_seconds: float = 5.0):
+                 flush_seconds: float = 5.0, abandoned_after_s: Optional[float] = None):
         self.url = str(url)
         self.flush_rows = int(flush_rows)
         self.flush_seconds = float(flush_seconds)
+        self._abandoned_after_s = None if abandoned_after_s is None else float(abandoned_after_s)
         self._engine = create_store_engine(self.url)
         self._writer = write_engine(self._engine)
         self.display_url = display_url(self._engine.url)
+        self._uid: Optional[str] = None
+        self._open_runs: "weakref.WeakSet[ActiveRun]" = weakref.WeakSet()
         migrate(self._engine)
 
     # A Store travels to worker processes by its URL and reopens there.
     def __reduce__(self):
-        return (_reopen, (self.url, self.flush_rows, self.flush_seconds))
+        return (_reopen, (self.url, self.flush_rows, self.flush_seconds, self._abandoned_after_s))
 
     def __repr__(self) -> str:
         return f"Store({self.display_url!r})"
 
     def close(self) -> None:
+        """Release the database connections; runs left open stop their background heartbeat
+        (they still log, and reconnect, if used again)."""
+        for run in list(self._open_runs):
+            run._stop_heartbeat()
         self._engine.dispose()
+
+    @property
+    def abandoned_after_s(self) -> float:
+        """Seconds without a heartbeat after which a running run reads as abandoned."""
+        return ABANDONED_AFTER_S if self._abandoned_after_s is None else self._abandoned_after_s
+
+    @property
+    def uid(self) -> str:
+        """A stable unique id of this store: a UUID made once per database (by migration 0003,
+        which also gives one to a store made before it), the same from every process and host that
+        opens the store, and new for a new database, even at the same URL. A checkpoint records it
+        to say which store wrote it, so a run resumed against another store can be refused."""
+        if self._uid is None:
+            with self._engine.connect() as conn:
+                self._uid = str(conn.execute(select(STORE_INFO.c.uid)).scalar_one())
+        return self._uid
 
     def __enter__(self) -> "Store":
         return self
@@ -95,8 +130,39 @@ class Store:
                 kind=kind, method=method, suite=suite, task=task,
                 seed=None if seed is None else int(seed), config=config, status="running",
                 created_at=now, started_at=now, heartbeat_at=now, host=socket.gethostname(),
-                code_version=code_version(), parent_id=parent_id)).inserted_primary_key[0]
+                pid=os.getpid(), code_version=code_version(), parent_id=parent_id)).inserted_primary_key[0]
         return ActiveRun(self, int(run_id), config)
+
+    def resume_run(self, run_id: int, config: Optional[Mapping] = None) -> "ActiveRun":
+        """Reopen an interrupted, failed or abandoned run and return its handle, as `start_run` does.
+
+        The run is set running again in one transaction that holds the row (so of two processes
+        resuming the same run, one wins and the other gets BadInput): status running, error and
+        ended_at cleared, heartbeat now, host and pid this process; its id, started_at, metrics,
+        tags, datasets and artifacts are kept (use `ActiveRun.truncate_metrics` to drop the rows
+        logged after the checkpoint it continues from). `config`, when given, is merged into the
+        stored config, as `ActiveRun.update_config` does. A completed run, or a running one whose
+        heartbeat is fresh (its process is alive), is refused with BadInput naming the run and its
+        status; so is an unknown id.
+        """
+        run_id = int(run_id)
+        extra = normalize_config(config or {})
+        now = _now()
+        with self._writer.begin() as conn:
+            row = conn.execute(select(RUNS).where(RUNS.c.id == run_id).with_for_update()).first()
+            if row is None:
+                raise BadInput(f"no run with id {run_id} in {self.display_url}")
+            status = RunRecord.from_row(row, self._abandoned_before()).status
+            if status not in RESUMABLE_STATUSES:
+                why = ("its process is alive (heartbeat within the last "
+                       f"{self.abandoned_after_s:g} s)" if status == "running" else "it is done")
+                raise BadInput(f"run {run_id} is {status} and cannot be resumed: {why}; "
+                               f"only {', '.join(RESUMABLE_STATUSES)} runs can")
+            merged = {**(row.config or {}), **extra}
+            conn.execute(update(RUNS).where(RUNS.c.id == run_id).values(
+                status="running", error=None, ended_at=None, heartbeat_at=now,
+                host=socket.gethostname(), pid=os.getpid(), config=merged))
+        return ActiveRun(self, run_id, merged)
 
     @contextmanager
     def run(self, kind: str, method: Optional[str] = None, suite: Optional[str] = None,
@@ -109,8 +175,10 @@ class Store:
             yield active
 
     def get_run(self, run_id: int) -> RunRecord:
+        """The run with this id (status "abandoned" for a running run whose heartbeat stopped);
+        BadInput for an unknown id."""
         with self._engine.connect() as conn:
-            return RunRecord.from_row(self._require_run(conn, run_id))
+            return self._record(self._require_run(conn, run_id))
 
     def list_runs(self, kind: Optional[str] = None, suite: Optional[str] = None,
                   task: Optional[str] = None, method: Optional[str] = None,
@@ -123,13 +191,20 @@ class Store:
             raise unknown("run status", status, RUN_STATUSES)
         query = select(RUNS).order_by(RUNS.c.id)
         for column, value in (("kind", kind), ("suite", suite), ("task", task), ("method", method),
-                              ("status", status), ("parent_id", parent_id)):
+                              ("parent_id", parent_id)):
             if value is not None:
                 query = query.where(RUNS.c[column] == value)
+        cutoff = self._abandoned_before()
+        if status in ("running", "abandoned"):
+            alive_at = func.coalesce(RUNS.c.heartbeat_at, RUNS.c.started_at, RUNS.c.created_at)
+            query = query.where(RUNS.c.status == "running",
+                                alive_at < cutoff if status == "abandoned" else alive_at >= cutoff)
+        elif status is not None:
+            query = query.where(RUNS.c.status == status)
         if ids is not None:
             query = query.where(RUNS.c.id.in_([int(i) for i in ids]))
         with self._engine.connect() as conn:
-            return [RunRecord.from_row(row) for row in conn.execute(query)]
+            return [RunRecord.from_row(row, cutoff) for row in conn.execute(query)]
 
     def find_completed(self, kind: str, method: Optional[str], suite: Optional[str],
                        task: Optional[str], seed: Optional[int],
@@ -266,7 +341,7 @@ class Store:
         query = (select(RUNS).join(RUN_DATASETS, RUN_DATASETS.c.run_id == RUNS.c.id)
                  .where(RUN_DATASETS.c.dataset_id == dataset_id).order_by(RUNS.c.id))
         with self._engine.connect() as conn:
-            return [RunRecord.from_row(row) for row in conn.execute(query)]
+            return [self._record(row) for row in conn.execute(query)]
 
     # ---- artifacts ------------------------------------------------------------------------
 
@@ -308,6 +383,12 @@ class Store:
 
     # ---- internals used by ActiveRun ------------------------------------------------------
 
+    def _abandoned_before(self) -> datetime:
+        return _now() - timedelta(seconds=self.abandoned_after_s)
+
+    def _record(self, row) -> RunRecord:
+        return RunRecord.from_row(row, self._abandoned_before())
+
     def _require_run(self, conn, run_id, what: str = "run"):
         row = conn.execute(select(RUNS).where(RUNS.c.id == int(run_id))).first()
         if row is None:
@@ -318,8 +399,9 @@ class Store:
         return self._writer.begin()
 
 
-def _reopen(url, flush_rows, flush_seconds) -> Store:
-    return Store(url, flush_rows=flush_rows, flush_seconds=flush_seconds)
+def _reopen(url, flush_rows, flush_seconds, abandoned_after_s=None) -> Store:
+    return Store(url, flush_rows=flush_rows, flush_seconds=flush_seconds,
+                 abandoned_after_s=abandoned_after_s)
 
 
 class ActiveRun:
@@ -328,6 +410,8 @@ class ActiveRun:
     Used as a context manager (see `Store.run`) it ends as completed on normal exit,
     failed (with "Type: message") on an exception, or interrupted on KeyboardInterrupt;
     the exception is re-raised. One thread at a time may log, others may heartbeat.
+    From creation to its end a daemon thread renews the heartbeat every HEARTBEAT_EVERY_S, so a
+    live run never reads as abandoned however long it goes without logging.
     """
 
     def __init__(self, store: Store, run_id: int, config: dict):
@@ -341,6 +425,12 @@ class ActiveRun:
         self._pid = os.getpid()
         self.status = "running"
         _UNFINISHED[id(self)] = self
+        store._open_runs.add(self)
+        self._beating = threading.Event()
+        self._beater = threading.Thread(target=_beat, args=(weakref.ref(self), self._beating,
+                                                            HEARTBEAT_EVERY_S),
+                                        name=f"tarp-heartbeat-run-{run_id}", daemon=True)
+        self._beater.start()
 
     def __repr__(self) -> str:
         return f"ActiveRun(id={self.id}, status={self.status!r})"
@@ -402,6 +492,36 @@ class ActiveRun:
             conn.execute(update(RUNS).where(RUNS.c.id == self.id).values(heartbeat_at=_now()))
             self._last_heartbeat = time.monotonic()
 
+    def truncate_metrics(self, after_step: int) -> int:
+        """Delete this run's metric rows with step > `after_step` (buffered ones included) and
+        return how many stored rows went. A resumed run calls it with the step of the checkpoint it
+        continues from, so that the rows it logs again replace, not duplicate, those its killed
+        process wrote after that checkpoint, and its rows end equal to an uninterrupted run's.
+        Rows at `after_step` itself are kept. Buffered rows at or before it are written first, in
+        the same transaction."""
+        self._check_running()
+        after = _as_step(after_step)
+        with self._lock:
+            self._buffer = [row for row in self._buffer if row["step"] <= after]
+        deleted = []
+        self._flush(heartbeat=False, then=lambda conn: deleted.append(conn.execute(
+            delete(METRICS).where(METRICS.c.run_id == self.id, METRICS.c.step > after)).rowcount))
+        return int(deleted[0])
+
+    def _beat_only(self) -> bool:
+        """The background heartbeat: renew heartbeat_at while the row is still this process's
+        running run; False once it is not (ended, or resumed by another process)."""
+        with self.store._write() as conn:
+            result = conn.execute(update(RUNS).where(
+                RUNS.c.id == self.id, RUNS.c.status == "running",
+                or_(RUNS.c.pid.is_(None), RUNS.c.pid == self._pid),
+                or_(RUNS.c.host.is_(None), RUNS.c.host == socket.gethostname()),
+            ).values(heartbeat_at=_now()))
+        return result.rowcount == 1
+
+    def _stop_heartbeat(self) -> None:
+        self._beating.set()
+
     # ---- what the run produced and used ---------------------------------------------------
 
     def set_checkpoint(self, path) -> None:
@@ -449,6 +569,7 @@ class ActiveRun:
             update(RUNS).where(RUNS.c.id == self.id).values(
                 status=status, error=error, ended_at=now, heartbeat_at=now)))
         self.status = status
+        self._stop_heartbeat()
         _UNFINISHED.pop(id(self), None)
 
     def __enter__(self) -> "ActiveRun":
@@ -473,6 +594,22 @@ class ActiveRun:
     def _check_running(self):
         if self.status != "running":
             raise RuntimeError(f"run {self.id} already ended as {self.status}")
+
+
+def _beat(ref, stop: threading.Event, every_s: float) -> None:
+    """Body of a run's heartbeat thread: beat every `every_s` until `stop`, the run's end, or the
+    handle's garbage collection. Errors (a store briefly unreachable) are retried at the next beat."""
+    pid = os.getpid()
+    while not stop.wait(every_s):
+        run = ref()
+        if run is None or run.status != "running" or os.getpid() != pid:
+            return
+        try:
+            if not run._beat_only():
+                return
+        except Exception:  # noqa: BLE001 - a missed beat is retried; the run itself reports errors
+            pass
+        del run
 
 
 # Runs started in this process and not yet finished. If the interpreter exits with some
