@@ -45,8 +45,8 @@ def pretrain_command(
         None, "--env", help="Task suite, e.g. dmc (default: the suite of the datasets found in datasets/, "
                             "dmc when there is none)."),
     data: Optional[List[str]] = typer.Option(
-        None, "--data", help="Dataset files or folders of them (repeatable; default: the suite's pretrain-task "
-                             "datasets datasets/<suite>/<task>-expert.h5)."),
+        None, "--data", help="Dataset files or folders of them (repeatable; default: the files in datasets/<suite>/ "
+                             "whose task attribute is a pretrain task, expert-policy ones preferred)."),
     steps: Optional[int] = typer.Option(None, "--steps", min=1, help="Gradient steps (default: the preset's)."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Seed of initialisation, sampling and augmentation."),
     overrides: Optional[List[str]] = typer.Option(
@@ -54,6 +54,10 @@ def pretrain_command(
     out: Optional[str] = typer.Option(
         None, "--out", help="Checkpoint folder (default checkpoints/pretrain-<run id>/). A folder holding a "
                             "training checkpoint is resumed from it."),
+    allow_target_data: bool = typer.Option(
+        False, "--allow-target-data", help="Pretrain on data of the suite's target tasks too (refused otherwise: "
+                                           "the comparison needs the target task outside the pretraining data); "
+                                           "recorded in the run's config."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Pretrain an image encoder on offline data and record it as a pretrain run.
@@ -75,6 +79,8 @@ def pretrain_command(
         values["steps"] = steps
     if seed is not None:
         values["seed"] = seed
+    if allow_target_data:
+        values["allow_target_data"] = True
 
     try:
         with rich_progress("steps") as progress:

@@ -11,8 +11,8 @@ into each checkpoint it saves (under IDENTITY_KEY), and before it continues one 
 - `check_identity(saved, expected, path)`: refuses, in one line (BadInput), a checkpoint whose
   identity is not exactly the expected one; or, before a run is opened,
 - `owner_to_resume(store, saved, config, path, kind)`: None when nothing was saved, the id of the
-  run of this store that wrote it when that run is unfinished (failed, interrupted, abandoned or
-  silent) and has this config, so the caller reopens that run (`Store.resume_run`); anything else
+  run of this store that wrote it when that run is unfinished (failed, interrupted or abandoned:
+  its heartbeat stopped) and has this config, so the caller reopens that run (`Store.resume_run`); anything else
   is refused in one line naming the folder.
 
 `config_hash` ignores the keys that do not change what a run computes (IGNORED_KEYS: torch threads
@@ -22,7 +22,6 @@ imports neither torch nor the store.
 
 import hashlib
 import json
-from datetime import datetime, timezone
 from pathlib import Path
 from typing import Iterable, Mapping, Optional
 
@@ -30,8 +29,7 @@ from tarp_core.errors import BadInput
 
 IDENTITY_KEY = "identity"
 IGNORED_KEYS = ("threads", "device")
-UNFINISHED = ("failed", "interrupted", "abandoned")
-SILENT_AFTER_S = 60.0  # a "running" run whose heartbeat is older than this was killed (heartbeats come every 10 s)
+UNFINISHED = ("failed", "interrupted", "abandoned")  # the store's resumable statuses
 
 
 def config_hash(config: Mapping, ignore: Iterable[str] = IGNORED_KEYS) -> str:
@@ -103,20 +101,11 @@ def owner_to_resume(store, saved: Optional[Mapping], config: Mapping, path, kind
                        f"same settings to continue it, or use another folder")
     if run.status == "completed":
         raise BadInput(f"{path} holds the files of {kind} run {run.id}, which completed; use another folder")
-    if run.status == "running" and not _silent(run):
+    if run.status == "running":
         raise BadInput(f"{path} belongs to {kind} run {run.id}, which is running now; use another folder")
-    if run.status not in UNFINISHED + ("running",):
+    if run.status not in UNFINISHED:
         raise BadInput(f"{path} holds the files of {kind} run {run.id} ({run.status}); use another folder")
     return int(run.id)
-
-
-def _silent(run) -> bool:
-    beat = run.heartbeat_at
-    if beat is None:
-        return True
-    if beat.tzinfo is None:
-        beat = beat.replace(tzinfo=timezone.utc)
-    return (datetime.now(timezone.utc) - beat).total_seconds() > SILENT_AFTER_S
 
 
 def folder_is_free(folder) -> bool:

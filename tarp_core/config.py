@@ -23,6 +23,7 @@ PRETRAIN_COMMON = {
     "augment.shift": 4,       # random-shift padding in pixels (DrQ-style) applied on the batch
     "seed": 0,
     "threads": 2,             # torch threads; 1 is faster when other jobs share the cores
+    "allow_target_data": False,  # True: pretraining may read data of the suite's target tasks (refused otherwise)
 }
 
 PRETRAIN_METHOD = {

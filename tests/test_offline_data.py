@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from tarp_core.data.hdf5 import DatasetWriter, Episode
+from tarp_core.data.hdf5 import DatasetWriter, Episode, validate_dataset
 from tarp_core.data.offline import OfflineData, discounted_returns, find_datasets
 from tarp_core.errors import BadInput
 
@@ -44,10 +44,11 @@ def square_episode(rng, steps, sign=1.0, rewards=True, size=SIZE):
         states=positions, background_ids=np.arange(steps + 1, dtype=np.int32))
 
 
-def write_squares(path, task="walk", episodes=4, steps=20, rewards=True, seed=0, suite="dmc", size=SIZE):
+def write_squares(path, task="walk", episodes=4, steps=20, rewards=True, seed=0, suite="dmc", size=SIZE,
+                  policy="expert"):
     """A real dataset file of square episodes; returns its path."""
     rng = np.random.default_rng(seed)
-    attrs = {"suite": suite, "task": task, "policy": "expert", "seed": seed, "image_shape": (size, size, 3),
+    attrs = {"suite": suite, "task": task, "policy": policy, "seed": seed, "image_shape": (size, size, 3),
              "action_space": {"type": "box", "shape": [2], "low": [-1, -1], "high": [1, 1]},
              "distractors": "none", "supervision": "rewards" if rewards else "demonstrations"}
     sign = -1.0 if task == "walk_back" else 1.0
@@ -170,15 +171,41 @@ def test_default_datasets_prefer_expert_files(tmp_path):
     dmc = get_suite("dmc")
     assert default_suite(root) == "dmc"  # nothing collected yet
     write_squares(root / "dmc" / "walk-expert.h5", "walk", episodes=1, steps=2)
-    write_squares(root / "dmc" / "walk-random.h5", "walk", episodes=1, steps=2)
-    write_squares(root / "dmc" / "walk_back-random.h5", "walk_back", episodes=1, steps=2)
+    write_squares(root / "dmc" / "walk-random.h5", "walk", episodes=1, steps=2, policy="random")
+    write_squares(root / "dmc" / "walk_back-random.h5", "walk_back", episodes=1, steps=2, policy="random")
     with pytest.raises(BadInput, match=r"pretrain task stand in .*dmc/ \(found data for walk, walk_back\); "
                                        r"run `tarp collect --env dmc"):
         default_datasets(dmc, root)
-    write_squares(root / "dmc" / "stand-noisy.h5", "stand", episodes=1, steps=2)
+    write_squares(root / "dmc" / "stand-noisy.h5", "stand", episodes=1, steps=2, policy="noisy:0.3")
     assert [p.rsplit("/", 1)[1] for p in default_datasets(dmc, root)] == [
         "stand-noisy.h5", "walk-expert.h5", "walk_back-random.h5"]
     assert default_suite(root) == "dmc"
     write_squares(root / "metaworld" / "reach-expert.h5", "reach", episodes=1, steps=2, suite="metaworld")
     with pytest.raises(BadInput, match=r"several suites .*\(dmc, metaworld\); choose one with --env"):
         default_suite(root)
+
+
+def test_default_datasets_match_the_task_attribute_not_a_name_prefix(tmp_path):
+    """Meta-World's task names are prefixes of one another: button-press must not pick up the target
+    task button-press-wall's file, nor push the file of push-wall; a file is chosen by its task attribute."""
+    from tarp_core.data.offline import default_datasets
+    from tarp_core.envs import get_suite
+
+    metaworld = get_suite("metaworld")
+    folder = tmp_path / "datasets" / "metaworld"
+    for task in metaworld.pretrain_tasks:
+        if task != "push":
+            write_squares(folder / f"{task}-expert.h5", task, episodes=1, steps=2, suite="metaworld")
+    for task in ("button-press-wall", "plate-slide-back-side", "handle-press-side"):  # target tasks
+        write_squares(folder / f"{task}-expert.h5", task, episodes=1, steps=2, suite="metaworld")
+    write_squares(folder / "push-expert.h5", "push-wall", episodes=1, steps=2, suite="metaworld")  # misnamed
+    with pytest.raises(BadInput, match="no metaworld datasets for pretrain task push in"):
+        default_datasets(metaworld, tmp_path / "datasets")
+    write_squares(folder / "collected-later.h5", "push", episodes=1, steps=2, suite="metaworld")
+    chosen = default_datasets(metaworld, tmp_path / "datasets")
+    names = sorted(p.rsplit("/", 1)[1] for p in chosen)
+    assert names == sorted([f"{t}-expert.h5" for t in metaworld.pretrain_tasks if t != "push"]
+                           + ["collected-later.h5"])
+    assert not set(metaworld.target_tasks) & {validate_dataset(p)["task"] for p in chosen}
+
+

@@ -36,7 +36,7 @@ def collected(root: Path, rewards=True):
     folder = root / "datasets" / "dmc"
     for i, task in enumerate(("stand", "walk", "walk_back")):
         write_squares(folder / f"{task}-expert.h5", task, episodes=2, steps=6, seed=i, rewards=rewards)
-    write_squares(folder / "walk-random.h5", "walk", episodes=1, steps=6, seed=9)
+    write_squares(folder / "walk-random.h5", "walk", episodes=1, steps=6, seed=9, policy="random")
     return folder
 
 
@@ -109,3 +109,29 @@ def test_bad_input_is_refused_before_a_run_starts(tmp_path, monkeypatch):
     result = invoke(tmp_path, monkeypatch, "--method", "atc", "--set", "atc.shift=3")
     assert isinstance(result.exception, BadInput) and "unknown hyperparameter 'atc.shift'" in str(result.exception)
     assert Store(f"sqlite:///{tmp_path / 'runs.db'}").list_runs() == []
+
+
+def test_target_task_data_is_refused_unless_allowed(tmp_path, monkeypatch):
+    """A folder that also holds the target task's data (the imitation recipe collects run-expert.h5)
+    is refused in one line before a run starts; --allow-target-data trains on it and says so in the config."""
+    folder = collected(tmp_path)
+    write_squares(folder / "run-expert.h5", "run", episodes=1, steps=6, seed=5)
+    result = invoke(tmp_path, monkeypatch, "--method", "atc", "--data", str(folder), "--steps", "2", *TINY)
+    assert isinstance(result.exception, BadInput)
+    message = str(result.exception)
+    assert "\n" not in message and "run-expert.h5 holds data of run, a target task of dmc" in message
+    assert "--allow-target-data" in message
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+    assert store.list_runs() == []
+
+    allowed = invoke(tmp_path, monkeypatch, "--method", "atc", "--data", str(folder), "--steps", "2",
+                     "--allow-target-data", "--json", *TINY)
+    assert allowed.exit_code == 0, allowed.output
+    summary = json.loads(allowed.stdout)
+    assert "run" in summary["tasks"]
+    assert store.get_run(summary["run_id"]).config["allow_target_data"] is True
+
+    # The default data (no --data) never picks the target task's file.
+    default = invoke(tmp_path, monkeypatch, "--method", "atc", "--steps", "2", "--json", *TINY)
+    assert default.exit_code == 0, default.output
+    assert json.loads(default.stdout)["tasks"] == ["stand", "walk", "walk_back"]

@@ -315,21 +315,39 @@ def default_suite(root=DATASETS_ROOT, fallback: str = "dmc") -> str:
     return found[0] if found else fallback
 
 
-def default_datasets(suite, root=DATASETS_ROOT) -> List[str]:
-    """Each pretrain task's `<root>/<suite>/<task>-expert.h5`, else every `<task>-*.h5` of that task.
+def dataset_tasks(paths: Sequence[str]) -> Dict[str, Tuple[str, str, str]]:
+    """{path: (suite, task, policy)} read from each file's attributes (files validated, never judged by name)."""
+    from tarp_core.data.hdf5 import validate_dataset
 
+    out = {}
+    for path in paths:
+        attrs = validate_dataset(path)
+        out[str(path)] = (str(attrs.get("suite", "")), str(attrs["task"]), str(attrs.get("policy", "")))
+    return out
+
+
+def default_datasets(suite, root=DATASETS_ROOT) -> List[str]:
+    """Each pretrain task's expert-policy files in `<root>/<suite>/`, else every file of that task.
+
+    Files are matched on their `suite`, `task` and `policy` attributes, never on their names
+    (Meta-World's task names are prefixes of one another: button-press, button-press-wall).
     `suite` is a Suite (tarp_core.envs.get_suite); a task without data is a BadInput that says
     how to collect it.
     """
     folder = os.path.join(root, suite.name)
     names = sorted(os.listdir(folder)) if os.path.isdir(folder) else []
+    paths = [os.path.join(folder, n) for n in names if n.endswith((".h5", ".hdf5"))]
+    by_task: Dict[str, List[Tuple[str, str]]] = {}
+    for path, (file_suite, task, policy) in dataset_tasks(paths).items():
+        if file_suite == suite.name:
+            by_task.setdefault(task, []).append((path, policy))
     files, missing = [], []
     for task in suite.pretrain_tasks:
-        found = [n for n in names if n.startswith(f"{task}-") and n.endswith(".h5")]
-        chosen = [n for n in found if n == f"{task}-expert.h5"] or found
+        found = by_task.get(task, [])
+        chosen = [p for p, policy in found if policy == "expert"] or [p for p, _ in found]
         if not chosen:
             missing.append(task)
-        files += [os.path.join(folder, n) for n in chosen]
+        files += chosen
     if missing:
         have = [t for t in suite.pretrain_tasks if t not in missing]
         have = f" (found data for {', '.join(have)})" if have else ""
@@ -337,3 +355,19 @@ def default_datasets(suite, root=DATASETS_ROOT) -> List[str]:
                        f"{', '.join(missing)} in {folder}/{have}; run `tarp collect --env {suite.name} --tasks "
                        f"{','.join(suite.pretrain_tasks)}` first, or name the files with --data")
     return files
+
+
+def refuse_target_data(suite, paths: Sequence[str], allow: bool = False) -> None:
+    """BadInput (one line) when a file holds data of one of the suite's target tasks, unless `allow`.
+
+    The paper's comparison needs the target task outside the pretraining data; the task is read
+    from each file's `task` attribute.
+    """
+    if allow:
+        return
+    targets = set(suite.target_tasks)
+    for path, (_, task, _) in dataset_tasks(paths).items():
+        if task in targets:
+            raise BadInput(f"{path} holds data of {task}, a target task of {suite.name} "
+                           f"(targets: {', '.join(suite.target_tasks)}); pretraining must not see the target "
+                           f"task: leave it out of --data, or pass --allow-target-data if you mean it")

@@ -161,15 +161,15 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     """One pretrain run from dataset files to encoder checkpoint, recorded in `store`.
 
     Loads the files (suite from `suite` or the files), resolves the config
-    (`pretrain_config(method, suite, overrides)`), refuses data the method cannot use
-    before a run starts, registers unknown files, and trains. Checkpoints go to
+    (`pretrain_config(method, suite, overrides)`), refuses data the method cannot use and
+    data of the suite's target tasks (unless config allow_target_data) before a run starts, registers unknown files, and trains. Checkpoints go to
     `checkpoint_dir` (default checkpoints/pretrain-<run id>/; an existing one is resumed).
     Returns {"run_id", "method", "suite", "tasks", "datasets", "steps", "metrics",
     "samples_per_s", "checkpoint", "dataset_steps"}.
     """
     from tarp_core.config import pretrain_config
     from tarp_core.data.hdf5 import validate_dataset
-    from tarp_core.data.offline import OfflineData, find_datasets, register_datasets
+    from tarp_core.data.offline import OfflineData, find_datasets, refuse_target_data, register_datasets
     from tarp_core.envs import get_suite
     from tarp_core.objectives import check_method, make_objective
 
@@ -179,6 +179,7 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
         raise BadInput("no dataset files given")
     spec = get_suite(suite or validate_dataset(files[0])["suite"])
     config = pretrain_config(method, spec.name, overrides or {})
+    refuse_target_data(spec, files, allow=bool(config["allow_target_data"]))
     data = OfflineData.load(files, frame_stack=spec.frame_stack, gamma=objective_class.data_gamma(config),
                             progress=progress)
     info = data.info
