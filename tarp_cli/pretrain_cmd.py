@@ -52,8 +52,9 @@ def pretrain_command(
     overrides: Optional[List[str]] = typer.Option(
         None, "--set", help="Override a hyperparameter, key=value (repeatable), e.g. --set lr=3e-4."),
     out: Optional[str] = typer.Option(
-        None, "--out", help="Checkpoint folder (default checkpoints/pretrain-<run id>/). A folder holding a "
-                            "training checkpoint is resumed from it."),
+        None, "--out", help="Checkpoint folder (default checkpoints/pretrain-<run id>/). A folder holding the "
+                            "checkpoint of an unfinished run of this store with the same settings continues that run; "
+                            "one holding any other run's files is refused."),
     allow_target_data: bool = typer.Option(
         False, "--allow-target-data", help="Pretrain on data of the suite's target tasks too (refused otherwise: "
                                            "the comparison needs the target task outside the pretraining data); "
@@ -95,7 +96,8 @@ def pretrain_command(
         typer.echo(json.dumps(result, indent=2))
         return
     suite = get_suite(result["suite"])
-    console.print(f"pretrain run {result['run_id']}: {method} on {suite.name} ({', '.join(result['tasks'])}), "
+    resumed = " (resumed from its checkpoint)" if result.get("resumed") else ""
+    console.print(f"pretrain run {result['run_id']}{resumed}: {method} on {suite.name} ({', '.join(result['tasks'])}), "
                   f"{result['steps']} steps on {result['dataset_steps']} dataset steps from "
                   f"{len(result['datasets'])} files", highlight=False)
     shown = {k: v for k, v in result["metrics"].items() if k != "samples_per_s"}

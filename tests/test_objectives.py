@@ -83,8 +83,17 @@ def test_resume_continues_from_the_saved_step_and_matches_an_uninterrupted_run(s
 
     first = make_objective("atc", cfg, squares.info)
     with pytest.raises(KeyboardInterrupt):
-        train(first, squares, cfg, checkpoint_dir=tmp_path / "resumed", progress=stop_at_3)
+        train(first, squares, cfg, run=Recorder(), checkpoint_dir=tmp_path / "resumed", progress=stop_at_3)
     assert latest_training_checkpoint(tmp_path / "resumed").name == "train-00000002.pt"
+
+    # Only the run that wrote the checkpoint continues it: not another run, not other settings.
+    other = Recorder()
+    other.id = 2
+    with pytest.raises(BadInput, match="belongs to run 1 of no store, not run 2"):
+        train(make_objective("atc", cfg, squares.info), squares, cfg, run=other, checkpoint_dir=tmp_path / "resumed")
+    with pytest.raises(BadInput, match="with another config"):
+        train(make_objective("atc", cfg, squares.info), squares, {**cfg, "lr": 0.1}, run=Recorder(),
+              checkpoint_dir=tmp_path / "resumed")
 
     resumed = make_objective("atc", cfg, squares.info)
     run = Recorder()
@@ -93,7 +102,8 @@ def test_resume_continues_from_the_saved_step_and_matches_an_uninterrupted_run(s
     for a, b in zip(straight.state_dict().values(), resumed.state_dict().values()):
         torch.testing.assert_close(a, b)
     # A finished run resumed again does no more steps and still reports its metrics.
-    again = train(make_objective("atc", cfg, squares.info), squares, cfg, checkpoint_dir=tmp_path / "resumed")
+    again = train(make_objective("atc", cfg, squares.info), squares, cfg, run=Recorder(),
+                  checkpoint_dir=tmp_path / "resumed")
     assert again["steps"] == 6 and again["metrics"]["atc/accuracy"] == result["metrics"]["atc/accuracy"]
 
 

@@ -6,6 +6,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from tarp_cli.context import state
@@ -75,7 +76,7 @@ def test_pretrain_finds_the_suites_datasets_and_records_the_run(tmp_path):
     assert unknown.stderr.strip() == f"error: unknown method 'simclr'; accepted: {', '.join(sorted(OBJECTIVES))}"
 
 
-def test_atc_on_a_folder_with_resume_through_out(tmp_path, monkeypatch):
+def test_atc_on_a_folder_and_a_finished_out_folder_is_not_continued(tmp_path, monkeypatch):
     folder = collected(tmp_path, rewards=False)
     out = tmp_path / "ckpt"
     first = invoke(tmp_path, monkeypatch, "--method", "atc", "--data", str(folder), "--steps", "2",
@@ -83,15 +84,73 @@ def test_atc_on_a_folder_with_resume_through_out(tmp_path, monkeypatch):
     assert first.exit_code == 0, first.output
     summary = json.loads(first.stdout)
     assert len(summary["datasets"]) == 4 and summary["tasks"] == ["stand", "walk", "walk_back"]
-    assert "atc/accuracy" in summary["metrics"]
+    assert "atc/accuracy" in summary["metrics"] and summary["resumed"] is False
 
-    again = invoke(tmp_path, monkeypatch, "--method", "atc", "--data", str(folder), "--steps", "4",
-                   "--out", str(out), *TINY)
-    assert again.exit_code == 0, again.output
-    assert "4 steps" in again.output and "encoder checkpoint:" in again.output
+    # A new run never continues a finished run's checkpoint, with or without other settings.
+    for steps in ("2", "4"):
+        again = invoke(tmp_path, monkeypatch, "--method", "atc", "--data", str(folder), "--steps", steps,
+                       "--out", str(out), *TINY)
+        assert isinstance(again.exception, BadInput), again.output
+        assert str(out) in str(again.exception) and "\n" not in str(again.exception)
+    assert len(Store(f"sqlite:///{tmp_path / 'runs.db'}").list_runs(kind="pretrain")) == 1
+
+
+def test_an_interrupted_run_resumes_as_itself_from_its_out_folder(tmp_path, monkeypatch):
+    from tarp_core.objectives.trainer import pretrain
+
+    monkeypatch.chdir(tmp_path)
+    files = [str(f) for f in sorted(collected(tmp_path, rewards=False).glob("*-expert.h5"))]
     store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
-    second = store.list_runs(kind="pretrain")[-1]
-    assert [m.step for m in store.metrics(second.id, "atc/loss")] == [4]  # continued from step 2
+    overrides = {"steps": 6, "batch_size": 8, "log_every": 1, "checkpoint_every": 2, "threads": 1}
+
+    def stop_at_3(phase, done, total, **fields):
+        if phase.startswith("pretrain") and done == 3:
+            raise KeyboardInterrupt
+
+    try:
+        pretrain(store, "atc", files, overrides=overrides, checkpoint_dir=tmp_path / "out", progress=stop_at_3)
+    except KeyboardInterrupt as err:
+        assert any("--out" in note for note in err.__notes__)
+    (killed,) = store.list_runs(kind="pretrain")
+    assert killed.status == "interrupted" and [m.step for m in store.metrics(killed.id, "loss")] == [1, 2, 3]
+
+    # Other settings do not continue it; the same ones continue the same run.
+    with pytest.raises(BadInput, match="with another config"):
+        pretrain(store, "atc", files, overrides={**overrides, "lr": 1e-3}, checkpoint_dir=tmp_path / "out")
+    with pytest.raises(BadInput, match="other datasets"):
+        pretrain(store, "atc", files[:2], overrides=overrides, checkpoint_dir=tmp_path / "out")
+    result = pretrain(store, "atc", files, overrides={**overrides, "threads": 2}, checkpoint_dir=tmp_path / "out")
+    assert result["run_id"] == killed.id and result["resumed"] and result["steps"] == 6
+    assert [r.id for r in store.list_runs(kind="pretrain")] == [killed.id]
+    assert store.get_run(killed.id).status == "completed"
+    assert [m.step for m in store.metrics(killed.id, "loss")] == [1, 2, 3, 4, 5, 6]  # step 3 logged once
+
+
+def test_two_stores_in_one_folder_never_share_a_checkpoint(tmp_path):
+    """Run ids start at 1 in every store: the second store's run 1 must train, log and write its own
+    encoder, not hand on the first store's (checkpoints/pretrain-1/ is taken)."""
+    collected(tmp_path, rewards=False)
+    args = ("pretrain", "--method", "atc", "--steps", "30", "--json", "--set", "batch_size=8", "--set", "log_every=10")
+    a = tarp(tmp_path, "--db", "sqlite:///a.db", *args)
+    assert a.returncode == 0, a.stderr
+    first = json.loads(a.stdout)
+    assert first["checkpoint"] == "checkpoints/pretrain-1/encoder.pt"
+    before = (tmp_path / first["checkpoint"]).read_bytes()
+
+    b = tarp(tmp_path, "--db", "sqlite:///b.db", *args)
+    assert b.returncode == 0, b.stderr
+    second = json.loads(b.stdout)
+    store_b = Store(f"sqlite:///{tmp_path / 'b.db'}")
+    assert second["run_id"] == 1 and second["steps"] == 30 and not second["resumed"]
+    assert second["checkpoint"] == f"checkpoints/pretrain-1-{store_b.uid[:8]}/encoder.pt"
+    assert [m.step for m in store_b.metrics(1, "loss")] == [10, 20, 30]
+    assert (tmp_path / first["checkpoint"]).read_bytes() == before
+
+    # Pointing the second store at the first store's folder is refused in one line (exit 2).
+    taken = tarp(tmp_path, "--db", "sqlite:///b.db", *args, "--out", "checkpoints/pretrain-1")
+    assert taken.returncode == 2
+    assert taken.stderr.strip().startswith("error: checkpoints/pretrain-1 holds the files of run 1 of store")
+    assert len(taken.stderr.strip().splitlines()) == 1
 
 
 def test_bad_input_is_refused_before_a_run_starts(tmp_path, monkeypatch):

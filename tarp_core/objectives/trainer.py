@@ -8,6 +8,13 @@ run with an error naming the step (nothing non-finite is logged). Every
 states) is written to `checkpoint_dir/train-<step>.pt`, and training resumes from
 the latest such file found there. At the end the encoder checkpoint is written
 (`checkpoint_dir/encoder.pt`) and recorded on the run.
+
+Every checkpoint carries the identity of the run that wrote it (tarp_core.checkpoint_identity:
+the store's uid, the run id, the config's hash), and training continues only a checkpoint
+whose identity is its own. `pretrain` reopens the store run that wrote an `--out` folder when
+that run did not complete (so a killed run resumes as itself), refuses a folder holding any
+other run's files, and moves a new run whose default folder holds another store's files to a
+fresh folder.
 """
 
 import math
@@ -19,6 +26,7 @@ from typing import Dict, Optional
 
 import torch
 
+from tarp_core import checkpoint_identity as ownership
 from tarp_core.encoders import ENCODER_FILE, atomic_save, default_checkpoint_dir, save_encoder
 from tarp_core.errors import BadInput, TarpError
 from tarp_core.objectives.augment import random_shift
@@ -41,12 +49,25 @@ def latest_training_checkpoint(checkpoint_dir) -> Optional[Path]:
     return max(found)[1] if found else None
 
 
+def saved_identity(folder) -> Optional[Dict]:
+    """Whose files `folder` holds: None when it is free (absent or empty), else the identity its
+    newest training checkpoint (or its encoder checkpoint) carries, {} when they carry none."""
+    if ownership.folder_is_free(folder):
+        return None
+    folder = Path(folder)
+    for path in (latest_training_checkpoint(folder), folder / ENCODER_FILE):
+        if path is not None and path.is_file():
+            state = torch.load(path, map_location="cpu", weights_only=True)
+            return dict(state.get(ownership.IDENTITY_KEY) or {})
+    return {}
+
+
 def _save_training_state(folder: Path, objective, optimizer, generator, step: int, config: Dict,
-                         metrics: Dict) -> Path:
+                         metrics: Dict, identity: Dict) -> Path:
     path = atomic_save({"objective": objective.state_dict(), "optimizer": optimizer.state_dict(),
                         "step": step, "generator": generator.get_state(), "torch_rng": torch.get_rng_state(),
                         "method": objective.name, "tasks": list(objective.info.tasks), "config": dict(config),
-                        "metrics": dict(metrics)},
+                        "metrics": dict(metrics), ownership.IDENTITY_KEY: dict(identity)},
                        folder / f"train-{step:08d}.pt")
     for old in folder.iterdir():  # keep only the newest training state
         m = _TRAIN_FILE.match(old.name)
@@ -55,9 +76,13 @@ def _save_training_state(folder: Path, objective, optimizer, generator, step: in
     return path
 
 
-def _restore_training_state(path: Path, objective, optimizer, generator):
-    """Load a training checkpoint into the objective, optimiser and generator; returns (step, last metrics)."""
+def _restore_training_state(path: Path, objective, optimizer, generator, identity: Dict):
+    """Load a training checkpoint into the objective, optimiser and generator; returns (step, last metrics).
+
+    A checkpoint whose identity is not `identity` (another store's, another run's, another config's)
+    is refused with BadInput before anything is loaded."""
     state = torch.load(path, map_location="cpu", weights_only=True)
+    ownership.check_identity(state.get(ownership.IDENTITY_KEY), identity, path)
     if state.get("method") != objective.name:
         raise BadInput(f"{path} is a training checkpoint of {state.get('method')}, not {objective.name}; "
                        f"use another checkpoint folder")
@@ -75,6 +100,9 @@ def train(objective: Objective, sampler, config: Dict, run=None, checkpoint_dir=
     `config` needs steps, batch_size, lr and may set log_every, checkpoint_every, seed,
     threads (torch threads, default 2). `run` is a store run (or None): metrics go to
     `run.log`, the encoder checkpoint to `run.set_checkpoint` and `run.add_artifact`.
+    Checkpoints carry the identity of (run's store, run id, config); with `resume`, a training
+    checkpoint in `checkpoint_dir` is continued only when its identity is that one (BadInput
+    otherwise), and a store run drops the metric rows it logged after that checkpoint.
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(int(config.get("threads", 2)))
@@ -99,9 +127,12 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
     generator = torch.Generator().manual_seed(int(config.get("seed", 0)))
     optimizer = torch.optim.Adam([p for p in objective.parameters() if p.requires_grad], lr=float(config["lr"]))
     step, logged = 0, {}
+    identity = ownership.identity(getattr(run, "store", None), run_id, config)
     latest = latest_training_checkpoint(folder) if resume else None
     if latest is not None:
-        step, logged = _restore_training_state(latest, objective, optimizer, generator)
+        step, logged = _restore_training_state(latest, objective, optimizer, generator, identity)
+    if hasattr(run, "truncate_metrics"):  # a resumed run logs the steps after its checkpoint again
+        run.truncate_metrics(step)
 
     objective.train()
     sums: Dict[str, float] = defaultdict(float)
@@ -143,11 +174,11 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
                 shown[objective.headline] = logged[objective.headline]
         progress(phase, step, steps, **(shown or {"loss": value}))
         if checkpoint_every and step % checkpoint_every == 0 and step < steps:
-            _save_training_state(folder, objective, optimizer, generator, step, config, logged)
+            _save_training_state(folder, objective, optimizer, generator, step, config, logged, identity)
 
-    _save_training_state(folder, objective, optimizer, generator, step, config, logged)
+    _save_training_state(folder, objective, optimizer, generator, step, config, logged, identity)
     encoder_path = save_encoder(folder / ENCODER_FILE, objective.encoder, objective.name, run_id,
-                                objective.checkpoint_extras())
+                                {**objective.checkpoint_extras(), ownership.IDENTITY_KEY: identity})
     if run is not None:
         run.set_checkpoint(encoder_path)
         run.add_artifact("checkpoint", encoder_path)
@@ -161,11 +192,15 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     """One pretrain run from dataset files to encoder checkpoint, recorded in `store`.
 
     Loads the files (suite from `suite` or the files), resolves the config
-    (`pretrain_config(method, suite, overrides)`), refuses data the method cannot use and
-    data of the suite's target tasks (unless config allow_target_data) before a run starts, registers unknown files, and trains. Checkpoints go to
-    `checkpoint_dir` (default checkpoints/pretrain-<run id>/; an existing one is resumed).
+    (`pretrain_config(method, suite, overrides)`), refuses data the method cannot use and data
+    of the suite's target tasks (unless config allow_target_data) before a run starts,
+    registers unknown files, and trains. Checkpoints go to `checkpoint_dir`: one holding the
+    files of an unfinished pretrain run of this store with this config and these datasets is
+    resumed in that same run; one holding any other run's files is refused (BadInput). The
+    default is checkpoints/pretrain-<run id>/, or checkpoints/pretrain-<run id>-<store uid>/
+    when the former holds another store's files (run ids start at 1 in every store).
     Returns {"run_id", "method", "suite", "tasks", "datasets", "steps", "metrics",
-    "samples_per_s", "checkpoint", "dataset_steps"}.
+    "samples_per_s", "checkpoint", "dataset_steps", "resumed"}.
     """
     from tarp_core.config import pretrain_config
     from tarp_core.data.hdf5 import validate_dataset
@@ -180,6 +215,10 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     spec = get_suite(suite or validate_dataset(files[0])["suite"])
     config = pretrain_config(method, spec.name, overrides or {})
     refuse_target_data(spec, files, allow=bool(config["allow_target_data"]))
+    folder = Path(checkpoint_dir) if checkpoint_dir is not None else None
+    resume_id = None
+    if folder is not None:
+        resume_id = ownership.owner_to_resume(store, saved_identity(folder), config, folder, "pretrain")
     data = OfflineData.load(files, frame_stack=spec.frame_stack, gamma=objective_class.data_gamma(config),
                             progress=progress)
     info = data.info
@@ -188,17 +227,40 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     objective = make_objective(method, config, info)
 
     dataset_ids = register_datasets(store, files)
-    with store.run(kind="pretrain", method=method, suite=spec.name, seed=int(config["seed"]), config=config) as run:
+    if resume_id is not None:
+        used = sorted(d.id for d in store.run_datasets(resume_id))
+        if used != sorted(set(dataset_ids)):
+            raise BadInput(f"{folder} holds the files of pretrain run {resume_id}, which trained on other datasets; "
+                           f"give it the same --data to continue it, or use another folder")
+        active = store.resume_run(resume_id, config=config)  # the same config (threads aside)
+    else:
+        active = store.start_run(kind="pretrain", method=method, suite=spec.name, seed=int(config["seed"]),
+                                 config=config)
+    with active as run:
         for dataset_id in dataset_ids:
             run.use_dataset(dataset_id)
-        folder = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir(run.id)
+        if folder is None:
+            folder = _fresh_default_folder(store, run.id)
         try:
             result = train(objective, data, config, run=run, checkpoint_dir=folder, progress=progress)
         except KeyboardInterrupt as err:
-            err.add_note(f"run {run.id} interrupted; to continue from its last checkpoint, run it again "
-                         f"with --out {folder}")
+            err.add_note(f"run {run.id} interrupted; to continue it from its last checkpoint, run the same "
+                         f"command again with --out {folder}")
             raise
     return {"run_id": run.id, "method": method, "suite": spec.name, "tasks": list(info.tasks),
             "datasets": [str(f) for f in files], "dataset_steps": info.steps, "steps": result["steps"],
             "metrics": result["metrics"], "samples_per_s": result["samples_per_s"],
-            "checkpoint": result["checkpoint"]}
+            "checkpoint": result["checkpoint"], "resumed": resume_id is not None}
+
+
+def _fresh_default_folder(store, run_id: int) -> Path:
+    """checkpoints/pretrain-<run id>/, unless it holds files (another store's run of the same id): then
+    checkpoints/pretrain-<run id>-<store uid>/. BadInput when both are taken."""
+    folder = default_checkpoint_dir(run_id)
+    if ownership.folder_is_free(folder):
+        return folder
+    uid = ownership.store_uid(store) or "local"
+    fresh = folder.with_name(f"{folder.name}-{uid[:8]}")
+    if ownership.folder_is_free(fresh):
+        return fresh
+    raise BadInput(f"{folder} and {fresh} both hold another run's files; move them aside or pass --out")
