@@ -1,4 +1,5 @@
-"""`tarp runs list` and `tarp runs show` on a real SQLite store."""
+"""`tarp runs list` and `tarp runs show` on a real SQLite store and a real PostgreSQL database
+(tests/postgres_fixtures.py: skipped, with the reason, where no server can be started)."""
 
 import json
 import os
@@ -13,6 +14,8 @@ from tarp_cli import context
 from tarp_cli.main import app
 from tarp_core.store import Store
 
+from postgres_fixtures import postgres_server, postgres_url  # noqa: F401 - fixtures
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -22,9 +25,16 @@ def fresh_cli_store(monkeypatch):
     monkeypatch.setattr(context.state, "_store", None)
 
 
-@pytest.fixture
-def url(tmp_path):
-    return f"sqlite:///{tmp_path}/runs.db"
+@pytest.fixture(params=["sqlite", "postgresql"])
+def url(request, tmp_path):
+    """The same test on a fresh SQLite file and on a fresh PostgreSQL database."""
+    return f"sqlite:///{tmp_path}/runs.db" if request.param == "sqlite" else request.getfixturevalue("postgres_url")
+
+
+def shown(url):
+    """The store's URL as tarp prints it (a password hidden, the driver named)."""
+    with Store(url) as store:
+        return store.display_url
 
 
 @pytest.fixture
@@ -89,7 +99,7 @@ def test_list_filters_and_json(url, filled):
 
 
 def test_empty_store(url):
-    assert "no runs in sqlite:///" in invoke(url, "list")
+    assert " ".join(invoke(url, "list").split()) == f"no runs in {shown(url)}"  # rich wraps a long URL
 
 
 def test_show_prints_fields_config_last_metrics_datasets_artifacts(tmp_path, url, filled):
@@ -120,7 +130,7 @@ def test_show_json(url, filled):
 def test_unknown_run_id_exits_2_with_one_line(tmp_path, url, filled):
     result = run_tarp(tmp_path, "--db", url, "runs", "show", "999")
     assert result.returncode == 2
-    assert result.stderr.strip().splitlines() == [f"error: no run with id 999 in {url}"]
+    assert result.stderr.strip().splitlines() == [f"error: no run with id 999 in {shown(url)}"]
     assert result.stdout == ""
 
 
@@ -141,14 +151,19 @@ def test_default_db_is_runs_db_in_the_working_directory(tmp_path):
 
 
 def test_a_run_whose_heartbeat_stopped_lists_as_abandoned(tmp_path, url, filled):
-    import sqlite3
+    from datetime import datetime, timedelta, timezone
+
+    from sqlalchemy import update
+
+    from tarp_core.store.store import RUNS
 
     with Store(url) as store:
         dead = store.start_run("transfer", method="atc", suite="dmc", task="run", seed=2)
         alive = store.start_run("transfer", method="atc", suite="dmc", task="run", seed=3)
         dead._stop_heartbeat()
-    with sqlite3.connect(tmp_path / "runs.db") as conn:  # its process died an hour ago
-        conn.execute("UPDATE runs SET heartbeat_at = datetime('now', '-1 hour') WHERE id = ?", (dead.id,))
+        with store._engine.begin() as conn:  # its process died an hour ago
+            conn.execute(update(RUNS).where(RUNS.c.id == dead.id).values(
+                heartbeat_at=datetime.now(timezone.utc) - timedelta(hours=1)))
     rows = json.loads(invoke(url, "list", "--status", "abandoned", "--json"))
     assert [(r["id"], r["status"]) for r in rows] == [(dead.id, "abandoned")]
     assert [r["id"] for r in json.loads(invoke(url, "list", "--status", "running", "--json"))] == [alive.id]
@@ -156,3 +171,31 @@ def test_a_run_whose_heartbeat_stopped_lists_as_abandoned(tmp_path, url, filled)
     assert row.split()[6] == "abandoned"
     assert "abandoned" in invoke(url, "show", str(dead.id))
     alive.finish()
+
+
+def test_db_postgresql_works_through_the_cli_and_bad_servers_are_one_line(tmp_path, postgres_server, postgres_url):
+    plain = postgres_url.replace("postgresql+psycopg://", "postgresql://")
+    with Store(plain) as store:
+        store.start_run("probe", method="linear", suite="dmc").finish()
+    result = run_tarp(tmp_path, "--db", plain, "runs", "list", "--json")
+    assert result.returncode == 0, result.stderr
+    assert [(r["kind"], r["status"]) for r in json.loads(result.stdout)] == [("probe", "completed")]
+    env_result = subprocess.run([sys.executable, "-m", "tarp_cli", "runs", "show", "1", "--json"], cwd=tmp_path,
+                                env={**os.environ, "TARP_DB": plain,
+                                     "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")},
+                                capture_output=True, text=True, timeout=60)
+    assert env_result.returncode == 0 and json.loads(env_result.stdout)["run"]["method"] == "linear"
+
+    from tarp_core.store.local_postgres import free_port
+
+    database = postgres_url.rsplit("/", 1)[1]
+    for bad, reason in [(postgres_server.url(database, port=free_port()), "Connection refused"),
+                        (postgres_server.url(database, password="not-the-password"), "password authentication failed"),
+                        (postgres_server.url("no_such_db"), 'database "no_such_db" does not exist'),
+                        (f"postgresql://tarp@nosuchhost.invalid/{database}", "nosuchhost.invalid")]:
+        result = run_tarp(tmp_path, "--db", bad, "runs", "list")
+        assert result.returncode == 2, (bad, result.stderr)
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: cannot open store postgresql+psycopg://"), lines
+        assert reason in lines[0] and "not-the-password" not in lines[0], lines
+        assert result.stdout == ""

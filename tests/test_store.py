@@ -1,7 +1,14 @@
-"""The experiment store on real SQLite files: migrations, runs, metrics, datasets, concurrency."""
+"""The experiment store on real SQLite files and a real PostgreSQL server: migrations, runs, metrics,
+datasets, tags, liveness and resumption, concurrency.
+
+Every test that takes `url` (or `store`) runs twice, on a fresh SQLite file and on a fresh database of
+the session's PostgreSQL server (tests/postgres_fixtures.py; skipped, with the reason, where no server
+can be started). Tests of SQLite's own settings take `sqlite_url`.
+"""
 
 import importlib.util
 import math
+import re
 import multiprocessing
 import os
 import pickle
@@ -15,7 +22,7 @@ from datetime import datetime, timedelta, timezone
 
 import numpy as np
 import pytest
-from sqlalchemy import create_engine, text
+from sqlalchemy import text
 
 import tarp_core
 from tarp_core.errors import BadInput
@@ -24,17 +31,31 @@ from tarp_core.store import engine as store_engine
 from tarp_core.store import store as store_module
 from tarp_core.store.models import Base
 
+from postgres_fixtures import postgres_server, postgres_url  # noqa: F401 - fixtures
+
 SCHEMA_DIR = store_engine.schema_dir()
 
 
 @pytest.fixture
-def url(tmp_path):
+def sqlite_url(tmp_path):
     return f"sqlite:///{tmp_path}/runs.db"
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def url(request, sqlite_url):
+    """The same test on a fresh SQLite file and on a fresh PostgreSQL database."""
+    return sqlite_url if request.param == "sqlite" else request.getfixturevalue("postgres_url")
 
 
 @pytest.fixture
 def store(url):
     with Store(url) as opened:
+        yield opened
+
+
+@pytest.fixture
+def sqlite_store(sqlite_url):
+    with Store(sqlite_url) as opened:
         yield opened
 
 
@@ -61,8 +82,8 @@ def _describe(conn: sqlite3.Connection) -> dict:
     return described
 
 
-def test_upgrade_of_empty_db_matches_schema_sql(tmp_path, url):
-    Store(url).close()
+def test_upgrade_of_empty_db_matches_schema_sql(tmp_path, sqlite_url):
+    Store(sqlite_url).close()
     migrated = _describe(sqlite3.connect(tmp_path / "runs.db"))
     reference = sqlite3.connect(":memory:")
     reference.executescript((SCHEMA_DIR / "schema.sql").read_text())
@@ -84,7 +105,7 @@ def test_models_agree_with_the_migrations(url, store):
     from alembic.autogenerate import compare_metadata
     from alembic.runtime.migration import MigrationContext
 
-    engine = create_engine(url)
+    engine = store_engine.create_store_engine(url)
     with engine.connect() as conn:
         context = MigrationContext.configure(conn, opts={"compare_type": True})
         assert compare_metadata(context, Base.metadata) == []
@@ -109,16 +130,18 @@ def test_opening_an_up_to_date_store_does_not_migrate(url, monkeypatch):
     Store(url).close()
 
 
-def test_store_written_by_a_newer_tarp_is_refused(tmp_path, url):
+def test_store_written_by_a_newer_tarp_is_refused(url):
     Store(url).close()
-    with sqlite3.connect(tmp_path / "runs.db") as conn:
-        conn.execute("UPDATE alembic_version SET version_num = '9999_future'")
+    engine = store_engine.create_store_engine(url)
+    with engine.begin() as conn:
+        conn.execute(text("UPDATE alembic_version SET version_num = '9999_future'"))
+    engine.dispose()
     with pytest.raises(BadInput, match="9999_future.*newer tarp"):
         Store(url)
 
 
-def test_sqlite_settings_wal_busy_timeout_foreign_keys(tmp_path, store):
-    with store._engine.connect() as conn:
+def test_sqlite_settings_wal_busy_timeout_foreign_keys(tmp_path, sqlite_store):
+    with sqlite_store._engine.connect() as conn:
         assert conn.execute(text("PRAGMA journal_mode")).scalar() == "wal"
         assert conn.execute(text("PRAGMA busy_timeout")).scalar() == 30000
         assert conn.execute(text("PRAGMA foreign_keys")).scalar() == 1
@@ -140,6 +163,36 @@ def test_relative_sqlite_url_lands_in_the_working_directory(tmp_path, monkeypatc
 def test_bad_urls_are_bad_input(bad, message):
     with pytest.raises(BadInput, match=message):
         Store(bad)
+
+
+def test_postgresql_urls_use_psycopg(postgres_server, postgres_url):
+    plain = postgres_url.replace("postgresql+psycopg://", "postgresql://")
+    with Store(plain) as store:
+        assert store._engine.dialect.driver == "psycopg"
+        assert store.display_url.startswith("postgresql+psycopg://tarp:***@127.0.0.1:")
+        store.start_run("probe").finish()
+    with Store(plain.replace("postgresql://", "postgres://")) as again:
+        assert [r.status for r in again.list_runs()] == ["completed"]
+
+
+def test_unreachable_or_refused_postgresql_is_one_line_of_bad_input(postgres_server, postgres_url):
+    database = postgres_url.rsplit("/", 1)[1]
+    cases = [(postgres_server.url(database, port=_closed_port()), "Connection refused"),
+             (postgres_server.url(database, password="wrong"), "password authentication failed"),
+             (postgres_server.url("no_such_database"), 'database "no_such_database" does not exist')]
+    for bad, reason in cases:
+        with pytest.raises(BadInput) as caught:
+            Store(bad)
+        message = str(caught.value)
+        assert message.startswith("cannot open store postgresql+psycopg://tarp:***@127.0.0.1:"), message
+        assert reason in message and "\n" not in message and "wrong" not in message, message
+
+
+def _closed_port():
+    """A port on 127.0.0.1 where nothing listens (a wrong host for the store URL)."""
+    from tarp_core.store.local_postgres import free_port
+
+    return free_port()
 
 
 def test_store_pickles_by_url(store):
@@ -225,7 +278,7 @@ def test_a_run_abandoned_at_exit_is_recorded_interrupted(tmp_path, url):
 def test_bad_kind_and_missing_runs_are_bad_input(store):
     with pytest.raises(BadInput, match="unknown run kind 'train'; accepted: collect, expert, pretrain"):
         store.start_run(kind="train")
-    with pytest.raises(BadInput, match=r"^no run with id 7 in sqlite:///.*runs\.db$"):
+    with pytest.raises(BadInput, match=rf"^no run with id 7 in {re.escape(store.display_url)}$"):
         store.get_run(7)
     with pytest.raises(BadInput, match="no parent run with id 42"):
         store.start_run(kind="transfer", parent_id=42)
@@ -456,8 +509,9 @@ def test_a_store_opened_before_fork_works_in_the_child_and_the_parent(store):
     parent.finish()
     assert {r.method: r.status for r in store.list_runs()} == {"parent": "completed", "child": "completed"}
     assert [m.value for m in store.metrics(parent.id)] == [0.5, 0.75]
-    with store._engine.connect() as conn:
-        assert conn.execute(text("PRAGMA integrity_check")).scalar() == "ok"
+    if store._engine.dialect.name == "sqlite":
+        with store._engine.connect() as conn:
+            assert conn.execute(text("PRAGMA integrity_check")).scalar() == "ok"
 
 
 # ---- store identity ----------------------------------------------------------------------------
@@ -475,7 +529,7 @@ def test_store_uid_is_made_once_per_database(tmp_path, url):
 def test_upgrading_a_0002_store_gives_it_a_uid_and_keeps_its_runs(tmp_path, url):
     from alembic import command
 
-    engine = create_engine(url)
+    engine = store_engine.create_store_engine(url)
     with engine.begin() as conn:
         command.upgrade(store_engine._alembic_config(conn), "0002")
         conn.execute(text("INSERT INTO runs (kind, config, status, created_at) "

@@ -6,6 +6,10 @@ writing transaction takes the write lock at its start (`BEGIN IMMEDIATE`, see
 `write_engine`); without that, a reader that later writes can fail at once with
 "database is locked" instead of waiting.
 
+PostgreSQL goes through psycopg 3 (`pip install 'tarp[postgres]'`): `postgresql://` and
+`postgres://` URLs mean `postgresql+psycopg://`. A server that cannot be reached, a wrong
+password or a missing database is BadInput (one line) when the store opens.
+
 The schema is created and upgraded only by the Alembic migrations in
 `runs.db-schema/`, run on open. Opening an up-to-date store costs one query.
 """
@@ -22,6 +26,7 @@ from sqlalchemy.exc import ArgumentError, DisconnectionError, NoSuchModuleError,
 from tarp_core.errors import BadInput, TarpError
 
 BUSY_TIMEOUT_S = 30.0
+CONNECT_TIMEOUT_S = 10  # a database server that does not answer fails the open after this long
 _WRITE_OPTION = "tarp_write"
 
 
@@ -45,6 +50,8 @@ def parse_url(url) -> URL:
                        "sqlite:///runs.db or postgresql://user@host/dbname") from None
     if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database.startswith("~"):
         parsed = parsed.set(database=os.path.expanduser(parsed.database))
+    if parsed.drivername in ("postgresql", "postgres"):  # the driver tarp ships for: psycopg 3
+        parsed = parsed.set(drivername="postgresql+psycopg")
     return parsed
 
 
@@ -52,15 +59,21 @@ def create_store_engine(url) -> Engine:
     """An Engine for `url` with tarp's SQLite settings; BadInput for an unusable URL."""
     parsed = parse_url(url)
     is_sqlite = parsed.get_backend_name() == "sqlite"
-    kwargs = {"connect_args": {"timeout": BUSY_TIMEOUT_S}} if is_sqlite else {"pool_pre_ping": True}
+    if is_sqlite:
+        kwargs = {"connect_args": {"timeout": BUSY_TIMEOUT_S}}
+    else:
+        kwargs = {"pool_pre_ping": True}
+        if parsed.get_backend_name() == "postgresql" and "connect_timeout" not in parsed.query:
+            kwargs["connect_args"] = {"connect_timeout": CONNECT_TIMEOUT_S}
     try:
         engine = create_engine(parsed, **kwargs)
     except NoSuchModuleError:
         raise BadInput(f"bad store URL {display_url(parsed)!r}: unknown database kind "
                        f"{parsed.drivername!r}; use e.g. sqlite:///runs.db or postgresql://...") from None
     except ModuleNotFoundError as err:
+        hint = (" (pip install 'tarp[postgres]')" if parsed.get_backend_name() == "postgresql" else "")
         raise BadInput(f"store URL {display_url(parsed)!r} needs the Python package "
-                       f"{err.name!r}; install it to use this database") from None
+                       f"{err.name!r}; install it to use this database{hint}") from None
     if is_sqlite:
         _tune_sqlite(engine)
     _guard_fork(engine)

@@ -299,6 +299,12 @@ class Store:
         with self._writer.begin() as conn:
             if collect_run_id is not None:
                 self._require_run(conn, collect_run_id, what="collect run")
+            upsert = _conflict_insert(conn, DATASETS)
+            if upsert is not None:  # one statement: two processes registering one file cannot collide
+                statement = upsert.values(path=key, created_at=now, updated_at=now, **fields)
+                statement = statement.on_conflict_do_update(index_elements=[DATASETS.c.path],
+                                                            set_=dict(updated_at=now, **fields))
+                return int(conn.execute(statement.returning(DATASETS.c.id)).scalar_one())
             existing = conn.execute(select(DATASETS.c.id).where(DATASETS.c.path == key)).scalar()
             if existing is not None:
                 conn.execute(update(DATASETS).where(DATASETS.c.id == existing)
@@ -358,11 +364,9 @@ class Store:
         """Label a run (key -> value); a label it already has is kept once."""
         with self._write() as conn:
             self._require_run(conn, run_id)
-            have = {(r.key, r.value) for r in conn.execute(select(RUN_TAGS).where(RUN_TAGS.c.run_id == int(run_id)))}
-            rows = [{"run_id": int(run_id), "key": str(k), "value": str(v)} for k, v in tags.items()
-                    if (str(k), str(v)) not in have]
-            if rows:
-                conn.execute(insert(RUN_TAGS), rows)
+            rows = [{"run_id": int(run_id), "key": str(k), "value": str(v)} for k, v in tags.items()]
+            _insert_once(conn, RUN_TAGS, rows, select(RUN_TAGS).where(RUN_TAGS.c.run_id == int(run_id)),
+                         ("run_id", "key", "value"))
 
     def run_tags(self, run_id: int) -> Dict[str, List[str]]:
         """A run's labels: key -> its values, sorted."""
@@ -543,16 +547,15 @@ class ActiveRun:
         with self.store._write() as conn:
             if conn.execute(select(DATASETS.c.id).where(DATASETS.c.id == dataset_id)).first() is None:
                 raise BadInput(f"no dataset with id {dataset_id} in {self.store.display_url}")
-            used = conn.execute(select(RUN_DATASETS).where(RUN_DATASETS.c.run_id == self.id,
-                                                           RUN_DATASETS.c.dataset_id == dataset_id))
-            if used.first() is None:
-                conn.execute(insert(RUN_DATASETS).values(run_id=self.id, dataset_id=dataset_id))
+            _insert_once(conn, RUN_DATASETS, [{"run_id": self.id, "dataset_id": dataset_id}],
+                         select(RUN_DATASETS).where(RUN_DATASETS.c.run_id == self.id), ("run_id", "dataset_id"))
 
     def update_config(self, values: Mapping) -> None:
         """Merge these keys into the run's stored config."""
         values = normalize_config(values)
         with self.store._write() as conn:
-            stored = conn.execute(select(RUNS.c.config).where(RUNS.c.id == self.id)).scalar_one()
+            stored = conn.execute(select(RUNS.c.config).where(RUNS.c.id == self.id)
+                                  .with_for_update()).scalar_one()
             merged = {**(stored or {}), **values}
             conn.execute(update(RUNS).where(RUNS.c.id == self.id).values(config=merged))
         self._config = merged
@@ -630,6 +633,33 @@ def _finish_abandoned_runs() -> None:
 
 
 # ---- value checks and helpers ------------------------------------------------------------------
+
+def _conflict_insert(conn, table):
+    """INSERT ... ON CONFLICT for this connection's database (SQLite, PostgreSQL), else None."""
+    name = conn.dialect.name
+    if name == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert as dialect_insert
+    elif name == "sqlite":
+        from sqlalchemy.dialects.sqlite import insert as dialect_insert
+    else:
+        return None
+    return dialect_insert(table)
+
+
+def _insert_once(conn, table, rows, existing_query, key_columns) -> None:
+    """Insert the rows whose primary key is not there yet. With ON CONFLICT DO NOTHING where the
+    database has it, so that two processes adding the same row at once both succeed (PostgreSQL's
+    read committed transactions would otherwise let both see it missing and one fail)."""
+    if not rows:
+        return
+    statement = _conflict_insert(conn, table)
+    if statement is not None:
+        conn.execute(statement.on_conflict_do_nothing(), rows)
+        return
+    have = {tuple(getattr(r, c) for c in key_columns) for r in conn.execute(existing_query)}
+    rows = [row for row in rows if tuple(row[c] for c in key_columns) not in have]
+    if rows:
+        conn.execute(insert(table), rows)
 
 def _as_step(step) -> int:
     if isinstance(step, (bool, np.bool_)):
