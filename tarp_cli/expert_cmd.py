@@ -29,15 +29,17 @@ def train(
     stop_at: Optional[float] = typer.Option(None, "--stop-at", help="Stop once every task's evaluated return reaches this."),
     threads: int = typer.Option(1, "--threads", help="Torch threads."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing weights even by a worse expert."),
-    state: Optional[Path] = typer.Option(None, "--state", help="Training-state file, saved at every evaluation and "
-                                         "continued from when it exists (default checkpoints/expert-<env>-<tasks>-seed<seed>/train.pt)."),
+    state: Optional[Path] = typer.Option(None, "--state", help="Training-state file, saved at every evaluation; one "
+                                         "written by an unfinished run of this store with the same settings continues "
+                                         "that run, one of any other run is refused (default checkpoints/expert-<env>-"
+                                         "<tasks>-seed<seed>/train.pt, or a fresh folder beside it when that is another run's)."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Train a state-based SAC expert per task; keeps the best evaluated actor (mean of eval episodes)."""
     from tarp_core.config import expert_config, parse_overrides
     from tarp_core.envs import get_suite
     from tarp_core.policies.expert import WEIGHTS_DIR
-    from tarp_core.rl.expert_training import train_experts
+    from tarp_core.rl.expert_training import open_expert_run, train_experts
 
     suite = get_suite(env)
     tasks = [suite.check_task(t.strip()) for t in task.split(",") if t.strip()]
@@ -48,10 +50,11 @@ def train(
         overrides["stop_at_return"] = stop_at
     config = expert_config(overrides)
     out_dir = out or WEIGHTS_DIR
-    state = state or Path("checkpoints") / f"expert-{env}-{'-'.join(tasks)}-seed{seed}" / "train.pt"
+    default_state = Path("checkpoints") / f"expert-{env}-{'-'.join(tasks)}-seed{seed}" / "train.pt"
     store = get_store()
-    with store.run(kind="expert", method="sac-state", suite=env, task=",".join(tasks), seed=seed,
-                   config=config) as run, rich_progress("steps") as progress:
+    active, state = open_expert_run(store, state or default_state, config, explicit=state is not None,
+                                    suite=env, tasks=tasks, seed=seed)
+    with active as run, rich_progress("steps") as progress:
         result = train_experts(env, tasks, config, out_dir, seed=seed, run=run, progress=progress, threads=threads,
                                overwrite=overwrite, state_path=state)
         for info in result.values():

@@ -55,9 +55,9 @@ def identity(store, run_id, config: Mapping) -> dict:
 
 
 def _describe(ident: Mapping) -> str:
-    store = ident.get("store")
+    store, run_id = ident.get("store"), ident.get("run_id")
     where = f"store {str(store)[:8]}" if store else "no store"
-    return f"run {ident.get('run_id')} of {where}"
+    return f"run {run_id} of {where}" if run_id is not None else f"an unrecorded run of {where}"
 
 
 def check_identity(saved: Optional[Mapping], expected: Mapping, path) -> None:
@@ -95,7 +95,8 @@ def owner_to_resume(store, saved: Optional[Mapping], config: Mapping, path, kind
         raise BadInput(f"{path} holds the files of run {run_id}, which this store does not have; "
                        f"move it aside or use another folder") from None
     if run.kind != kind:
-        raise BadInput(f"{path} holds the files of {run.kind} run {run.id}, not of a {kind} run; use another folder")
+        raise BadInput(f"{path} holds the files of {run.kind} run {run.id}, which {kind} runs cannot continue; "
+                       f"use another folder")
     if saved.get("config_hash") != config_hash(config):
         raise BadInput(f"{path} holds the files of {kind} run {run.id} with another config; run it with the "
                        f"same settings to continue it, or use another folder")

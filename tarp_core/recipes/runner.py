@@ -141,7 +141,7 @@ def _partial_experts_dir(context, scale: str) -> Path:
 
 def _expert(job, inputs, store, context, progress):
     from tarp_core.config import expert_config
-    from tarp_core.rl.expert_training import train_experts
+    from tarp_core.rl.expert_training import open_expert_run, train_experts
 
     p = job.params
     out = _partial_experts_dir(context, p["scale"])
@@ -149,10 +149,11 @@ def _expert(job, inputs, store, context, progress):
     if all(path.is_file() for path in paths.values()):
         return "reused", {t: str(path) for t, path in paths.items()}, None
     config = expert_config({"steps": p["steps"]})
-    with store.run(kind="expert", method="partial", suite=p["suite"], task=",".join(p["tasks"]), seed=0,
-                   config=config) as run:
+    active, state = open_expert_run(store, out / f"state-{p['suite']}.pt", config, explicit=False,
+                                    suite=p["suite"], tasks=p["tasks"], seed=0, method="partial")
+    with active as run:
         train_experts(p["suite"], p["tasks"], config, out, seed=0, run=run, progress=progress,
-                      threads=context["threads"], state_path=out / f"state-{p['suite']}.pt")
+                      threads=context["threads"], state_path=state)
     return "done", {t: str(path) for t, path in paths.items()}, run.id
 
 

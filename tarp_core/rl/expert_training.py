@@ -3,14 +3,20 @@
 Each task is one member of a batched SAC (see sac.py), so training four walker
 experts costs little more than training one. Expert weights are a 1-member actor
 that reads `info["state"]`; `tarp_core.policies.expert` loads them.
+
+The training state file carries the identity of the run that wrote it
+(tarp_core.checkpoint_identity) and is continued only by that run: `open_expert_run`
+reopens the unfinished store run that wrote it, and `train_experts` refuses a state
+file of any other run.
 """
 
 from pathlib import Path
-from typing import Dict, Optional, Sequence
+from typing import Dict, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
 
+from tarp_core import checkpoint_identity as ownership
 from tarp_core.envs import make
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
@@ -52,7 +58,9 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
 
     Unless `overwrite`, an expert already in out_dir is replaced only by one that evaluates better.
     With `state_path`, the whole training state (networks, optimisers, replay, step) is saved there
-    at every evaluation, and training continues from it when the file exists.
+    at every evaluation with the identity of (run's store, run id, config), and training continues
+    from it when the file exists and carries that identity (BadInput otherwise; a store run then drops
+    the metric rows it logged after the saved step).
 
     Returns {task: {"path", "eval_return", "agent_steps"}}. Weights land in out_dir/<suite>-<task>.pt.
     """
@@ -75,8 +83,11 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
     obs = np.stack([env.reset(seed=seed + 7 * i)[0] for i, env in enumerate(envs)])
     best: Dict[str, Dict] = {} if overwrite else _existing(out_dir, suite, tasks)
     first = 1
+    identity = ownership.identity(getattr(run, "store", None), getattr(run, "id", None), config)
     if state_path is not None and Path(state_path).is_file():
-        first = _load_state(state_path, sac, replay, rng, tasks) + 1
+        first = _load_state(state_path, sac, replay, rng, tasks, identity) + 1
+        if hasattr(run, "truncate_metrics"):
+            run.truncate_metrics(first - 1)
     episode_return, recent = np.zeros(m), [[] for _ in range(m)]
     for step in range(first, total + 1):
         if step <= initial:
@@ -109,7 +120,7 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
                     save_expert(path, sac, i, suite, task, state_dim, action_dim, config, ret, step)
                     best[task] = {"path": str(path), "eval_return": ret, "agent_steps": step}
             if state_path is not None:
-                _save_state(state_path, sac, replay, rng, tasks, step)
+                _save_state(state_path, sac, replay, rng, tasks, step, identity)
             if stop_at is not None and all(best[t]["eval_return"] >= float(stop_at) for t in tasks):
                 progress("expert " + ",".join(tasks), step, step)
                 break
@@ -121,18 +132,55 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
     return best
 
 
-def _save_state(path, sac: SAC, replay: FeatureReplay, rng, tasks, step: int) -> None:
+def saved_identity(state_path) -> Optional[Dict]:
+    """None when there is no training state at `state_path`, else the identity it carries ({} for none)."""
+    path = Path(state_path)
+    if not path.is_file():
+        return None
+    state = torch.load(path, map_location="cpu", weights_only=False)
+    return dict(state.get(ownership.IDENTITY_KEY) or {})
+
+
+def open_expert_run(store, state_path, config: Dict, explicit: bool, suite: str, tasks: Sequence[str],
+                    seed: int, method: str = "sac-state") -> Tuple[object, Path]:
+    """(the store run that trains into `state_path`, the state path it uses).
+
+    The unfinished expert run of this store that wrote `state_path` with this config is resumed;
+    otherwise a new run starts. A state file of any other run (another store's, a completed run's,
+    another config's) is refused in one line when the path was `explicit`, and otherwise makes the
+    new run use a fresh path beside it, <folder>-run<id>-<store uid>/<name>.
+    """
+    path = Path(state_path)
+    try:
+        resume_id = ownership.owner_to_resume(store, saved_identity(path), config, path, "expert")
+        taken = False
+    except BadInput:
+        if explicit:
+            raise
+        resume_id, taken = None, True
+    if resume_id is not None:
+        return store.resume_run(resume_id, config=config), path
+    run = store.start_run(kind="expert", method=method, suite=suite, task=",".join(tasks), seed=seed, config=config)
+    if taken:
+        uid = ownership.store_uid(store) or "local"
+        path = path.parent.with_name(f"{path.parent.name}-run{run.id}-{uid[:8]}") / path.name
+    return run, path
+
+
+def _save_state(path, sac: SAC, replay: FeatureReplay, rng, tasks, step: int, identity: Dict) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {"tasks": list(tasks), "step": step, "sac": sac.training_state(), "replay": replay.state_dict(),
-             "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state()}
+             "rng": rng.bit_generator.state, "torch_rng": torch.get_rng_state(),
+             ownership.IDENTITY_KEY: dict(identity)}
     tmp = path.with_suffix(path.suffix + ".partial")
     torch.save(state, tmp)
     tmp.replace(path)  # a crash mid-save keeps the previous state
 
 
-def _load_state(path, sac: SAC, replay: FeatureReplay, rng, tasks) -> int:
+def _load_state(path, sac: SAC, replay: FeatureReplay, rng, tasks, identity: Dict) -> int:
     state = torch.load(path, map_location="cpu", weights_only=False)
+    ownership.check_identity(state.get(ownership.IDENTITY_KEY), identity, path)
     if state["tasks"] != list(tasks):
         raise BadInput(f"{path} holds the training state of tasks {state['tasks']}, not {list(tasks)}")
     sac.load_training_state(state["sac"])
