@@ -87,7 +87,7 @@ def test_distractor_fills_exactly_the_off_road_area(task):
     assert 0.2 < off_road.mean() < 0.95
     # Outside the off-road area nothing changes; inside it the frame is the distractor video's.
     assert np.array_equal(frame_k[~off_road], frame_c[~off_road])
-    video = keyed._distractor.frame(keyed._t)
+    video = keyed.pixels.distractor.frame(keyed.pixels.t)
     assert np.array_equal(frame_k[off_road], video[off_road])
     assert not key_mask(frame_k).any()
     # Off-road pixels really are off the road, road-grey pixels on it (0.75 m: a pixel and a half).

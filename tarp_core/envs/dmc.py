@@ -19,7 +19,8 @@ from dm_control.rl import control
 from dm_control.suite import walker
 from dm_control.utils import rewards
 
-from tarp_core.envs.distractors import KEY_COLOUR, composite, make_distractor
+from tarp_core.envs.distractors import KEY_COLOUR
+from tarp_core.envs.pixels import PixelObservation
 from tarp_core.envs.registry import Suite
 
 TASKS = ("stand", "walk", "walk_back", "run")
@@ -111,18 +112,17 @@ class WalkerEnv(gym.Env):
                                            action_spec.maximum.astype(np.float32), dtype=np.float32)
         state_dim = sum(int(np.prod(s.shape)) for s in self._env.observation_spec().values())
         self.state_dim = state_dim
+        self._renderer = None
         if observation == "state":
             self.observation_space = gym.spaces.Box(-np.inf, np.inf, (state_dim,), np.float32)
-            self._distractor = None
+            self.pixels = None
             self.distractors = None
         else:
-            self.observation_space = gym.spaces.Box(0, 255, (frame_stack * 3, image_size, image_size), np.uint8)
-            self._distractor = make_distractor(distractors, image_size=image_size, split=split)
-            self.distractors = str(self._distractor.spec)  # canonical spec, e.g. for dataset attrs
-            self._renderer = None
-            self._frames = None
+            self.pixels = PixelObservation(self._render_scene, image_size, frame_stack, channels=3,
+                                           distractors=distractors, split=split)
+            self.observation_space = self.pixels.observation_space
+            self.distractors = self.pixels.distractors  # canonical spec, e.g. for dataset attrs
         self._background_id = -1
-        self._t = 0
 
     # rendering -------------------------------------------------------------
     def _make_renderer(self):
@@ -130,7 +130,7 @@ class WalkerEnv(gym.Env):
 
         model = self._env.physics.model.ptr
         model.vis.quality.offsamples = 0  # multisampling would blur the colour key's edge
-        keyed = self._distractor.num_videos > 0
+        keyed = self.pixels.keyed
         if keyed:
             _paint_skybox(model, KEY_COLOUR)
         renderer = mujoco.Renderer(model, self.image_size, self.image_size)
@@ -143,41 +143,31 @@ class WalkerEnv(gym.Env):
             renderer.scene.flags[mujoco.mjtRndFlag.mjRND_HAZE] = 0
         return renderer
 
-    def _render_frame(self) -> np.ndarray:
+    def _render_scene(self) -> np.ndarray:
         if self._renderer is None:
             self._renderer = self._make_renderer()
         self._renderer.update_scene(self._env.physics.data.ptr, camera=0)
-        frame = self._renderer.render()
-        return composite(frame, self._distractor.frame(self._t))
+        return self._renderer.render()
 
     def render_frame(self) -> np.ndarray:
         """The current (H, W, 3) uint8 frame with the distractor composited."""
-        return self._render_frame()
+        return self.pixels.frame()
 
     # gymnasium API -----------------------------------------------------------
     def _observe(self, time_step, first: bool):
         state = flat_state(time_step.observation)
         info = {"state": state, "background_id": self._background_id}
-        if self.observation_kind == "state":
+        if self.pixels is None:
             return state, info
-        frame = self._render_frame().transpose(2, 0, 1)  # (3, H, W)
-        if first:
-            self._frames = np.repeat(frame[None], self.frame_stack, axis=0)
-        else:
-            self._frames[:-1] = self._frames[1:]
-            self._frames[-1] = frame
-        info["frame"] = frame
-        return self._frames.reshape(-1, self.image_size, self.image_size).copy(), info
+        obs, info["frame"] = self.pixels.observe(first)
+        return obs, info
 
     def reset(self, *, seed=None, options=None):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
             self._env.task._random = np.random.RandomState(seed)
-        self._t = 0
-        if self._distractor is not None:
-            if seed is not None:  # a seeded reset shows the same video whatever came before
-                self._distractor.background_id = -1
-            self._background_id = self._distractor.reset(self._rng)
+        if self.pixels is not None:
+            self._background_id = self.pixels.reset(self._rng, seeded=seed is not None)
         return self._observe(self._env.reset(), first=True)
 
     def step(self, action):
@@ -188,7 +178,6 @@ class WalkerEnv(gym.Env):
             reward += time_step.reward or 0.0
             if time_step.last():
                 break
-        self._t += 1
         obs, info = self._observe(time_step, first=False)
         # The walker never terminates; the time limit truncates the episode.
         return obs, float(reward), False, bool(time_step.last()), info

@@ -51,6 +51,7 @@ import gymnasium as gym
 import numpy as np
 
 from tarp_core.envs.doom_reward import PRETRAIN_TASKS, TARGET_TASKS, Measurements, doom_reward, task_weights
+from tarp_core.envs.pixels import PixelObservation
 from tarp_core.envs.registry import Suite
 from tarp_core.errors import BadInput
 
@@ -110,38 +111,6 @@ def object_kind(label) -> str:
     if label.object_category in PICKUP_CATEGORIES:
         return "pickup"
     return ""
-
-
-class AreaResize:
-    """Area-average resizing of (n_rows, n_cols) frames to (size, size), as a few weighted row gathers.
-
-    Each output pixel averages its share of the input rows and columns. With at most
-    ceil(n_in / size) + 1 inputs per output, gathers beat a BLAS matrix product (which,
-    with its threads contending for busy cores, measured 35 ms a frame here).
-    """
-
-    def __init__(self, n_rows: int, n_cols: int, size: int):
-        self.rows = self._taps(n_rows, size)
-        self.cols = self._taps(n_cols, size)
-
-    @staticmethod
-    def _taps(n_in: int, n_out: int):
-        """(index, weight) arrays of shape (n_out, taps): the inputs of each output and their shares."""
-        edges = np.linspace(0.0, n_in, n_out + 1)
-        taps = int(math.ceil(n_in / n_out)) + 1
-        index, weight = np.zeros((n_out, taps), np.int64), np.zeros((n_out, taps), np.float32)
-        for i in range(n_out):
-            lo, hi = edges[i], edges[i + 1]
-            for k, j in enumerate(range(int(math.floor(lo)), min(int(math.ceil(hi)), n_in))):
-                index[i, k], weight[i, k] = j, (min(hi, j + 1) - max(lo, j)) / (hi - lo)
-        return index, weight
-
-    def __call__(self, frame: np.ndarray) -> np.ndarray:
-        (ri, rw), (ci, cw) = self.rows, self.cols
-        x = frame.astype(np.float32)
-        x = (x[ri] * rw[:, :, None]).sum(1)          # (size, n_cols)
-        x = (x[:, ci] * cw[None]).sum(2)             # (size, size)
-        return (x + 0.5).clip(0, 255).astype(np.uint8)
 
 
 def _resolution(vzd, image_size: int):
@@ -214,17 +183,17 @@ class DoomEnv(gym.Env):
         self.split = split
         self.state_dim = len(STATE_FIELDS)
         self.action_space = gym.spaces.Discrete(len(ACTIONS))
+        self.pixels = None
         if observation == "state":
             self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.state_dim,), np.float32)
-        else:
-            self.observation_space = gym.spaces.Box(0, 255, (self.frame_stack, self.image_size, self.image_size),
-                                                    np.uint8)
+        else:  # the game's own clutter, no video: grey frames, area-averaged to image_size
+            self.pixels = PixelObservation(lambda: self._screen, self.image_size, self.frame_stack, channels=1,
+                                           distractors=None)
+            self.observation_space = self.pixels.observation_space
         self._rng = np.random.default_rng(seed)
         self._game, (height, width) = self._make_game(vzd, seed)
         self._vars = [getattr(vzd.GameVariable, name) for name in GAME_VARIABLES]
-        self._resize = AreaResize(height, width, self.image_size)
-        self._frames = None
-        self._frame = np.zeros((self.image_size, self.image_size), np.uint8)
+        self._screen = np.zeros((height, width), np.uint8)  # the last screen the game showed
         self._measurements = Measurements(0.0, 0.0, 0.0)
         self._frags, self._last_counts = 0.0, None
 
@@ -293,21 +262,16 @@ class DoomEnv(gym.Env):
         game_state = self._game.get_state()  # None once the episode is over: the last frame stays
         labels = ()
         if game_state is not None:
-            self._frame = self._resize(game_state.screen_buffer)
+            self._screen = game_state.screen_buffer
             labels = game_state.labels
         values = self._read()
         self._measurements = Measurements(values["AMMO2"], values["HEALTH"], values["FRAGS"])
         state = self._state(values, labels)
         info = {"state": state, "background_id": BACKGROUND_ID, "measurements": self._measurements}
-        if self.observation_kind == "state":
+        if self.pixels is None:
             return state.copy(), info
-        if first:
-            self._frames = np.repeat(self._frame[None], self.frame_stack, axis=0)
-        else:
-            self._frames[:-1] = self._frames[1:]
-            self._frames[-1] = self._frame
-        info["frame"] = self._frame[None].copy()
-        return self._frames.copy(), info
+        obs, info["frame"] = self.pixels.observe(first)
+        return obs, info
 
     # gymnasium API ---------------------------------------------------------------
     def reset(self, *, seed=None, options=None):

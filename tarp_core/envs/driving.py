@@ -48,9 +48,10 @@ from highway_env.road.lane import CircularLane, StraightLane  # noqa: E402
 from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
 from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 
-from tarp_core.envs.distractors import KEY_COLOUR, composite, make_distractor  # noqa: E402
+from tarp_core.envs.distractors import KEY_COLOUR  # noqa: E402
 from tarp_core.envs.driving_render import EGO_COLOUR, OFFROAD_COLOUR, ROAD_GREY, TopDownView  # noqa: E402
 from tarp_core.envs.driving_reward import carla_reward, collision_intensity, reward_terms  # noqa: E402
+from tarp_core.envs.pixels import PixelObservation  # noqa: E402
 from tarp_core.envs.registry import Suite  # noqa: E402
 
 SIMULATION_FREQUENCY = 15  # Hz
@@ -433,20 +434,18 @@ class DrivingEnv(gym.Env):
         self.state_dim = STATE_DIM
         if observation == "state":
             self.observation_space = gym.spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)
-            self._distractor = None
+            self.pixels = None
             self.distractors = None
         else:
-            self.observation_space = gym.spaces.Box(0, 255, (frame_stack * 3, image_size, image_size), np.uint8)
-            self._distractor = make_distractor(distractors, image_size=image_size, split=split)
-            self.distractors = str(self._distractor.spec)
-            keyed = self._distractor.num_videos > 0
-            self._view = TopDownView(image_size, KEY_COLOUR if keyed else OFFROAD_COLOUR)
-            self._frames = None
+            self.pixels = PixelObservation(self._render_scene, image_size, frame_stack, channels=3,
+                                           distractors=distractors, split=split)
+            self.observation_space = self.pixels.observation_space
+            self.distractors = self.pixels.distractors
+            self._view = TopDownView(image_size, KEY_COLOUR if self.pixels.keyed else OFFROAD_COLOUR)
         self._background_id = -1
         self._colours = {}
         self._colour_rng = None
         self.density = DENSITIES[1]
-        self._t = 0
 
     # scene -----------------------------------------------------------------------------------
     @property
@@ -497,28 +496,24 @@ class DrivingEnv(gym.Env):
 
     def render_frame(self) -> np.ndarray:
         """The current (H, W, 3) uint8 frame with the distractor composited."""
+        return self.pixels.frame()
+
+    def _render_scene(self) -> np.ndarray:
         sim = self._sim
         vehicles = list(sim.road.vehicles)
         colours = [self._colours[id(v)][1] for v in vehicles]
         ego = sim.vehicle
         order = [i for i, v in enumerate(vehicles) if v is not ego] + [vehicles.index(ego)]  # ego on top
-        frame = self._view.render(sim.layout, sim.road.network, ego.position,
-                                  [vehicles[i] for i in order], [colours[i] for i in order])
-        return composite(frame, self._distractor.frame(self._t))
+        return self._view.render(sim.layout, sim.road.network, ego.position,
+                                 [vehicles[i] for i in order], [colours[i] for i in order])
 
     def _observe(self, first: bool, done: bool):
         info = {"state": self.state(), "background_id": self._background_id,
                 "success": float(done and self._sim.succeeded()), "density": self.density, "sim": self._sim}
-        if self.observation_kind == "state":
+        if self.pixels is None:
             return info["state"], info
-        frame = self.render_frame().transpose(2, 0, 1)
-        if first:
-            self._frames = np.repeat(frame[None], self.frame_stack, axis=0)
-        else:
-            self._frames[:-1] = self._frames[1:]
-            self._frames[-1] = frame
-        info["frame"] = frame
-        return self._frames.reshape(-1, self.image_size, self.image_size).copy(), info
+        obs, info["frame"] = self.pixels.observe(first)
+        return obs, info
 
     # gymnasium API -----------------------------------------------------------------------------
     def _seed_generators(self, seed) -> None:
@@ -530,11 +525,8 @@ class DrivingEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         if seed is not None:
             self._seed_generators(seed)
-        self._t = 0
-        if self._distractor is not None:
-            if seed is not None:  # a seeded reset shows the same video whatever came before
-                self._distractor.background_id = -1
-            self._background_id = self._distractor.reset(self._video_rng)
+        if self.pixels is not None:
+            self._background_id = self.pixels.reset(self._video_rng, seeded=seed is not None)
         self._configure_traffic()
         self._colour_rng = np.random.default_rng(self._rng.integers(2**32))
         self._colours = {}
@@ -551,7 +543,6 @@ class DrivingEnv(gym.Env):
             self._colour_new_vehicles()
             if terminated or truncated:
                 break
-        self._t += 1
         obs, info = self._observe(first=False, done=terminated or truncated)
         return obs, float(reward), bool(terminated), bool(truncated and not terminated), info
 

@@ -25,7 +25,8 @@ import warnings
 import gymnasium as gym
 import numpy as np
 
-from tarp_core.envs.distractors import KEY_COLOUR, composite, make_distractor
+from tarp_core.envs.distractors import KEY_COLOUR
+from tarp_core.envs.pixels import PixelObservation
 from tarp_core.envs.registry import Suite
 
 PRETRAIN_TASKS = ("button-press", "button-press-topdown", "button-press-topdown-wall", "plate-slide",
@@ -89,58 +90,46 @@ class MetaWorldEnv(gym.Env):
         self.max_env_steps = int(self._env.max_path_length)
         if observation == "state":
             self.observation_space = gym.spaces.Box(-np.inf, np.inf, (self.state_dim,), np.float32)
-            self._distractor = None
+            self.pixels = None
             self.distractors = None
         else:
-            self.observation_space = gym.spaces.Box(0, 255, (frame_stack * 3, image_size, image_size), np.uint8)
-            self._distractor = make_distractor(distractors, image_size=image_size, split=split)
-            self.distractors = str(self._distractor.spec)  # canonical spec, e.g. for dataset attrs
+            self.pixels = PixelObservation(self._render_scene, image_size, frame_stack, channels=3,
+                                           distractors=distractors, split=split)
+            self.observation_space = self.pixels.observation_space
+            self.distractors = self.pixels.distractors  # canonical spec, e.g. for dataset attrs
         self._renderer = None
-        self._frames = None
         self._background_id = -1
         self.goal_index = -1
-        self._t = 0
 
     # rendering -------------------------------------------------------------
-    def _render_frame(self) -> np.ndarray:
+    def _render_scene(self) -> np.ndarray:
         if self._renderer is None:
             from tarp_core.envs.metaworld_render import KeyedRenderer
 
-            keyed = self._distractor.num_videos > 0
             self._renderer = KeyedRenderer(self._env.model, self.image_size, CAMERA,
-                                           key_colour=KEY_COLOUR if keyed else None, upside_down=True)
-        frame = self._renderer.render(self._env.data)
-        return composite(frame, self._distractor.frame(self._t))
+                                           key_colour=KEY_COLOUR if self.pixels.keyed else None, upside_down=True)
+        return self._renderer.render(self._env.data)
 
     def render_frame(self) -> np.ndarray:
         """The current (H, W, 3) uint8 frame with the distractor composited."""
-        return self._render_frame()
+        return self.pixels.frame()
 
     # gymnasium API -----------------------------------------------------------
     def _observe(self, mw_obs, success: float, first: bool):
         state = np.asarray(mw_obs, np.float32)
         info = {"state": state, "background_id": self._background_id, "success": success}
-        if self.observation_kind == "state":
+        if self.pixels is None:
             return state.copy(), info
-        frame = self._render_frame().transpose(2, 0, 1)  # (3, H, W)
-        if first:
-            self._frames = np.repeat(frame[None], self.frame_stack, axis=0)
-        else:
-            self._frames[:-1] = self._frames[1:]
-            self._frames[-1] = frame
-        info["frame"] = frame
-        return self._frames.reshape(-1, self.image_size, self.image_size).copy(), info
+        obs, info["frame"] = self.pixels.observe(first)
+        return obs, info
 
     def reset(self, *, seed=None, options=None):
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        self._t = 0
         self.goal_index = int(self._rng.integers(len(self._tasks)))
         self._env.set_task(self._tasks[self.goal_index])
-        if self._distractor is not None:
-            if seed is not None:  # a seeded reset shows the same video whatever came before
-                self._distractor.background_id = -1
-            self._background_id = self._distractor.reset(self._rng)
+        if self.pixels is not None:
+            self._background_id = self.pixels.reset(self._rng, seeded=seed is not None)
         mw_obs, _ = self._env.reset()
         return self._observe(mw_obs, 0.0, first=True)
 
@@ -156,7 +145,6 @@ class MetaWorldEnv(gym.Env):
             truncated = self._env.curr_path_length >= self.max_env_steps
             if truncated:
                 break
-        self._t += 1
         obs, info = self._observe(mw_obs, success, first=False)
         return obs, reward, False, truncated, info
 
