@@ -9,40 +9,57 @@ import typer
 
 from tarp_cli.context import get_store
 from tarp_cli.progress import console, rich_progress
+from tarp_core.devices import DEVICE_HELP
 from tarp_core.errors import BadInput
+
+DEFAULT_THREADS = 1
 
 
 def register(app: typer.Typer) -> None:
     app.command("transfer")(transfer)
 
 
-def parse_seeds(text: str) -> List[int]:
+def parse_seeds(text: str, option: str = "--seeds") -> List[int]:
     try:
         seeds = [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
-        raise BadInput(f"--seeds expects comma-separated integers, got {text!r}") from None
+        raise BadInput(f"{option} expects comma-separated integers, got {text!r}") from None
     if not seeds:
-        raise BadInput("--seeds is empty")
+        raise BadInput(f"{option} is empty")
+    if len(set(seeds)) != len(seeds):
+        raise BadInput(f"{option} names a value twice: {text!r}")
     return seeds
 
 
 def transfer(
     env: str = typer.Option("dmc", "--env", help="Task suite."),
     task: Optional[str] = typer.Option(None, "--task", help="Target task (default: the suite's first target task)."),
-    encoder: str = typer.Option(..., "--encoder",
+    encoder: Optional[str] = typer.Option(None, "--encoder",
                                 help="A pretrain run id, an encoder checkpoint file, 'scratch' (random init, "
                                      "trained end to end), 'oracle' (the true low-dimensional state) or "
                                      "'policy-transfer[:<run id>]' (SAC finetunes a BC policy pretrained on all "
                                      "pretraining tasks: the latest policy-bc run in the store that fits, or the "
                                      "one named; pretrained first when there is none)."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Environment steps (agent steps x action repeat)."),
-    seeds: str = typer.Option("0", "--seeds", help="Comma-separated seeds; one run per seed."),
+    seeds: str = typer.Option("0", "--seeds", help="Comma-separated seeds; one run per seed. The seeds train together "
+                                                   "as members of one batched SAC, each env in its own worker process."),
+    seed_batch: Optional[int] = typer.Option(None, "--seed-batch", min=1,
+                                             help="At most this many seeds per process (default: all); 1 trains "
+                                                  "them one after another, each env in this process."),
     finetune: bool = typer.Option(False, "--finetune", help="Train the pretrained encoder with the critic's gradient."),
     size: str = typer.Option("small", "--size", help="Network size preset: small (256-wide MLPs, fits 2 CPU cores) "
                                                      "or paper (appendix D: 1024-wide, batch 256)."),
     distractors: str = typer.Option("images", "--distractors", help="images | davis:<dir> | noise | none"),
     set_: List[str] = typer.Option([], "--set", help="Override a hyperparameter, key=value (repeatable)."),
-    threads: int = typer.Option(2, "--threads", help="Torch threads."),
+    threads: int = typer.Option(DEFAULT_THREADS, "--threads", min=1,
+                                help="Torch threads of the learner. The default (1) leaves the other core to the "
+                                     "envs and keeps a run fast when other jobs share the machine; 2 can help on an "
+                                     "idle machine (docs/results.md)."),
+    device: str = typer.Option("auto", "--device", help=DEVICE_HELP),
+    resume: Optional[str] = typer.Option(None, "--resume",
+                                         help="Continue killed or interrupted transfer runs (comma-separated run "
+                                              "ids) from their last checkpoints, in the same runs; their settings "
+                                              "come from the store, so give no other run options."),
     algo: Optional[str] = typer.Option(None, "--algo",
                                        help="sac (RL from the task reward) or sqil (soft Q imitation of expert "
                                             "demonstrations: demo steps reward 1, the agent's own 0; the task "
@@ -55,15 +72,26 @@ def transfer(
     as_json: bool = typer.Option(False, "--json", help="Print the run ids and final returns as JSON."),
 ):
     """Train SAC (PPO on suites with discrete actions, SQIL with --algo sqil) on the target task; the learning
-    curve (env steps vs eval return) goes into the store."""
+    curve (env steps vs eval return) goes into the store. Runs checkpoint at every evaluation and continue
+    after a kill with --resume."""
     import torch
+
+    from tarp_core.devices import resolve_device
+
+    resolve_device(device)  # a missing GPU is refused before anything starts
+    torch.set_num_threads(threads)
+    if resume is not None:
+        return _resume(resume, device, as_json)
+    if encoder is None:
+        raise BadInput("--encoder is required (a pretrain run id, a checkpoint file, scratch, oracle or "
+                       "policy-transfer), unless --resume names runs to continue")
 
     from tarp_core.config import parse_overrides, sac_config
     from tarp_core.envs import get_suite
     from tarp_core.envs.distractors import DistractorSpec
     from tarp_core.rl.policy_transfer import is_policy_transfer
     from tarp_core.rl.transfer import resolve_representation
-    from tarp_core.rl.transfer import transfer as run_transfer
+    from tarp_core.rl.transfer import transfer_seeds
 
     suite = get_suite(env)
     task = suite.check_task(task or suite.target_tasks[0])
@@ -82,12 +110,12 @@ def transfer(
         raise BadInput("--demos is for --algo sqil")
     if algo == "sqil":
         from tarp_core.config import sqil_config
-        from tarp_core.rl.sqil import sqil_transfer
+        from tarp_core.rl.sqil import sqil_demos
 
         config = sqil_config(env, size, overrides)
     elif suite.discrete:  # PPO (appendix D's ViZDoom learner) for discrete actions
         from tarp_core.config import ppo_config
-        from tarp_core.rl.ppo_transfer import ppo_transfer as run_transfer
+        from tarp_core.rl.ppo_transfer import ppo_transfer
 
         config = ppo_config(env, size, overrides)
     else:
@@ -95,25 +123,46 @@ def transfer(
     if suite.discrete and is_policy_transfer(encoder):
         raise BadInput(f"policy-transfer finetunes a SAC policy; suite {env} has discrete actions (PPO)")
     store = get_store()
-    torch.set_num_threads(threads)
     # Refuse a bad encoder before any run starts (policy-transfer: pretrain its policy if the store has none).
     resolve_representation(encoder, env, finetune, store, config=config, pretrain_missing=False)
-    if algo == "sqil":  # refuse missing demos before any run starts, then read them once per seed
+    if algo == "sqil":  # refuse missing demos before any run starts, then read them once per batch
         from tarp_core.rl.sqil import default_demos
 
         demos = os.path.abspath(demos) if demos is not None else default_demos(store, env, task)
-
-        def run_transfer(env, task, encoder, config, **kwargs):
-            return sqil_transfer(env, task, encoder, config, demos=demos, **kwargs)
-    results = []
+    batch = len(seed_list) if seed_batch is None else seed_batch
+    batches = [seed_list[i:i + batch] for i in range(0, len(seed_list), batch)]
+    run_ids = []
     with rich_progress("env steps") as progress:
         if is_policy_transfer(encoder):  # pretrain the policy once, before the first seed
             resolve_representation(encoder, env, finetune, store, config=config, progress=progress)
-        for seed in seed_list:
-            run_id = run_transfer(env, task, encoder, config, seed=seed, finetune=finetune,
-                                  distractors=distractors, store=store, progress=progress)
-            series = store.metric_series([run_id], "eval/return")[run_id]
-            results.append({"run_id": run_id, "seed": seed, "final_return": float(series[1][-1])})
+        for seeds_now in batches:
+            if suite.discrete:
+                run_ids += [ppo_transfer(env, task, encoder, config, seed=seed, finetune=finetune,
+                                         distractors=distractors, store=store, progress=progress, device=device)
+                            for seed in seeds_now]
+                continue
+            imitation = sqil_demos(demos, config) if algo == "sqil" else None
+            run_ids += transfer_seeds(env, task, encoder, config, seeds_now, finetune=finetune,
+                                      distractors=distractors, store=store, progress=progress,
+                                      imitation=imitation, device=device)
+    _print_results(store, run_ids, as_json)
+
+
+def _resume(resume: str, device: str, as_json: bool) -> None:
+    from tarp_core.rl.transfer import resume_transfer
+
+    run_ids = parse_seeds(resume, "--resume")
+    store = get_store()
+    with rich_progress("env steps") as progress:
+        done = resume_transfer(run_ids, store, progress=progress, device=device)
+    _print_results(store, done, as_json)
+
+
+def _print_results(store, run_ids, as_json: bool) -> None:
+    results = []
+    for run_id in run_ids:
+        series = store.metric_series([run_id], "eval/return")[run_id]
+        results.append({"run_id": run_id, "seed": store.get_run(run_id).seed, "final_return": float(series[1][-1])})
     if as_json:
         typer.echo(json.dumps(results, indent=2))
     else:

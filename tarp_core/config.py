@@ -62,18 +62,30 @@ PRETRAIN_METHOD = {
         "augment.shift": 4,             # obs and next_obs shifted independently (DrQ)
     },
     "vae": {
-        "vae.beta": 100.0,              # beta constraint (dmc): KL weight 1/beta vs summed pixel error
+        "vae.beta_mode": "learned",     # learned: beta by dual gradient descent toward target_kl (the paper's code)
+        "vae.target_kl": 100.0,         # beta constraint (dmc): target per-dimension mean KL (learned mode)
+        "vae.beta": 100.0,              # fixed mode only: KL summed over z weighted 1/beta vs summed pixel error
+        "vae.beta_lr": 3e-4,            # learned mode: RAdam step of log beta
+        "vae.initial_beta": 1.0,
         "augment.shift": 0,
     },
     "pred-o": {
-        "pred.beta": 50.0,              # beta constraint (dmc), same convention as vae.beta
+        "pred.beta_mode": "learned",    # as vae.beta_mode
+        "pred.target_kl": 50.0,         # beta constraint (dmc): target per-dimension mean KL (learned mode)
+        "pred.beta": 50.0,              # fixed mode only, same convention as vae.beta
+        "pred.beta_lr": 3e-4,
+        "pred.initial_beta": 1.0,
         "pred.horizon": 6,              # predicted future frames (dmc)
         "pred.z": 32,                   # stochastic latent per step (SVG-LP)
         "pred.rnn_hidden": 256,         # posterior, prior and predictor LSTMs
         "augment.shift": 0,
     },
     "pred-r+o": {
+        "pred.beta_mode": "learned",
+        "pred.target_kl": 50.0,
         "pred.beta": 50.0,
+        "pred.beta_lr": 3e-4,
+        "pred.initial_beta": 1.0,
         "pred.horizon": 6,
         "pred.z": 32,
         "pred.rnn_hidden": 256,
@@ -104,15 +116,15 @@ PRETRAIN_SUITE = {
         "tarp-bc": {"bc.sequence": 8},          # the LSTM (512) predicting 8-step action sequences
         "tarp-v+bc": {"bc.sequence": 8},
         "tarp-bisim": {"bisim.weight": 0.01},
-        "vae": {"vae.beta": 10.0},
-        "pred-o": {"pred.beta": 5.0, "pred.horizon": 8},
-        "pred-r+o": {"pred.beta": 5.0, "pred.horizon": 8},
+        "vae": {"vae.target_kl": 10.0, "vae.beta": 10.0},
+        "pred-o": {"pred.target_kl": 5.0, "pred.beta": 5.0, "pred.horizon": 8},
+        "pred-r+o": {"pred.target_kl": 5.0, "pred.beta": 5.0, "pred.horizon": 8},
     },
     "doom": {
         "tarp-cql": {"cql.alpha": 1.0},
         "tarp-bisim": {"bisim.weight": 10.0},
-        "pred-o": {"pred.beta": 10.0},
-        "pred-r+o": {"pred.beta": 10.0},
+        "pred-o": {"pred.target_kl": 10.0, "pred.beta": 10.0},
+        "pred-r+o": {"pred.target_kl": 10.0, "pred.beta": 10.0},
     },
 }
 
@@ -153,6 +165,8 @@ TRANSFER_COMMON = {
     "eval_every": 10000,      # environment steps between evaluations
     "eval_episodes": 5,
     "episode_steps": None,    # cap on agent steps per episode (None: the env's own limit; quick runs)
+    "checkpoint_every": None, # environment steps between resumable checkpoints (None: at each evaluation)
+    "log_every": 500,         # agent steps between logged learner metrics (losses, alpha)
     "size": "small",
 }
 

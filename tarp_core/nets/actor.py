@@ -18,10 +18,19 @@ class SquashedGaussianActor(nn.Module):
         super().__init__()
         self.net = BatchedMLP(members, feature_dim, hidden, 2 * action_dim, layers)
 
+    def distribution(self, features: torch.Tensor):
+        """(mean, log_std) of the pre-tanh Gaussian for features (M, B, D)."""
+        mean, log_std = self.net(features).chunk(2, dim=-1)
+        return mean, LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
+
+    @staticmethod
+    def sample(mean: torch.Tensor, log_std: torch.Tensor, noise=None):
+        """(action, log_prob) from standard normal `noise`; tanh(mean) and None when noise is None."""
+        if noise is None:
+            return torch.tanh(mean), None
+        return tanh_gaussian(mean, log_std, noise)
+
     def forward(self, features: torch.Tensor, deterministic: bool = False):
         """(action, log_prob) for features (M, B, D); log_prob is None when deterministic."""
-        mean, log_std = self.net(features).chunk(2, dim=-1)
-        log_std = LOG_STD_MIN + 0.5 * (LOG_STD_MAX - LOG_STD_MIN) * (torch.tanh(log_std) + 1)
-        if deterministic:
-            return torch.tanh(mean), None
-        return tanh_gaussian(mean, log_std, torch.randn_like(mean))
+        mean, log_std = self.distribution(features)
+        return self.sample(mean, log_std, None if deterministic else torch.randn_like(mean))

@@ -16,9 +16,18 @@ class BatchedLinear(nn.Module):
         super().__init__()
         self.weight = nn.Parameter(torch.empty(members, in_features, out_features))
         self.bias = nn.Parameter(torch.empty(members, 1, out_features))
-        bound = 1.0 / math.sqrt(in_features)  # nn.Linear's default initialisation, per member
-        nn.init.uniform_(self.weight, -bound, bound)
-        nn.init.uniform_(self.bias, -bound, bound)
+        nn.init.uniform_(self.weight, -self.bound, self.bound)
+        nn.init.uniform_(self.bias, -self.bound, self.bound)
+
+    @property
+    def bound(self) -> float:
+        return 1.0 / math.sqrt(self.weight.shape[1])  # nn.Linear's default initialisation, per member
+
+    @torch.no_grad()
+    def reset_member(self, m: int) -> None:
+        """Redraw member m's weights from torch's global RNG (weight, then bias)."""
+        self.weight[m].uniform_(-self.bound, self.bound)
+        self.bias[m].uniform_(-self.bound, self.bound)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:  # (M, B, in) -> (M, B, out)
         return torch.baddbmm(self.bias, x, self.weight)
@@ -39,6 +48,11 @@ class BatchedMLP(nn.Module):
             if i < len(self.linears) - 1:
                 x = torch.relu(x)
         return x
+
+    def reset_member(self, m: int) -> None:
+        """Redraw member m's weights, layer by layer, from torch's global RNG."""
+        for linear in self.linears:
+            linear.reset_member(m)
 
     def matmul_flops(self, batch: int, first_layer_only: bool = False) -> int:
         """Multiply-add FLOPs of one forward pass of all members at this batch size (or of its first layer)."""

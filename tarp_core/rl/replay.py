@@ -1,47 +1,65 @@
-"""Replay buffers. Features (or states) are stored as float32 rows; images as single
-uint8 frames, stacked by index when a batch is formed (so a frame is stored once).
-Both keep a leading member axis so lockstep agents share one buffer and one index draw.
+"""Replay buffers, held as torch tensors on the learner's device (CPU or GPU).
+
+Features (or states) are stored as float32 rows; images as single uint8 frames, stacked by
+index when a batch is formed (so a frame is stored once and crosses to the device once).
+Indices are drawn on the host from the caller's numpy Generator, so a buffer's batches
+depend only on its own contents and that generator. Buffers keep a leading member axis
+in what they return: FeatureReplay may hold M lockstep members that share one index draw
+(the expert trainer); FrameReplay holds one agent.
 """
+
+from typing import Dict
 
 import numpy as np
 import torch
 
+_FEATURE_KEYS = ("obs", "next_obs", "action", "reward", "not_done")
+
+
+def _tensor(value, device, dtype=None) -> torch.Tensor:
+    return torch.as_tensor(np.asarray(value) if not isinstance(value, torch.Tensor) else value,
+                           dtype=dtype).to(device)
+
 
 class FeatureReplay:
-    """Transitions of M lockstep members with vector observations: (N, M, D) arrays."""
+    """Transitions of M lockstep members with vector observations: (N, M, D) tensors."""
 
-    def __init__(self, capacity: int, members: int, obs_dim: int, action_dim: int):
-        self.capacity, self.members = capacity, members
-        self.obs = np.zeros((capacity, members, obs_dim), np.float32)
-        self.next_obs = np.zeros((capacity, members, obs_dim), np.float32)
-        self.action = np.zeros((capacity, members, action_dim), np.float32)
-        self.reward = np.zeros((capacity, members), np.float32)
-        self.not_done = np.zeros((capacity, members), np.float32)
+    def __init__(self, capacity: int, members: int, obs_dim: int, action_dim: int, device="cpu"):
+        self.capacity, self.members, self.device = capacity, members, torch.device(device)
+        zeros = lambda *shape: torch.zeros(shape, dtype=torch.float32, device=self.device)  # noqa: E731
+        self.obs, self.next_obs = zeros(capacity, members, obs_dim), zeros(capacity, members, obs_dim)
+        self.action = zeros(capacity, members, action_dim)
+        self.reward, self.not_done = zeros(capacity, members), zeros(capacity, members)
         self.size = 0
         self._next = 0
 
     def add(self, obs, action, reward, terminated, next_obs):
         """One step of every member: obs (M, D), action (M, A), reward (M,), terminated (M,)."""
-        i = self._next
-        self.obs[i], self.action[i], self.reward[i] = obs, action, reward
-        self.not_done[i] = 1.0 - np.asarray(terminated, np.float32)
-        self.next_obs[i] = next_obs
+        i, d = self._next, self.device
+        self.obs[i] = _tensor(obs, d, torch.float32)
+        self.action[i] = _tensor(action, d, torch.float32)
+        self.reward[i] = _tensor(reward, d, torch.float32)
+        self.not_done[i] = 1.0 - _tensor(terminated, d, torch.float32)
+        self.next_obs[i] = _tensor(next_obs, d, torch.float32)
         self._next = (i + 1) % self.capacity
         self.size = min(self.size + 1, self.capacity)
 
-    def state_dict(self) -> dict:
-        keys = ("obs", "next_obs", "action", "reward", "not_done")
-        return {**{k: getattr(self, k)[:self.size].copy() for k in keys}, "size": self.size, "next": self._next}
+    def state_dict(self) -> Dict:
+        return {**{k: getattr(self, k)[:self.size].cpu().clone() for k in _FEATURE_KEYS},
+                "size": self.size, "next": self._next}
 
-    def load_state_dict(self, state: dict) -> None:
-        for k in ("obs", "next_obs", "action", "reward", "not_done"):
-            getattr(self, k)[:state["size"]] = state[k]
-        self.size, self._next = int(state["size"]), int(state["next"])
+    def load_state_dict(self, state: Dict) -> None:
+        size = int(state["size"])
+        if size > self.capacity:
+            raise ValueError(f"a replay state of {size} transitions does not fit a buffer of {self.capacity}")
+        for k in _FEATURE_KEYS:
+            getattr(self, k)[:size] = _tensor(state[k], self.device, torch.float32)
+        self.size, self._next = size, int(state["next"])
 
     def sample(self, batch_size: int, rng: np.random.Generator):
         """(obs, action, reward, not_done, next_obs) tensors shaped (M, B, ...)."""
-        idx = rng.integers(0, self.size, batch_size)
-        pick = lambda a: torch.from_numpy(np.ascontiguousarray(np.swapaxes(a[idx], 0, 1)))  # noqa: E731
+        idx = torch.from_numpy(rng.integers(0, self.size, batch_size)).to(self.device)
+        pick = lambda a: a.index_select(0, idx).transpose(0, 1).contiguous()  # noqa: E731
         return pick(self.obs), pick(self.action), pick(self.reward), pick(self.not_done), pick(self.next_obs)
 
 
@@ -50,20 +68,21 @@ class FrameReplay:
     stacked observation gathers the `frame_stack` newest frames of its own episode
     (the episode's first frame repeats at its start, as the env's reset stacking does)."""
 
-    def __init__(self, capacity: int, frame_shape, frame_stack: int, action_dim: int):
-        self.capacity, self.frame_stack = capacity, frame_stack
-        self.frames = np.zeros((capacity, *frame_shape), np.uint8)
+    def __init__(self, capacity: int, frame_shape, frame_stack: int, action_dim: int, device="cpu"):
+        self.capacity, self.frame_stack, self.device = capacity, frame_stack, torch.device(device)
+        self.frames = torch.zeros((capacity, *frame_shape), dtype=torch.uint8, device=self.device)
+        # Host-side bookkeeping (indices are computed on the host): numpy arrays.
         self.episode_start = np.zeros(capacity, np.int64)  # absolute slot counter of the episode's first frame
-        self.action = np.zeros((capacity, action_dim), np.float32)
-        self.reward = np.zeros(capacity, np.float32)
-        self.not_done = np.zeros(capacity, np.float32)
         self.has_next = np.zeros(capacity, bool)  # slot i is the start of a stored transition i -> i+1
+        self.action = torch.zeros((capacity, action_dim), dtype=torch.float32, device=self.device)
+        self.reward = torch.zeros(capacity, dtype=torch.float32, device=self.device)
+        self.not_done = torch.zeros(capacity, dtype=torch.float32, device=self.device)
         self._count = 0  # absolute number of frames written
         self._start = 0
 
     def _put_frame(self, frame) -> int:
         slot = self._count % self.capacity
-        self.frames[slot] = frame
+        self.frames[slot] = _tensor(frame, self.device)
         self.episode_start[slot] = self._start
         self.has_next[slot] = False
         self._count += 1
@@ -76,7 +95,8 @@ class FrameReplay:
 
     def add(self, action, reward, terminated, next_frame):
         prev = (self._count - 1) % self.capacity
-        self.action[prev], self.reward[prev] = action, reward
+        self.action[prev] = _tensor(action, self.device, torch.float32)
+        self.reward[prev] = float(reward)
         self.not_done[prev] = 0.0 if terminated else 1.0
         self._put_frame(next_frame)
         self.has_next[prev] = True
@@ -85,13 +105,32 @@ class FrameReplay:
     def size(self) -> int:
         return int(self.has_next.sum()) if self._count < self.capacity else self.capacity - 1
 
-    def _stack(self, absolute: np.ndarray) -> np.ndarray:
+    def state_dict(self) -> Dict:
+        """The filled part of the buffer and its counters (frames stay uint8)."""
+        n = min(self._count, self.capacity)
+        return {"frames": self.frames[:n].cpu().clone(), "episode_start": self.episode_start[:n].copy(),
+                "has_next": self.has_next[:n].copy(), "action": self.action[:n].cpu().clone(),
+                "reward": self.reward[:n].cpu().clone(), "not_done": self.not_done[:n].cpu().clone(),
+                "count": self._count, "start": self._start}
+
+    def load_state_dict(self, state: Dict) -> None:
+        n = len(state["frames"])
+        if n > self.capacity or tuple(state["frames"].shape[1:]) != tuple(self.frames.shape[1:]):
+            raise ValueError(f"a replay state of {n} frames shaped {tuple(state['frames'].shape[1:])} does not fit "
+                             f"a buffer of {self.capacity} frames shaped {tuple(self.frames.shape[1:])}")
+        self.frames[:n] = state["frames"].to(self.device)
+        self.episode_start[:n], self.has_next[:n] = state["episode_start"], state["has_next"]
+        for k in ("action", "reward", "not_done"):
+            getattr(self, k)[:n] = state[k].to(self.device)
+        self._count, self._start = int(state["count"]), int(state["start"])
+
+    def _stack(self, absolute: np.ndarray) -> torch.Tensor:
         """Stacked frames (B, stack*C, H, W) ending at absolute frame counters."""
         offsets = np.arange(-self.frame_stack + 1, 1)
         start = self.episode_start[absolute % self.capacity]
-        steps = np.maximum(absolute[:, None] + offsets[None, :], start[:, None])
-        frames = self.frames[steps % self.capacity]  # (B, stack, C, H, W)
-        return frames.reshape(len(absolute), -1, *frames.shape[3:])
+        steps = np.maximum(absolute[:, None] + offsets[None, :], start[:, None]) % self.capacity
+        frames = self.frames.index_select(0, torch.from_numpy(steps.reshape(-1)).to(self.device))
+        return frames.view(len(absolute), -1, *frames.shape[2:])
 
     def sample(self, batch_size: int, rng: np.random.Generator):
         """(obs, action, reward, not_done, next_obs) with a member axis of 1; frames stay uint8."""
@@ -102,7 +141,7 @@ class FrameReplay:
             draw = draw[self.has_next[draw % self.capacity]]
             valid = draw if valid is None else np.concatenate([valid, draw])
         absolute = valid[:batch_size]
-        slots = absolute % self.capacity
-        t = lambda a: torch.from_numpy(np.ascontiguousarray(a)).unsqueeze(0)  # noqa: E731
-        return (t(self._stack(absolute)), t(self.action[slots]), t(self.reward[slots]),
-                t(self.not_done[slots]), t(self._stack(absolute + 1)))
+        slots = torch.from_numpy(absolute % self.capacity).to(self.device)
+        one = lambda a: a.index_select(0, slots).unsqueeze(0)  # noqa: E731
+        return (self._stack(absolute).unsqueeze(0), one(self.action), one(self.reward),
+                one(self.not_done), self._stack(absolute + 1).unsqueeze(0))

@@ -157,6 +157,11 @@ class SQILDemos:
         return tuple(torch.cat([d, o], dim=1) for d, o in zip(demo, own))
 
 
+def sqil_demos(demos, config: Dict) -> SQILDemos:
+    """The demonstrations of a SQIL transfer with this config (sqil.demo_fraction)."""
+    return SQILDemos(demos, {**SQIL_COMMON, **config})
+
+
 def sqil_transfer(suite: str, task: str, source: str, config: Dict, demos: Optional[str] = None, seed: int = 0,
                   finetune: bool = False, distractors: str = "images", store=None,
                   progress: ProgressFn = no_progress, checkpoint_root: Path = Path("checkpoints")) -> int:

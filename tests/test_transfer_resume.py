@@ -1,0 +1,131 @@
+"""Seed-batched transfers: a seed's run does not depend on its batch, and a transfer killed with SIGKILL
+continues from its last checkpoint to exactly the rows of an uninterrupted run."""
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from helpers import REPO, one_thread  # noqa: F401 - fixture
+from tarp_core.config import sac_config
+from tarp_core.errors import BadInput
+from tarp_core.rl.transfer import RESUME_FILE, checkpoint_folder, resume_transfer, transfer_seeds
+from tarp_core.store import Store
+
+TINY = {"steps": 400, "sac.initial_steps": 100, "eval_every": 200, "eval_episodes": 1, "sac.hidden": 32,
+        "sac.batch_size": 16, "episode_steps": 30, "log_every": 1}
+CLI_TINY = ["--steps", "900", "--set", "sac.initial_steps=100", "--set", "eval_every=300", "--set", "eval_episodes=1",
+            "--set", "episode_steps=35", "--set", "sac.batch_size=16", "--set", "sac.hidden=32",
+            "--set", "checkpoint_every=100", "--set", "log_every=5", "--distractors", "none", "--threads", "1"]
+
+
+@pytest.fixture(autouse=True)
+def _one_thread(one_thread):  # noqa: F811
+    yield
+
+
+def rows(store, run_id):
+    return sorted((m.step, m.key, m.value) for m in store.metrics(run_id))
+
+
+def first_rows(store, run_id, key_prefix, count):
+    return [r for r in rows(store, run_id) if r[1].startswith(key_prefix)][:count]
+
+
+@pytest.mark.parametrize("source", ["oracle", "scratch"])
+def test_a_seed_learns_the_same_alone_and_in_a_batch(tmp_path, source):
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    config = sac_config("dmc", "small", TINY)
+    batch = transfer_seeds("dmc", "run", source, config, [0, 1, 2], distractors="none", store=store,
+                           checkpoint_root=tmp_path / "ckpt")
+    alone = transfer_seeds("dmc", "run", source, config, [1], distractors="none", store=store,
+                           checkpoint_root=tmp_path / "ckpt")
+    assert [store.get_run(i).seed for i in batch] == [0, 1, 2]
+    # The same env seeds, warm-up actions and evaluation seeds: the first evaluation and the first
+    # updates' losses agree within float tolerance (oracle and frozen features: exactly).
+    in_batch, by_itself = rows(store, batch[1]), rows(store, alone[0])
+    assert [r[:2] for r in in_batch] == [r[:2] for r in by_itself]
+    first = [r for r in in_batch if r[1] == "eval/return"][0], [r for r in by_itself if r[1] == "eval/return"][0]
+    assert first[0] == first[1]
+    losses = first_rows(store, batch[1], "sac/critic_loss", 20), first_rows(store, alone[0], "sac/critic_loss", 20)
+    assert torch.allclose(torch.tensor([v for *_, v in losses[0]]), torch.tensor([v for *_, v in losses[1]]),
+                          rtol=1e-5, atol=1e-6)
+    if source == "oracle":
+        assert in_batch == by_itself
+    # Different seeds of one batch learn differently (their own envs, noise and initial weights).
+    assert rows(store, batch[0]) != rows(store, batch[1])
+
+
+def _cli(cwd, *args):
+    env = dict(os.environ, TARP_DB=f"sqlite:///{Path(cwd) / 'runs.db'}", MUJOCO_GL="egl")
+    env["PYTHONPATH"] = str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")
+    return [sys.executable, "-m", "tarp_cli", "transfer", *args], env
+
+
+def test_a_transfer_killed_with_sigkill_resumes_to_the_rows_of_an_uninterrupted_one(tmp_path):
+    args = ["--encoder", "scratch", "--seeds", "3,4", *CLI_TINY]
+    whole, killed = tmp_path / "whole", tmp_path / "killed"
+    whole.mkdir(), killed.mkdir()
+    command, env = _cli(whole, *args)
+    subprocess.run(command, cwd=whole, env=env, check=True, capture_output=True, timeout=600)
+
+    command, env = _cli(killed, *args)
+    process = subprocess.Popen(command, cwd=killed, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + 300
+    while not list(killed.glob(f"checkpoints/*/{RESUME_FILE}")):
+        assert process.poll() is None, process.stderr.read().decode()[-2000:]
+        assert time.time() < deadline
+        time.sleep(0.05)
+    time.sleep(random.uniform(0.0, 1.5))  # somewhere after the first checkpoint
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+
+    store = Store(f"sqlite:///{killed}/runs.db", abandoned_after_s=0.0)
+    runs = store.list_runs(kind="transfer")
+    assert [r.status for r in runs] == ["abandoned", "abandoned"]
+    resumed = resume_transfer([r.id for r in runs], store, checkpoint_root=killed / "checkpoints")
+    assert sorted(resumed) == [r.id for r in runs]
+    reference = Store(f"sqlite:///{whole}/runs.db")
+    for run, ref in zip(runs, reference.list_runs(kind="transfer")):
+        assert store.get_run(run.id).status == "completed"
+        assert rows(store, run.id) == rows(reference, ref.id)
+        assert not (checkpoint_folder(killed / "checkpoints", store, run.id) / RESUME_FILE).exists()
+
+
+def test_damaged_or_foreign_checkpoints_are_refused_and_the_run_is_untouched(tmp_path):
+    store = Store(f"sqlite:///{tmp_path}/runs.db", abandoned_after_s=0.0)
+    config = sac_config("dmc", "small", dict(TINY, checkpoint_every=100))
+    run_id = transfer_seeds("dmc", "run", "oracle", config, [0], distractors="none", store=store,
+                            checkpoint_root=tmp_path / "ckpt")[0]
+    with pytest.raises(BadInput, match="completed"):
+        resume_transfer([run_id], store, checkpoint_root=tmp_path / "ckpt")
+
+    # A run of the same store that stopped, with a truncated checkpoint: refused, and not reopened.
+    run = store.start_run("transfer", method="oracle", suite="dmc", task="run", seed=0,
+                          config=store.get_run(run_id).config)
+    run.finish("interrupted")
+    folder = checkpoint_folder(tmp_path / "ckpt", store, run.id)
+    folder.mkdir(parents=True)
+    (folder / RESUME_FILE).write_bytes(b"PK\x03\x04 not a whole file")
+    before = store.get_run(run.id)
+    with pytest.raises(BadInput, match="not a readable transfer checkpoint"):
+        resume_transfer([run.id], store, checkpoint_root=tmp_path / "ckpt")
+    assert store.get_run(run.id).status == before.status == "interrupted"
+
+    # Another store's checkpoint in this run's folder: refused by its identity.
+    other = Store(f"sqlite:///{tmp_path}/other.db")
+    other_config = dict(config, checkpoint_every=100)
+    other_id = transfer_seeds("dmc", "run", "oracle", other_config, [0], distractors="none", store=other,
+                              checkpoint_root=tmp_path / "other")[0]
+    del other_id
+    saved = torch.load(next((tmp_path / "other").glob("*/agent.pt")), weights_only=False)
+    torch.save({"format": 1, "identity": saved["identity"], "sac": {}, "env_steps": 100}, folder / RESUME_FILE)
+    with pytest.raises(BadInput, match="belongs to run"):
+        resume_transfer([run.id], store, checkpoint_root=tmp_path / "ckpt")
+    assert store.get_run(run.id).status == "interrupted"
