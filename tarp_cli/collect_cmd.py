@@ -47,7 +47,8 @@ def format_size(size_bytes: int) -> str:
 
 
 def collect_command(
-    env: str = typer.Option("dmc", "--env", help="Task suite, e.g. dmc."),
+    env: str = typer.Option("dmc", "--env", help="Task suite, e.g. dmc, or gym:<id> for a gymnasium env "
+                                                 "(e.g. gym:Pendulum-v1; its one task is the id)."),
     tasks: Optional[str] = typer.Option(
         None, "--tasks", help="Comma-separated tasks, or `pretrain` / `target` for the suite's sets "
                               "(default: the pretrain tasks)."),
@@ -70,15 +71,22 @@ def collect_command(
                                help="Overwrite existing files (the old file stays until the new one is complete)."),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", min=1,
                                             help="Truncate episodes after this many agent steps (quick tests)."),
+    set_: List[str] = typer.Option([], "--set", help="Env setting, key=value (repeatable): env.image_size, "
+                                                     "env.frame_stack, env.action_repeat (default: the suite's)."),
     as_json: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ):
     """Collect offline episodes with a behaviour policy into one HDF5 dataset file per task.
 
     Each file is written as <file>.partial, one flushed episode at a time, and renamed when complete; an interrupted collection continues with --resume. Every file is recorded in the store with its checksum (see tarp datasets list).
     """
+    from tarp_core.config import parse_overrides
     from tarp_core.data.collect import plan_collection, run_collection
-    from tarp_core.envs import get_suite
+    from tarp_core.envs import ENV_OPTIONS, env_options, get_suite
 
+    options, other = env_options(parse_overrides(set_))
+    if other:
+        raise BadInput(f"tarp collect --set takes env settings ({', '.join(ENV_OPTIONS)}), not "
+                       f"{', '.join(sorted(other))}")
     if resume and force:
         raise BadInput("--resume and --force exclude each other: keep the finished episodes or start over")
     suite = get_suite(env)
@@ -92,7 +100,7 @@ def collect_command(
     # Every request is checked (names, policies, files) before anything is written.
     plans = [plan_collection(env, task, policy, episodes, out_dir=out, seed=seed, workers=workers,
                              resume=resume, force=force, distractors=distractors, supervision=supervision,
-                             max_steps=max_steps, out_path=out_path)
+                             max_steps=max_steps, out_path=out_path, env_options=options)
              for task in task_names]
     store = get_store()
     results = []

@@ -78,7 +78,7 @@ def test_resize_is_an_area_average_and_colour_rides_along():
 
 
 SUITES = [("dmc", "walk", "images"), ("metaworld", "push", "images"), ("driving", "straight", "images"),
-          ("doom", "frags", "none")]
+          ("doom", "frags", "none"), ("gym:CartPole-v1", "CartPole-v1", "none")]
 
 
 @pytest.mark.parametrize("suite,task,spec", SUITES, ids=[s for s, _, _ in SUITES])

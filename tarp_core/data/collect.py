@@ -64,6 +64,7 @@ class CollectPlan:
     supervision: str = "rewards"
     max_steps: Optional[int] = None
     already_complete: bool = False  # --resume found the final file finished: nothing to do
+    env_options: dict = field(default_factory=dict)  # make's image_size / frame_stack / action_repeat
     attrs: dict = field(default_factory=dict, repr=False)
 
 
@@ -92,12 +93,13 @@ class CollectResult:
 # ---------------------------------------------------------------------------------------------
 # planning: everything that can be wrong with the request is found before anything is written
 
-def _build(suite: str, task: str, policy_spec: str, seed: int, distractors: str):
-    """The env and the behaviour policy for one task (BadInput for unknown names)."""
+def _build(suite: str, task: str, policy_spec: str, seed: int, distractors: str, env_options=None):
+    """The env and the behaviour policy for one task (BadInput for unknown names). `env_options` are
+    make's observation settings (image_size, frame_stack, action_repeat; tarp_core.envs.ENV_OPTIONS)."""
     from tarp_core.envs import make
     from tarp_core.policies import make_policy
 
-    env = make(suite, task, seed=seed, distractors=distractors)
+    env = make(suite, task, seed=seed, distractors=distractors, **(env_options or {}))
     try:
         policy = make_policy(policy_spec, suite=suite, task=task, env=env, seed=seed)
     except BaseException:
@@ -125,7 +127,7 @@ def _dataset_attrs(plan: CollectPlan, env, suite_info) -> dict:
 def plan_collection(suite: str, task: str, policy_spec: str, episodes: int, out_dir=DEFAULT_OUT_DIR,
                     seed: int = 0, workers: int = 1, resume: bool = False, force: bool = False,
                     distractors: str = "images", supervision: str = "rewards",
-                    max_steps: Optional[int] = None, out_path=None) -> CollectPlan:
+                    max_steps: Optional[int] = None, out_path=None, env_options=None) -> CollectPlan:
     """Check a collection request (names, counts, the output file) without writing anything.
 
     `out_path` names the file exactly; otherwise it is `dataset_path(out_dir, suite, task, policy_spec)`.
@@ -148,9 +150,10 @@ def plan_collection(suite: str, task: str, policy_spec: str, episodes: int, out_
     plan = CollectPlan(suite=suite, task=task, policy_spec=policy_spec, episodes=int(episodes), path=path,
                        seed=int(seed), workers=int(workers), resume=resume, force=force,
                        distractors=distractors, supervision=supervision,
-                       max_steps=None if max_steps is None else int(max_steps))
+                       max_steps=None if max_steps is None else int(max_steps),
+                       env_options=dict(env_options or {}))
 
-    env, _policy = _build(suite, task, policy_spec, seed, distractors)
+    env, _policy = _build(suite, task, policy_spec, seed, distractors, plan.env_options)
     try:
         plan.attrs = _dataset_attrs(plan, env, suite_info)
     finally:
@@ -248,7 +251,7 @@ def _worker_main(plan_fields: dict, tasks, results) -> None:
     worker = plan_fields.pop("worker")
     try:
         env, policy = _build(plan_fields["suite"], plan_fields["task"], plan_fields["policy_spec"],
-                             plan_fields["seed"], plan_fields["distractors"])
+                             plan_fields["seed"], plan_fields["distractors"], plan_fields["env_options"])
         if "torch" in sys.modules:
             sys.modules["torch"].set_num_threads(1)
         while True:
@@ -280,7 +283,7 @@ def _environ(values: dict):
 
 
 def _episodes_in_process(plan: CollectPlan, indices):
-    env, policy = _build(plan.suite, plan.task, plan.policy_spec, plan.seed, plan.distractors)
+    env, policy = _build(plan.suite, plan.task, plan.policy_spec, plan.seed, plan.distractors, plan.env_options)
     try:
         for index in indices:
             ep, ret = run_episode(env, policy, episode_seed(plan.seed, index), plan.supervision, plan.max_steps)
@@ -300,7 +303,8 @@ def _episodes_from_workers(plan: CollectPlan, indices, workers: int):
     for _ in range(workers):
         tasks.put(None)
     fields = dict(suite=plan.suite, task=plan.task, policy_spec=plan.policy_spec, seed=plan.seed,
-                  distractors=plan.distractors, supervision=plan.supervision, max_steps=plan.max_steps)
+                  distractors=plan.distractors, supervision=plan.supervision, max_steps=plan.max_steps,
+                  env_options=plan.env_options)
     procs = []
     with _environ(WORKER_ENV):
         for w in range(workers):
@@ -379,7 +383,7 @@ def run_collection(plan: CollectPlan, store=None, progress: ProgressFn = no_prog
 
     config = {"episodes": plan.episodes, "workers": plan.workers, "distractors": plan.distractors,
               "supervision": plan.supervision, "max_steps": plan.max_steps, "resume": plan.resume,
-              "path": str(plan.path.resolve())}
+              "path": str(plan.path.resolve()), **{f"env.{k}": v for k, v in plan.env_options.items()}}
     run_ctx = (store.run(kind="collect", method=plan.policy_spec, suite=plan.suite, task=plan.task,
                          seed=plan.seed, config=config) if store is not None else _no_run())
     with run_ctx as run:
@@ -421,12 +425,12 @@ def _no_run():
 def collect(suite: str, task: str, policy_spec: str, episodes: int, out_dir=DEFAULT_OUT_DIR, seed: int = 0,
             workers: int = 1, resume: bool = False, distractors: str = "images", supervision: str = "rewards",
             store=None, progress: ProgressFn = no_progress, max_steps: Optional[int] = None,
-            force: bool = False, out_path=None) -> Path:
+            force: bool = False, out_path=None, env_options=None) -> Path:
     """Collect `episodes` episodes of `task` with `policy_spec` into one dataset file; return its path.
 
     See `plan_collection` for the checks and `run_collection` for the store record.
     """
     plan = plan_collection(suite, task, policy_spec, episodes, out_dir=out_dir, seed=seed, workers=workers,
                            resume=resume, force=force, distractors=distractors, supervision=supervision,
-                           max_steps=max_steps, out_path=out_path)
+                           max_steps=max_steps, out_path=out_path, env_options=env_options)
     return run_collection(plan, store=store, progress=progress).path

@@ -8,7 +8,8 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # headless MuJoCo; must precede any mujoco import
 
-from tarp_core.envs.registry import Suite, get_suite, make, register, suite_names  # noqa: E402
+from tarp_core.envs.registry import (ENV_OPTIONS, Suite, env_options, get_suite, make, register,  # noqa: E402
+                                     suite_names)
 
 
 def _suite(module: str):
@@ -26,4 +27,4 @@ register("metaworld", _suite("metaworld"))
 register("driving", _suite("driving"))
 register("doom", _suite("doom"))  # needs the extra: pip install 'tarp[doom]'
 
-__all__ = ["Suite", "get_suite", "make", "register", "suite_names"]
+__all__ = ["ENV_OPTIONS", "Suite", "env_options", "get_suite", "make", "register", "suite_names"]

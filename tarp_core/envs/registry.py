@@ -1,9 +1,17 @@
-"""The suite registry: `make(suite, task, ...)` is the one way to build an environment."""
+"""The suite registry: `make(suite, task, ...)` is the one way to build an environment.
+
+Registered suites are looked up by name; `gym:<id>` names any registered gymnasium env that renders
+rgb_array (tarp_core.envs.gym_suite), its one task being the id.
+"""
 
 from dataclasses import dataclass, field
-from typing import Callable, Dict, Tuple
+from typing import Callable, Dict, Mapping, Tuple
 
-from tarp_core.errors import unknown
+from tarp_core.errors import BadInput, unknown
+
+GYM_PREFIX = "gym:"
+# `--set env.<key>=<value>`: the observation settings of `make` a command line may change.
+ENV_OPTIONS = {"env.image_size": "image_size", "env.frame_stack": "frame_stack", "env.action_repeat": "action_repeat"}
 
 
 @dataclass(frozen=True)
@@ -49,9 +57,31 @@ def suite_names():
 
 
 def get_suite(name: str) -> Suite:
+    if isinstance(name, str) and name.startswith(GYM_PREFIX) and name[len(GYM_PREFIX):]:
+        from tarp_core.envs.gym_suite import gym_suite
+
+        return gym_suite(name[len(GYM_PREFIX):])
     if name not in _SUITES:
-        raise unknown("env", name, suite_names())
+        raise unknown("env", name, suite_names() + (GYM_PREFIX + "<gymnasium id>",))
     return _SUITES[name]()
+
+
+def env_options(overrides: Mapping) -> Tuple[dict, dict]:
+    """Split `--set` values into ({make option: int} from the ENV_OPTIONS keys, the other values).
+
+    An env.* key that is not one of them, or a value that is not a positive integer, is a BadInput.
+    """
+    options, rest = {}, {}
+    for key, value in overrides.items():
+        if not key.startswith("env."):
+            rest[key] = value
+            continue
+        if key not in ENV_OPTIONS:
+            raise unknown("env setting", key, tuple(ENV_OPTIONS))
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise BadInput(f"{key} expects a positive integer, got {value!r}")
+        options[ENV_OPTIONS[key]] = value
+    return options, rest
 
 
 def make(suite: str, task: str, seed: int = 0, **options):
