@@ -48,11 +48,57 @@ def test_decoder_mirrors_the_encoder_sizes():
 
 
 def test_vae_reconstruction_falls_well_below_the_mean_image(squares, tmp_path):
-    cfg = config(steps=400, lr=2e-3, log_every=100)
+    # beta starts low: at the preset's 1.0 and step 3e-4 it takes thousands of steps to let the KL grow
+    cfg = config(steps=400, lr=2e-3, log_every=100, **{"vae.initial_beta": 0.01})
     _, recorder, metrics = run("vae", squares, cfg, tmp_path)
     assert metrics["vae/recon_mse"] < 0.5 * recorder.first("vae/recon_mse"), recorder.logs
     assert metrics["vae/recon_mse"] < 0.6 * metrics["vae/recon_mse_batch_mean"], metrics
     assert metrics["vae/kl"] > 0 and math.isfinite(metrics["loss"])
+
+
+@pytest.mark.parametrize("target", [0.1, 1.0])
+def test_vae_learned_beta_settles_the_kl_at_its_target(squares, tmp_path, target):
+    """The paper's code reads the appendix's beta constraint as a target per-dimension KL and learns
+    beta by dual gradient descent toward it: on tiny data the KL settles near whichever target is set."""
+    cfg = config(steps=400, lr=2e-3, log_every=50, **{"vae.target_kl": target, "vae.beta_lr": 0.05,
+                                                      "vae.initial_beta": 0.01})
+    objective, recorder, metrics = run("vae", squares, cfg, tmp_path)
+    settled = [logged["vae/kl_per_dim"] for _, logged in recorder.logs[-3:]]
+    assert all(abs(kl - target) < 0.25 * target for kl in settled), recorder.logs
+    assert metrics["vae/kl"] == pytest.approx(metrics["vae/kl_per_dim"] * cfg["latent"], rel=1e-5)
+    assert metrics["vae/beta"] == pytest.approx(objective.kl_weight.beta, rel=0.1)  # averaged over 50 steps
+    # log beta is the objective's (saved with its optimiser state) but never the trainer's to update.
+    state = objective.state_dict()
+    assert "kl_weight.log_beta" in state and state["kl_weight._extra_state"]["beta_optimizer"]["state"]
+    again = make_objective("vae", cfg, squares.info)
+    again.load_state_dict(state)
+    assert again.kl_weight.beta == objective.kl_weight.beta
+    assert again.kl_weight.beta_optimizer.state_dict()["state"][0]["step"] == 400
+    assert not objective.kl_weight.log_beta.requires_grad
+
+
+def test_kl_weight_modes():
+    from tarp_core.objectives.kl_constraint import KLWeight
+
+    fixed = KLWeight({"vae.beta_mode": "fixed", "vae.beta": 100.0}, "vae", 100.0, 100.0)
+    kl_sum = torch.tensor(64.0, requires_grad=True)
+    assert float(fixed.weighted(kl_sum, dims=64, pixels=3072).detach()) == pytest.approx(64.0 / (100.0 * 3072))
+    assert "vae/beta" not in fixed.metrics(64.0, 64)
+
+    learned = KLWeight({"pred.target_kl": 0.5, "pred.beta_lr": 0.1}, "pred", 50.0, 50.0)
+    term = learned.weighted(kl_sum, dims=64, pixels=3072)     # kl per dim 1.0, above the target
+    assert float(term.detach()) == pytest.approx(1.0)         # beta 1 (before its step) * 1.0
+    term.backward()
+    assert float(kl_sum.grad) == pytest.approx(1 / 64)        # the loss pulls the KL down with weight beta
+    assert learned.beta > 1.0                                 # and beta grows while the KL is above the target
+    learned.weighted(torch.tensor(0.0), dims=64, pixels=3072)
+    learned.weighted(torch.tensor(0.0), dims=64, pixels=3072)
+    learned.eval()
+    before = learned.beta
+    learned.weighted(torch.tensor(0.0), dims=64, pixels=3072)
+    assert learned.beta == before                             # no dual step outside training
+    with pytest.raises(BadInput, match="unknown vae.beta_mode 'sometimes'"):
+        KLWeight({"vae.beta_mode": "sometimes"}, "vae", 100.0, 100.0)
 
 
 def test_pred_o_predicts_frames_better_than_copying_the_last(squares, tmp_path):

@@ -13,15 +13,17 @@ vector rather than conv maps, so all content still passes through the shared enc
 output); without it the LSTM path alone learns little more than the mean frame in short runs.
 
 Training is teacher-forced, so each LSTM runs once over the whole sequence. Steps past
-the end of an episode are masked out. The beta constraint (pred.beta, 50 on dmc) follows
-the convention of vae.py: per predicted frame, squared error summed over pixels plus
-KL(q || p) / beta, divided by the pixel count D, i.e. `recon_mse + kl / (beta * D)`,
-averaged over the valid steps. The shared encoder (on full frame stacks, as downstream
-RL feeds it) is the one transferred.
+the end of an episode are masked out. The KL weight has vae.py's two modes, `pred.beta_mode`:
+"learned" (the default, the paper's code) reads the appendix's beta constraint as
+`pred.target_kl` (50 on dmc, 5 on driving, 10 on Doom), the per-dimension mean KL(q || p) over
+the valid steps, with the loss `recon_mse + beta * kl_per_dim` and beta learned by dual gradient
+descent toward the target (logged as pred/beta); "fixed" is tarp's earlier reading, per
+predicted frame `recon_mse + kl / (pred.beta * D)` with the KL summed over z and D the pixel
+count. The shared encoder (on full frame stacks, as downstream RL feeds it) is the one transferred.
 
-Metrics: pred/recon_mse (per pixel value), pred/kl (nats per step) and
-pred/recon_mse_copy_last, the error of predicting each frame as a copy of the previous
-one, the trivial baseline.
+Metrics: pred/recon_mse (per pixel value), pred/kl (nats per step), pred/kl_per_dim,
+pred/beta (learned mode) and pred/recon_mse_copy_last, the error of predicting each frame as
+a copy of the previous one, the trivial baseline.
 """
 
 from typing import Dict, NamedTuple, Tuple
@@ -31,6 +33,7 @@ from torch import nn
 
 from tarp_core.nets.decoder import ConvDecoder, to_unit_range
 from tarp_core.objectives.base import Objective
+from tarp_core.objectives.kl_constraint import KLWeight
 from tarp_core.objectives.vae import LOG_VAR_RANGE, reparameterise
 
 
@@ -73,8 +76,8 @@ class PredO(Objective):
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
         self.horizon = int(config.get("pred.horizon", 6))
-        self.beta = float(config.get("pred.beta", 50.0))
-        z_dim = int(config.get("pred.z", 32))
+        self.kl_weight = KLWeight(config, "pred", default_target=50.0, default_beta=50.0)
+        z_dim = self.z_dim = int(config.get("pred.z", 32))
         self.rnn_hidden = int(config.get("pred.rnn_hidden", 256))
         self.posterior = GaussianLSTM(self.latent, self.rnn_hidden, z_dim)
         self.prior = GaussianLSTM(self.latent, self.rnn_hidden, z_dim)
@@ -105,16 +108,15 @@ class PredO(Objective):
         return (x * mask).sum() / mask.sum().clamp(min=1)
 
     def video_loss(self, out: Rollout, batch) -> Tuple[torch.Tensor, Dict[str, float]]:
-        mse = (out.recon - out.target).pow(2).flatten(2).mean(-1)    # (B, h)
-        pixels = out.target[0, 0].numel()
-        loss = self.masked_mean(mse + out.kl / (self.beta * pixels), out.mask)
+        mse = self.masked_mean((out.recon - out.target).pow(2).flatten(2).mean(-1), out.mask)  # per pixel
+        kl = self.masked_mean(out.kl, out.mask)                                               # per step
+        loss = mse + self.kl_weight.weighted(kl, dims=self.z_dim, pixels=out.target[0, 0].numel())
         with torch.no_grad():
             channels = self.info.channels
             previous = to_unit_range(batch["obs_seq"][:, :-1, -channels:])
             copy_last = self.masked_mean((previous - out.target).pow(2).flatten(2).mean(-1), out.mask)
-        return loss, {"pred/recon_mse": self.masked_mean(mse, out.mask).item(),
-                      "pred/kl": self.masked_mean(out.kl, out.mask).item(),
-                      "pred/recon_mse_copy_last": copy_last.item()}
+        return loss, {"pred/recon_mse": mse.item(), "pred/kl": kl.item(),
+                      "pred/recon_mse_copy_last": copy_last.item(), **self.kl_weight.metrics(kl.item(), self.z_dim)}
 
     def loss(self, batch):
         return self.video_loss(self.rollout(batch), batch)

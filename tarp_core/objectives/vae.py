@@ -4,17 +4,18 @@ The encoder's output is the mean of the Gaussian posterior q(z|x) (so the transf
 representation is the posterior mean) and a linear head on it gives the log-variance.
 A sample of z is decoded (nets/decoder.py) to the input frame stack, scaled to [-1, 1].
 
-The "beta constraint" of appendix D (vae.beta, 100 on dmc) is read as in the paper's code
-family, where beta divides the KL term of a Gaussian likelihood summed over pixels:
+The KL weight (kl_constraint.py) has two modes, `vae.beta_mode`:
 
-    per sample:  sum over pixels (x_hat - x)^2  +  KL(q(z|x) || N(0, I)) / beta
+- "learned" (the default, the paper's code): the appendix's beta constraint is `vae.target_kl`
+  (100 on dmc, 10 on driving), the per-dimension mean KL the posterior should carry; the loss is
+  `recon_mse + beta * kl_per_dim` with beta learned by dual gradient descent toward that target
+  (its own RAdam optimiser, `vae.beta_lr`, starting at `vae.initial_beta`), logged as vae/beta.
+- "fixed": tarp's earlier reading, `vae.beta` as a fixed divisor of the KL summed over the latent
+  against the squared error summed over pixels, i.e. per pixel `recon_mse + kl / (vae.beta * D)`.
 
-Larger beta therefore means a weaker pull towards the prior (CARLA's 10 regularises more
-than dmc's 100). The trainer's loss is this divided by the number of pixel values D, so
-that it reads as a per-pixel squared error: `recon_mse + kl / (beta * D)`; Adam is
-insensitive to that constant scale. Metrics: vae/recon_mse (per pixel value), vae/kl
-(nats per sample) and vae/recon_mse_batch_mean, the error of predicting the batch's mean
-image, the trivial baseline the reconstruction must beat.
+Metrics: vae/recon_mse (per pixel value), vae/kl (nats per sample), vae/kl_per_dim, vae/beta
+(learned mode) and vae/recon_mse_batch_mean, the error of predicting the batch's mean image,
+the trivial baseline the reconstruction must beat.
 """
 
 import torch
@@ -22,6 +23,7 @@ from torch import nn
 
 from tarp_core.nets.decoder import ConvDecoder, to_unit_range
 from tarp_core.objectives.base import Objective
+from tarp_core.objectives.kl_constraint import KLWeight
 
 LOG_VAR_RANGE = (-10.0, 4.0)
 
@@ -42,7 +44,7 @@ class VAE(Objective):
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        self.beta = float(config.get("vae.beta", 100.0))
+        self.kl_weight = KLWeight(config, "vae", default_target=100.0, default_beta=100.0)
         self.log_var = nn.Linear(self.latent, self.latent)
         self.decoder = ConvDecoder(self.latent, info.channels * info.frame_stack, info.image_size)
 
@@ -54,9 +56,8 @@ class VAE(Objective):
         recon = self.decoder(reparameterise(mean, log_var))
         mse = (recon - target).pow(2).mean()
         kl = gaussian_kl(mean, log_var).mean()
-        pixels = target[0].numel()
-        loss = mse + kl / (self.beta * pixels)
+        loss = mse + self.kl_weight.weighted(kl, dims=self.latent, pixels=target[0].numel())
         with torch.no_grad():
             baseline = (target - target.mean(0, keepdim=True)).pow(2).mean()
         return loss, {"vae/recon_mse": mse.item(), "vae/kl": kl.item(),
-                      "vae/recon_mse_batch_mean": baseline.item()}
+                      "vae/recon_mse_batch_mean": baseline.item(), **self.kl_weight.metrics(kl.item(), self.latent)}

@@ -1,0 +1,85 @@
+"""The KL weight of vae, pred-o and pred-r+o: learned toward a target KL (the default) or fixed.
+
+The appendix's "beta constraint" (vae 100, 10 on driving; prediction 50, 5 on driving, 10 on
+Doom) is, in the paper's code, `target_kl`: the per-dimension mean KL the posterior should
+carry. There the loss is
+
+    recon_mse + beta * kl                 (recon_mse per pixel value, kl per latent dimension)
+
+and beta = exp(log_beta) is learned by dual gradient descent with its own optimiser (RAdam,
+lr 3e-4, log_beta starting at 0), one step per training batch on
+
+    beta_loss = beta * (target_kl - kl.detach())
+
+so beta grows while the KL is above the target and shrinks while it is below. `mode="learned"`
+does exactly this (the default, `<prefix>.beta_mode`). `mode="fixed"` keeps tarp's earlier reading
+of the same number as a fixed divisor of the KL summed over dimensions and the squared error
+summed over pixels: per-pixel `recon_mse + kl_sum / (beta * D)`.
+
+log_beta is a parameter of the objective (saved in its state_dict with the beta optimiser's
+state, so a resumed run continues exactly) that the trainer's optimiser never sees: its
+requires_grad is off and this module sets its gradient itself.
+"""
+
+import math
+from typing import Dict
+
+import torch
+from torch import nn
+
+BETA_MODES = ("learned", "fixed")
+
+
+class KLWeight(nn.Module):
+    """The KL term of a loss: `weighted(kl_sum, dims, pixels)` -> (loss term, metrics)."""
+
+    def __init__(self, config: Dict, prefix: str, default_target: float, default_beta: float):
+        super().__init__()
+        from tarp_core.errors import unknown
+
+        self.prefix = prefix
+        self.mode = str(config.get(f"{prefix}.beta_mode", "learned"))
+        if self.mode not in BETA_MODES:
+            raise unknown(f"{prefix}.beta_mode", self.mode, BETA_MODES)
+        self.target_kl = float(config.get(f"{prefix}.target_kl", default_target))
+        self.fixed_beta = float(config.get(f"{prefix}.beta", default_beta))
+        initial = float(config.get(f"{prefix}.initial_beta", 1.0))
+        self.log_beta = nn.Parameter(torch.tensor(math.log(initial)), requires_grad=False)
+        self.beta_optimizer = torch.optim.RAdam([self.log_beta], lr=float(config.get(f"{prefix}.beta_lr", 3e-4)),
+                                                betas=(0.9, 0.999))
+
+    @property
+    def beta(self) -> float:
+        return float(self.log_beta.exp())
+
+    def weighted(self, kl_sum: torch.Tensor, dims: int, pixels: int) -> torch.Tensor:
+        """The KL term to add to the per-pixel reconstruction error, for `kl_sum` (KL summed over
+        `dims` latent dimensions, already averaged over samples). In learned mode, while training,
+        beta then takes one dual step toward the target."""
+        if self.mode == "fixed":
+            return kl_sum / (self.fixed_beta * pixels)
+        kl = kl_sum / dims                       # per-dimension mean KL, the reference code's kl
+        beta = self.log_beta.detach().exp()
+        if self.training:
+            self._dual_step(float(kl.detach()))
+        return beta * kl
+
+    def _dual_step(self, kl: float) -> None:
+        # d/d(log_beta) of beta * (target_kl - kl) is beta * (target_kl - kl).
+        self.log_beta.grad = (self.log_beta.detach().exp() * (self.target_kl - kl)).reshape(self.log_beta.shape)
+        self.beta_optimizer.step()
+        self.log_beta.grad = None
+
+    def metrics(self, kl_sum: float, dims: int) -> Dict[str, float]:
+        out = {f"{self.prefix}/kl_per_dim": kl_sum / dims}
+        if self.mode == "learned":
+            out[f"{self.prefix}/beta"] = self.beta
+        return out
+
+    # The beta optimiser's state travels in the objective's state_dict (training checkpoints).
+    def get_extra_state(self):
+        return {"beta_optimizer": self.beta_optimizer.state_dict()}
+
+    def set_extra_state(self, state) -> None:
+        if state and "beta_optimizer" in state:
+            self.beta_optimizer.load_state_dict(state["beta_optimizer"])
