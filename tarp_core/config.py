@@ -24,6 +24,7 @@ PRETRAIN_COMMON = {
     "seed": 0,
     "threads": 2,             # torch threads; 1 is faster when other jobs share the cores
     "allow_target_data": False,  # True: pretraining may read data of the suite's target tasks (refused otherwise)
+    "sampling": "task",       # task: a uniform task, then one of its steps (equal task weights); step: uniform steps
 }
 
 PRETRAIN_METHOD = {

@@ -209,3 +209,23 @@ def test_default_datasets_match_the_task_attribute_not_a_name_prefix(tmp_path):
     assert not set(metaworld.target_tasks) & {validate_dataset(p)["task"] for p in chosen}
 
 
+
+
+def test_batches_weigh_every_task_the_same_whatever_its_share_of_the_data(tmp_path):
+    """The paper's losses sum over tasks: a task with a tenth of the steps still gets half of each batch
+    (the default), and every step of a task is drawn alike; draw="step" keeps the old per-step weights."""
+    files = [write_squares(tmp_path / "walk-expert.h5", "walk", episodes=9, steps=20, seed=1),
+             write_squares(tmp_path / "stand-expert.h5", "stand", episodes=1, steps=20, seed=2)]
+    data = OfflineData.load(files)
+    stand = data.info.tasks.index("stand")
+    n = 20_000
+    by_task = data.sample(n, torch.Generator().manual_seed(0))
+    assert abs(float((by_task["task"] == stand).float().mean()) - 0.5) < 0.02
+    steps = data.draw_steps(n, torch.Generator().manual_seed(1))
+    stand_steps = steps[data.step_arrays["task"][steps] == stand]
+    counts = torch.bincount(stand_steps, minlength=data.num_steps)[data.step_arrays["task"] == stand]
+    assert len(counts) == 20 and counts.min() > 0.7 * counts.float().mean()  # uniform within the task
+    by_step = data.sample(n, torch.Generator().manual_seed(0), draw="step")
+    assert abs(float((by_step["task"] == stand).float().mean()) - 0.1) < 0.02
+    with pytest.raises(BadInput, match="unknown sampling 'episode'; accepted: task, step"):
+        data.sample(4, torch.Generator(), draw="episode")

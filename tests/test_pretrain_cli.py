@@ -167,6 +167,8 @@ def test_bad_input_is_refused_before_a_run_starts(tmp_path, monkeypatch):
     collected(tmp_path)
     result = invoke(tmp_path, monkeypatch, "--method", "atc", "--set", "atc.shift=3")
     assert isinstance(result.exception, BadInput) and "unknown hyperparameter 'atc.shift'" in str(result.exception)
+    result = invoke(tmp_path, monkeypatch, "--method", "atc", "--set", "sampling=episode")
+    assert isinstance(result.exception, BadInput) and "unknown sampling 'episode'" in str(result.exception)
     assert Store(f"sqlite:///{tmp_path / 'runs.db'}").list_runs() == []
 
 

@@ -14,7 +14,10 @@ Per step t of an episode (0 <= t < T) the sampler can give:
   obs_seq (B, h+1, ...) observations t..t+h, actions_seq (B, h, A) actions t..t+h-1,
   reward_seq (B, h), mask_seq (B, h) 1 where step t+i exists (sequences are clipped
   at the episode end and masked there).
-Steps are drawn uniformly over all steps of all files.
+By default (`draw="task"`) each sample first draws a task uniformly, then a step uniformly among
+that task's steps, so every task weighs the same in a batch whatever its share of the data (the
+paper's losses sum over tasks); `draw="step"` draws uniformly over all steps of all files, so a
+task weighs its share of the steps (the pretraining hyperparameter `sampling`).
 """
 
 import os
@@ -24,7 +27,9 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import torch
 
-from tarp_core.errors import BadInput
+from tarp_core.errors import BadInput, unknown
+
+SAMPLING = ("task", "step")  # how a batch draws its steps (pretraining hyperparameter "sampling")
 
 
 @dataclass
@@ -101,6 +106,13 @@ class OfflineData:
         self.step_arrays = {k: torch.from_numpy(v) for k, v in steps.items()}  # per step, episode order
         self.frame_stack = info.frame_stack
         self._stack_offsets = torch.arange(-(info.frame_stack - 1), 1)
+        # Steps grouped by task (each task's steps in file order) for the task-first draw.
+        task = self.step_arrays["task"]
+        self._task_steps = torch.argsort(task, stable=True)
+        counts = torch.bincount(task, minlength=info.num_tasks)
+        self._task_present = torch.nonzero(counts).flatten()   # tasks with at least one step
+        self._task_count = counts
+        self._task_start = torch.cumsum(counts, 0) - counts
 
     # ---- loading ----------------------------------------------------------------------------
 
@@ -235,11 +247,24 @@ class OfflineData:
         stacked = torch.index_select(self.frames, 0, index.reshape(-1))
         return stacked.view(*index.shape[:-1], -1, *self.frames.shape[2:])
 
+    def draw_steps(self, batch_size: int, generator: torch.Generator, draw: str = "task") -> torch.Tensor:
+        """Step indices of a batch: a uniform task, then a uniform step of it ("task"), or uniform
+        over all steps ("step")."""
+        if draw == "step":
+            return torch.randint(self.num_steps, (batch_size,), generator=generator)
+        if draw != "task":
+            raise unknown("sampling", draw, SAMPLING)
+        tasks = self._task_present[torch.randint(len(self._task_present), (batch_size,), generator=generator)]
+        within = (torch.rand(batch_size, generator=generator, dtype=torch.float64)
+                  * self._task_count[tasks]).long().clamp_(max=self._task_count[tasks] - 1)
+        return self._task_steps[self._task_start[tasks] + within]
+
     def sample(self, batch_size: int, generator: torch.Generator, horizon: int = 1,
-               positive_offset: Optional[int] = None, next_obs: bool = False) -> Dict[str, torch.Tensor]:
-        """A batch of `batch_size` steps drawn uniformly (see the module docstring for the keys)."""
+               positive_offset: Optional[int] = None, next_obs: bool = False,
+               draw: str = "task") -> Dict[str, torch.Tensor]:
+        """A batch of `batch_size` steps, drawn as `draw` says (see the module docstring for the keys)."""
         s = self.step_arrays
-        idx = torch.randint(self.num_steps, (batch_size,), generator=generator)
+        idx = self.draw_steps(batch_size, generator, draw)
         frame, first, last = s["frame"][idx], s["first"][idx], s["last"][idx]
         batch = {"obs": self.stack(frame, first), "action": s["action"][idx], "task": s["task"][idx]}
         if "reward" in s:

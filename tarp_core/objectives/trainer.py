@@ -28,7 +28,7 @@ import torch
 
 from tarp_core import checkpoint_identity as ownership
 from tarp_core.encoders import ENCODER_FILE, atomic_save, default_checkpoint_dir, save_encoder
-from tarp_core.errors import BadInput, TarpError
+from tarp_core.errors import BadInput, TarpError, unknown
 from tarp_core.objectives.augment import random_shift
 from tarp_core.objectives.base import Objective
 from tarp_core.progress import ProgressFn, no_progress
@@ -123,6 +123,7 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
     phase = f"pretrain {objective.name}"
     shift, shift_probability = objective.augmentation
     sample_kwargs = objective.sample_kwargs
+    draw = str(config.get("sampling", "task"))
 
     generator = torch.Generator().manual_seed(int(config.get("seed", 0)))
     optimizer = torch.optim.Adam([p for p in objective.parameters() if p.requires_grad], lr=float(config["lr"]))
@@ -142,7 +143,7 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
     window_start = start
     progress(phase, step, steps)
     while step < steps:
-        batch = sampler.sample(batch_size, generator, **sample_kwargs)
+        batch = sampler.sample(batch_size, generator, draw=draw, **sample_kwargs)
         for key in objective.image_keys:
             batch[key] = random_shift(batch[key], shift, generator, shift_probability)
         loss, metrics = objective.loss(batch)
@@ -204,7 +205,7 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     """
     from tarp_core.config import pretrain_config
     from tarp_core.data.hdf5 import validate_dataset
-    from tarp_core.data.offline import OfflineData, find_datasets, refuse_target_data, register_datasets
+    from tarp_core.data.offline import SAMPLING, OfflineData, find_datasets, refuse_target_data, register_datasets
     from tarp_core.envs import get_suite
     from tarp_core.objectives import check_method, make_objective
 
@@ -214,6 +215,8 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
         raise BadInput("no dataset files given")
     spec = get_suite(suite or validate_dataset(files[0])["suite"])
     config = pretrain_config(method, spec.name, overrides or {})
+    if config["sampling"] not in SAMPLING:
+        raise unknown("sampling", config["sampling"], SAMPLING)
     refuse_target_data(spec, files, allow=bool(config["allow_target_data"]))
     folder = Path(checkpoint_dir) if checkpoint_dir is not None else None
     resume_id = None
