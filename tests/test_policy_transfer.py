@@ -10,18 +10,13 @@ from tarp_core.envs import make
 from tarp_core.errors import BadInput
 from tarp_core.objectives import make_objective
 from tarp_core.objectives.trainer import pretrain, train
-from tarp_core.rl.transfer import _Agent, resolve_representation, transfer
+from tarp_core.rl.transfer import _Agent, _build_sac, resolve_representation, transfer
 from tarp_core.store import Store
 
 from helpers import Recorder
 
-try:
-    from test_transfer import _short_eval
-except ImportError:  # tests collected as a package
-    from tests.test_transfer import _short_eval
-
 TINY = {"steps": 200, "sac.initial_steps": 100, "eval_every": 200, "eval_episodes": 1, "sac.hidden": 32,
-        "sac.batch_size": 16}
+        "sac.batch_size": 16, "eval_episode_steps": 20}
 POLICY = {"steps": 20, "batch_size": 16, "log_every": 10, "checkpoint_every": 0, "threads": 1,
           "policy.hidden": 32, "policy.layers": 2}
 
@@ -50,7 +45,6 @@ def dmc_data(tmp_path_factory):
 
 def test_sac_starts_from_the_pretrained_policy(dmc_data, tmp_path, monkeypatch):
     monkeypatch.chdir(dmc_data)
-    _short_eval(monkeypatch)
     store = Store(f"sqlite:///{tmp_path}/runs.db")
     files = [str(dmc_data / "datasets" / "dmc" / f"{t}-expert.h5") for t in ("stand", "walk", "walk_back")]
     policy_run = pretrain(store, "policy-bc", files, "dmc", POLICY, checkpoint_dir=tmp_path / "bc")["run_id"]
@@ -59,9 +53,13 @@ def test_sac_starts_from_the_pretrained_policy(dmc_data, tmp_path, monkeypatch):
     rep = resolve_representation("policy-transfer", "dmc", False, store, config=config)
     assert rep.kind == "trained" and rep.label == "policy-transfer" and rep.parent_run == policy_run
     env = make("dmc", "run", distractors="none")
-    agent = _Agent(rep, env, 24, 3, config)
-    assert torch.equal(agent.sac.actor.net.linears[-1].weight, rep.actor["linears.2.weight"])
-    assert agent.sac.encoder is rep.encoder and agent.sac.train_encoder
+    agent = _Agent(rep, env.action_space, 24, torch.device("cpu"))
+    sac = _build_sac(rep, agent, config, [0, 1], env.observation_space, env.action_space, torch.device("cpu"))
+    for m in range(2):  # every seed starts from the whole pretrained policy: actor and encoder
+        assert torch.equal(sac.actor.net.linears[-1].weight[m], rep.actor["linears.2.weight"][0])
+        assert all(torch.equal(a, b) for a, b in zip(sac.encoders[m].state_dict().values(),
+                                                        rep.encoder.state_dict().values()))
+    assert sac.train_encoder
 
     run_id = transfer("dmc", "run", f"policy-transfer:{policy_run}", config, distractors="none", store=store,
                       checkpoint_root=tmp_path / "ckpt")

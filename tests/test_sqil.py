@@ -16,13 +16,13 @@ from tarp_core.errors import BadInput
 from tarp_core.nets import ConvEncoder
 from tarp_core.rl.sac import SAC
 from tarp_core.rl.sqil import SQILDemos, encode_frames, sqil_transfer
-from tarp_core.rl.transfer import transfer
+from tarp_core.rl.transfer import checkpoint_folder, transfer
 from tarp_core.store import Store
 
 from helpers import one_thread, run_tarp  # noqa: F401
 
 TINY = {"steps": 1500, "sac.initial_steps": 100, "eval_every": 750, "eval_episodes": 1, "sac.hidden": 64,
-        "sac.batch_size": 64, "sac.update_every": 1}
+        "sac.batch_size": 64, "sac.update_every": 1, "eval_episode_steps": 20}
 
 
 @pytest.fixture(autouse=True)
@@ -40,28 +40,12 @@ def demo_store(tmp_path_factory):
     return root, store, str(path)
 
 
-@pytest.fixture
-def short_eval(monkeypatch):
-    """Evaluation episodes of 20 agent steps instead of 500 (the true task return all the same)."""
-    import tarp_core.rl.transfer as module
-
-    def short(env, act, episodes, seed, has_success=False):
-        total = 0.0
-        obs, info = env.reset(seed=seed)
-        for _ in range(20):
-            obs, reward, _, _, info = env.step(act(obs, info))
-            total += reward
-        return {"return": total}
-
-    monkeypatch.setattr(module, "evaluate_policy", short)
-
-
 def _q(sac, states, actions):
     with torch.no_grad():
         return float(sac._q(sac.critic, states[None], actions[None]).min(0).values.mean())
 
 
-def test_sqil_values_demonstrated_steps_above_its_own(demo_store, short_eval, tmp_path):
+def test_sqil_values_demonstrated_steps_above_its_own(demo_store, tmp_path):
     """After 750 agent steps the critic rates the expert's (state, action) pairs far above random steps
     like the agent's first ones: the rewards are 1 and 0, not the env's. Measured: the agent's steps
     at 0.26 of the demos' value when run alone, 0.72 after the rest of the suite (the outcome depends on
@@ -70,7 +54,7 @@ def test_sqil_values_demonstrated_steps_above_its_own(demo_store, short_eval, tm
     config = sqil_config("dmc", "small", TINY)
     run_id = sqil_transfer("dmc", "run", "oracle", config, demos=path, seed=0, distractors="none", store=store,
                            checkpoint_root=tmp_path / "ckpt")
-    saved = torch.load(tmp_path / "ckpt" / f"transfer-{run_id}" / "agent.pt", weights_only=False)
+    saved = torch.load(checkpoint_folder(tmp_path / "ckpt", store, run_id) / "agent.pt", weights_only=False)
     data = OfflineData.load([path])
     frame = data.step_arrays["frame"].numpy()
     demo_states, demo_actions = torch.from_numpy(data.states[frame]), data.step_arrays["action"]
@@ -92,7 +76,7 @@ def test_sqil_values_demonstrated_steps_above_its_own(demo_store, short_eval, tm
     assert list(steps) == [0, 750, 1500] and np.all(np.isfinite(returns))  # the true task return, evaluated
 
 
-def test_frozen_encoder_run_records_algo_and_demo_dataset(demo_store, short_eval, tmp_path):
+def test_frozen_encoder_run_records_algo_and_demo_dataset(demo_store, tmp_path):
     root, store, path = demo_store
     torch.manual_seed(0)
     encoder = save_encoder(tmp_path / "enc" / "encoder.pt", ConvEncoder(), method="tarp-bc", run_id=None)
@@ -104,7 +88,7 @@ def test_frozen_encoder_run_records_algo_and_demo_dataset(demo_store, short_eval
     assert run.config["algo"] == "sqil" and run.config["representation"] == "frozen"
     assert run.config["demos"] == os.path.abspath(path) and run.config["sqil.demo_fraction"] == 0.5
     assert [d.path for d in store.run_datasets(run_id)] == [os.path.abspath(path)]
-    agent = torch.load(tmp_path / "ckpt" / f"transfer-{run_id}" / "agent.pt", weights_only=False)
+    agent = torch.load(checkpoint_folder(tmp_path / "ckpt", store, run_id) / "agent.pt", weights_only=False)
     assert not any(k.startswith("encoder") for k in agent["sac"])  # demo and agent features replayed
 
     sac_run = transfer("dmc", "run", "oracle", sac_config("dmc", "small", dict(TINY, steps=200, eval_every=200)),
@@ -112,7 +96,7 @@ def test_frozen_encoder_run_records_algo_and_demo_dataset(demo_store, short_eval
     assert store.get_run(sac_run).config["algo"] == "sac" and store.run_datasets(sac_run) == []
 
 
-def test_scratch_encoder_trains_on_demo_and_agent_frame_stacks(demo_store, short_eval, tmp_path):
+def test_scratch_encoder_trains_on_demo_and_agent_frame_stacks(demo_store, tmp_path):
     """A trained encoder (scratch) replays uint8 frame stacks from both the demos and its own steps."""
     _, store, path = demo_store
     config = sqil_config("dmc", "small", dict(TINY, steps=300, eval_every=300, **{"sac.hidden": 32,
@@ -121,8 +105,8 @@ def test_scratch_encoder_trains_on_demo_and_agent_frame_stacks(demo_store, short
                            checkpoint_root=tmp_path / "ckpt")
     run = store.get_run(run_id)
     assert run.status == "completed" and run.config["representation"] == "trained" and run.method == "scratch"
-    agent = torch.load(tmp_path / "ckpt" / f"transfer-{run_id}" / "agent.pt", weights_only=False)
-    assert any(k.startswith("encoder.") for k in agent["sac"])  # the encoder trained with the critic
+    agent = torch.load(checkpoint_folder(tmp_path / "ckpt", store, run_id) / "agent.pt", weights_only=False)
+    assert any(k.startswith("encoders.0.") for k in agent["sac"])  # the encoder trained with the critic
 
 
 def test_demo_features_are_the_encoder_on_env_frame_stacks(demo_store):

@@ -7,11 +7,11 @@ from tarp_core.config import sac_config
 from tarp_core.encoders import save_encoder
 from tarp_core.errors import BadInput
 from tarp_core.nets import ConvEncoder
-from tarp_core.rl.transfer import transfer
+from tarp_core.rl.transfer import checkpoint_folder, transfer
 from tarp_core.store import Store
 
 TINY = {"steps": 300, "sac.initial_steps": 100, "eval_every": 150, "eval_episodes": 1, "sac.hidden": 32,
-        "sac.batch_size": 16}
+        "sac.batch_size": 16, "eval_episode_steps": 20}
 
 
 @pytest.fixture
@@ -19,27 +19,8 @@ def store(tmp_path):
     return Store(f"sqlite:///{tmp_path}/runs.db")
 
 
-def _short_eval(monkeypatch):
-    """Evaluation episodes of 20 agent steps instead of 500, so a test takes seconds."""
-    import tarp_core.rl.transfer as module
-    from tarp_core.rl import evaluate
-
-    def short(env, act, episodes, seed, has_success=False):
-        total, success = 0.0, False
-        obs, info = env.reset(seed=seed)
-        for _ in range(20):
-            obs, reward, _, _, info = env.step(act(obs, info))
-            total += reward
-            success = success or bool(info.get("success", False))
-        return dict({"return": total}, **({"success": float(success)} if has_success else {}))
-
-    monkeypatch.setattr(module, "evaluate_policy", short)
-    return evaluate
-
-
 @pytest.mark.parametrize("source", ["oracle", "scratch"])
-def test_baseline_transfer_records_a_curve(store, tmp_path, monkeypatch, source):
-    _short_eval(monkeypatch)
+def test_baseline_transfer_records_a_curve(store, tmp_path, source):
     config = sac_config("dmc", "small", TINY)
     run_id = transfer("dmc", "run", source, config, seed=0, distractors="none", store=store,
                       checkpoint_root=tmp_path / "ckpt")
@@ -48,11 +29,10 @@ def test_baseline_transfer_records_a_curve(store, tmp_path, monkeypatch, source)
     steps, values = store.metric_series([run_id], "eval/return")[run_id]
     assert list(steps) == [0, 150, 300]
     assert run.config["representation"] == ("oracle" if source == "oracle" else "trained")
-    assert (tmp_path / "ckpt" / f"transfer-{run_id}" / "agent.pt").is_file()
+    assert (checkpoint_folder(tmp_path / "ckpt", store, run_id) / "agent.pt").is_file()
 
 
-def test_frozen_encoder_features_fill_the_replay(store, tmp_path, monkeypatch):
-    _short_eval(monkeypatch)
+def test_frozen_encoder_features_fill_the_replay(store, tmp_path):
     torch.manual_seed(0)
     path = save_encoder(tmp_path / "enc" / "encoder.pt", ConvEncoder(), method="atc", run_id=None)
     config = sac_config("dmc", "small", TINY)
@@ -60,7 +40,7 @@ def test_frozen_encoder_features_fill_the_replay(store, tmp_path, monkeypatch):
                       checkpoint_root=tmp_path / "ckpt")
     run = store.get_run(run_id)
     assert run.method == "atc" and run.config["representation"] == "frozen" and run.status == "completed"
-    agent = torch.load(tmp_path / "ckpt" / f"transfer-{run_id}" / "agent.pt", weights_only=False)
+    agent = torch.load(checkpoint_folder(tmp_path / "ckpt", store, run_id) / "agent.pt", weights_only=False)
     assert not any(k.startswith("encoder") for k in agent["sac"])  # features replayed; encoder not in the agent
 
 
