@@ -146,6 +146,14 @@ def test_two_stores_in_one_folder_never_share_a_checkpoint(tmp_path):
     assert [m.step for m in store_b.metrics(1, "loss")] == [10, 20, 30]
     assert (tmp_path / first["checkpoint"]).read_bytes() == before
 
+    # The first store's encoder analysed in the second store has no parent there (its run 1 is another run).
+    from tarp_core.analysis.inputs import load_analysis_input
+
+    store_a = Store(f"sqlite:///{tmp_path / 'a.db'}")
+    data = [str(tmp_path / "datasets" / "dmc" / "walk-expert.h5")]
+    assert load_analysis_input(store_a, str(tmp_path / first["checkpoint"]), data).parent_run == 1
+    assert load_analysis_input(store_b, str(tmp_path / first["checkpoint"]), data).parent_run is None
+
     # Pointing the second store at the first store's folder is refused in one line (exit 2).
     taken = tarp(tmp_path, "--db", "sqlite:///b.db", *args, "--out", "checkpoints/pretrain-1")
     assert taken.returncode == 2

@@ -84,7 +84,9 @@ def load_analysis_input(store, encoder, data: Optional[Sequence[str]] = None, se
     else:
         ckpt, who = load_checkpoint(source, store)
         parent = ckpt.get("run_id")
-        if parent is not None and (store is None or not store.list_runs(ids=[parent])):
+        written_by = (ckpt.get("identity") or {}).get("store")  # the uid of the store whose run wrote it
+        if parent is not None and (store is None or not store.list_runs(ids=[parent])
+                                   or (written_by is not None and written_by != store.uid)):
             parent = None  # a checkpoint from another store: its run id means nothing here
         files = find_datasets(data) if data else _pretrain_datasets(store, parent, who)
         frame_stack = int(ckpt["spec"]["frame_stack"])

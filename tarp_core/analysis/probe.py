@@ -24,6 +24,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from tarp_core import determinism
 from tarp_core.analysis.inputs import encode_frames, episode_frames, load_analysis_input, split_episodes
 from tarp_core.config import apply_overrides
 from tarp_core.errors import BadInput, unknown
@@ -161,7 +162,7 @@ def probe(encoder, target: str, store, files: Optional[Sequence[str]] = None, st
     torch.set_num_threads(int(threads))
     try:
         with store.run(kind="probe", method=inp.method, suite=inp.suite, seed=int(config["seed"]),
-                       config=run_config, parent_id=inp.parent_run) as run:
+                       config=run_config, parent_id=inp.parent_run) as run, determinism.watch() as report:
             for dataset_id in dataset_ids:
                 run.use_dataset(dataset_id)
             split = {}
@@ -185,6 +186,7 @@ def probe(encoder, target: str, store, files: Optional[Sequence[str]] = None, st
                 metrics["probe/background_seen"] = float(seen.float().mean())
             # The headline was logged at the last step already; the rest joins it there.
             run.log(int(config["steps"]), {k: v for k, v in metrics.items() if k != HEADLINE[target]})
+        determinism.record(run, report)
     finally:
         torch.set_num_threads(previous)
     return run.id

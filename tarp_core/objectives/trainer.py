@@ -27,6 +27,7 @@ from typing import Dict, Optional
 import torch
 
 from tarp_core import checkpoint_identity as ownership
+from tarp_core import determinism
 from tarp_core.encoders import ENCODER_FILE, atomic_save, default_checkpoint_dir, save_encoder
 from tarp_core.errors import BadInput, TarpError, unknown
 from tarp_core.objectives.augment import random_shift
@@ -95,7 +96,8 @@ def _restore_training_state(path: Path, objective, optimizer, generator, identit
 
 def train(objective: Objective, sampler, config: Dict, run=None, checkpoint_dir=None,
           progress: ProgressFn = no_progress, resume: bool = True) -> Dict:
-    """Train `objective` on batches from `sampler`; returns {"metrics", "checkpoint", "steps", "samples_per_s"}.
+    """Train `objective` on batches from `sampler`; returns {"metrics", "checkpoint", "steps", "samples_per_s",
+    "determinism"}.
 
     `config` needs steps, batch_size, lr and may set log_every, checkpoint_every, seed,
     threads (torch threads, default 2). `run` is a store run (or None): metrics go to
@@ -107,7 +109,13 @@ def train(objective: Objective, sampler, config: Dict, run=None, checkpoint_dir=
     threads = torch.get_num_threads()
     torch.set_num_threads(int(config.get("threads", 2)))
     try:
-        return _train(objective, sampler, config, run, checkpoint_dir, progress, resume)
+        # Objectives draw their noise from torch's global RNG: seeded from the run's seed (and saved
+        # in training checkpoints), so the same seed gives the same weights; the run records whether
+        # torch ran anything without a deterministic implementation.
+        with determinism.seeded_torch(int(config.get("seed", 0))), determinism.watch() as report:
+            result = _train(objective, sampler, config, run, checkpoint_dir, progress, resume)
+        determinism.record(run, report)
+        return {**result, "determinism": report.describe()}
     finally:
         torch.set_num_threads(threads)
 
