@@ -1,4 +1,4 @@
-"""`tarp datasets list` and `tarp datasets verify`: the collected dataset files."""
+"""`tarp datasets list | verify | export | import`: the collected dataset files, and Minari datasets in and out."""
 
 import json
 import sys
@@ -12,10 +12,11 @@ from rich.table import Table
 
 from tarp_cli.collect_cmd import format_size
 from tarp_cli.context import get_store, state
+from tarp_cli.progress import rich_progress
 from tarp_core.errors import BadInput
 
-datasets_app = typer.Typer(help="List and verify the dataset files recorded in the store (--db).",
-                           no_args_is_help=True)
+datasets_app = typer.Typer(help="List and verify the dataset files recorded in the store (--db); export them as "
+                                "Minari datasets and import Minari datasets.", no_args_is_help=True)
 console = Console()
 
 
@@ -129,3 +130,89 @@ def verify_command(
                 console.print(f"[red]INVALID[/red] {escape(r['problem'])}", highlight=False)
     if not all(r["ok"] for r in results):
         sys.exit(2)  # an invalid file is bad input
+
+
+@datasets_app.command("export")
+def export_command(
+    files: List[Path] = typer.Argument(..., help="tarp dataset files; each becomes one Minari dataset."),
+    minari_root: Path = typer.Option(..., "--minari", help="Minari root folder (what MINARI_DATASETS_PATH names); "
+                                                           "datasets go to DIR/<id>/data/."),
+    dataset_id: Optional[str] = typer.Option(
+        None, "--id", help="Minari dataset id NAMESPACE/NAME-vN (one file only; default "
+                           "tarp/<suite>/<task>-<policy>-v0)."),
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object per dataset in a list."),
+):
+    """Write tarp dataset files as Minari datasets that `minari.load_dataset(id)` loads (with MINARI_DATASETS_PATH=DIR).
+
+    Frames are stored raw (lossless), with actions, rewards, terminations, truncations and infos (state, background id, success); the file's attributes are kept under the metadata key "tarp". Needs pip install 'tarp[minari]'.
+    """
+    from tarp_core.data.minari_io import export_minari, require_minari
+
+    require_minari()
+    if dataset_id is not None and len(files) > 1:
+        raise BadInput(f"--id names one Minari dataset, but {len(files)} files are given (one dataset per file); "
+                       f"export them one at a time or leave out --id")
+    results = []
+    with rich_progress("episodes") as progress:
+        for path in files:
+            results.append(export_minari(path, minari_root, dataset_id, progress=progress))
+    if as_json:
+        typer.echo(json.dumps(results, indent=2))
+        return
+    for r in results:
+        console.print(f"{escape(r['path'])} -> Minari dataset {escape(r['dataset_id'])}: {r['episodes']} episodes, "
+                      f"{r['steps']} steps in {escape(r['folder'])}", highlight=False)
+    console.print(f"load with: MINARI_DATASETS_PATH={escape(str(minari_root))} python -c \"import minari; "
+                  f"minari.load_dataset('{escape(results[0]['dataset_id'])}')\"", highlight=False)
+
+
+@datasets_app.command("import")
+def import_command(
+    source: str = typer.Argument(..., metavar="ID_OR_DIR",
+                                 help="A Minari dataset id (found under MINARI_DATASETS_PATH, default "
+                                      "~/.minari/datasets) or a Minari dataset folder."),
+    suite: Optional[str] = typer.Option(None, "--suite", help="Suite the data is for (default: the one tarp "
+                                                              "exported it from, or gym:<id> of its env)."),
+    task: Optional[str] = typer.Option(None, "--task", help="Task of the suite (default: the exported one, or "
+                                                            "the suite's only task)."),
+    out: Path = typer.Option(Path("datasets"), "--out",
+                             help="Folder for the file (<out>/<suite>/<task>-<policy>.h5), or a file name ending "
+                                  "in .h5."),
+    set_: List[str] = typer.Option([], "--set", help="Expected env.image_size / env.frame_stack, key=value "
+                                                     "(default: the exported file's, else the suite's)."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing file."),
+    as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
+):
+    """Turn a Minari dataset with image observations into a tarp dataset file that tarp pretrain reads like a collected one.
+
+    The frames must fit the suite: (H, W, C) frames or tarp-style (frame_stack*C, H, W) stacks at the suite's image size; a dataset without images, or with frames that do not fit, is refused (exit 2). The file is recorded in the store (see tarp datasets list).
+    """
+    from tarp_core.config import parse_overrides
+    from tarp_core.data.hdf5 import dataset_checksum
+    from tarp_core.data.minari_io import import_minari, require_minari
+    from tarp_core.envs import env_options
+
+    require_minari()
+    options, other = env_options(parse_overrides(set_))
+    if other or "action_repeat" in options:
+        bad = sorted(other) + (["env.action_repeat"] if "action_repeat" in options else [])
+        raise BadInput(f"tarp datasets import --set takes env.image_size and env.frame_stack, not {', '.join(bad)}")
+    out_path = out if out.suffix == ".h5" else None
+    with rich_progress("episodes") as progress:
+        result = import_minari(source, out_dir=out, out_path=out_path, suite=suite, task=task, env_options=options,
+                               force=force, progress=progress)
+    store = get_store()
+    size = result.path.stat().st_size
+    dataset_id = store.register_dataset(result.path, result.suite, result.task, result.policy, result.episodes,
+                                        result.steps, size, dataset_checksum(result.path),
+                                        supervision=result.supervision)
+    if as_json:
+        typer.echo(json.dumps(dict(result.as_dict(), registered_id=dataset_id, size_bytes=size), indent=2))
+        return
+    console.print(f"Minari dataset {escape(result.dataset_id)} -> {escape(str(result.path))}: {result.suite} "
+                  f"{escape(result.task)}, {result.episodes} episodes, {result.steps} steps, {format_size(size)} "
+                  f"(dataset {dataset_id} in the store)", highlight=False)
+    if not result.has_state:
+        console.print("  its infos hold no state: the oracle baseline and state probes cannot use it", highlight=False)
+    console.print(f"pretrain on it with: tarp pretrain --env {escape(result.suite)} --data "
+                  f"{escape(str(result.path))} --method ...", highlight=False)
