@@ -26,15 +26,17 @@ def saliency_command(
                              "compare them on the same frames."),
     frames: int = typer.Option(8, "--frames", min=1, help="Number of frames (drawn with --seed)."),
     seed: int = typer.Option(0, "--seed", help="Seed of the frame choice (and of the 'scratch' encoder)."),
-    reduce: str = typer.Option("l2", "--reduce", help="What the gradient is taken of: l2 (the latent's norm) or "
-                                                      "sum (the sum of its entries)."),
+    reduce: str = typer.Option("jacobian", "--reduce",
+                               help="jacobian (the paper's saliency: the mean over latent dimensions of "
+                                    "|d z_j / d pixel|), or the gradient of one number: l2 (the latent's norm) or "
+                                    "sum (the sum of its entries), where dimensions' signs cancel."),
     out: Optional[str] = typer.Option(None, "--out", help="Folder for the PNG and the raw maps (.npz) "
                                                           "(default reports/saliency/)."),
     threads: int = typer.Option(2, "--threads", min=1, help="Torch threads."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
-    """Draw where an encoder looks: the mean absolute gradient of its representation with respect to each
-    input pixel, over the frames. Recorded as a probe run (config target saliency) with the PNG and the
+    """Draw where an encoder looks: the mean over its latent dimensions of the absolute gradient of each
+    with respect to each input pixel, over the frames. Recorded as a probe run (config target saliency) with the PNG and the
     maps as artifacts; lay methods side by side with: tarp report --plot saliency.
     """
     from tarp_core.analysis.saliency import REDUCTIONS, saliency, saliency_summary

@@ -1,8 +1,12 @@
 """Input saliency of a frozen encoder (paper section 5, figure 6).
 
-The saliency of a pixel is the absolute gradient of the representation's size (the L2 norm of
-the latent, or its sum) with respect to that pixel's value, averaged over the channels of the
-frame stack; `mean_map` averages it over the batch of frames. Frames are drawn with a seeded
+The saliency of a pixel is, as the paper defines it (section 5.2, "the average gradient magnitude
+for each input pixel with respect to the output"), the mean over the latent dimensions j of
+|d z_j / d pixel|, from the encoder's full Jacobian (torch.func.jacrev, frame by frame),
+averaged over the channels of the frame stack; `mean_map` averages it over the batch of frames.
+The older reductions take the gradient of one number instead, the latent's L2 norm ("l2") or
+the sum of its entries ("sum"): there the signs of different dimensions cancel and a pixel that
+turns z without lengthening it scores zero, so they are kept only as options (`reduce`). Frames are drawn with a seeded
 generator from the frames of the datasets (those at least frame_stack - 1 steps into their
 episode, so each stack holds distinct frames), so every encoder analysed on the same datasets
 with the same seed sees the SAME frames, and a report can lay methods side by side.
@@ -25,12 +29,13 @@ from tarp_core.errors import BadInput, unknown
 from tarp_core.progress import ProgressFn, no_progress
 
 SALIENCY_TARGET = "saliency"
-REDUCTIONS = ("l2", "sum")
+REDUCTIONS = ("jacobian", "l2", "sum")   # jacobian: the paper's; l2 and sum: earlier tarp's
 DEFAULT_FRAMES = 8
 DEFAULT_OUT = Path("reports") / "saliency"
 PNG_KIND, MAPS_KIND = "saliency", "saliency-maps"
 MEAN_KEY = "saliency/mean_abs_grad"
 OVERLAY_ALPHA = 0.55
+TITLES = {"jacobian": "mean_j |d z_j / d pixel|", "l2": "|d ||z|| / d pixel|", "sum": "|d sum(z) / d pixel|"}
 
 
 def choose_frames(data: OfflineData, count: int, seed: int = 0) -> np.ndarray:
@@ -47,16 +52,37 @@ def choose_frames(data: OfflineData, count: int, seed: int = 0) -> np.ndarray:
     return np.sort(np.random.default_rng(int(seed)).choice(candidates, size=count, replace=False))
 
 
-def saliency_maps(encoder: torch.nn.Module, stacks: torch.Tensor, reduce: str = "l2") -> np.ndarray:
-    """(B, H, W) float32 mean absolute gradient of each stack's representation size w.r.t. its pixels."""
+def saliency_maps(encoder: torch.nn.Module, stacks: torch.Tensor, reduce: str = "jacobian") -> np.ndarray:
+    """(B, H, W) float32 saliency of each stack's pixels: mean over latent dimensions of |d z_j / d pixel|
+    ("jacobian"), or |d ||z|| / d pixel| ("l2") or |d sum(z) / d pixel| ("sum"); averaged over channels."""
     if reduce not in REDUCTIONS:
         raise unknown("saliency reduction", reduce, REDUCTIONS)
-    x = stacks.float().requires_grad_(True)      # pixel values 0..255, as the encoder scales them
+    x = stacks.float()                            # pixel values 0..255, as the encoder scales them
+    if reduce == "jacobian":
+        return _jacobian_maps(encoder, x)
+    x = x.requires_grad_(True)
     z = encoder(x)
     size = z.norm(dim=1) if reduce == "l2" else z.sum(dim=1)
     # Samples do not interact in the encoder, so one backward pass gives every sample's gradient.
     (grad,) = torch.autograd.grad(size.sum(), x)
     return grad.abs().mean(dim=1).numpy().astype(np.float32)
+
+
+def _jacobian_maps(encoder: torch.nn.Module, x: torch.Tensor) -> np.ndarray:
+    """mean_j mean_c |d z_j / d x_c(h, w)| per stack, from each frame's Jacobian (torch.func.jacrev, which
+    vmaps the backward pass over the latent dimensions), one frame at a time so memory holds one Jacobian
+    (latent x C x H x W floats: 38 MB for the paper's encoder at 64x64)."""
+    from torch.func import functional_call, jacrev
+
+    weights = {**{k: v.detach() for k, v in encoder.named_parameters()},
+               **{k: v.detach() for k, v in encoder.named_buffers()}}
+
+    def latent(frame: torch.Tensor) -> torch.Tensor:           # (C, H, W) -> (latent,)
+        return functional_call(encoder, weights, (frame.unsqueeze(0),)).squeeze(0)
+
+    jacobian = jacrev(latent)
+    maps = [jacobian(frame).abs().mean(dim=(0, 1)) for frame in x]  # each (H, W)
+    return (torch.stack(maps) if maps else x.new_zeros((0, *x.shape[2:]))).numpy().astype(np.float32)
 
 
 def display_scale(maps: np.ndarray) -> float:
@@ -111,7 +137,7 @@ def write_saliency_png(frames: np.ndarray, maps: np.ndarray, path, title: str) -
 
 
 def saliency(encoder, store, files: Optional[Sequence[str]] = None, frames: int = DEFAULT_FRAMES,
-             seed: int = 0, reduce: str = "l2", out_dir=None, threads: int = 2,
+             seed: int = 0, reduce: str = "jacobian", out_dir=None, threads: int = 2,
              progress: ProgressFn = no_progress) -> int:
     """Saliency maps of one encoder on seeded frames, recorded as a probe run with target "saliency";
     returns its run id.
@@ -155,9 +181,8 @@ def saliency(encoder, store, files: Optional[Sequence[str]] = None, frames: int 
                                 episode=episode, step=index - first, files=np.asarray(inp.files),
                                 method=inp.method, encoder=inp.source, run_id=run.id, reduce=reduce, seed=seed)
             os.replace(tmp, maps_path)
-            of = "||z||" if reduce == "l2" else "sum(z)"
             png = write_saliency_png(shown, maps, out / f"{stem}.png",
-                                     f"{inp.method} (encoder {inp.source}): |d {of} / d pixel|")
+                                     f"{inp.method} (encoder {inp.source}): {TITLES[reduce]}")
             run.add_artifact(PNG_KIND, png)
             run.add_artifact(MAPS_KIND, maps_path)
             mean = float(maps.mean())
@@ -175,7 +200,7 @@ def _wanted(encoder, files, frames, seed, reduce) -> Dict:
 
 
 def find_saliency(store, encoder, files: Sequence[str], frames: int = DEFAULT_FRAMES, seed: int = 0,
-                  reduce: str = "l2") -> Optional[int]:
+                  reduce: str = "jacobian") -> Optional[int]:
     """The run id of completed saliency maps of this encoder, data, frames and seed, or None."""
     from tarp_core.analysis.probe import find_analysis
 

@@ -167,7 +167,7 @@ def _maps_file(store, run) -> Path:
 
 def saliency_runs(store, run_ids: Optional[Sequence[int]] = None) -> list:
     """The saliency runs to lay side by side: those named, or by default the latest completed saliency
-    run of each method that shows the same frames as the latest saliency run of all."""
+    run of each method that shows the same frames, with the same reduction, as the latest saliency run of all."""
     if run_ids:
         runs = store.list_runs(ids=run_ids)
         missing = sorted(set(int(i) for i in run_ids) - {r.id for r in runs})
@@ -182,9 +182,11 @@ def saliency_runs(store, run_ids: Optional[Sequence[int]] = None) -> list:
     if not runs:
         raise BadInput("no saliency runs in the store; run `tarp saliency --encoder <run>` first")
     latest = np.load(_maps_file(store, runs[-1]))["frames"]
+    reduce = runs[-1].config.get("reduce")
     chosen = {}
     for run in reversed(runs):
-        if run.method not in chosen and np.array_equal(np.load(_maps_file(store, run))["frames"], latest):
+        if (run.method not in chosen and run.config.get("reduce") == reduce
+                and np.array_equal(np.load(_maps_file(store, run))["frames"], latest)):
             chosen[run.method] = run
     return sorted(chosen.values(), key=lambda r: r.id)
 
@@ -201,6 +203,10 @@ def plot_saliency(store, run_ids: Optional[Sequence[int]], out_path, max_frames:
     loaded = [(run, np.load(_maps_file(store, run))) for run in runs]
     frames = loaded[0][1]["frames"]
     for run, maps in loaded[1:]:
+        if run.config.get("reduce") != loaded[0][0].config.get("reduce"):
+            raise BadInput(f"saliency runs {loaded[0][0].id} and {run.id} use different reductions "
+                           f"({loaded[0][0].config.get('reduce')}, {run.config.get('reduce')}); run tarp saliency "
+                           "with the same --reduce for every encoder")
         if not np.array_equal(maps["frames"], frames):
             raise BadInput(f"saliency runs {loaded[0][0].id} and {run.id} show different frames; run tarp saliency "
                            "with the same --data, --frames and --seed for every encoder")
