@@ -20,7 +20,7 @@ from dm_control.suite import walker
 from dm_control.utils import rewards
 
 from tarp_core.envs.distractors import KEY_COLOUR
-from tarp_core.envs.pixels import PixelObservation
+from tarp_core.envs.pixels import PixelObservation, observe
 from tarp_core.envs.registry import Suite
 
 TASKS = ("stand", "walk", "walk_back", "run")
@@ -157,10 +157,7 @@ class WalkerEnv(gym.Env):
     def _observe(self, time_step, first: bool):
         state = flat_state(time_step.observation)
         info = {"state": state, "background_id": self._background_id}
-        if self.pixels is None:
-            return state, info
-        obs, info["frame"] = self.pixels.observe(first)
-        return obs, info
+        return observe(self.pixels, state, info, first)
 
     def reset(self, *, seed=None, options=None):
         if seed is not None:

@@ -51,8 +51,8 @@ import gymnasium as gym
 import numpy as np
 
 from tarp_core.envs.doom_reward import PRETRAIN_TASKS, TARGET_TASKS, Measurements, doom_reward, task_weights
-from tarp_core.envs.pixels import PixelObservation
-from tarp_core.envs.registry import Suite
+from tarp_core.envs.pixels import PixelObservation, observe
+from tarp_core.envs.registry import Suite, reset_seed
 from tarp_core.errors import BadInput
 
 INSTALL_HINT = "the doom suite needs ViZDoom, which is not installed: pip install 'tarp[doom]'"
@@ -268,17 +268,11 @@ class DoomEnv(gym.Env):
         self._measurements = Measurements(values["AMMO2"], values["HEALTH"], values["FRAGS"])
         state = self._state(values, labels)
         info = {"state": state, "background_id": BACKGROUND_ID, "measurements": self._measurements}
-        if self.pixels is None:
-            return state.copy(), info
-        obs, info["frame"] = self.pixels.observe(first)
-        return obs, info
+        return observe(self.pixels, state, info, first)
 
     # gymnasium API ---------------------------------------------------------------
     def reset(self, *, seed=None, options=None):
-        if seed is None:  # unseeded resets follow the constructor's seed, so runs stay reproducible
-            seed = int(self._rng.integers(2**31))
-        else:
-            self._rng = np.random.default_rng(seed)
+        self._rng, seed = reset_seed(self._rng, seed)
         self._game.set_seed(int(seed) % 2**32)
         self._game.new_episode()
         self._frags, self._last_counts = 0.0, None

@@ -51,7 +51,7 @@ from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 from tarp_core.envs.distractors import KEY_COLOUR  # noqa: E402
 from tarp_core.envs.driving_render import EGO_COLOUR, OFFROAD_COLOUR, ROAD_GREY, TopDownView  # noqa: E402
 from tarp_core.envs.driving_reward import carla_reward, collision_intensity, reward_terms  # noqa: E402
-from tarp_core.envs.pixels import PixelObservation  # noqa: E402
+from tarp_core.envs.pixels import PixelObservation, observe  # noqa: E402
 from tarp_core.envs.registry import Suite  # noqa: E402
 
 SIMULATION_FREQUENCY = 15  # Hz
@@ -510,10 +510,7 @@ class DrivingEnv(gym.Env):
     def _observe(self, first: bool, done: bool):
         info = {"state": self.state(), "background_id": self._background_id,
                 "success": float(done and self._sim.succeeded()), "density": self.density, "sim": self._sim}
-        if self.pixels is None:
-            return info["state"], info
-        obs, info["frame"] = self.pixels.observe(first)
-        return obs, info
+        return observe(self.pixels, info["state"], info, first)
 
     # gymnasium API -----------------------------------------------------------------------------
     def _seed_generators(self, seed) -> None:

@@ -32,8 +32,8 @@ import functools
 import gymnasium as gym
 import numpy as np
 
-from tarp_core.envs.pixels import PixelObservation
-from tarp_core.envs.registry import Suite
+from tarp_core.envs.pixels import PixelObservation, observe
+from tarp_core.envs.registry import Suite, reset_seed
 from tarp_core.errors import BadInput
 
 PREFIX = "gym:"
@@ -108,16 +108,10 @@ class GymPixelEnv(gym.Env):
         self._reports_success = self._reports_success or success is not None
         if self._reports_success:
             info["success"] = float(bool(success)) if success is not None else 0.0
-        if self.pixels is None:
-            return state.copy(), info
-        obs, info["frame"] = self.pixels.observe(first)
-        return obs, info
+        return observe(self.pixels, state, info, first)
 
     def reset(self, *, seed=None, options=None):
-        if seed is None:  # unseeded resets follow the constructor's seed, so runs stay reproducible
-            seed = int(self._rng.integers(2**31))
-        else:
-            self._rng = np.random.default_rng(seed)
+        self._rng, seed = reset_seed(self._rng, seed)
         env_obs, env_info = self._env.reset(seed=int(seed), options=options)
         if self.pixels is not None:
             self.pixels.reset(self._rng, seeded=True)

@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 
 from tarp_core.envs.distractors import KEY_COLOUR
-from tarp_core.envs.pixels import PixelObservation
+from tarp_core.envs.pixels import PixelObservation, observe
 from tarp_core.envs.registry import Suite
 
 PRETRAIN_TASKS = ("button-press", "button-press-topdown", "button-press-topdown-wall", "plate-slide",
@@ -118,10 +118,7 @@ class MetaWorldEnv(gym.Env):
     def _observe(self, mw_obs, success: float, first: bool):
         state = np.asarray(mw_obs, np.float32)
         info = {"state": state, "background_id": self._background_id, "success": success}
-        if self.pixels is None:
-            return state.copy(), info
-        obs, info["frame"] = self.pixels.observe(first)
-        return obs, info
+        return observe(self.pixels, state, info, first)
 
     def reset(self, *, seed=None, options=None):
         if seed is not None:

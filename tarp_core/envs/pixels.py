@@ -8,6 +8,7 @@ background painted `KEY_COLOUR` where a distractor video may show; `PixelObserva
     background_id = pixels.reset(rng, seeded=seed is not None)   # picks the episode's video
     obs, frame = pixels.observe(first=True)                 # after the scene's reset
     obs, frame = pixels.observe(first=False)                # after each step: the video's next frame
+    return observe(pixels, state, info, first)              # in an env that may also observe "state"
 
 - render: `render()` returns the scene now; a frame that is not image_size x image_size is
   area-averaged to it (`AreaResize`, built once for the scene's frame shape).
@@ -129,3 +130,12 @@ class PixelObservation:
             self._frames[:-1] = self._frames[1:]
             self._frames[-1] = frame
         return self._frames.reshape(-1, self.image_size, self.image_size).copy(), frame
+
+
+def observe(pixels: Optional[PixelObservation], state: np.ndarray, info: dict, first: bool):
+    """An env's (observation, info): the pixel stack, with the newest frame as info["frame"], or (for an
+    env observing "state", which has no pixels) a copy of the state vector."""
+    if pixels is None:
+        return state.copy(), info
+    obs, info["frame"] = pixels.observe(first)
+    return obs, info

@@ -5,7 +5,9 @@ rgb_array (tarp_core.envs.gym_suite), its one task being the id.
 """
 
 from dataclasses import dataclass, field
-from typing import Callable, Dict, Mapping, Tuple
+from typing import Callable, Dict, Mapping, Optional, Tuple
+
+import numpy as np
 
 from tarp_core.errors import BadInput, unknown
 
@@ -64,6 +66,14 @@ def get_suite(name: str) -> Suite:
     if name not in _SUITES:
         raise unknown("env", name, suite_names() + (GYM_PREFIX + "<gymnasium id>",))
     return _SUITES[name]()
+
+
+def reset_seed(rng: np.random.Generator, seed: Optional[int]) -> Tuple[np.random.Generator, int]:
+    """(generator, seed) for an env reset: a given seed restarts the env's generator; without one the
+    seed is drawn from it, so unseeded resets follow the constructor's seed and runs stay reproducible."""
+    if seed is None:
+        return rng, int(rng.integers(2**31))
+    return np.random.default_rng(seed), seed
 
 
 def env_options(overrides: Mapping) -> Tuple[dict, dict]:
