@@ -91,26 +91,21 @@ def evaluate(
     seed: int = typer.Option(12345, "--seed"),
     as_json: bool = typer.Option(False, "--json"),
 ):
-    """Mean episode return of the shipped expert on fresh episodes (no distractors needed: it reads the state)."""
-    import numpy as np
+    """Mean episode return of the shipped expert on fresh episodes (no distractors needed: it reads the state).
 
-    from tarp_core.envs import get_suite, make
-    from tarp_core.rl.evaluate import run_episodes
+    Each task is recorded in the store as an expert run (method eval): the fixed reference that
+    tarp report divides a task's scores by (--normalise-by expert).
+    """
+    from tarp_core.envs import get_suite
+    from tarp_core.rl.expert_training import evaluate_experts
 
     suite = get_suite(env)
-    rows = []
+    tasks = [suite.check_task(x.strip()) for x in task.split(",") if x.strip()]
     with rich_progress("episodes") as progress:
-        for t in [suite.check_task(x.strip()) for x in task.split(",") if x.strip()]:
-            policy = suite.expert(t)
-            returns = []
-            for k in range(episodes):
-                returns += run_episodes(make(env, t, seed=seed + k, observation="state"), policy.act, 1, seed + k)
-                progress(f"eval {t}", k + 1, episodes, ret=float(np.mean(returns)))
-            rows.append({"task": t, "episodes": episodes, "mean_return": float(np.mean(returns)),
-                         "std_return": float(np.std(returns)), "min_return": float(np.min(returns))})
+        rows = evaluate_experts(env, tasks, episodes=episodes, seed=seed, store=get_store(), progress=progress)
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
     else:
         for r in rows:
             typer.echo(f"{env}/{r['task']}: mean return {r['mean_return']:.1f} +- {r['std_return']:.1f} "
-                       f"(min {r['min_return']:.1f}) over {r['episodes']} episodes")
+                       f"(min {r['min_return']:.1f}) over {r['episodes']} episodes (run {r['run_id']})")

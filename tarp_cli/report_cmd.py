@@ -21,8 +21,8 @@ HELP = "\n\n".join((
     "--include-incomplete.",
     "--table aggregate: one row per suite and method over all its seeds and tasks, as rliable defines "
     "them: interquartile mean, mean and optimality gap of the final scores (each task divided by its "
-    "best return), with 95% stratified-bootstrap intervals (runs resampled within each task), and the "
-    "env steps the mean curve took to reach --fraction of the best method's final value.",
+    "reference return, see --normalise-by), with 95% stratified-bootstrap intervals (runs resampled within "
+    "each task), and the env steps the mean curve took to reach --fraction of the best method's final value.",
     "--html DIR writes DIR/index.html: every figure and table of the selected runs on one "
     "self-contained page.",
 ))
@@ -75,10 +75,16 @@ def register(app: typer.Typer) -> None:
                                         "metaworld and driving)."),
         normalise: Optional[bool] = typer.Option(
             None, "--normalise/--no-normalise",
-            help="Divide each task's returns by the best return any reported run reached on it and add "
-                 "rows averaged over the tasks, as the paper reports Meta-World (default: on for "
-                 "--suite metaworld with --metric return, off otherwise; --table aggregate: on for "
-                 "--metric return)."),
+            help="Divide each task's returns by a reference return (--normalise-by) and add rows averaged "
+                 "over the tasks, as the paper reports Meta-World (default: on for --suite metaworld with "
+                 "--metric return, off otherwise; --table aggregate: on for --metric return)."),
+        normalise_by: Optional[str] = typer.Option(
+            None, "--normalise-by", metavar="REF",
+            help="expert: the expert's evaluated return on the task, as the store recorded it (tarp expert "
+                 "eval, or a full-episode tarp collect --policy expert), fixed whatever runs are shown; a task "
+                 "without one is an error. best: the best return any reported run reached on it (the paper's "
+                 "convention; it moves with the runs shown). Default: expert, falling back to best (and "
+                 "saying so) for tasks without an expert reference."),
     ):
         """Print the transfer or aggregate table; --plot writes PNGs, --html the one-page report."""
         from tarp_cli.context import get_store
@@ -100,6 +106,11 @@ def register(app: typer.Typer) -> None:
         run_ids = parse_run_ids(runs)
         if metric not in METRICS:
             raise unknown("metric", metric, sorted(METRICS))
+        from tarp_core.report.normalise import NORMALISE_BY, references
+
+        if normalise_by is not None and normalise_by not in NORMALISE_BY:
+            raise unknown("--normalise-by", normalise_by, NORMALISE_BY)
+        by, strict = normalise_by or "expert", normalise_by == "expert"
 
         if html_dir is not None:
             if plot is not None or out is not None:
@@ -144,15 +155,21 @@ def register(app: typer.Typer) -> None:
         scores_normalised = normalise if normalise is not None else metric == "return"
         result = transfer_report(get_store(), suite=suite, task=task, run_ids=run_ids,
                                  include_incomplete=include_incomplete, metric=METRICS[metric],
-                                 normalise=curves_normalised, variants=variants)
+                                 normalise=curves_normalised, variants=variants, normalise_by=by,
+                                 strict_reference=strict)
         if plot == "finetune":
             written = write_finetune_plots(result, out=out)
         else:
             written = write_plots(result, plot, out=out) if plot else []
         if table == "aggregate":
+            if curves_normalised:  # the groups are divided by their references already
+                refs = {(r.suite, r.task): r for r in result.references.values()}
+            else:
+                refs = references(result.groups, by, get_store(), strict=strict) if scores_normalised else None
             rows = build_aggregate_rows(result.groups, fraction=fraction, normalise=scores_normalised,
-                                        gap=scores_normalised or metric == "success")
-            _print_aggregate(result, rows, written, fmt, include_incomplete)
+                                        gap=scores_normalised or metric == "success", refs=refs,
+                                        already_normalised=curves_normalised)
+            _print_aggregate(result, rows, refs, written, fmt, include_incomplete)
             return
         _print(result, written, fmt, include_incomplete)
 
@@ -199,9 +216,8 @@ def _notes(result, written, include_incomplete: bool) -> list:
         hint = "" if include_incomplete else " (--include-incomplete to use unfinished runs)"
         notes.append(f"runs: {describe_status_counts(result.statuses)}; left out: "
                      + ", ".join(f"{n} {s}" for s, n in sorted(left_out.items())) + hint)
-    if result.best:
-        notes.append("normalised by the best return on each task: "
-                     + ", ".join(f"{k} {v:.1f}" for k, v in sorted(result.best.items())))
+    if result.references:
+        notes.append(_reference_note(result.references.values()))
     notes += [f"wrote {path}" for path in written]
     return notes
 
@@ -233,26 +249,30 @@ def _print(result, written, fmt: str, include_incomplete: bool) -> None:
         typer.echo(note)
 
 
-def _print_aggregate(result, rows, written, fmt: str, include_incomplete: bool) -> None:
+def _reference_note(refs) -> str:
+    """One line: what each task's scores were divided by, its value and where it comes from."""
+    return "normalised by: " + "; ".join(r.describe() for r in sorted(refs, key=lambda r: (r.suite, r.task)))
+
+
+def _print_aggregate(result, rows, refs, written, fmt: str, include_incomplete: bool) -> None:
     from tarp_core.report import (aggregate_cells, format_aggregate_csv, format_aggregate_json,
                                   format_aggregate_markdown)
 
-    from tarp_core.report.normalise import ALL_TASKS, best_returns
-
     notes = _notes(result, written, include_incomplete)
-    if rows and rows[0].normalised and not result.best:
-        best = best_returns([g for g in result.groups if g.task != ALL_TASKS])
-        notes.insert(0, "scores normalised by the best return on each task: "
-                     + ", ".join(f"{s}/{t} {v:.1f}" for (s, t), v in sorted(best.items())))
+    normalised = bool(rows and rows[0].normalised)
+    if normalised and refs and not result.references:
+        notes.insert(0, _reference_note(refs.values()))
     if fmt == "json":
         typer.echo(format_aggregate_json(rows, table="aggregate", filters=result.filters,
-                                         status_counts=dict(result.statuses), plots=[str(p) for p in written]))
+                                         status_counts=dict(result.statuses), plots=[str(p) for p in written],
+                                         references={f"{s}/{t}": r.to_json() for (s, t), r in sorted(refs.items())}
+                                         if normalised and refs else {}))
         return
     if fmt in ("csv", "markdown"):
         _emit((format_aggregate_csv if fmt == "csv" else format_aggregate_markdown)(rows), notes, fmt)
         return
-    title = "aggregate over seeds and tasks" + (" (scores / best return on the task)"
-                                                 if rows and rows[0].normalised else "")
+    title = "aggregate over seeds and tasks" + (f" (scores / {rows[0].reference} return on the task)"
+                                                 if normalised else "")
     _print_table(title, *aggregate_cells(rows))
     for note in notes:
         typer.echo(note)

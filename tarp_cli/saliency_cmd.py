@@ -36,8 +36,10 @@ def saliency_command(
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Draw where an encoder looks: the mean over its latent dimensions of the absolute gradient of each
-    with respect to each input pixel, over the frames. Recorded as a probe run (config target saliency) with the PNG and the
-    maps as artifacts; lay methods side by side with: tarp report --plot saliency.
+    with respect to each input pixel, over the frames.
+
+    Recorded as a probe run (config target saliency) with the PNG and the maps as artifacts; lay methods
+    side by side with: tarp report --plot saliency.
     """
     from tarp_core.analysis.saliency import REDUCTIONS, saliency, saliency_summary
     from tarp_core.errors import unknown

@@ -206,10 +206,10 @@ def test_default_fraction_never_reached_and_raw_scores(store_url):
     assert raw["tarp-bc"].iqm == pytest.approx((90 + 100 + 160 + 180) / 4)
     assert raw["tarp-bc"].mean == pytest.approx((90 + 180) / 2) and raw["tarp-bc"].optimality_gap is None
     md = format_aggregate_markdown(list(by.values())).splitlines()
-    assert "IQM normalised score [95% CI]" in md[0] and "env steps to 80% of best final" in md[0]
+    assert "IQM score / best return [95% CI]" in md[0] and "env steps to 80% of best final" in md[0]
     assert any(line.startswith("| dmc | atc | 2 | 6 | 0.550 [") and line.endswith("| never |") for line in md)
     csv_text = format_aggregate_csv(list(by.values()))
-    assert csv_text.splitlines()[0].startswith("suite,method,tasks,runs,normalised,iqm,")
+    assert csv_text.splitlines()[0].startswith("suite,method,tasks,runs,normalised,reference,iqm,")
     assert "run=4000 walk=4000" in csv_text
 
 
@@ -250,7 +250,9 @@ def test_cli_aggregate_table_and_finetune_plot(store_url, tmp_path):
     text = _tarp("--db", store_url, "report", "--table", "aggregate", cwd=tmp_path)
     assert text.returncode == 0, text.stderr
     assert "aggregate over seeds and tasks" in text.stdout and "tarp-bc (finetuned)" in text.stdout
-    assert "dmc/run 100.0, dmc/walk 200.0" in text.stdout and "never" in text.stdout
+    flat = " ".join(text.stdout.split())
+    assert "dmc/run best 100.0" in flat and "dmc/walk best 200.0" in flat and "never" in text.stdout
+    assert "no expert reference: `tarp expert eval --env dmc --task run` records one" in flat
 
     for args, message in ((("--table", "median"), "table"), (("--fraction", "1.5"), "--fraction"),
                           (("--plot", "finetune", "--task", "walk"), "no finetuned transfer runs")):

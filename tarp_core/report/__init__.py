@@ -10,7 +10,8 @@
 Modules: `curves` (read and align curves), `stats` (bootstrap CI, normalised AUC), `aggregate`
 (rliable's IQM, optimality gap, stratified bootstrap; steps to X%), `aggregate_table` (its rows),
 `style` (the paper's palette), `plots` (PNG), `tables` (rows and their csv/json/markdown forms),
-`normalise` (Meta-World's convention), `html` (the one-page report).
+`normalise` (scores / a fixed reference per task: the expert's return, or the best run), `html`
+(the one-page report).
 """
 
 import re
@@ -25,7 +26,8 @@ from tarp_core.report.aggregate_table import (AggregateRow, aggregate_cells, bui
                                               format_aggregate_markdown)
 from tarp_core.report.curves import (EVAL_KEY, CurveGroup, align, collect_transfer_curves,
                                      describe_filters, parse_run_ids, run_label)
-from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, normalise_by_best
+from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, reference_kind, references
+from tarp_core.report.normalise import normalise as normalise_curves
 from tarp_core.report.plots import plot_finetune, plot_transfer
 from tarp_core.report.stats import bootstrap_ci, normalised_auc
 from tarp_core.report.tables import (ReportRow, build_rows, describe_status_counts, format_csv,
@@ -55,6 +57,7 @@ class TransferReport:
     statuses: Counter
     filters: dict = field(default_factory=dict)
     best: dict = field(default_factory=dict)  # "suite/task" -> the return a normalised report divides by
+    references: dict = field(default_factory=dict)  # "suite/task" -> its normalise.Reference (what and why)
 
     @property
     def pairs(self) -> list:
@@ -73,22 +76,26 @@ class TransferReport:
 def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = None,
                     run_ids: Optional[Sequence[int]] = None, include_incomplete: bool = False,
                     metric: str = EVAL_KEY, normalise: bool = False, variants: Optional[dict] = None,
+                    normalise_by: str = "expert", strict_reference: bool = False,
                     **stats_kwargs) -> TransferReport:
     """Collect, group and summarise transfer runs' `metric` curves. BadInput when no run matches the
     filters, or when runs match but none of the included ones has a curve. `variants` (run id -> a
     recipe's data variant, see recipe_variants) splits a method's runs by the data they came from.
 
-    With `normalise` (Meta-World's convention, normalise.py) each task's curves are divided by the
-    best return reached on it, and per-method rows averaged over the tasks are added.
+    With `normalise` each task's curves are divided by a reference return (normalise.py: by default
+    the expert's evaluated return recorded in the store, falling back to the best reported run where
+    there is none unless `strict_reference`; `normalise_by="best"` for the paper's Meta-World
+    convention), and per-method rows averaged over the tasks are added.
     """
     groups = collect_transfer_curves(store, suite=suite, task=task, run_ids=run_ids,
                                      include_incomplete=include_incomplete, key=metric, variants=variants)
     filters = describe_filters(suite, task, run_ids, include_incomplete)
     if not groups:
         raise BadInput(f"no transfer runs match {describe_filters(suite, task, run_ids)}")
-    best = {}
+    refs = {}
     if normalise:
-        groups, best = normalise_by_best(groups)
+        refs = references(groups, normalise_by, store, strict=strict_reference)
+        groups = normalise_curves(groups, refs)
         groups = groups + average_over_tasks(groups)
     rows = build_rows(groups, **stats_kwargs)
     statuses = status_counts(groups)
@@ -99,8 +106,10 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
     return TransferReport(groups, rows, statuses,
                           filters={"suite": suite, "task": task, "runs": list(run_ids) if run_ids else None,
                                    "include_incomplete": include_incomplete, "metric": metric,
-                                   "normalised": bool(normalise)},
-                          best={f"{s}/{t}": v for (s, t), v in best.items()})
+                                   "normalised": bool(normalise),
+                                   "normalised_by": reference_kind(refs.values()) if normalise else None},
+                          best={f"{s}/{t}": r.value for (s, t), r in refs.items()},
+                          references={f"{s}/{t}": r for (s, t), r in refs.items()})
 
 
 RECIPE_TAG = "recipe"  # the tag `tarp experiment run` puts on every run a recipe made or reused
@@ -155,7 +164,7 @@ def plot_path(out, suite: str, task: str, n_pairs: int = 1, kind: str = "transfe
 def default_ylabel(report: TransferReport) -> str:
     what = "success rate" if report.filters.get("metric") == SUCCESS_KEY else "return"
     if report.filters.get("normalised"):
-        what += " / best return on the task"
+        what += f" / {report.filters.get('normalised_by') or 'reference'} return on the task"
     return f"{what} (mean over seeds, 95% bootstrap CI)"
 
 
@@ -191,7 +200,7 @@ def write_finetune_plots(report: TransferReport, out=None, **plot_kwargs) -> lis
                        "finetuned runs; give a folder, or narrow with --suite/--task")
     sub = TransferReport([g for g in report.groups if (g.suite, g.task) in pairs],
                          [r for r in report.rows if (r.suite, r.task) in pairs], report.statuses,
-                         report.filters, report.best)
+                         report.filters, report.best, report.references)
     return write_plots(sub, "finetune", out, **plot_kwargs)
 
 

@@ -1,10 +1,11 @@
 """The aggregate table: one row per (suite, method label), over every seed and task of the suite.
 
 A run's score is its curve's value at the last step all seeds of its (task, method) group reached
-(the transfer table's "return @ last step"). Scores are normalised by the best return any reported
-run reached on the task (normalise.py), unless asked not to; the tasks are the strata of the
-bootstrap (aggregate.py). Learning efficiency is measured on the mean-over-seeds curve: the task's
-own on a one-task suite, else the per-seed mean over the suite's normalised task curves.
+(the transfer table's "return @ last step"). Scores are normalised by each task's reference return
+(normalise.py: the expert's evaluated return, or the best reported run), unless asked not to; each
+row names the reference it used. The tasks are the strata of the bootstrap (aggregate.py). Learning
+efficiency is measured on the mean-over-seeds curve: the task's own on a one-task suite, else the
+per-seed mean over the suite's normalised task curves.
 """
 
 import json
@@ -18,13 +19,14 @@ import numpy as np
 from tarp_core.report.aggregate import (iqm_of, mean_of, optimality_gap_of, steps_to_fraction,
                                         stratified_bootstrap)
 from tarp_core.report.curves import CurveGroup, align, label_key
-from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, normalise_by_best
+from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, best_references, reference_kind
+from tarp_core.report.normalise import normalise as normalise_curves
 from tarp_core.report.stats import DEFAULT_RESAMPLES, DEFAULT_RNG_SEED
 from tarp_core.report.tables import markdown_table, records_csv
 
 DEFAULT_FRACTION = 0.8
 
-FIELDS = ("suite", "method", "tasks", "runs", "normalised",
+FIELDS = ("suite", "method", "tasks", "runs", "normalised", "reference",
           "iqm", "iqm_ci_lo", "iqm_ci_hi", "mean", "mean_ci_lo", "mean_ci_hi",
           "optimality_gap", "optimality_gap_ci_lo", "optimality_gap_ci_hi",
           "fraction", "steps_to_fraction", "steps_measured", "steps_to_fraction_by_task", "run_ids")
@@ -52,6 +54,7 @@ class AggregateRow:
     #                              with a run on every task)
     steps_to_fraction_by_task: dict = field(default_factory=dict)
     run_ids: list = field(default_factory=list)
+    reference: Optional[str] = None  # what the scores were divided by: expert, best ("expert, best": some of each)
 
 
 def _num(x) -> Optional[float]:
@@ -95,12 +98,18 @@ def task_efficiency(groups: Sequence[CurveGroup], fraction: float) -> dict:
 
 def build_aggregate_rows(groups: Sequence[CurveGroup], fraction: float = DEFAULT_FRACTION,
                          normalise: bool = True, gap: bool = True, confidence: float = 0.95,
-                         n_resamples: int = DEFAULT_RESAMPLES, seed: int = DEFAULT_RNG_SEED) -> list:
+                         n_resamples: int = DEFAULT_RESAMPLES, seed: int = DEFAULT_RNG_SEED,
+                         refs: Optional[dict] = None, already_normalised: bool = False) -> list:
     """Rows over the per-task groups of `groups` (averages over tasks are ignored). `gap` says whether
-    an optimality gap (gamma = 1) means something on these scores."""
+    an optimality gap (gamma = 1) means something on these scores. `refs` ((suite, task) ->
+    normalise.Reference, from `normalise.references`) are what normalised scores divide by; by default
+    the best reported run on each task. `already_normalised`: the groups' curves were divided by
+    `refs` already (a normalised transfer_report's groups)."""
     groups = [g for g in groups if g.task != ALL_TASKS]
-    norm_groups, _ = normalise_by_best(groups)
-    scored = norm_groups if normalise else groups
+    refs = best_references(groups) if refs is None else refs
+    norm_groups = groups if already_normalised else normalise_curves(groups, refs)
+    scored = norm_groups if normalise or already_normalised else groups
+    normalise = normalise or already_normalised
     by_task = task_efficiency(groups, fraction)
     strata, runs = defaultdict(list), defaultdict(list)
     for g in scored:
@@ -123,7 +132,9 @@ def build_aggregate_rows(groups: Sequence[CurveGroup], fraction: float = DEFAULT
                                mean_ci_hi=_num(est["mean"].hi), fraction=fraction,
                                steps_to_fraction=_step(steps.get(label)), steps_measured=label in steps,
                                steps_to_fraction_by_task=by_task.get((suite, label), {}),
-                               run_ids=sorted(runs[(suite, label)]))
+                               run_ids=sorted(runs[(suite, label)]),
+                               reference=reference_kind(r for (s, _), r in refs.items() if s == suite)
+                               if normalise else None)
             if gap:
                 row.optimality_gap = est["gap"].value
                 row.optimality_gap_ci_lo, row.optimality_gap_ci_hi = _num(est["gap"].lo), _num(est["gap"].hi)
@@ -158,9 +169,9 @@ def steps_title(fraction: float) -> str:
 def aggregate_cells(rows: Sequence[AggregateRow]) -> tuple:
     """(titles, rows of strings, numeric column indices) of the plain table."""
     fraction = rows[0].fraction if rows else DEFAULT_FRACTION
-    scale = "normalised " if rows and rows[0].normalised else ""
-    titles = ["suite", "method", "tasks", "runs", f"IQM {scale}score [95% CI]",
-              f"mean {scale}score [95% CI]", "optimality gap [95% CI]", steps_title(fraction)]
+    scale = f"score / {rows[0].reference} return " if rows and rows[0].normalised else ""
+    titles = ["suite", "method", "tasks", "runs", f"IQM {scale or 'score '}[95% CI]",
+              f"mean {scale or 'score '}[95% CI]", "optimality gap [95% CI]", steps_title(fraction)]
     body = []
     for r in rows:
         digits = 3 if r.normalised or abs(r.mean) <= 1.0 else 1

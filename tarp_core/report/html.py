@@ -2,8 +2,8 @@
 
 Every figure is a PNG embedded as base64 and every table an HTML table; the page names no external
 URL, so it opens from a file anywhere. Sections: transfer curves and tables per (suite, task), the
-mean over tasks of suites with several tasks (normalised by each task's best return), the aggregate
-table (IQM, mean, optimality gap, steps to X%), frozen vs finetuned encoders, and, when the probe and
+mean over tasks of suites with several tasks (normalised by each task's reference return: the
+expert's, or the best run's where the store has none), the aggregate table (IQM, mean, optimality gap, steps to X%), frozen vs finetuned encoders, and, when the probe and
 saliency report functions (tarp_core/report/analysis.py) are installed and the store holds probe runs,
 their figures.
 """
@@ -23,7 +23,7 @@ from typing import List, Optional, Sequence
 from tarp_core.errors import BadInput
 from tarp_core.report.aggregate_table import DEFAULT_FRACTION, aggregate_cells, build_aggregate_rows
 from tarp_core.report.curves import EVAL_KEY
-from tarp_core.report.normalise import ALL_TASKS
+from tarp_core.report.normalise import ALL_TASKS, references
 from tarp_core.report.tables import NUMERIC_COLUMNS, probe_cells, table_cells
 
 ANALYSIS_MODULE = "tarp_core.report.analysis"
@@ -135,9 +135,9 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List
     for suite in multi:
         norm = transfer_report(store, **dict(filters, suite=suite), normalise=True)
         s = Section(f"Mean over tasks: {suite}",
-                    "Each task's curves divided by the best return any reported run reached on it, then "
-                    "averaged over the tasks per seed (seeds need a run on every task); mean over seeds "
-                    "with a 95% bootstrap band.")
+                    "Each task's curves divided by its reference return, then averaged over the tasks per seed "
+                    "(seeds need a run on every task); mean over seeds with a 95% bootstrap band. References: "
+                    + "; ".join(r.describe() for _, r in sorted(norm.references.items())) + ".")
         for png in write_transfer_plots(norm, out=tmp / f"mean-{_slug(suite)}"):
             if _slug(ALL_TASKS) in png.name:
                 s.figure(png, f"{suite}: normalised return, mean over tasks")
@@ -146,11 +146,14 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List
         sections.append(s)
 
     normalise = not metric.endswith("success")
-    rows = build_aggregate_rows(report.groups, fraction=fraction, normalise=normalise)
+    refs = references(report.groups, "expert", store) if normalise else None
+    rows = build_aggregate_rows(report.groups, fraction=fraction, normalise=normalise, refs=refs)
     if rows:
+        described = "; ".join(r.describe() for _, r in sorted(refs.items())) if refs else ""
         s = Section("Aggregates over seeds and tasks",
                     "Per suite and method, over every seed and task, as rliable defines them: interquartile mean "
-                    "and mean of the final scores " + ("(each task divided by its best return)" if normalise else "")
+                    "and mean of the final scores " + (f"(each task divided by its reference return: {described})"
+                                                       if normalise else "")
                     + ", optimality gap (mean shortfall from 1), with 95% stratified-bootstrap intervals (runs "
                     f"resampled within each task); and the first env step at which the method's mean curve reached "
                     f"{fraction * 100:g}% of the best method's final value (the suite's mean over tasks where it "

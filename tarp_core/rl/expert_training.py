@@ -10,6 +10,7 @@ reopens the unfinished store run that wrote it, and `train_experts` refuses a st
 file of any other run.
 """
 
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Dict, Optional, Sequence, Tuple
 
@@ -188,6 +189,47 @@ def _load_state(path, sac: SAC, replay: FeatureReplay, rng, tasks, identity: Dic
     rng.bit_generator.state = state["rng"]
     torch.set_rng_state(state["torch_rng"])
     return int(state["step"])
+
+
+def evaluate_experts(suite: str, tasks: Sequence[str], episodes: int = 10, seed: int = 12345, store=None,
+                     progress: ProgressFn = no_progress) -> list:
+    """Mean return of each task's expert (the suite's `expert(task)`) over `episodes` fresh episodes
+    (seeds seed, seed + 1, ...; the expert reads the state, so no frames are rendered).
+
+    With `store`, each task is recorded as an expert run with method "eval" (its episode/return per
+    episode and expert/mean_return): the fixed reference normalised report scores divide by
+    (tarp_core/report/normalise.py). Returns [{"task", "episodes", "mean_return", "std_return",
+    "min_return", "run_id"}].
+    """
+    from tarp_core.envs import get_suite
+    from tarp_core.report.normalise import EPISODE_RETURN_KEY, EXPERT_EVAL_METHOD, EXPERT_RETURN_KEY
+    from tarp_core.rl.evaluate import run_episodes
+
+    spec = get_suite(suite)
+    tasks = [spec.check_task(t) for t in tasks]
+    if episodes < 1:
+        raise BadInput(f"--episodes must be at least 1, got {episodes}")
+    rows = []
+    for task in tasks:
+        policy = spec.expert(task)
+        run = (store.start_run(kind="expert", method=EXPERT_EVAL_METHOD, suite=suite, task=task, seed=int(seed),
+                               config={"episodes": int(episodes), "policy": "expert"})
+               if store is not None else None)
+        with (run if run is not None else nullcontext()):
+            returns = []
+            for k in range(episodes):
+                returns += run_episodes(make(suite, task, seed=seed + k, observation="state"), policy.act, 1, seed + k)
+                if run is not None:
+                    run.log(k, {EPISODE_RETURN_KEY: returns[-1]})
+                progress(f"eval {task}", k + 1, episodes, ret=float(np.mean(returns)))
+            row = {"task": task, "episodes": episodes, "mean_return": float(np.mean(returns)),
+                   "std_return": float(np.std(returns)), "min_return": float(np.min(returns)),
+                   "run_id": None if run is None else run.id}
+            if run is not None:
+                run.log(episodes, {EXPERT_RETURN_KEY: row["mean_return"], "expert/std_return": row["std_return"],
+                                   "expert/min_return": row["min_return"]})
+        rows.append(row)
+    return rows
 
 
 def _member_act(sac: SAC, member: int, members: int):
