@@ -542,6 +542,23 @@ def test_upgrading_a_0002_store_gives_it_a_uid_and_keeps_its_runs(tmp_path, url)
         assert store.start_run("probe").record().pid == os.getpid()
 
 
+def test_downgrading_0003_keeps_runs_and_their_metrics(url):
+    from alembic import command
+
+    with Store(url) as store:
+        with store.run("pretrain") as run:
+            run.log(1, {"loss": 0.5})
+    engine = store_engine.create_store_engine(url)
+    with engine.begin() as conn:
+        command.downgrade(store_engine._alembic_config(conn), "0002")
+    with engine.connect() as conn:
+        assert conn.execute(text("SELECT count(*) FROM metrics")).scalar_one() == 1
+        assert conn.execute(text("SELECT status FROM runs")).scalars().all() == ["completed"]
+    engine.dispose()
+    with Store(url) as store:  # and up again
+        assert [m.value for m in store.metrics(run.id)] == [0.5] and store.uid
+
+
 # ---- liveness and resumption --------------------------------------------------------------------
 
 _KILLED_CHILD = """

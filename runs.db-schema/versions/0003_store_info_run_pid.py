@@ -30,11 +30,11 @@ def upgrade() -> None:
     )
     # Existing stores get their uid here too: the upgrade that creates the table fills it.
     op.bulk_insert(store_info, [{"uid": str(uuid.uuid4()), "created_at": datetime.now(timezone.utc)}])
-    with op.batch_alter_table("runs") as batch:
-        batch.add_column(sa.Column("pid", sa.Integer(), nullable=True))
+    op.add_column("runs", sa.Column("pid", sa.Integer(), nullable=True))  # ALTER TABLE, on SQLite too
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("runs") as batch:
-        batch.drop_column("pid")
+    # A plain ALTER TABLE ... DROP COLUMN (SQLite >= 3.35 has it), not batch mode: batch mode would
+    # copy and drop `runs`, and with foreign keys on, dropping it cascades into metrics and the rest.
+    op.drop_column("runs", "pid")
     op.drop_table("store_info")
