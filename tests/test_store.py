@@ -16,6 +16,7 @@ import signal
 import sqlite3
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from datetime import datetime, timedelta, timezone
@@ -674,3 +675,30 @@ def test_truncate_metrics_drops_stored_and_buffered_rows_after_a_step(url):
         assert len(store.metrics(other.id)) == 1
         with pytest.raises(RuntimeError, match="already ended"):
             run.truncate_metrics(0)
+
+
+def test_of_two_processes_resuming_one_run_at_once_one_wins(url):
+    from concurrent.futures import ThreadPoolExecutor
+
+    with Store(url) as store:
+        run = store.start_run("transfer")
+        run.finish("interrupted")
+    stores = [Store(url) for _ in range(2)]  # two stores: two connections, as two processes have
+    barrier = threading.Barrier(2)
+
+    def resume(store):
+        barrier.wait()
+        try:
+            return store.resume_run(run.id)
+        except BadInput as err:
+            return str(err)
+
+    with ThreadPoolExecutor(2) as pool:
+        outcomes = list(pool.map(resume, stores))
+    won = [o for o in outcomes if not isinstance(o, str)]
+    lost = [o for o in outcomes if isinstance(o, str)]
+    assert len(won) == 1 and len(lost) == 1, outcomes
+    assert lost[0].startswith(f"run {run.id} is running and cannot be resumed")
+    won[0].finish()
+    for store in stores:
+        store.close()
