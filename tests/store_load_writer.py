@@ -29,6 +29,8 @@ def write(url: str, folder: Path, worker: int, runs: int, steps: int, flush_rows
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
     from tarp_core.store import Store
 
+    if url.startswith("postgres"):  # the driver loads before the signal, as tarp_core.store did
+        import sqlalchemy.dialects.postgresql.psycopg  # noqa: F401
     (folder / f"ready-{worker}").touch()
     deadline = time.monotonic() + 120
     while not (folder / "go").exists():
