@@ -14,6 +14,7 @@ from tarp_core.data.hdf5 import open_dataset
 from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import load_encoder
 from tarp_core.envs.doom import ACTION_NAMES
+from tarp_core.rl.transfer import checkpoint_folder
 from tarp_core.envs.doom_reward import PRETRAIN_TASKS
 from tarp_core.errors import BadInput
 from tarp_core.objectives.trainer import pretrain
@@ -83,7 +84,7 @@ def test_ppo_transfer_with_the_pretrained_encoder(chain, finetune):
     assert list(steps) == [0, 128, 256] and np.isfinite(returns).all()
     _, losses = store.metric_series([run_id], "ppo/value_loss")[run_id]
     assert len(losses) == 256 // 64 and np.isfinite(losses).all()
-    agent = torch.load(root / "transfer" / f"transfer-{run_id}" / "agent.pt", weights_only=False)
+    agent = torch.load(checkpoint_folder(root / "transfer", store, run_id) / "agent.pt", weights_only=False)
     encoder_keys = [k for k in agent["ppo"] if k.startswith("encoder.")]
     assert bool(encoder_keys) == finetune  # frozen: features were computed once, the encoder is not in the agent
     if finetune:

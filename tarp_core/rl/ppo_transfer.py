@@ -22,7 +22,7 @@ from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.evaluate import evaluate_policy
 from tarp_core.rl.ppo import PPO, Rollout, train
-from tarp_core.rl.transfer import Representation, make_transfer_env, resolve_representation
+from tarp_core.rl.transfer import Representation, checkpoint_folder, make_transfer_env, resolve_representation
 
 KINDS = ("oracle", "frozen", "trained")
 
@@ -63,12 +63,15 @@ class _Agent:
 
 def ppo_transfer(suite: str, task: str, source: Union[str, Representation], config: Dict, seed: int = 0,
                  finetune: bool = False, distractors: str = "none", store=None,
-                 progress: ProgressFn = no_progress, checkpoint_root: Path = Path("checkpoints")):
+                 progress: ProgressFn = no_progress, checkpoint_root: Path = Path("checkpoints"), device: str = "cpu"):
     """Train PPO on `task` with the representation named by `source` (or already resolved); returns the run id.
 
     `config` is tarp_core.config.ppo_config(...). The learning curve goes to the store as
-    metric "eval/return" at step = env steps.
+    metric "eval/return" at step = env steps. PPO runs on the CPU (`device` auto means cpu here; an
+    explicit cuda is refused).
     """
+    from tarp_core.devices import describe_device, resolve_device
+
     import gymnasium as gym
 
     from tarp_core.store import Store
@@ -81,6 +84,10 @@ def ppo_transfer(suite: str, task: str, source: Union[str, Representation], conf
     if isinstance(source, str) and is_policy_transfer(source):
         raise BadInput("policy-transfer finetunes a pretrained SAC actor (continuous actions); PPO transfer takes "
                        "an encoder (frozen or --finetune), scratch or oracle")
+    if resolve_device(device).type != "cpu" and str(device) != "auto":
+        raise BadInput(f"PPO transfers (discrete actions) run on the CPU in this version; --device {device} "
+                       "is for SAC and SQIL transfers")
+    torch.manual_seed(seed)  # a scratch encoder is drawn when the representation is resolved
     rep = source if isinstance(source, Representation) else resolve_representation(str(source), suite, finetune,
                                                                                     store)
     if getattr(rep, "actor", None) is not None:
@@ -100,7 +107,8 @@ def ppo_transfer(suite: str, task: str, source: Union[str, Representation], conf
         repeat = s.action_repeat
         source_name = source if isinstance(source, str) else rep.label
         config = dict(config, encoder=str(source_name), finetune=bool(finetune), distractors=distractors,
-                      representation=rep.kind, action_repeat=repeat, learner="ppo", algo="ppo")
+                      representation=rep.kind, action_repeat=repeat, learner="ppo", algo="ppo",
+                      threads=torch.get_num_threads(), **describe_device(torch.device("cpu")))
         first_info = env.reset(seed=seed)[1]
         state_dim = first_info["state"].shape[0]
         agent = _Agent(rep, env, state_dim, config)
@@ -131,7 +139,7 @@ def ppo_transfer(suite: str, task: str, source: Union[str, Representation], conf
                               on_step=on_step, log=run.log)
             if total % eval_every >= repeat:
                 evaluate(env_steps)
-            out = Path(checkpoint_root) / f"transfer-{run.id}"
+            out = checkpoint_folder(checkpoint_root, store, run.id)
             out.mkdir(parents=True, exist_ok=True)
             torch.save({"ppo": agent.ppo.state_dict(), "config": config}, out / "agent.pt")
             run.set_checkpoint(str(out / "agent.pt"))
