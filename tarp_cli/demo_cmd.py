@@ -44,7 +44,7 @@ def demo(
     os.chdir(directory)  # every default path (datasets/, checkpoints/, reports/) lands in the demo folder
     store = Store(f"sqlite:///{directory / 'runs.db'}")
     suite = get_suite("dmc")
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)  # two threads stall whenever another job holds a core (docs/results.md)
     started = time.time()
 
     with rich_progress("steps") as progress:

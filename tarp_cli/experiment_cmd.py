@@ -70,8 +70,8 @@ def run(
                                 help="Processes: independent runs of a stage run this many at a time (one torch "
                                      "thread each); collections use them as collection workers."),
     threads: Optional[int] = typer.Option(None, "--threads", min=1,
-                                          help="Torch threads per run (default: 2 with one worker, 1 with "
-                                               "more). Use 1 when another job shares the cores."),
+                                          help="Torch threads per run (default 1: two threads wait on each "
+                                               "other whenever another job holds a core; docs/results.md)."),
     root: Path = typer.Option(Path("."), "--root", help="Folder for datasets/, checkpoints/ and saliency/."),
     as_json: bool = typer.Option(False, "--json", help="Print every job's outcome as JSON."),
 ):

@@ -33,7 +33,7 @@ def probe_command(
     overrides: Optional[List[str]] = typer.Option(
         None, "--set", help="Override a probe hyperparameter, key=value (repeatable): steps, batch_size, lr, "
                             "hidden, layers, held_out (fraction of episodes), log_every, seed."),
-    threads: int = typer.Option(2, "--threads", min=1, help="Torch threads."),
+    threads: int = typer.Option(1, "--threads", min=1, help="Torch threads (1: fast on a busy machine too)."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Probe what a frozen encoder represents: train an MLP on its features of the training episodes and

@@ -32,7 +32,7 @@ def saliency_command(
                                     "sum (the sum of its entries), where dimensions' signs cancel."),
     out: Optional[str] = typer.Option(None, "--out", help="Folder for the PNG and the raw maps (.npz) "
                                                           "(default reports/saliency/)."),
-    threads: int = typer.Option(2, "--threads", min=1, help="Torch threads."),
+    threads: int = typer.Option(1, "--threads", min=1, help="Torch threads (1: fast on a busy machine too)."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Draw where an encoder looks: the mean over its latent dimensions of the absolute gradient of each

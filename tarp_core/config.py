@@ -22,7 +22,7 @@ PRETRAIN_COMMON = {
     "log_every": 100,
     "augment.shift": 4,       # random-shift padding in pixels (DrQ-style) applied on the batch
     "seed": 0,
-    "threads": 2,             # torch threads; 1 is faster when other jobs share the cores
+    "threads": 1,             # torch threads: 2 wait on each other when another job holds a core (docs/results.md)
     "allow_target_data": False,  # True: pretraining may read data of the suite's target tasks (refused otherwise)
     "sampling": "task",       # task: a uniform task, then one of its steps (equal task weights); step: uniform steps
 }
@@ -166,6 +166,7 @@ TRANSFER_COMMON = {
     "eval_every": 10000,      # environment steps between evaluations
     "eval_episodes": 5,
     "episode_steps": None,    # cap on agent steps per episode (None: the env's own limit; quick runs)
+    "eval_episode_steps": None,  # cap on agent steps per evaluation episode (None: as episode_steps)
     "checkpoint_every": None, # environment steps between resumable checkpoints (None: at each evaluation)
     "log_every": 500,         # agent steps between logged learner metrics (losses, alpha)
     "size": "small",

@@ -10,6 +10,8 @@ from tarp_core.nets import ConvEncoder
 from tarp_core.rl.transfer import checkpoint_folder, transfer
 from tarp_core.store import Store
 
+from helpers import one_thread  # noqa: F401 - fixture
+
 TINY = {"steps": 300, "sac.initial_steps": 100, "eval_every": 150, "eval_episodes": 1, "sac.hidden": 32,
         "sac.batch_size": 16, "eval_episode_steps": 20}
 
@@ -76,3 +78,16 @@ def test_cli_runs_one_run_per_seed_and_prints_json(tmp_path):
     for r in runs:
         record = store.get_run(r["run_id"])
         assert record.config["sac.batch_size"] == 16 and record.config["steps"] == 200  # overrides recorded
+
+
+@pytest.mark.parametrize("source", ["scratch", "oracle"])
+def test_the_same_transfer_twice_gives_the_same_rows(tmp_path, source, one_thread):  # noqa: F811
+    """Same command, same seed, same CPU: the same evaluation at step 0 (the scratch encoder and the
+    warm-up actions are seeded) and the same metric rows throughout, in two stores."""
+    rows = []
+    for name in ("a", "b"):
+        store = Store(f"sqlite:///{tmp_path}/{name}.db")
+        run_id = transfer("dmc", "run", source, sac_config("dmc", "small", TINY), seed=3, distractors="images",
+                          store=store, checkpoint_root=tmp_path / name)
+        rows.append(sorted((m.step, m.key, m.value) for m in store.metrics(run_id)))
+    assert rows[0] == rows[1] and len(rows[0]) >= 3

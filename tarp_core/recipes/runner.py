@@ -10,6 +10,7 @@ checkpoints/recipes/partial-experts-<scale>/ for partially trained experts.
 
 from __future__ import annotations
 
+import json
 import multiprocessing
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -56,8 +57,8 @@ class RecipeResult:
 def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, threads: Optional[int] = None,
                root: Path = Path("."), progress: ProgressFn = no_progress, log: LogFn = lambda line: None) -> RecipeResult:
     """Run every job of `recipe` at `scale`; `workers` processes run a stage's independent jobs at once
-    (collections use them as collection workers instead); each run uses `threads` torch threads (default 2
-    with one worker, 1 with more). A failed job blocks the jobs that need it, not the others; the result
+    (collections use them as collection workers instead); each run uses `threads` torch threads (default 1:
+    two threads stall whenever another job holds a core). A failed job blocks the jobs that need it, not the others; the result
     lists both."""
     if workers < 1:
         raise BadInput(f"--workers must be >= 1, got {workers}")
@@ -67,7 +68,7 @@ def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, threads: Opt
     result = RecipeResult(recipe.name, scale)
     outputs: Dict[str, JobResult] = {}
     context = {"store_url": store.url, "root": str(Path(root).resolve()), "workers": workers,
-               "threads": threads or (1 if workers > 1 else 2)}
+               "threads": threads or 1}
     total = len(jobs)
     for stage in STAGES:
         batch = [j for j in jobs if j.stage == stage]
@@ -93,22 +94,61 @@ def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, threads: Opt
     return result
 
 
+def _units(jobs: List[Job]) -> List[List[Job]]:
+    """What runs as one call: the transfer jobs that differ only in their seed train as one batch
+    (one SAC member per seed); every other job alone."""
+    groups: Dict[str, List[Job]] = {}
+    for job in jobs:
+        if job.stage != "transfer":
+            groups[job.key] = [job]
+            continue
+        shape = json.dumps({"params": {k: v for k, v in job.params.items() if k != "seed"},
+                            "needs": job.needs}, sort_keys=True, default=str)
+        groups.setdefault(shape, []).append(job)
+    return list(groups.values())
+
+
 def _execute(jobs: List[Job], outputs, context, parallel: bool, progress: ProgressFn):
     """Yield each job's JobResult as it finishes (serially, or in a process pool)."""
     inputs = lambda job: {name: [outputs[k].output for k in keys] for name, keys in job.needs.items()}  # noqa: E731
-    if not parallel or len(jobs) < 2:
-        for job in jobs:
-            yield run_job(job, inputs(job), context, progress)
+    units = _units(jobs)
+    if not parallel or len(units) < 2:
+        for unit in units:
+            yield from run_jobs(unit, [inputs(job) for job in unit], context, progress)
         return
     spawn = multiprocessing.get_context("spawn")  # no forked torch or renderer state
     with ProcessPoolExecutor(max_workers=context["workers"], mp_context=spawn,
                              initializer=exit_with_parent) as pool:
-        pending = {pool.submit(run_job, job, inputs(job), context): job for job in jobs}
+        pending = {pool.submit(run_jobs, unit, [inputs(job) for job in unit], context): unit for unit in units}
         while pending:
             finished, _ = wait(pending, return_when=FIRST_COMPLETED)
             for future in finished:
                 pending.pop(future)
-                yield future.result()
+                yield from future.result()
+
+
+def run_jobs(jobs: List[Job], inputs: List[Dict], context: Dict, progress: ProgressFn = no_progress) -> List[JobResult]:
+    """Run one job, or one batch of transfer jobs that differ only in their seed (in this process)."""
+    if len(jobs) == 1:
+        return [run_job(jobs[0], inputs[0], context, progress)]
+    import torch
+
+    from tarp_core.store import Store
+
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(context["threads"])
+    started = time.monotonic()
+    try:
+        outcomes = _transfer_batch(jobs, inputs[0], Store(context["store_url"]), context, progress)
+    except KeyboardInterrupt:
+        raise
+    except Exception as err:  # noqa: BLE001 - every job of the batch failed with it
+        message = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        return [JobResult(j.key, j.stage, "failed", seconds=time.monotonic() - started, error=message) for j in jobs]
+    finally:
+        torch.set_num_threads(previous_threads)
+    seconds = time.monotonic() - started
+    return [JobResult(j.key, j.stage, status, run_id, run_id, seconds) for j, (status, run_id) in zip(jobs, outcomes)]
 
 
 def run_job(job: Job, inputs: Dict, context: Dict, progress: ProgressFn = no_progress) -> JobResult:
@@ -204,7 +244,9 @@ def _completed_pretrain(store, method, suite, config, files) -> Optional[int]:
     return None
 
 
-def _transfer(job, inputs, store, context, progress):
+def _transfer_plan(job, inputs):
+    """(source, config, wanted) of a transfer job: the representation it names, its config, and the
+    config entries a completed or unfinished run must hold to be this job's run."""
     from tarp_core.config import ppo_config, sac_config, sqil_config
     from tarp_core.envs import get_suite
 
@@ -219,26 +261,66 @@ def _transfer(job, inputs, store, context, progress):
     wanted = {**config, "encoder": source, "distractors": "images", "algo": "ppo" if suite.discrete else p["algo"]}
     if not source.startswith("policy-transfer"):
         wanted["finetune"] = p["finetune"]
-    found = store.find_completed("transfer", None, p["suite"], p["task"], p["seed"], wanted, subset=True)
-    if found is not None:
-        return "reused", found.id, found.id
-    if suite.discrete:
+    return source, config, wanted
+
+
+def _unfinished(store, p, wanted) -> Optional[int]:
+    """An interrupted, failed or abandoned SAC/SQIL run of this transfer (same config and seed): resumed."""
+    from tarp_core.store.store import normalize_config
+
+    want = {k: v for k, v in normalize_config(wanted).items() if k not in ("threads", "device")}
+    for run in reversed(store.list_runs(kind="transfer", suite=p["suite"], task=p["task"])):
+        if run.seed == p["seed"] and run.status in ("interrupted", "failed", "abandoned") and \
+                all(run.config.get(k) == v for k, v in want.items()):
+            return run.id
+    return None
+
+
+def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
+    """(status, run id) of each job of a batch that differs only in the seed: completed runs are reused,
+    unfinished ones resumed from their checkpoints, the rest trained together as one seed batch."""
+    from tarp_core.envs import get_suite
+    from tarp_core.rl.transfer import resume_transfer, transfer_seeds
+
+    p = jobs[0].params
+    source, config, wanted = _transfer_plan(jobs[0], inputs)
+    outcome, resume, fresh = {}, [], []
+    for job in jobs:
+        seed = job.params["seed"]
+        found = store.find_completed("transfer", None, p["suite"], p["task"], seed, wanted, subset=True)
+        if found is not None:
+            outcome[seed] = ("reused", found.id)
+        elif wanted["algo"] != "ppo" and (unfinished := _unfinished(store, job.params, wanted)) is not None:
+            resume.append(unfinished)
+        else:
+            fresh.append(seed)
+    checkpoints = Path(context["root"]) / "checkpoints"
+    if get_suite(p["suite"]).discrete:  # PPO: one seed at a time, no resumption
         from tarp_core.rl.ppo_transfer import ppo_transfer
 
-        run_id = ppo_transfer(p["suite"], p["task"], source, config, seed=p["seed"], finetune=p["finetune"],
-                              distractors="images", store=store, progress=progress)
-    else:
-        from tarp_core.rl.sqil import sqil_transfer
-        from tarp_core.rl.transfer import transfer
-
+        for seed in fresh:
+            outcome[seed] = ("done", ppo_transfer(p["suite"], p["task"], source, config, seed=seed,
+                                                  finetune=p["finetune"], distractors="images", store=store,
+                                                  progress=progress, checkpoint_root=checkpoints))
+        return [outcome[j.params["seed"]] for j in jobs]
+    for run_id in resume_transfer(resume, store, progress=progress, checkpoint_root=checkpoints) if resume else ():
+        outcome[store.get_run(run_id).seed] = ("done", run_id)
+    if fresh:
+        imitation = None
         if p["algo"] == "sqil":
-            run_id = sqil_transfer(p["suite"], p["task"], source, config, demos=[str(f) for f in inputs["demos"]],
-                                   seed=p["seed"], finetune=p["finetune"], distractors="images", store=store,
-                                   progress=progress)
-        else:
-            run_id = transfer(p["suite"], p["task"], source, config, seed=p["seed"], finetune=p["finetune"],
-                              distractors="images", store=store, progress=progress)
-    return "done", run_id, run_id
+            from tarp_core.rl.sqil import sqil_demos
+
+            imitation = sqil_demos([str(f) for f in inputs["demos"]], config)
+        ids = transfer_seeds(p["suite"], p["task"], source, config, fresh, finetune=p["finetune"],
+                             distractors="images", store=store, progress=progress, checkpoint_root=checkpoints,
+                             imitation=imitation)
+        outcome.update({seed: ("done", run_id) for seed, run_id in zip(fresh, ids)})
+    return [outcome[j.params["seed"]] for j in jobs]
+
+
+def _transfer(job, inputs, store, context, progress):
+    status, run_id = _transfer_batch([job], inputs, store, context, progress)[0]
+    return status, run_id, run_id
 
 
 def _analysed_encoder(job, inputs) -> str:
