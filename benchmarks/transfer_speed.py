@@ -4,7 +4,8 @@ Prints, measured in this one run:
   * updates/s with feature replay (the frozen encoder's 256-d features stored once per env step),
   * its ratio to the same SAC replaying uint8 images through the frozen encoder (target >= 1.8x),
   * the matmul FLOP rate of the feature-replay updates as a fraction of a plain large matmul's
-    FLOP rate (target >= 0.6).
+    FLOP rate (target >= 0.6), for one member and for a batch of `--members` (one member per seed,
+    as `tarp transfer --seeds` trains them; target 0.8 at 5).
 Usage: python benchmarks/transfer_speed.py [--seconds 30] [--rounds 5] [--threads 2]
 """
 
@@ -44,6 +45,7 @@ def main():
     parser.add_argument("--seconds", type=float, default=30.0, help="Total measuring time per configuration.")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=5, help="Alternating measurement rounds.")
+    parser.add_argument("--members", type=int, default=5, help="Members of the batched measurement.")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
@@ -75,14 +77,28 @@ def main():
             f, f2 = encoder(o[0]).unsqueeze(0), encoder(o2[0]).unsqueeze(0)
         sac_images.update(f, a, r, gamma * nd, f2)
 
-    # Alternate the three measurements over several rounds and take medians, so that load from
+    members = args.members
+    batched = FeatureReplay(FILL // members, members, LATENT, ACTION_DIM)
+    for i in range(FILL // members):
+        batched.add(rng.standard_normal((members, LATENT)), rng.uniform(-1, 1, (members, ACTION_DIM)),
+                    rng.standard_normal(members), np.zeros(members), rng.standard_normal((members, LATENT)))
+    sac_batched = SAC(LATENT, ACTION_DIM, config, members=members, member_seeds=list(range(members)))
+
+    def batched_update():
+        o, a, r, nd, o2 = batched.sample(batch, rng)
+        sac_batched.update(o, a, r, gamma * nd, o2)
+
+    # Alternate the measurements over several rounds and take medians, so that load from
     # other processes affects all of them alike.
-    peaks, feature_rates, image_rates = [], [], []
+    peaks, feature_rates, image_rates, batched_rates = [], [], [], []
     for _ in range(args.rounds):
         peaks.append(matmul_flop_rate(args.seconds / args.rounds / 2))
         feature_rates.append(timed(feature_update, args.seconds / args.rounds))
         image_rates.append(timed(image_update, args.seconds / args.rounds))
-    peak, feature_rate, image_rate = (float(np.median(x)) for x in (peaks, feature_rates, image_rates))
+        batched_rates.append(timed(batched_update, args.seconds / args.rounds))
+    peak, feature_rate, image_rate, batched_rate = (float(np.median(x)) for x in
+                                                    (peaks, feature_rates, image_rates, batched_rates))
+    batched_efficiency = batched_rate * sac_batched.update_matmul_flops(batch) / peak
     flops = sac_features.update_matmul_flops(batch)
     efficiency = feature_rate * flops / peak
     result = {
@@ -94,6 +110,9 @@ def main():
         "update_gflop_per_s": round(feature_rate * flops / 1e9, 1),
         "matmul_gflop_per_s": round(peak / 1e9, 1),
         "flop_rate_fraction": round(efficiency, 3),
+        "members": members,
+        "batched_member_updates_per_s": round(batched_rate * members, 2),
+        "batched_flop_rate_fraction": round(batched_efficiency, 3),
     }
     print(f"SAC at paper sizes (hidden {result['hidden']}, batch {batch}, {args.threads} threads)")
     print(f"  feature replay      {feature_rate:8.2f} updates/s")
@@ -102,6 +121,8 @@ def main():
     print(f"  update FLOP rate    {feature_rate * flops / 1e9:8.1f} GFLOP/s ({flops / 1e9:.2f} GFLOP per update)")
     print(f"  large matmul        {peak / 1e9:8.1f} GFLOP/s")
     print(f"  fraction            {efficiency:8.3f}    (target >= 0.6)")
+    print(f"  {members} members          {batched_rate * members:8.2f} member-updates/s, fraction "
+          f"{batched_efficiency:.3f} (target 0.8)")
     print(json.dumps(result))
 
 

@@ -8,6 +8,7 @@ import typer
 
 from tarp_cli.context import get_store
 from tarp_cli.progress import console, rich_progress
+from tarp_core.devices import DEVICE_HELP
 
 
 def register(app: typer.Typer) -> None:
@@ -27,7 +28,8 @@ def train(
     out: Optional[Path] = typer.Option(None, "--out", help="Folder for the weights (default: the package's shipped weights folder)."),
     set_: List[str] = typer.Option([], "--set", help="Override a hyperparameter, key=value (repeatable)."),
     stop_at: Optional[float] = typer.Option(None, "--stop-at", help="Stop once every task's evaluated return reaches this."),
-    threads: int = typer.Option(1, "--threads", help="Torch threads."),
+    threads: int = typer.Option(1, "--threads", min=1, help="Torch threads (1: fast on a busy machine too)."),
+    device: str = typer.Option("cpu", "--device", help=DEVICE_HELP),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing weights even by a worse expert."),
     state: Optional[Path] = typer.Option(None, "--state", help="Training-state file, saved at every evaluation; one "
                                          "written by an unfinished run of this store with the same settings continues "
@@ -40,6 +42,9 @@ def train(
     from tarp_core.envs import get_suite
     from tarp_core.policies.expert import WEIGHTS_DIR
     from tarp_core.rl.expert_training import open_expert_run, train_experts
+    from tarp_core.devices import resolve_device
+
+    resolve_device(device)  # a missing GPU is refused before anything starts
 
     suite = get_suite(env)
     tasks = [suite.check_task(t.strip()) for t in task.split(",") if t.strip()]
@@ -56,7 +61,7 @@ def train(
                                     suite=env, tasks=tasks, seed=seed)
     with active as run, rich_progress("steps") as progress:
         result = train_experts(env, tasks, config, out_dir, seed=seed, run=run, progress=progress, threads=threads,
-                               overwrite=overwrite, state_path=state)
+                               overwrite=overwrite, state_path=state, device=device)
         for info in result.values():
             run.add_artifact("checkpoint", info["path"])
         run.update_config({"results": result})

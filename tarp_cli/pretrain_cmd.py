@@ -9,6 +9,7 @@ from rich.markup import escape
 
 from tarp_cli.context import get_store
 from tarp_cli.progress import rich_progress
+from tarp_core.devices import DEVICE_HELP
 
 console = Console()  # the summary goes to stdout; progress bars draw on stderr
 
@@ -59,6 +60,10 @@ def pretrain_command(
         False, "--allow-target-data", help="Pretrain on data of the suite's target tasks too (refused otherwise: "
                                            "the comparison needs the target task outside the pretraining data); "
                                            "recorded in the run's config."),
+    threads: Optional[int] = typer.Option(None, "--threads", min=1,
+                                          help="Torch threads (default 1: two wait on each other whenever another "
+                                               "job holds a core; docs/results.md)."),
+    device: Optional[str] = typer.Option(None, "--device", help=DEVICE_HELP + " (default cpu)."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Pretrain an image encoder on offline data and record it as a pretrain run.
@@ -72,6 +77,10 @@ def pretrain_command(
     from tarp_core.objectives.trainer import pretrain
 
     check_method(method)
+    if device is not None:
+        from tarp_core.devices import resolve_device
+
+        resolve_device(device)  # a missing GPU is refused before anything is read
     if env is not None:
         get_suite(env)  # an unknown env is refused before anything is read
     files = find_datasets(data) if data else default_datasets(get_suite(env or default_suite()))
@@ -82,6 +91,10 @@ def pretrain_command(
         values["seed"] = seed
     if allow_target_data:
         values["allow_target_data"] = True
+    if threads is not None:
+        values["threads"] = threads
+    if device is not None:
+        values["device"] = device
 
     try:
         with rich_progress("steps") as progress:

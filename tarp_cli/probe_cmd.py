@@ -9,6 +9,7 @@ from rich.markup import escape
 
 from tarp_cli.context import get_store
 from tarp_cli.progress import rich_progress
+from tarp_core.devices import DEVICE_HELP
 
 console = Console()  # the summary goes to stdout; progress bars draw on stderr
 
@@ -34,6 +35,7 @@ def probe_command(
         None, "--set", help="Override a probe hyperparameter, key=value (repeatable): steps, batch_size, lr, "
                             "hidden, layers, held_out (fraction of episodes), log_every, seed."),
     threads: int = typer.Option(1, "--threads", min=1, help="Torch threads (1: fast on a busy machine too)."),
+    device: str = typer.Option("cpu", "--device", help=DEVICE_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Probe what a frozen encoder represents: train an MLP on its features of the training episodes and
@@ -42,6 +44,9 @@ def probe_command(
     """
     from tarp_core.analysis.probe import probe, probe_config, probe_summary
     from tarp_core.config import parse_overrides
+    from tarp_core.devices import resolve_device
+
+    resolve_device(device)  # a missing GPU is refused before anything starts
 
     values: Dict = parse_overrides(overrides or [])
     if steps is not None:
@@ -51,7 +56,7 @@ def probe_command(
     probe_config(target, values)  # an unknown target or hyperparameter is refused before anything is read
     store = get_store()
     with rich_progress("steps") as progress:
-        run_id = probe(encoder, target, store, files=data, overrides=values, threads=threads, progress=progress)
+        run_id = probe(encoder, target, store, files=data, overrides=values, threads=threads, progress=progress, device=device)
     result = probe_summary(store, run_id)
 
     if as_json:

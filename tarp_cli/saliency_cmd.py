@@ -9,6 +9,7 @@ from rich.markup import escape
 
 from tarp_cli.context import get_store
 from tarp_cli.progress import rich_progress
+from tarp_core.devices import DEVICE_HELP
 
 console = Console()
 
@@ -33,6 +34,7 @@ def saliency_command(
     out: Optional[str] = typer.Option(None, "--out", help="Folder for the PNG and the raw maps (.npz) "
                                                           "(default reports/saliency/)."),
     threads: int = typer.Option(1, "--threads", min=1, help="Torch threads (1: fast on a busy machine too)."),
+    device: str = typer.Option("cpu", "--device", help=DEVICE_HELP),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Draw where an encoder looks: the mean over its latent dimensions of the absolute gradient of each
@@ -43,13 +45,16 @@ def saliency_command(
     """
     from tarp_core.analysis.saliency import REDUCTIONS, saliency, saliency_summary
     from tarp_core.errors import unknown
+    from tarp_core.devices import resolve_device
+
+    resolve_device(device)  # a missing GPU is refused before anything starts
 
     if reduce not in REDUCTIONS:
         raise unknown("saliency reduction", reduce, REDUCTIONS)
     store = get_store()
     with rich_progress("frames") as progress:
         run_id = saliency(encoder, store, files=data, frames=frames, seed=seed, reduce=reduce, out_dir=out,
-                          threads=threads, progress=progress)
+                          threads=threads, progress=progress, device=device)
     result = saliency_summary(store, run_id)
     if as_json:
         typer.echo(json.dumps(result, indent=2))

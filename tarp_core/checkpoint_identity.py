@@ -25,10 +25,11 @@ import json
 from pathlib import Path
 from typing import Iterable, Mapping, Optional
 
+from tarp_core.devices import RUNTIME_KEYS
 from tarp_core.errors import BadInput
 
 IDENTITY_KEY = "identity"
-IGNORED_KEYS = ("threads", "device")
+IGNORED_KEYS = RUNTIME_KEYS
 UNFINISHED = ("failed", "interrupted", "abandoned")  # the store's resumable statuses
 
 

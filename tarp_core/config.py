@@ -23,6 +23,7 @@ PRETRAIN_COMMON = {
     "augment.shift": 4,       # random-shift padding in pixels (DrQ-style) applied on the batch
     "seed": 0,
     "threads": 1,             # torch threads: 2 wait on each other when another job holds a core (docs/results.md)
+    "device": "cpu",          # auto | cpu | cuda[:N]: where the networks and batches live
     "allow_target_data": False,  # True: pretraining may read data of the suite's target tasks (refused otherwise)
     "sampling": "task",       # task: a uniform task, then one of its steps (equal task weights); step: uniform steps
 }

@@ -11,6 +11,9 @@ from typing import Dict
 
 from tarp_core.errors import BadInput
 
+# Config entries that say where and how a run ran, not what it computes: left out when runs are
+# matched for reuse and when checkpoints are matched to their run.
+RUNTIME_KEYS = ("threads", "device", "device_name", "torch_version", "cuda_version", "seed_batch")
 DEVICE_HELP = "auto (CUDA when torch sees a GPU, else cpu) | cpu | cuda | cuda:N"
 _CUDA = re.compile(r"^cuda(:(\d+))?$")
 

@@ -141,12 +141,13 @@ def frame_starts(data: OfflineData, frame: np.ndarray) -> np.ndarray:
 @torch.no_grad()
 def encode_frames(encoder: ConvEncoder, data: OfflineData, frame: torch.Tensor, first: torch.Tensor,
                   batch_size: int = ENCODE_BATCH, progress: ProgressFn = no_progress,
-                  phase: str = "encode frames") -> torch.Tensor:
-    """Features (N, latent) float32 of the frame stacks ending at `frame`; uint8 until each batch."""
+                  phase: str = "encode frames", device="cpu") -> torch.Tensor:
+    """Features (N, latent) float32 (on the host) of the frame stacks ending at `frame`; uint8 until each
+    batch, which crosses to the encoder's `device` once."""
     encoder.eval()
     out = torch.empty(len(frame), encoder.latent)
     for start in range(0, len(frame), batch_size):
         stop = min(start + batch_size, len(frame))
-        out[start:stop] = encoder(data.stack(frame[start:stop], first[start:stop]))
+        out[start:stop] = encoder(data.stack(frame[start:stop], first[start:stop]).to(device)).cpu()
         progress(phase, stop, len(frame))
     return out

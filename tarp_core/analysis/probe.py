@@ -27,6 +27,7 @@ from torch.nn import functional as F
 from tarp_core import determinism
 from tarp_core.analysis.inputs import encode_frames, episode_frames, load_analysis_input, split_episodes
 from tarp_core.config import apply_overrides
+from tarp_core.devices import resolve_device
 from tarp_core.errors import BadInput, unknown
 from tarp_core.nets.mlp import mlp
 from tarp_core.progress import ProgressFn, no_progress
@@ -80,7 +81,7 @@ def _predict(net: nn.Module, x: torch.Tensor) -> torch.Tensor:
 
 def train_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Tensor, test_y: torch.Tensor,
                 target: str, config: Mapping, log: Optional[Callable[[int, Dict], None]] = None,
-                progress: ProgressFn = no_progress) -> Dict[str, float]:
+                progress: ProgressFn = no_progress, device="cpu") -> Dict[str, float]:
     """Train a probe on (features, targets) and return its final held-out metrics.
 
     state: `train_y`/`test_y` are float (N, S) raw states; background: int64 (N,) class indices.
@@ -89,6 +90,7 @@ def train_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Tens
     frames (<key>_train) and, for background, the chance level.
     """
     steps, batch_size, log_every = int(config["steps"]), int(config["batch_size"]), int(config["log_every"])
+    train_x, test_x, train_y, test_y = (t.to(device) for t in (train_x, test_x, train_y, test_y))
     train_x, test_x = _standardise(train_x.float(), test_x.float())
     if target == "state":
         train_y, test_y = _standardise(train_y.float(), test_y.float())
@@ -97,7 +99,7 @@ def train_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Tens
         out_dim = int(max(train_y.max(), test_y.max())) + 1
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(int(config["seed"]))
-        net = mlp(train_x.shape[1], int(config["hidden"]), out_dim, layers=int(config["layers"]))
+        net = mlp(train_x.shape[1], int(config["hidden"]), out_dim, layers=int(config["layers"])).to(device)
     generator = torch.Generator().manual_seed(int(config["seed"]))
     optimizer = torch.optim.Adam(net.parameters(), lr=float(config["lr"]))
 
@@ -114,7 +116,7 @@ def train_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Tens
     phase, headline = f"probe {target}", HEADLINE[target]
     window, count, metrics = 0.0, 0, {}
     for step in range(1, steps + 1):
-        idx = torch.randint(len(train_x), (batch_size,), generator=generator)
+        idx = torch.randint(len(train_x), (batch_size,), generator=generator).to(device)  # drawn on the host
         loss = loss_of(net(train_x[idx]), train_y[idx])
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -129,13 +131,13 @@ def train_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Tens
             progress(phase, step, steps, **{headline.split("/")[-1]: metrics[headline]})
     metrics[f"{headline}_train"] = evaluate(train_x, train_y)[headline]  # the fit, to tell over- from underfitting
     if target == "background":
-        metrics[CHANCE_KEY] = float(torch.bincount(test_y).max()) / len(test_y)
+        metrics[CHANCE_KEY] = float(torch.bincount(test_y.cpu()).max()) / len(test_y)
     return metrics
 
 
 def probe(encoder, target: str, store, files: Optional[Sequence[str]] = None, steps: Optional[int] = None,
-          seed: Optional[int] = None, overrides: Optional[Mapping] = None, threads: int = 2,
-          progress: ProgressFn = no_progress) -> int:
+          seed: Optional[int] = None, overrides: Optional[Mapping] = None, threads: int = 1,
+          progress: ProgressFn = no_progress, device: str = "cpu") -> int:
     """Train one probe on a frozen encoder, record it as a run of kind "probe"; returns its run id.
 
     `encoder` is a pretrain run id, an encoder checkpoint path or "scratch"; `files` dataset files
@@ -158,6 +160,8 @@ def probe(encoder, target: str, store, files: Optional[Sequence[str]] = None, st
     run_config = {**config, "encoder": inp.source, "encoder_checkpoint": inp.checkpoint,
                   "datasets": resolved(inp.files)}
 
+    torch_device = resolve_device(device)
+    inp.encoder.to(torch_device)
     previous = torch.get_num_threads()
     torch.set_num_threads(int(threads))
     try:
@@ -168,21 +172,22 @@ def probe(encoder, target: str, store, files: Optional[Sequence[str]] = None, st
             split = {}
             for name, episodes in (("train", train_eps), ("held-out", test_eps)):
                 frame, first = episode_frames(loaded, episodes)
-                x = encode_frames(inp.encoder, loaded, frame, first, progress=progress, phase=f"encode {name}")
+                x = encode_frames(inp.encoder, loaded, frame, first, progress=progress, phase=f"encode {name}",
+                                  device=torch_device)
                 if target == "state":
                     y = torch.from_numpy(loaded.states[frame.numpy()])
                 else:  # background ids -> class indices 0..K-1 (ids may be -1 or sparse)
                     y = torch.from_numpy(np.searchsorted(ids, loaded.background_ids[frame.numpy()]).astype(np.int64))
                 split[name] = (x, y)
             metrics = train_probe(*split["train"], *split["held-out"], target, config, log=run.log,
-                                  progress=progress)
+                                  progress=progress, device=torch_device)
             metrics.update({"probe/train_frames": len(split["train"][0]),
                             "probe/held_out_frames": len(split["held-out"][0]),
                             "probe/train_episodes": len(train_eps), "probe/held_out_episodes": len(test_eps)})
             if target == "background":
                 metrics["probe/background_classes"] = len(ids)
                 # A background no training episode shows cannot be classified: the accuracy's ceiling.
-                seen = torch.isin(split["held-out"][1], split["train"][1])
+                seen = torch.isin(split["held-out"][1], split["train"][1])  # host tensors
                 metrics["probe/background_seen"] = float(seen.float().mean())
             # The headline was logged at the last step already; the rest joins it there.
             run.log(int(config["steps"]), {k: v for k, v in metrics.items() if k != HEADLINE[target]})

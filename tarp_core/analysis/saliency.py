@@ -25,6 +25,7 @@ import torch
 
 from tarp_core.analysis.inputs import frame_starts, load_analysis_input
 from tarp_core.data.offline import OfflineData
+from tarp_core.devices import resolve_device
 from tarp_core.errors import BadInput, unknown
 from tarp_core.progress import ProgressFn, no_progress
 
@@ -65,7 +66,7 @@ def saliency_maps(encoder: torch.nn.Module, stacks: torch.Tensor, reduce: str = 
     size = z.norm(dim=1) if reduce == "l2" else z.sum(dim=1)
     # Samples do not interact in the encoder, so one backward pass gives every sample's gradient.
     (grad,) = torch.autograd.grad(size.sum(), x)
-    return grad.abs().mean(dim=1).numpy().astype(np.float32)
+    return grad.abs().mean(dim=1).cpu().numpy().astype(np.float32)
 
 
 def _jacobian_maps(encoder: torch.nn.Module, x: torch.Tensor) -> np.ndarray:
@@ -82,7 +83,7 @@ def _jacobian_maps(encoder: torch.nn.Module, x: torch.Tensor) -> np.ndarray:
 
     jacobian = jacrev(latent)
     maps = [jacobian(frame).abs().mean(dim=(0, 1)) for frame in x]  # each (H, W)
-    return (torch.stack(maps) if maps else x.new_zeros((0, *x.shape[2:]))).numpy().astype(np.float32)
+    return (torch.stack(maps) if maps else x.new_zeros((0, *x.shape[2:]))).cpu().numpy().astype(np.float32)
 
 
 def display_scale(maps: np.ndarray) -> float:
@@ -137,8 +138,8 @@ def write_saliency_png(frames: np.ndarray, maps: np.ndarray, path, title: str) -
 
 
 def saliency(encoder, store, files: Optional[Sequence[str]] = None, frames: int = DEFAULT_FRAMES,
-             seed: int = 0, reduce: str = "jacobian", out_dir=None, threads: int = 2,
-             progress: ProgressFn = no_progress) -> int:
+             seed: int = 0, reduce: str = "jacobian", out_dir=None, threads: int = 1,
+             progress: ProgressFn = no_progress, device: str = "cpu") -> int:
     """Saliency maps of one encoder on seeded frames, recorded as a probe run with target "saliency";
     returns its run id.
 
@@ -168,7 +169,8 @@ def saliency(encoder, store, files: Optional[Sequence[str]] = None, frames: int 
             for dataset_id in dataset_ids:
                 run.use_dataset(dataset_id)
             stacks = loaded.stack(torch.from_numpy(index), torch.from_numpy(first))
-            maps = saliency_maps(inp.encoder, stacks, reduce)
+            torch_device = resolve_device(device)
+            maps = saliency_maps(inp.encoder.to(torch_device), stacks.to(torch_device), reduce)
             progress("saliency", len(index), len(index))
             channels = loaded.info.channels
             shown = stacks[:, -channels:].permute(0, 2, 3, 1).numpy()   # newest frame of each stack, HWC

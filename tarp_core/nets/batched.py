@@ -61,4 +61,4 @@ class BatchedMLP(nn.Module):
 
     def member_state_dict(self, m: int) -> dict:
         """The weights of member m alone, as a 1-member BatchedMLP's state dict."""
-        return {k: v[m:m + 1].detach().clone() for k, v in self.state_dict().items()}
+        return {k: v[m:m + 1].detach().cpu().clone() for k, v in self.state_dict().items()}

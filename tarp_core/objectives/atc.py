@@ -59,7 +59,7 @@ class ATC(Objective):
             positive = self.target_projection(self.target_encoder(batch["positive_obs"]))
         logits = anchor @ self.bilinear(positive).t()          # (B, B): anchor W positive^T
         logits = logits - logits.max(1, keepdim=True).values.detach()
-        labels = torch.arange(len(logits))
+        labels = torch.arange(len(logits), device=logits.device)
         loss = F.cross_entropy(logits, labels)
         accuracy = (logits.argmax(1) == labels).float().mean()
         return loss, {"atc/loss": loss.item(), "atc/accuracy": accuracy.item()}

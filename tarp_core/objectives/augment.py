@@ -13,10 +13,11 @@ def random_shift(frames: torch.Tensor, pad: int, generator: torch.Generator, pro
     if pad <= 0 or probability <= 0:
         return frames
     b, c, h, w = frames.shape
-    shifts = torch.randint(-pad, pad + 1, (b, 2), generator=generator)
+    shifts = torch.randint(-pad, pad + 1, (b, 2), generator=generator)  # drawn on the host generator
     if probability < 1:
         shifts[torch.rand(b, generator=generator) >= probability] = 0
-    rows = (torch.arange(h) + shifts[:, :1]).clamp_(0, h - 1)
-    cols = (torch.arange(w) + shifts[:, 1:]).clamp_(0, w - 1)
+    shifts = shifts.to(frames.device)
+    rows = (torch.arange(h, device=frames.device) + shifts[:, :1]).clamp_(0, h - 1)
+    cols = (torch.arange(w, device=frames.device) + shifts[:, 1:]).clamp_(0, w - 1)
     flat = (rows[:, :, None] * w + cols[:, None, :]).view(b, 1, h * w)
     return frames.reshape(b, c, h * w).gather(2, flat.expand(b, c, h * w)).view(b, c, h, w)

@@ -28,7 +28,7 @@ class PredRO(PredO):
     def predict_rewards(self, state: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
         """Each sample's own task head on the predictor outputs: (B, h)."""
         outputs = torch.stack([head(state).squeeze(-1) for head in self.reward_heads], 1)  # (B, tasks, h)
-        return outputs[torch.arange(len(task)), task]
+        return outputs[torch.arange(len(task), device=task.device), task]
 
     def loss(self, batch):
         out = self.rollout(batch)

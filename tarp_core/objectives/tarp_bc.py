@@ -70,7 +70,7 @@ class TarpBC(Objective):
         """Each sample's own task head output: (B, out) or (B, sequence, out)."""
         z = self.encoder(obs)
         outputs = torch.stack([head(z) for head in self.heads], 1)  # (B, tasks, ...)
-        return outputs[torch.arange(len(task)), task]
+        return outputs[torch.arange(len(task), device=task.device), task]
 
     def loss(self, batch):
         task = batch["task"]

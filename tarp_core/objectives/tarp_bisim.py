@@ -32,14 +32,14 @@ from tarp_core.objectives.base import Objective
 def own_task(modules: nn.ModuleList, x: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
     """Each sample's output from its own task's module: (B, ...)."""
     outputs = torch.stack([m(x) for m in modules], 1)   # (B, tasks, ...)
-    return outputs[torch.arange(len(task)), task]
+    return outputs[torch.arange(len(task), device=task.device), task]
 
 
 def same_task_pairs(task: torch.Tensor):
     """Two index vectors (j, k) pairing every sample with a random sample of the same task."""
     # Sorting by task plus a random fraction groups the tasks in a random order within each group;
     # two such orders line the groups up, so position n of both holds samples of one task.
-    orders = [torch.argsort(task.double() * 2 + torch.rand(len(task), dtype=torch.float64)) for _ in range(2)]
+    orders = [torch.argsort(task.double() * 2 + torch.rand(len(task), dtype=torch.float64).to(task.device)) for _ in range(2)]
     return orders[0], orders[1]
 
 

@@ -80,7 +80,7 @@ class TaskCritics(nn.Module):
             if i < len(self.rest) - 1:
                 h = torch.relu(h)
         q = h.view(2, self.tasks, batch, k)
-        return q[:, task, torch.arange(batch)]
+        return q[:, task, torch.arange(batch, device=q.device)]
 
 
 class TaskPolicy(nn.Module):

@@ -28,6 +28,7 @@ import torch
 
 from tarp_core import checkpoint_identity as ownership
 from tarp_core import determinism
+from tarp_core.devices import describe_device, resolve_device
 from tarp_core.encoders import ENCODER_FILE, atomic_save, default_checkpoint_dir, save_encoder
 from tarp_core.errors import BadInput, TarpError, unknown
 from tarp_core.objectives.augment import random_shift
@@ -100,14 +101,14 @@ def train(objective: Objective, sampler, config: Dict, run=None, checkpoint_dir=
     "determinism"}.
 
     `config` needs steps, batch_size, lr and may set log_every, checkpoint_every, seed,
-    threads (torch threads, default 2). `run` is a store run (or None): metrics go to
+    threads (torch threads, default 1), device (auto | cpu | cuda[:N], default cpu). `run` is a store run (or None): metrics go to
     `run.log`, the encoder checkpoint to `run.set_checkpoint` and `run.add_artifact`.
     Checkpoints carry the identity of (run's store, run id, config); with `resume`, a training
     checkpoint in `checkpoint_dir` is continued only when its identity is that one (BadInput
     otherwise), and a store run drops the metric rows it logged after that checkpoint.
     """
     threads = torch.get_num_threads()
-    torch.set_num_threads(int(config.get("threads", 2)))
+    torch.set_num_threads(int(config.get("threads", 1)))
     try:
         # Objectives draw their noise from torch's global RNG: seeded from the run's seed (and saved
         # in training checkpoints), so the same seed gives the same weights; the run records whether
@@ -133,7 +134,11 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
     sample_kwargs = objective.sample_kwargs
     draw = str(config.get("sampling", "task"))
 
-    generator = torch.Generator().manual_seed(int(config.get("seed", 0)))
+    device = resolve_device(config.get("device", "cpu"))
+    objective.to(device)
+    if hasattr(run, "update_config") and device.type != "cpu":
+        run.update_config(describe_device(device))
+    generator = torch.Generator().manual_seed(int(config.get("seed", 0)))  # batches are drawn on the host
     optimizer = torch.optim.Adam([p for p in objective.parameters() if p.requires_grad], lr=float(config["lr"]))
     step, logged = 0, {}
     identity = ownership.identity(getattr(run, "store", None), run_id, config)
@@ -152,6 +157,8 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
     progress(phase, step, steps)
     while step < steps:
         batch = sampler.sample(batch_size, generator, draw=draw, **sample_kwargs)
+        if device.type != "cpu":  # uint8 frames cross to the device once per batch
+            batch = {k: v.to(device, non_blocking=True) if torch.is_tensor(v) else v for k, v in batch.items()}
         for key in objective.image_keys:
             batch[key] = random_shift(batch[key], shift, generator, shift_probability)
         loss, metrics = objective.loss(batch)

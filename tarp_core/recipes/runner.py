@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List, Optional
 
+from tarp_core.devices import RUNTIME_KEYS
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.recipes.recipe import STAGES, Job, Recipe, plan
@@ -235,9 +236,9 @@ def _completed_pretrain(store, method, suite, config, files) -> Optional[int]:
     """A completed pretrain run of `method` with this config (torch threads aside) on exactly these files."""
     from tarp_core.store import normalize_config
 
-    wanted = {k: v for k, v in normalize_config(config).items() if k != "threads"}
+    wanted = {k: v for k, v in normalize_config(config).items() if k not in RUNTIME_KEYS}
     for run in reversed(store.list_runs(kind="pretrain", method=method, suite=suite, status="completed")):
-        if {k: v for k, v in run.config.items() if k != "threads"} != wanted:
+        if {k: v for k, v in run.config.items() if k not in RUNTIME_KEYS} != wanted:
             continue
         if sorted(d.path for d in store.run_datasets(run.id)) == sorted(files):
             return run.id
@@ -268,7 +269,7 @@ def _unfinished(store, p, wanted) -> Optional[int]:
     """An interrupted, failed or abandoned SAC/SQIL run of this transfer (same config and seed): resumed."""
     from tarp_core.store.store import normalize_config
 
-    want = {k: v for k, v in normalize_config(wanted).items() if k not in ("threads", "device")}
+    want = {k: v for k, v in normalize_config(wanted).items() if k not in RUNTIME_KEYS}
     for run in reversed(store.list_runs(kind="transfer", suite=p["suite"], task=p["task"])):
         if run.seed == p["seed"] and run.status in ("interrupted", "failed", "abandoned") and \
                 all(run.config.get(k) == v for k, v in want.items()):

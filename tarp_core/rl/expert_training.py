@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from tarp_core import checkpoint_identity as ownership
+from tarp_core.devices import resolve_device
 from tarp_core.envs import make
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
@@ -54,7 +55,7 @@ def _existing(out_dir, suite, tasks) -> Dict[str, Dict]:
 
 def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path, seed: int = 0,
                   run=None, progress: ProgressFn = no_progress, threads: int = 1,
-                  overwrite: bool = False, state_path: Optional[Path] = None) -> Dict[str, Dict]:
+                  overwrite: bool = False, state_path: Optional[Path] = None, device: str = "cpu") -> Dict[str, Dict]:
     """Train one SAC expert per task for config["steps"] agent steps; keep each task's best evaluated actor.
 
     Unless `overwrite`, an expert already in out_dir is replaced only by one that evaluates better.
@@ -73,8 +74,9 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
     m = len(tasks)
     state_dim = envs[0].observation_space.shape[0]
     action_dim = envs[0].action_space.shape[0]
-    sac = SAC(state_dim, action_dim, config, members=m)
-    replay = FeatureReplay(int(config["sac.buffer_size"]), m, state_dim, action_dim)
+    torch_device = resolve_device(device)
+    sac = SAC(state_dim, action_dim, config, members=m, device=torch_device)
+    replay = FeatureReplay(int(config["sac.buffer_size"]), m, state_dim, action_dim, device=torch_device)
     gamma = float(config["sac.gamma"])
     total, initial = int(config["steps"]), int(config["sac.initial_steps"])
     batch, eval_every = int(config["sac.batch_size"]), int(config["eval_every"])
@@ -94,7 +96,7 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
         if step <= initial:
             action = np.stack([env.action_space.sample() for env in envs]).astype(np.float32)
         else:
-            action = sac.act(torch.from_numpy(obs)).numpy()
+            action = sac.act(torch.from_numpy(obs).to(torch_device)).cpu().numpy()
         next_obs, acting_obs = np.empty_like(obs), np.empty_like(obs)
         reward, terminated = np.zeros(m, np.float32), np.zeros(m, bool)
         for i, env in enumerate(envs):
@@ -235,7 +237,7 @@ def evaluate_experts(suite: str, tasks: Sequence[str], episodes: int = 10, seed:
 def _member_act(sac: SAC, member: int, members: int):
     """A deterministic act(obs, info) for one member (other members see zeros)."""
     def act(obs, info):
-        full = torch.zeros(members, obs.shape[0])
+        full = torch.zeros(members, obs.shape[0], device=sac.device)
         full[member] = torch.from_numpy(np.asarray(obs, np.float32))
-        return sac.act(full, deterministic=True)[member].numpy()
+        return sac.act(full, deterministic=True)[member].cpu().numpy()
     return act

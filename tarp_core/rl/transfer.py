@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity, store_uid
-from tarp_core.devices import describe_device, resolve_device
+from tarp_core.devices import RUNTIME_KEYS, describe_device, resolve_device
 from tarp_core.encoders import atomic_save
 from tarp_core.envs import get_suite, make
 from tarp_core.errors import BadInput
@@ -42,8 +42,6 @@ from tarp_core.rl.sac import SAC
 
 BASELINES = ("scratch", "oracle", "policy-transfer")
 RESUME_FILE, AGENT_FILE = "resume.pt", "agent.pt"
-# Recorded with the run, but not part of what it computes (they do not enter its identity).
-RUNTIME_KEYS = ("threads", "device", "device_name", "torch_version", "cuda_version", "seed_batch")
 FORMAT = 1
 
 
