@@ -15,24 +15,32 @@ console = Console()  # the summary goes to stdout; progress bars draw on stderr
 
 
 def register(app: typer.Typer) -> None:
-    # The default --help is replaced by one that, after `--method X`, also lists X's hyperparameters.
+    # The default --help is replaced by one that lists the methods and, after `--method X` (and
+    # `--env S`), X's hyperparameters with their values on suite S.
     app.command("pretrain", context_settings={"help_option_names": []})(pretrain_command)
 
 
 def _help(ctx: typer.Context, value: bool):
-    """Eager, like --method before it on the command line: so the chosen method is known here."""
+    """Eager, like --method and --env before it on the command line: so both are known here."""
     if not value or ctx.resilient_parsing:
         return
-    typer.echo(ctx.get_help())
-    method = ctx.params.get("method")
-    if method:
-        from tarp_core.config import pretrain_config
+    from tarp_core.objectives import OBJECTIVES
 
-        config = pretrain_config(method, "dmc")
-        typer.echo(f"\nHyperparameters of {method} (defaults; override with --set key=value):")
-        for key, value in config.items():
-            if key not in ("method", "suite"):
-                typer.echo(f"  {key} = {value!r}")
+    method = ctx.params.get("method")
+    if not method:  # the registry's names: built-ins and installed plug-ins (tarp.objectives)
+        lines = [f"Methods: {', '.join(sorted(OBJECTIVES))}"]
+    else:  # resolved before anything is printed: an unknown method or env is only its one-line error
+        from tarp_core.config import pretrain_config
+        from tarp_core.envs import get_suite
+
+        env = ctx.params.get("env")
+        suite = get_suite(env).name if env else "dmc"
+        config = pretrain_config(method, suite)
+        lines = [f"Hyperparameters of {method} on {suite} (defaults; override with --set key=value"
+                 f"{'' if env else '; --env S before --help shows those of suite S'}):"]
+        lines += [f"  {key} = {value!r}" for key, value in config.items() if key not in ("method", "suite")]
+    typer.echo(ctx.get_help())
+    typer.echo("\n" + "\n".join(lines))
     raise typer.Exit()
 
 
@@ -43,7 +51,7 @@ def pretrain_command(
     show_help: bool = typer.Option(False, "--help", is_eager=True, callback=_help, expose_value=False,
                                    help="Show this message (after --method X: with X's hyperparameters) and exit."),
     env: Optional[str] = typer.Option(
-        None, "--env", help="Task suite, e.g. dmc (default: the suite of the datasets found in datasets/, "
+        None, "--env", is_eager=True, help="Task suite, e.g. dmc (default: the suite of the datasets found in datasets/, "
                             "dmc when there is none)."),
     data: Optional[List[str]] = typer.Option(
         None, "--data", help="Dataset files or folders of them (repeatable; default: the files in datasets/<suite>/ "

@@ -1,9 +1,10 @@
-"""Hyperparameter presets: the paper's appendix D values, kept in this one place.
+"""Hyperparameter presets: the paper's appendix D values, kept here and on the objective classes.
 
 A config is a flat dict of dotted keys (e.g. "sac.batch_size"). `pretrain_config`
-layers common -> method -> suite values, `sac_config` common -> suite -> size preset,
-then the user's `--set key=value` overrides (unknown keys refused); the result is
-the dict the run records in the store.
+layers common -> method -> suite values (the method's and its suite values declared on its
+objective class), `sac_config` common -> suite -> size preset, then the user's
+`--set key=value` overrides (unknown keys refused); the result is the dict the run records
+in the store.
 """
 
 import ast
@@ -28,107 +29,10 @@ PRETRAIN_COMMON = {
     "sampling": "task",       # task: a uniform task, then one of its steps (equal task weights); step: uniform steps
 }
 
-PRETRAIN_METHOD = {
-    "atc": {
-        "atc.temporal_shift": 3,        # positive = frame t+3 (appendix D)
-        "atc.shift_probability": 1.0,   # random shift always applied
-        "atc.target_tau": 0.01,         # momentum target encoder update
-        "atc.projection": 128,
-        "augment.shift": 4,
-    },
-    "tarp-bc": {
-        "bc.loss": "mse",               # mse | gaussian
-        "bc.sequence": 1,               # >1: an LSTM predicts that many future actions
-        "bc.lstm_hidden": 512,
-        "augment.shift": 0,
-    },
-    "tarp-v": {
-        "value.gamma": 0.4,             # discount of the regressed return (all suites)
-        "augment.shift": 0,
-    },
-    "tarp-v+bc": {
-        "value.gamma": 0.4,             # value heads on the files with rewards
-        "bc.loss": "mse",               # BC heads on the demonstration-only files
-        "bc.sequence": 1,
-        "bc.lstm_hidden": 512,
-        "augment.shift": 0,
-    },
-    "tarp-cql": {
-        "cql.alpha": 3.0,               # CQL regulariser weight (dmc and driving; 1 on doom)
-        "cql.action_samples": 1,        # uniform, pi(.|s) and pi(.|s') actions each in the logsumexp
-        "cql.gamma": 0.99,              # SAC discount
-        "cql.tau": 0.005,               # Polyak rate of the target Q heads
-        "cql.initial_temperature": 1.0, # entropy temperature, tuned towards -scale * dim(A)
-        "cql.target_entropy_scale": 1.0,
-        "cql.layers": 1,                # hidden layers of the policy and Q heads (width "hidden")
-        "augment.shift": 4,             # obs and next_obs shifted independently (DrQ)
-    },
-    "vae": {
-        "vae.beta_mode": "learned",     # learned: beta by dual gradient descent toward target_kl (the paper's code)
-        "vae.target_kl": 100.0,         # beta constraint (dmc): target per-dimension mean KL (learned mode)
-        "vae.beta": 100.0,              # fixed mode only: KL summed over z weighted 1/beta vs summed pixel error
-        "vae.beta_lr": 3e-4,            # learned mode: RAdam step of log beta
-        "vae.initial_beta": 1.0,
-        "augment.shift": 0,
-    },
-    "pred-o": {
-        "pred.beta_mode": "learned",    # as vae.beta_mode
-        "pred.target_kl": 50.0,         # beta constraint (dmc): target per-dimension mean KL (learned mode)
-        "pred.beta": 50.0,              # fixed mode only, same convention as vae.beta
-        "pred.beta_lr": 3e-4,
-        "pred.initial_beta": 1.0,
-        "pred.horizon": 6,              # predicted future frames (dmc)
-        "pred.z": 32,                   # stochastic latent per step (SVG-LP)
-        "pred.rnn_hidden": 256,         # posterior, prior and predictor LSTMs
-        "augment.shift": 0,
-    },
-    "pred-r+o": {
-        "pred.beta_mode": "learned",
-        "pred.target_kl": 50.0,
-        "pred.beta": 50.0,
-        "pred.beta_lr": 3e-4,
-        "pred.initial_beta": 1.0,
-        "pred.horizon": 6,
-        "pred.z": 32,
-        "pred.rnn_hidden": 256,
-        "pred.reward_weight": 1.0,      # reward MSE added to the per-pixel video loss
-        "augment.shift": 0,
-    },
-    "policy-bc": {                      # the policy-transfer baseline: one SAC actor on all tasks' data
-        "policy.hidden": 256,           # must match the downstream sac.hidden (--size small: 256)
-        "policy.layers": 2,             # and sac.layers
-        "augment.shift": 0,
-    },
-    "tarp-bisim": {
-        "bisim.weight": 0.1,            # bisimulation loss weight (dmc)
-        "bisim.reward_weight": 1.0,     # reward prediction loss weight
-        "bisim.gamma": 0.99,            # discount of the bisimulation metric
-        "bisim.embedding": 50,          # per-task embedding size (DBC)
-        "bisim.target_tau": 0.05,       # momentum target encoder and heads
-        "bisim.min_sigma": 1e-4,        # transition model sigma range (DBC)
-        "bisim.max_sigma": 10.0,
-        "augment.shift": 0,
-    },
-}
-
-# Per-suite pretraining values (appendix D tables "TARP-BC", "TARP-Bisim", "VAE", "Pred-S", "CQL"):
-# suite -> method -> values layered over PRETRAIN_METHOD. dmc and metaworld use the method presets.
-PRETRAIN_SUITE = {
-    "driving": {
-        "tarp-bc": {"bc.sequence": 8},          # the LSTM (512) predicting 8-step action sequences
-        "tarp-v+bc": {"bc.sequence": 8},
-        "tarp-bisim": {"bisim.weight": 0.01},
-        "vae": {"vae.target_kl": 10.0, "vae.beta": 10.0},
-        "pred-o": {"pred.target_kl": 5.0, "pred.beta": 5.0, "pred.horizon": 8},
-        "pred-r+o": {"pred.target_kl": 5.0, "pred.beta": 5.0, "pred.horizon": 8},
-    },
-    "doom": {
-        "tarp-cql": {"cql.alpha": 1.0},
-        "tarp-bisim": {"bisim.weight": 10.0},
-        "pred-o": {"pred.target_kl": 10.0, "pred.beta": 10.0},
-        "pred-r+o": {"pred.target_kl": 10.0, "pred.beta": 10.0},
-    },
-}
+# The per-method values (and their per-suite differences, appendix D tables "TARP-BC", "TARP-Bisim",
+# "VAE", "Pred-S", "CQL") are declared on each objective's class, `defaults` and `suite_defaults`
+# (tarp_core/objectives/*.py; a plug-in's on its own class), and layered over PRETRAIN_COMMON by
+# pretrain_config.
 
 # Downstream SAC (appendix D tables "Common SAC" and "Distracting DMControl and MetaWorld SAC").
 SAC_COMMON = {
@@ -227,10 +131,10 @@ def apply_overrides(config: Dict, overrides: Mapping) -> Dict:
 
 
 def pretrain_config(method: str, suite: str, overrides: Optional[Mapping] = None) -> Dict:
-    if method not in PRETRAIN_METHOD:
-        raise unknown("method", method, sorted(PRETRAIN_METHOD))
-    base = _merge(PRETRAIN_COMMON, PRETRAIN_METHOD[method], PRETRAIN_SUITE.get(suite, {}).get(method, {}),
-                  {"method": method, "suite": suite})
+    """PRETRAIN_COMMON, then the method class's defaults and its values for `suite`, then overrides."""
+    from tarp_core.objectives import check_method  # the registry: built-in methods and plug-ins
+
+    base = _merge(PRETRAIN_COMMON, check_method(method).hyperparameters(suite), {"method": method, "suite": suite})
     return apply_overrides(base, overrides or {})
 
 

@@ -9,6 +9,7 @@ from tarp_core.data.collect import collect
 from tarp_core.envs import make
 from tarp_core.errors import BadInput
 from tarp_core.objectives import make_objective
+from tarp_core.objectives.policy_bc import PolicyBC
 from tarp_core.objectives.trainer import pretrain, train
 from tarp_core.rl.transfer import _Agent, _build_sac, resolve_representation, transfer
 from tarp_core.store import Store
@@ -72,7 +73,7 @@ def test_policy_transfer_pretrains_a_policy_when_the_store_has_none(dmc_data, tm
     monkeypatch.chdir(dmc_data)
     for key, value in POLICY.items():
         monkeypatch.setitem(presets.PRETRAIN_COMMON if key in presets.PRETRAIN_COMMON
-                            else presets.PRETRAIN_METHOD["policy-bc"], key, value)
+                            else PolicyBC.defaults, key, value)
     store = Store(f"sqlite:///{tmp_path}/runs.db")
     config = sac_config("dmc", "small", TINY)
     unresolved = resolve_representation("policy-transfer", "dmc", False, store, config=config, pretrain_missing=False)

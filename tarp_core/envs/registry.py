@@ -1,15 +1,18 @@
 """The suite registry: `make(suite, task, ...)` is the one way to build an environment.
 
 Registered suites are looked up by name; `gym:<id>` names any registered gymnasium env that renders
-rgb_array (tarp_core.envs.gym_suite), its one task being the id.
+rgb_array (tarp_core.envs.gym_suite), its one task being the id. An installed plug-in adds a suite
+with an entry point in the group `tarp.suites` naming a Suite or a callable returning one
+(tarp_core.plugins); its module is imported when the suite is first used.
 """
 
 from dataclasses import dataclass, field
-from typing import Callable, Dict, Mapping, Optional, Tuple
+from typing import Callable, Mapping, MutableMapping, Optional, Tuple
 
 import numpy as np
 
 from tarp_core.errors import BadInput, unknown
+from tarp_core.plugins import SUITES_GROUP, PluginError, PluginRegistry
 
 GYM_PREFIX = "gym:"
 # `--set env.<key>=<value>`: the observation settings of `make` a command line may change.
@@ -46,7 +49,20 @@ class Suite:
         return task
 
 
-_SUITES: Dict[str, Callable[[], Suite]] = {}
+def _plugin_suite(name: str, obj, origin: str) -> Callable[[], Suite]:
+    """A plug-in's entry (a Suite, or a callable returning one) as a factory checking what it returns."""
+    def factory() -> Suite:
+        suite = obj() if callable(obj) and not isinstance(obj, Suite) else obj
+        if not isinstance(suite, Suite):
+            raise PluginError(f"{origin} gives {type(suite).__name__}, not a tarp_core.envs.Suite")
+        if suite.name != name:
+            raise PluginError(f"{origin}: the suite's name is {suite.name!r}; it must be the entry point's, {name!r}")
+        return suite
+
+    return factory
+
+
+_SUITES: MutableMapping[str, Callable[[], Suite]] = PluginRegistry(SUITES_GROUP, _plugin_suite)
 
 
 def register(name: str, factory: Callable[[], Suite]) -> None:

@@ -1,6 +1,7 @@
-"""Pretraining objectives and their registry: a new method is one module plus one line here."""
+"""Pretraining objectives and their registry: a new method is one module plus one line here, or an
+installed plug-in declaring an entry point in the group `tarp.objectives` (tarp_core.plugins)."""
 
-from typing import Dict, Type
+from typing import Dict, MutableMapping, Type
 
 import torch
 
@@ -17,8 +18,20 @@ from tarp_core.objectives.pred_o import PredO
 from tarp_core.objectives.pred_ro import PredRO
 from tarp_core.objectives.tarp_bisim import TarpBisim
 from tarp_core.objectives.vae import VAE
+from tarp_core.plugins import OBJECTIVES_GROUP, PluginError, PluginRegistry
 
-OBJECTIVES: Dict[str, Type[Objective]] = {
+
+def _accept(name: str, obj, origin: str) -> Type[Objective]:
+    """A plug-in's objective: an Objective subclass whose `name` is its entry point's name."""
+    if not (isinstance(obj, type) and issubclass(obj, Objective)):
+        raise PluginError(f"{origin} is not a subclass of tarp_core.objectives.Objective")
+    if obj.name != name:
+        raise PluginError(f"{origin}: the class's name is {obj.name!r}; it must be the entry point's, {name!r}")
+    return obj
+
+
+OBJECTIVES: MutableMapping[str, Type[Objective]] = PluginRegistry(OBJECTIVES_GROUP, _accept)
+OBJECTIVES.update({
     "atc": ATC,
     "tarp-bc": TarpBC,
     "tarp-v": TarpV,
@@ -29,7 +42,7 @@ OBJECTIVES: Dict[str, Type[Objective]] = {
     "pred-r+o": PredRO,
     "tarp-bisim": TarpBisim,
     "policy-bc": PolicyBC,      # the policy-transfer baseline's pretraining
-}
+})
 
 
 def check_method(method: str) -> Type[Objective]:

@@ -33,12 +33,20 @@ class ATC(Objective):
     requires = frozenset()
     image_keys = ("obs", "positive_obs")
     headline = "atc/accuracy"
+    defaults = {
+        "atc.temporal_shift": 3,        # positive = frame t+3 (appendix D)
+        "atc.shift_probability": 1.0,   # random shift always applied
+        "atc.target_tau": 0.01,         # momentum target encoder update
+        "atc.projection": 128,
+        "augment.shift": 4,
+    }
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        dim = int(config.get("atc.projection", 128))
-        self.temporal_shift = int(config.get("atc.temporal_shift", 3))
-        self.tau = float(config.get("atc.target_tau", 0.01))
+        config = self.config
+        dim = int(config["atc.projection"])
+        self.temporal_shift = int(config["atc.temporal_shift"])
+        self.tau = float(config["atc.target_tau"])
         self.projection = nn.Linear(self.latent, dim)
         self.predictor = ResidualPredictor(dim, PREDICTOR_HIDDEN)
         self.bilinear = nn.Linear(dim, dim, bias=False)
@@ -51,7 +59,7 @@ class ATC(Objective):
 
     @property
     def augmentation(self):
-        return int(self.config.get("augment.shift", 4)), float(self.config.get("atc.shift_probability", 1.0))
+        return int(self.config["augment.shift"]), float(self.config["atc.shift_probability"])
 
     def loss(self, batch):
         anchor = self.predictor(self.projection(self.encoder(batch["obs"])))

@@ -30,22 +30,35 @@ from torch import nn
 BETA_MODES = ("learned", "fixed")
 
 
+def kl_defaults(prefix: str, target_kl: float) -> Dict:
+    """The KL weight's hyperparameters under `prefix`, for an objective's `defaults`: `target_kl` is the
+    appendix's beta constraint (also the fixed mode's beta)."""
+    return {
+        f"{prefix}.beta_mode": "learned",   # learned: beta by dual gradient descent toward target_kl (the paper's code)
+        f"{prefix}.target_kl": target_kl,   # beta constraint: target per-dimension mean KL (learned mode)
+        f"{prefix}.beta": target_kl,        # fixed mode only: KL summed over z weighted 1/beta vs summed pixel error
+        f"{prefix}.beta_lr": 3e-4,          # learned mode: RAdam step of log beta
+        f"{prefix}.initial_beta": 1.0,
+    }
+
+
 class KLWeight(nn.Module):
     """The KL term of a loss: `weighted(kl_sum, dims, pixels)` -> (loss term, metrics)."""
 
-    def __init__(self, config: Dict, prefix: str, default_target: float, default_beta: float):
+    def __init__(self, config: Dict, prefix: str):
+        """`config` holds the five `<prefix>.` keys of `kl_defaults` (the objective's completed config)."""
         super().__init__()
         from tarp_core.errors import unknown
 
         self.prefix = prefix
-        self.mode = str(config.get(f"{prefix}.beta_mode", "learned"))
+        self.mode = str(config[f"{prefix}.beta_mode"])
         if self.mode not in BETA_MODES:
             raise unknown(f"{prefix}.beta_mode", self.mode, BETA_MODES)
-        self.target_kl = float(config.get(f"{prefix}.target_kl", default_target))
-        self.fixed_beta = float(config.get(f"{prefix}.beta", default_beta))
-        initial = float(config.get(f"{prefix}.initial_beta", 1.0))
+        self.target_kl = float(config[f"{prefix}.target_kl"])
+        self.fixed_beta = float(config[f"{prefix}.beta"])
+        initial = float(config[f"{prefix}.initial_beta"])
         self.log_beta = nn.Parameter(torch.tensor(math.log(initial)), requires_grad=False)
-        self.beta_optimizer = torch.optim.RAdam([self.log_beta], lr=float(config.get(f"{prefix}.beta_lr", 3e-4)),
+        self.beta_optimizer = torch.optim.RAdam([self.log_beta], lr=float(config[f"{prefix}.beta_lr"]),
                                                 betas=(0.9, 0.999))
 
     @property

@@ -21,13 +21,18 @@ class PolicyBC(Objective):
     name = "policy-bc"
     requires = frozenset({"actions"})
     headline = "bc/mse"
+    defaults = {                        # one SAC actor on all tasks' data
+        "policy.hidden": 256,           # must match the downstream sac.hidden (--size small: 256)
+        "policy.layers": 2,             # and sac.layers
+        "augment.shift": 0,
+    }
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
         if info.discrete:
             raise BadInput("policy-bc pretrains a SAC policy and needs continuous actions; "
                            f"suite {info.suite} has discrete actions")
-        self.hidden, self.layers = int(config["policy.hidden"]), int(config["policy.layers"])
+        self.hidden, self.layers = int(self.config["policy.hidden"]), int(self.config["policy.layers"])
         self.actor = SquashedGaussianActor(1, self.latent, info.action_dim, self.hidden, self.layers)
         # One head for all tasks, so the trivial baseline is one constant action: the mean of the task means.
         self.register_buffer("action_mean", torch.as_tensor(info.action_mean, dtype=torch.float32).mean(0))

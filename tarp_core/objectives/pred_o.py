@@ -33,7 +33,7 @@ from torch import nn
 
 from tarp_core.nets.decoder import ConvDecoder, to_unit_range
 from tarp_core.objectives.base import Objective
-from tarp_core.objectives.kl_constraint import KLWeight
+from tarp_core.objectives.kl_constraint import KLWeight, kl_defaults
 from tarp_core.objectives.vae import LOG_VAR_RANGE, reparameterise
 
 
@@ -72,13 +72,25 @@ class PredO(Objective):
     requires = frozenset()
     image_keys = ()        # frames of a sequence must stay aligned: no random shift
     headline = "pred/recon_mse"
+    defaults = {
+        **kl_defaults("pred", 50.0),    # beta constraint 50 (dmc), as vae's
+        "pred.horizon": 6,              # predicted future frames (dmc)
+        "pred.z": 32,                   # stochastic latent per step (SVG-LP)
+        "pred.rnn_hidden": 256,         # posterior, prior and predictor LSTMs
+        "augment.shift": 0,
+    }
+    suite_defaults = {
+        "driving": {"pred.target_kl": 5.0, "pred.beta": 5.0, "pred.horizon": 8},
+        "doom": {"pred.target_kl": 10.0, "pred.beta": 10.0},
+    }
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        self.horizon = int(config.get("pred.horizon", 6))
-        self.kl_weight = KLWeight(config, "pred", default_target=50.0, default_beta=50.0)
-        z_dim = self.z_dim = int(config.get("pred.z", 32))
-        self.rnn_hidden = int(config.get("pred.rnn_hidden", 256))
+        config = self.config
+        self.horizon = int(config["pred.horizon"])
+        self.kl_weight = KLWeight(config, "pred")
+        z_dim = self.z_dim = int(config["pred.z"])
+        self.rnn_hidden = int(config["pred.rnn_hidden"])
         self.posterior = GaussianLSTM(self.latent, self.rnn_hidden, z_dim)
         self.prior = GaussianLSTM(self.latent, self.rnn_hidden, z_dim)
         self.predictor = nn.LSTM(self.latent + z_dim, self.rnn_hidden, batch_first=True)

@@ -18,11 +18,14 @@ from tarp_core.objectives.pred_o import PredO
 class PredRO(PredO):
     name = "pred-r+o"
     requires = frozenset({"rewards"})
+    defaults = {**{k: v for k, v in PredO.defaults.items() if k != "augment.shift"},
+                "pred.reward_weight": 1.0,      # reward MSE added to the per-pixel video loss
+                "augment.shift": 0}
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        self.reward_weight = float(config.get("pred.reward_weight", 1.0))
-        hidden = int(config.get("hidden", 256))
+        self.reward_weight = float(self.config["pred.reward_weight"])
+        hidden = int(self.config["hidden"])
         self.reward_heads = nn.ModuleList(mlp(self.rnn_hidden, hidden, 1, layers=1) for _ in info.tasks)
 
     def predict_rewards(self, state: torch.Tensor, task: torch.Tensor) -> torch.Tensor:

@@ -37,14 +37,22 @@ class SequenceHead(nn.Module):
 class TarpBC(Objective):
     name = "tarp-bc"
     requires = frozenset({"actions"})
+    defaults = {
+        "bc.loss": "mse",               # mse | gaussian
+        "bc.sequence": 1,               # >1: an LSTM predicts that many future actions
+        "bc.lstm_hidden": 512,
+        "augment.shift": 0,
+    }
+    suite_defaults = {"driving": {"bc.sequence": 8}}  # the LSTM (512) predicting 8-step action sequences
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        self.loss_kind = config.get("bc.loss", "mse")
+        config = self.config
+        self.loss_kind = config["bc.loss"]
         if self.loss_kind not in ("mse", "gaussian"):
             raise BadInput(f"unknown bc.loss {self.loss_kind!r}; accepted: gaussian, mse")
-        self.sequence = int(config.get("bc.sequence", 1))
-        hidden = int(config.get("hidden", 256))
+        self.sequence = int(config["bc.sequence"])
+        hidden = int(config["hidden"])
         self.discrete = info.discrete
         self.action_dim = info.action_dim
         if self.discrete:
@@ -56,7 +64,7 @@ class TarpBC(Objective):
             self.headline = "bc/mse"
             self.register_buffer("action_mean", torch.as_tensor(info.action_mean, dtype=torch.float32))
         if self.sequence > 1:
-            lstm_hidden = int(config.get("bc.lstm_hidden", 512))
+            lstm_hidden = int(config["bc.lstm_hidden"])
             heads = [SequenceHead(self.latent, lstm_hidden, out, self.sequence) for _ in info.tasks]
         else:
             heads = [mlp(self.latent, hidden, out, layers=1) for _ in info.tasks]

@@ -63,16 +63,28 @@ class TarpBisim(Objective):
     requires = frozenset({"rewards"})
     image_keys = ("obs", "next_obs")
     headline = "bisim/bisim_loss"
+    defaults = {
+        "bisim.weight": 0.1,            # bisimulation loss weight (dmc)
+        "bisim.reward_weight": 1.0,     # reward prediction loss weight
+        "bisim.gamma": 0.99,            # discount of the bisimulation metric
+        "bisim.embedding": 50,          # per-task embedding size (DBC)
+        "bisim.target_tau": 0.05,       # momentum target encoder and heads
+        "bisim.min_sigma": 1e-4,        # transition model sigma range (DBC)
+        "bisim.max_sigma": 10.0,
+        "augment.shift": 0,
+    }
+    suite_defaults = {"driving": {"bisim.weight": 0.01}, "doom": {"bisim.weight": 10.0}}
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        embedding = int(config.get("bisim.embedding", 50))
-        hidden = int(config.get("hidden", 256))
-        self.gamma = float(config.get("bisim.gamma", 0.99))
-        self.bisim_weight = float(config.get("bisim.weight", 0.1))
-        self.reward_weight = float(config.get("bisim.reward_weight", 1.0))
-        self.tau = float(config.get("bisim.target_tau", 0.05))
-        sigmas = float(config.get("bisim.min_sigma", 1e-4)), float(config.get("bisim.max_sigma", 10.0))
+        config = self.config
+        embedding = int(config["bisim.embedding"])
+        hidden = int(config["hidden"])
+        self.gamma = float(config["bisim.gamma"])
+        self.bisim_weight = float(config["bisim.weight"])
+        self.reward_weight = float(config["bisim.reward_weight"])
+        self.tau = float(config["bisim.target_tau"])
+        sigmas = float(config["bisim.min_sigma"]), float(config["bisim.max_sigma"])
         self.action_in = info.num_actions if info.discrete else info.action_dim
         tasks = range(info.num_tasks)
         self.heads = nn.ModuleList(nn.Sequential(mlp(self.latent, hidden, embedding), nn.LayerNorm(embedding))

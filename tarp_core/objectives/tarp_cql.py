@@ -120,18 +120,30 @@ class TarpCQL(Objective):
     requires = frozenset({"rewards"})
     image_keys = ("obs", "next_obs")
     headline = "cql/critic_loss"
+    defaults = {
+        "cql.alpha": 3.0,               # CQL regulariser weight (dmc and driving; 1 on doom)
+        "cql.action_samples": 1,        # uniform, pi(.|s) and pi(.|s') actions each in the logsumexp
+        "cql.gamma": 0.99,              # SAC discount
+        "cql.tau": 0.005,               # Polyak rate of the target Q heads
+        "cql.initial_temperature": 1.0, # entropy temperature, tuned towards -scale * dim(A)
+        "cql.target_entropy_scale": 1.0,
+        "cql.layers": 1,                # hidden layers of the policy and Q heads (width "hidden")
+        "augment.shift": 4,             # obs and next_obs shifted independently (DrQ)
+    }
+    suite_defaults = {"doom": {"cql.alpha": 1.0}}
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        hidden = int(config.get("hidden", 256))
-        layers = int(config.get("cql.layers", 1))
+        config = self.config
+        hidden = int(config["hidden"])
+        layers = int(config["cql.layers"])
         tasks, actions = info.num_tasks, info.action_dim
         self.discrete = info.discrete
-        self.alpha = float(config.get("cql.alpha", 3.0))
-        self.samples = int(config.get("cql.action_samples", 1))  # continuous only: discrete sums all actions
-        self.gamma = float(config.get("cql.gamma", 0.99))
-        self.tau = float(config.get("cql.tau", 0.005))
-        scale = float(config.get("cql.target_entropy_scale", 1.0))
+        self.alpha = float(config["cql.alpha"])
+        self.samples = int(config["cql.action_samples"])  # continuous only: discrete sums all actions
+        self.gamma = float(config["cql.gamma"])
+        self.tau = float(config["cql.tau"])
+        scale = float(config["cql.target_entropy_scale"])
         if self.discrete:
             if not info.num_actions or info.num_actions < 2:
                 raise BadInput(f"{self.name} needs at least 2 discrete actions; the datasets have {info.num_actions}")
@@ -145,7 +157,7 @@ class TarpCQL(Objective):
             self.uniform_log_density = -actions * math.log(2.0)  # uniform on [-1, 1]^A
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.log_temperature = nn.Parameter(
-            torch.full((tasks,), math.log(float(config.get("cql.initial_temperature", 1.0)))))
+            torch.full((tasks,), math.log(float(config["cql.initial_temperature"]))))
 
     @property
     def sample_kwargs(self):

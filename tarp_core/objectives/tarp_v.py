@@ -15,8 +15,6 @@ from torch import nn
 from tarp_core.nets.mlp import mlp
 from tarp_core.objectives.base import Objective
 
-DEFAULT_GAMMA = 0.4
-
 
 def within_task_variance(values: torch.Tensor, task: torch.Tensor, num_tasks: int) -> torch.Tensor:
     """Mean squared deviation of each value from the batch mean of its own task."""
@@ -29,15 +27,19 @@ class TarpV(Objective):
     name = "tarp-v"
     requires = frozenset({"rewards"})
     headline = "value/mse"
+    defaults = {
+        "value.gamma": 0.4,             # discount of the regressed return (all suites)
+        "augment.shift": 0,
+    }
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        hidden = int(config.get("hidden", 256))
+        hidden = int(self.config["hidden"])
         self.heads = nn.ModuleList(mlp(self.latent, hidden, 1, layers=1) for _ in info.tasks)
 
     @classmethod
     def data_gamma(cls, config):
-        return float(config.get("value.gamma", DEFAULT_GAMMA))
+        return float(cls.with_defaults(config)["value.gamma"])
 
     def predict(self, obs: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
         """Each sample's value under its own task's head: (B,)."""

@@ -32,9 +32,17 @@ class TarpVBC(Objective):
     name = "tarp-v+bc"
     requires = frozenset({"actions"})
     headline = "value/mse"
+    defaults = {
+        "value.gamma": TarpV.defaults["value.gamma"],  # value heads on the files with rewards
+        **{k: v for k, v in TarpBC.defaults.items() if k.startswith("bc.")},  # BC heads on the demonstration-only files
+        "augment.shift": 0,
+    }
+    suite_defaults = {suite: {k: v for k, v in values.items() if k.startswith("bc.")}
+                      for suite, values in TarpBC.suite_defaults.items()}
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
+        config = self.config
         value_tasks = sorted({t for t, r in zip(info.file_tasks, info.file_has_rewards) if r})
         bc_tasks = sorted({t for t, r in zip(info.file_tasks, info.file_has_rewards) if not r})
         self.value = TarpV(config, restrict_tasks(info, value_tasks), encoder=self.encoder)

@@ -23,7 +23,7 @@ from torch import nn
 
 from tarp_core.nets.decoder import ConvDecoder, to_unit_range
 from tarp_core.objectives.base import Objective
-from tarp_core.objectives.kl_constraint import KLWeight
+from tarp_core.objectives.kl_constraint import KLWeight, kl_defaults
 
 LOG_VAR_RANGE = (-10.0, 4.0)
 
@@ -41,10 +41,12 @@ class VAE(Objective):
     name = "vae"
     requires = frozenset()
     headline = "vae/recon_mse"
+    defaults = {**kl_defaults("vae", 100.0), "augment.shift": 0}  # beta constraint 100 (dmc)
+    suite_defaults = {"driving": {"vae.target_kl": 10.0, "vae.beta": 10.0}}
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        self.kl_weight = KLWeight(config, "vae", default_target=100.0, default_beta=100.0)
+        self.kl_weight = KLWeight(self.config, "vae")
         self.log_var = nn.Linear(self.latent, self.latent)
         self.decoder = ConvDecoder(self.latent, info.channels * info.frame_stack, info.image_size)
 
