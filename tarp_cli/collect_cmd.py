@@ -59,7 +59,11 @@ def collect_command(
                                 help="Collection processes per task (one render core each)."),
     seed: int = typer.Option(0, "--seed", help="Collection seed; episode i is reset with a seed derived from it."),
     distractors: str = typer.Option("images", "--distractors",
-                                    help="Background distractors: images, davis:<dir>, noise or none."),
+                                    help="Background distractors: images, davis:<dir>, noise or none, optionally "
+                                         "with a difficulty: images@hard."),
+    difficulty: Optional[str] = typer.Option(
+        None, "--difficulty", help="Distracting Control difficulty (dmc, metaworld): easy, medium, hard or a number "
+                                   "in [0, 1]; also moves the camera and shifts colours. Same as --distractors <spec>@<d>."),
     out: Path = typer.Option(Path("datasets"), "--out",
                              help="Folder for the files (<out>/<suite>/<task>-<policy>.h5), or one "
                                   "file name ending in .h5 when collecting one task."),
@@ -82,6 +86,7 @@ def collect_command(
     from tarp_core.config import parse_overrides
     from tarp_core.data.collect import plan_collection, run_collection
     from tarp_core.envs import ENV_OPTIONS, env_options, get_suite
+    from tarp_core.envs.distractors import DistractorSpec
 
     options, other = env_options(parse_overrides(set_))
     if other:
@@ -89,6 +94,7 @@ def collect_command(
                        f"{', '.join(sorted(other))}")
     if resume and force:
         raise BadInput("--resume and --force exclude each other: keep the finished episodes or start over")
+    distractors = str(DistractorSpec.parse(distractors).with_difficulty(difficulty))
     suite = get_suite(env)
     task_names = resolve_tasks(suite, tasks)
     out_path = None

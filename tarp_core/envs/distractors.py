@@ -10,6 +10,13 @@ A `DistractorSpec` names a source:
 - `noise`: smooth random colour fields drifting across the frame;
 - `none`: no distractor.
 
+Any of them may end in `@<difficulty>` (`images@hard`, `davis:/data/DAVIS@0.25`, `none@easy`):
+Distracting Control's difficulty scale, `easy`, `medium`, `hard` or a number in [0, 1]. Beyond the
+background video it moves the camera and shifts the scene's colours (`scene_distractions.py`), and it
+limits the videos a split shows as Distracting Control does (4 at easy, 8 at medium, all at hard).
+Difficulty 0 (or no suffix) is the background video alone, exactly as before the scale existed. The
+last `@` starts the difficulty, so a davis path holding an `@` needs an explicit suffix (`...@0`).
+
 `make_distractor(spec, image_size, split)` returns a source with `reset(rng) -> background_id`
 (a different video each episode; the id is the video's index within the split) and
 `frame(t) -> (H, W, 3) uint8` (the t-th frame of that video, ping-ponging at its ends), or
@@ -34,7 +41,13 @@ import numpy as np
 from tarp_core.errors import BadInput
 
 KEY_COLOUR = (255, 0, 255)
-SPEC_FORMS = ("images", "davis:<dir>", "noise", "none")
+SPEC_FORMS = ("images", "davis:<dir>", "noise", "none", "<spec>@easy|medium|hard|<0..1>")
+
+# Distracting Control's difficulty scale and videos per split at each level: DIFFICULTY_SCALE and
+# DIFFICULTY_NUM_VIDEOS in google-research/google-research, distracting_control/suite_utils.py.
+DIFFICULTY_SCALE = {"easy": 0.1, "medium": 0.2, "hard": 0.3}
+DIFFICULTY_NUM_VIDEOS = {"easy": 4, "medium": 8, "hard": None}  # None: every video of the split
+DIFFICULTY_FORMS = "easy, medium, hard or a number in [0, 1]"
 SPLITS = ("train", "validation")
 VIDEO_FRAMES = 100  # frames per `images` video; ping-pong makes the period 198 agent steps
 NOISE_VIDEOS = {"train": 60, "validation": 30}  # as many as DAVIS-2017's split
@@ -47,10 +60,12 @@ VIDEO_EXTENSIONS = (".gif", ".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 
 @dataclass(frozen=True)
 class DistractorSpec:
-    """Which background source to show: kind is images | davis | noise | none."""
+    """Which background source to show (kind: images | davis | noise | none) and at which Distracting
+    Control difficulty (a scale in [0, 1]; 0: the video alone)."""
 
     kind: str
     path: Optional[str] = None
+    difficulty: float = 0.0
 
     @classmethod
     def parse(cls, text: Union[str, "DistractorSpec"]) -> "DistractorSpec":
@@ -58,15 +73,66 @@ class DistractorSpec:
             return text
         if not isinstance(text, str):
             raise BadInput(f"distractor spec must be a string, not {text!r}; accepted: {', '.join(SPEC_FORMS)}")
-        value = text.strip()
+        value, difficulty = text.strip(), 0.0
+        if "@" in value:
+            value, _, level = value.rpartition("@")
+            value, difficulty = value.strip(), parse_difficulty(level, text)
         if value in ("images", "noise", "none"):
-            return cls(value)
+            return cls(value, None, difficulty)
         if value.startswith("davis:") and value[len("davis:"):].strip():
-            return cls("davis", value[len("davis:"):].strip())
+            return cls("davis", value[len("davis:"):].strip(), difficulty)
         raise BadInput(f"unknown distractor spec {text!r}; accepted: {', '.join(SPEC_FORMS)}")
 
+    def with_difficulty(self, level: Union[str, float, None]) -> "DistractorSpec":
+        """This spec at difficulty `level` (a name or number); None keeps its own. A spec that already
+        names a different difficulty is BadInput."""
+        if level is None:
+            return self
+        difficulty = parse_difficulty(str(level), f"{self}@{level}")
+        if self.difficulty and self.difficulty != difficulty:
+            raise BadInput(f"the distractor spec {str(self)!r} names difficulty {self.level} and --difficulty says "
+                           f"{level}: give it once")
+        return DistractorSpec(self.kind, self.path, difficulty)
+
+    @property
+    def level(self) -> str:
+        """The difficulty as a word where Distracting Control names it, else the number ('0': none)."""
+        for name, scale in DIFFICULTY_SCALE.items():
+            if self.difficulty == scale:
+                return name
+        return f"{self.difficulty:g}"
+
+    @property
+    def max_videos(self) -> Optional[int]:
+        """How many videos of a split may show (None: all): Distracting Control's count at the level
+        (easy 4, medium 8, hard all), a number taking the count of the first level at or above it."""
+        if self.difficulty <= 0:
+            return None
+        for name, scale in DIFFICULTY_SCALE.items():
+            if self.difficulty <= scale:
+                return DIFFICULTY_NUM_VIDEOS[name]
+        return None
+
     def __str__(self) -> str:
-        return f"davis:{self.path}" if self.kind == "davis" else self.kind
+        base = f"davis:{self.path}" if self.kind == "davis" else self.kind
+        # a path holding an "@" keeps an explicit difficulty, so that the string parses back to this spec
+        return f"{base}@{self.level}" if self.difficulty or "@" in base else base
+
+
+def parse_difficulty(level: str, text: Optional[str] = None) -> float:
+    """`easy` | `medium` | `hard` | a number in [0, 1] -> the scale (Distracting Control's 0.1 / 0.2 / 0.3
+    for the words). Anything else is BadInput naming the accepted values."""
+    word = level.strip()
+    if word in DIFFICULTY_SCALE:
+        return DIFFICULTY_SCALE[word]
+    try:
+        value = float(word)
+    except ValueError:
+        value = float("nan")
+    if not (0.0 <= value <= 1.0):  # also refuses nan and inf
+        where = f" in distractor spec {text!r}" if text is not None and text != level else ""
+        raise BadInput(f"bad distractor difficulty {level!r}{where}; accepted: {DIFFICULTY_FORMS}")
+    return value + 0.0  # -0.0 -> 0.0
 
 
 # -- compositing --------------------------------------------------------------------------------
@@ -463,9 +529,15 @@ def make_distractor(spec: Union[str, DistractorSpec], image_size: int, split: st
     if split not in SPLITS:
         raise BadInput(f"unknown distractor split {split!r}; accepted: {', '.join(SPLITS)}")
     if spec.kind == "none":
-        return NoDistractor()
-    if spec.kind == "images":
-        return ImageVideos(image_size, split, seed)
-    if spec.kind == "noise":
-        return NoiseVideos(image_size, split, seed)
-    return FolderVideos(spec, image_size, split)
+        source = NoDistractor()
+    elif spec.kind == "images":
+        source = ImageVideos(image_size, split, seed)
+    elif spec.kind == "noise":
+        source = NoiseVideos(image_size, split, seed)
+    else:
+        source = FolderVideos(spec, image_size, split)
+    if spec.difficulty:
+        source.spec = spec  # the full spec, difficulty included, is what the source shows
+        if spec.max_videos is not None:  # the split's first videos, as Distracting Control takes them
+            source.num_videos = min(source.num_videos, spec.max_videos)
+    return source

@@ -6,6 +6,10 @@ shadows or reflections); with a distractor the skybox is painted one key colour 
 and keyed pixels are replaced by the distractor video frame in numpy, so the video
 shows in the sky while the floor and the walker stay opaque. With `none` the skybox
 keeps its own texture.
+
+A spec with a difficulty (`images@hard`) also moves camera 0 and shifts the walker's and the floor's
+colours as Distracting Control does for the walker (scene_distractions.py; its
+`limit_to_upper_quadrant`, the camera moving once per control step).
 """
 
 import atexit
@@ -24,6 +28,7 @@ from tarp_core.envs.pixels import PixelObservation, observe
 from tarp_core.envs.registry import Suite
 
 TASKS = ("stand", "walk", "walk_back", "run")
+CAMERA = 0  # "side": tracks the walker's centre of mass
 EPISODE_CONTROL_STEPS = 1000  # dm_control's walker: 25 s at 0.025 s per control step
 
 
@@ -119,12 +124,18 @@ class WalkerEnv(gym.Env):
             self.distractors = None
         else:
             self.pixels = PixelObservation(self._render_scene, image_size, frame_stack, channels=3,
-                                           distractors=distractors, split=split)
+                                           distractors=distractors, split=split, scene=self._scene_distractions)
             self.observation_space = self.pixels.observation_space
             self.distractors = self.pixels.distractors  # canonical spec, e.g. for dataset attrs
         self._background_id = -1
 
     # rendering -------------------------------------------------------------
+    def _scene_distractions(self, scale, keyed):
+        from tarp_core.envs.scene_distractions import SceneDistractions
+
+        return SceneDistractions(self._env.physics.model.ptr, CAMERA, scale, substeps=self.action_repeat,
+                                 upper_quadrant=True)
+
     def _make_renderer(self):
         import mujoco
 
@@ -146,7 +157,10 @@ class WalkerEnv(gym.Env):
     def _render_scene(self) -> np.ndarray:
         if self._renderer is None:
             self._renderer = self._make_renderer()
-        self._renderer.update_scene(self._env.physics.data.ptr, camera=0)
+        data = self._env.physics.data.ptr
+        if self.pixels.scene is not None:
+            self.pixels.scene.apply(data)
+        self._renderer.update_scene(data, camera=CAMERA)
         return self._renderer.render()
 
     def render_frame(self) -> np.ndarray:

@@ -9,7 +9,9 @@ Pixels come from one fast render per agent step (metaworld_render.py). The corne
 points down in the model, so its frames are turned by 180 degrees (flipping both axes gives the
 upright view the camera would have, not a mirror image). With a distractor, the floor plane under
 the table and the skybox are keyed, so the video shows behind the robot, the table and the
-objects; with `none` the scene keeps its own floor and sky.
+objects; with `none` the scene keeps its own floor and sky. A spec with a difficulty (`images@hard`)
+also moves the corner camera and shifts the robot's, table's, objects' (and, when it is not keyed,
+the floor's) colours as Distracting Control does (scene_distractions.py).
 
 Episodes are Meta-World's 500 env steps (`max_path_length`), 250 agent steps at action repeat 2;
 the env never terminates (success does not end an episode), it truncates. `info["success"]` is 1.0
@@ -94,7 +96,7 @@ class MetaWorldEnv(gym.Env):
             self.distractors = None
         else:
             self.pixels = PixelObservation(self._render_scene, image_size, frame_stack, channels=3,
-                                           distractors=distractors, split=split)
+                                           distractors=distractors, split=split, scene=self._scene_distractions)
             self.observation_space = self.pixels.observation_space
             self.distractors = self.pixels.distractors  # canonical spec, e.g. for dataset attrs
         self._renderer = None
@@ -102,12 +104,22 @@ class MetaWorldEnv(gym.Env):
         self.goal_index = -1
 
     # rendering -------------------------------------------------------------
+    def _scene_distractions(self, scale, keyed):
+        from tarp_core.envs.metaworld_render import floor_material
+        from tarp_core.envs.scene_distractions import SceneDistractions
+
+        keyed_floor = [floor_material(self._env.model)] if keyed else []  # its key colour must stay exact
+        return SceneDistractions(self._env.model, CAMERA, scale, substeps=self.action_repeat, above_only=True,
+                                 skip_materials=keyed_floor)
+
     def _render_scene(self) -> np.ndarray:
         if self._renderer is None:
             from tarp_core.envs.metaworld_render import KeyedRenderer
 
             self._renderer = KeyedRenderer(self._env.model, self.image_size, CAMERA,
                                            key_colour=KEY_COLOUR if self.pixels.keyed else None, upside_down=True)
+        if self.pixels.scene is not None:
+            self.pixels.scene.apply(self._env.data)
         return self._renderer.render(self._env.data)
 
     def render_frame(self) -> np.ndarray:

@@ -36,10 +36,15 @@ def paint_skybox(model, colour) -> None:
         model.tex_data[adr:adr + size] = np.tile(np.array(colour[:nch], np.uint8), size // nch)
 
 
+def floor_material(model, geom: str = FLOOR_GEOM) -> int:
+    """The material id of the floor plane (-1: it has none)."""
+    return int(model.geom_matid[model.geom(geom).id])
+
+
 def key_floor(model, colour, geom: str = FLOOR_GEOM) -> None:
     """Give the floor plane's material one flat, unlit-looking key colour."""
     floor = model.geom(geom).id
-    mat = int(model.geom_matid[floor])
+    mat = floor_material(model, geom)
     rgba = np.array([c / 255.0 for c in colour] + [1.0])
     if mat < 0:  # no material: MuJoCo's default one would shade the colour; there is nothing to edit
         raise RuntimeError(f"the {geom!r} geom has no material; cannot colour-key it")

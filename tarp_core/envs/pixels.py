@@ -19,6 +19,13 @@ background painted `KEY_COLOUR` where a distractor video may show; `PixelObserva
 - frame stack: uint8, channels first, oldest frame first; the reset fills the stack with its first
   frame. `observe` returns a copy of the stack and the newest frame (C, H, W) (for info["frame"]).
 
+- difficulty: a spec ending in `@easy|medium|hard|<0..1>` also moves the camera and shifts the scene's
+  colours (Distracting Control's other two axes). The suite passes `scene(scale, keyed)`, a factory
+  of its `SceneDistractions` (scene_distractions.py); a suite without one refuses the difficulty.
+  Each reset draws the episode's colours and camera from a generator derived from the env's (one
+  draw, after the video's), each step moves the camera, and the suite's render calls
+  `pixels.scene.apply(data)` before drawing. Difficulty 0 draws nothing: frames are as without it.
+
 `tarp_core.envs.gym_suite` puts any gymnasium env that renders rgb_array through the same pipeline.
 """
 
@@ -30,7 +37,8 @@ from typing import Callable, Optional, Tuple
 import gymnasium as gym
 import numpy as np
 
-from tarp_core.envs.distractors import NoDistractor, composite, make_distractor
+from tarp_core.envs.distractors import DistractorSpec, NoDistractor, composite, make_distractor
+from tarp_core.errors import BadInput
 
 
 class AreaResize:
@@ -79,17 +87,26 @@ class PixelObservation:
 
     `render() -> (h, w, channels) or (h, w) uint8` draws the scene as it is now. `distractors`
     is a spec (tarp_core.envs.distractors) or None for a scene with its own clutter and no
-    video (the spec is then "none").
+    video (the spec is then "none"). `scene(scale, keyed)` builds the camera and colour
+    distractions of a spec with a difficulty (None: the suite has none, and refuses one).
     """
 
     def __init__(self, render: Callable[[], np.ndarray], image_size: int, frame_stack: int, channels: int = 3,
-                 distractors: Optional[str] = "images", split: str = "train"):
+                 distractors: Optional[str] = "images", split: str = "train", scene: Optional[Callable] = None):
         self._render = render
         self.image_size, self.frame_stack, self.channels = int(image_size), int(frame_stack), int(channels)
+        spec = DistractorSpec("none") if distractors is None else DistractorSpec.parse(distractors)
         self.distractor = (NoDistractor() if distractors is None
-                           else make_distractor(distractors, image_size=self.image_size, split=split))
-        self.distractors = str(self.distractor.spec)  # canonical spec, e.g. for dataset attrs
+                           else make_distractor(spec, image_size=self.image_size, split=split))
+        self.distractors = str(spec)  # canonical spec, e.g. for dataset attrs
+        self.difficulty = spec.difficulty
         self.keyed = self.distractor.num_videos > 0   # whether the renderer must paint the key colour
+        self.scene = None  # camera and colour distractions, with a difficulty
+        if self.difficulty:
+            if scene is None:
+                raise BadInput(f"distractor spec {self.distractors!r}: this suite has no camera and colour "
+                               f"distractions; a difficulty works on dmc and metaworld (give the spec without @...)")
+            self.scene = scene(self.difficulty, self.keyed)
         self.observation_space = gym.spaces.Box(
             0, 255, (self.frame_stack * self.channels, self.image_size, self.image_size), np.uint8)
         self.background_id = -1
@@ -103,6 +120,8 @@ class PixelObservation:
         if seeded:  # a seeded reset shows the same video whatever came before
             self.distractor.background_id = -1
         self.background_id = self.distractor.reset(rng)
+        if self.scene is not None:  # its own generator, so its per-step draws leave the env's alone
+            self.scene.reset(np.random.default_rng(int(rng.integers(2**63))))
         return self.background_id
 
     def _fit(self, frame: np.ndarray) -> np.ndarray:
@@ -122,6 +141,8 @@ class PixelObservation:
         stack); otherwise a step's (the video moves on one frame)."""
         if not first:
             self.t += 1
+            if self.scene is not None:
+                self.scene.step()
         frame = self.frame()
         frame = frame[None] if frame.ndim == 2 else frame.transpose(2, 0, 1)  # (C, H, W)
         if first or self._frames is None:

@@ -4,7 +4,9 @@ A transfer run logs its learning curve as the metric `eval/return` at step = env
 Curves are grouped by (suite, task, method label); the label is the run's method, with what differs
 from the default setting in brackets (style.variant_label): "tarp-bc (finetuned)" when its config says
 the encoder was finetuned, "tarp-bc (sqil)" when its config's "algo" is not the suite's default
-(runs without the key used the default, SAC or PPO).
+(runs without the key used the default, SAC or PPO). When the runs differ in their distractors'
+difficulty (the `@easy|medium|hard|<0..1>` of their config's `distractors` spec), it joins the label
+as a data variant: "tarp-bc [hard]", "tarp-bc [difficulty 0]" for a run without one.
 
 Alignment: seeds of one method may have been evaluated at slightly different steps. Each seed is
 linearly interpolated onto the *union* of all seeds' evaluation steps, restricted to the span where
@@ -79,6 +81,20 @@ def run_label(method: str, config: Optional[dict]) -> str:
     return variant_label(method, config.get("algo"), bool(config.get("finetune")))
 
 
+def difficulty_label(config: Optional[dict]) -> str:
+    """A run's distractor difficulty as a label part: 'easy' | 'medium' | 'hard' | 'difficulty <x>' (0: none).
+    A spec that no longer parses counts as no difficulty."""
+    from tarp_core.envs.distractors import DistractorSpec
+
+    text = (config if isinstance(config, dict) else {}).get("distractors") or "images"
+    try:
+        spec = DistractorSpec.parse(text)
+    except Exception:  # an old or foreign config: the report never fails on it
+        return "difficulty 0"
+    level = spec.level
+    return level if level[0].isalpha() else f"difficulty {level}"
+
+
 def clean_series(steps, values) -> tuple:
     """Sorted by step, non-finite values dropped, a step logged twice keeps its last value."""
     steps = np.asarray(steps, dtype=np.float64).ravel()
@@ -145,9 +161,13 @@ def group_runs(records: Iterable, series: dict, include_incomplete: bool = False
     id -> a recipe's data variant, which joins the label ("tarp-bc [random]").
     """
     groups = {}
-    for rec in sorted(records, key=lambda r: (r.suite or "", r.task or "", r.method or "", r.seed or 0, r.id)):
+    records = sorted(records, key=lambda r: (r.suite or "", r.task or "", r.method or "", r.seed or 0, r.id))
+    levels = {rec.id: difficulty_label(rec.config) for rec in records}
+    by_difficulty = len(set(levels.values())) > 1  # the difficulty joins the labels only when runs differ in it
+    for rec in records:
         config = rec.config if isinstance(rec.config, dict) else {}
-        label = with_data_variant(run_label(rec.method, config), (variants or {}).get(rec.id))
+        variant = ", ".join(v for v in ((variants or {}).get(rec.id), levels[rec.id] if by_difficulty else None) if v)
+        label = with_data_variant(run_label(rec.method, config), variant)
         key = (rec.suite, rec.task, label)
         group = groups.get(key)
         if group is None:
