@@ -79,8 +79,9 @@ class PluginRegistry(MutableMapping):
         return self._pending
 
     def __getitem__(self, name):
+        pending = self._discovered()  # on the first lookup of any name, so that a clash is always reported
         if name not in self._entries:
-            ep = self._discovered().get(name)
+            ep = pending.get(name)
             if ep is None:
                 raise KeyError(name)
             self._entries[name] = self._accept(name, load(ep), _origin(ep))
@@ -96,7 +97,8 @@ class PluginRegistry(MutableMapping):
         del self._entries[name]
 
     def __contains__(self, name):
-        return name in self._entries or name in self._discovered()
+        pending = self._discovered()
+        return name in self._entries or name in pending
 
     def __iter__(self) -> Iterator[str]:
         return iter(list(self._entries) + [n for n in self._discovered() if n not in self._entries])
