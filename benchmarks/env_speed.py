@@ -7,6 +7,9 @@ action repeat 2, random actions, resets included):
                        (shadow map, 4x multisampling): what you get from dm_control out of the box
   fast, no distractor  tarp's WalkerEnv with distractors="none" (fast render, 3 stacked frames)
   distracting          tarp's WalkerEnv with distractors="images" (fast render + colour key + video)
+  distracting, hard    tarp's WalkerEnv with distractors="images@hard": Distracting Control's hard level,
+                       the video plus the camera moving every control step and the colours shifted
+                       per episode (model rgba edited once per episode, camera pose written per step)
 
 metaworld: the same three for Meta-World's push task (corner camera, action repeat 2, 250 agent
 steps per episode, goals reset from MT1's training set):
@@ -17,7 +20,8 @@ steps per episode, goals reset from MT1's training set):
   metaworld distracting    tarp's MetaWorldEnv with distractors="images" (floor and sky keyed)
 
 The configurations run interleaved in rounds so background load hits them alike. Targets:
-dmc distracting / dm_control default >= 5x, distracting / fast no distractor >= 0.8x;
+dmc distracting / dm_control default >= 5x, distracting / fast no distractor >= 0.8x, and the same
+0.8x for distracting at hard;
 metaworld distracting >= 100 agent steps/s in one process, reported both by the wall clock and per CPU
 second of the env's process (the rate it reaches with a core to itself, whatever else runs).
 Each configuration lives in its own process (see Worker). `--workers N` also runs N distracting
@@ -135,12 +139,13 @@ CONFIGS = {
     "dm_control default": lambda seed: DmControlDefault(seed),
     "fast, no distractor": lambda seed: Tarp("none", seed),
     "distracting (images)": lambda seed: Tarp("images", seed),
+    "distracting, hard": lambda seed: Tarp("images@hard", seed),
     "metaworld default": lambda seed: MetaWorldDefault(seed),
     "metaworld fast": lambda seed: TarpMetaWorld("none", seed),
     "metaworld distracting": lambda seed: TarpMetaWorld("images", seed),
 }
 SUITES = {
-    "dmc": ("dm_control default", "fast, no distractor", "distracting (images)"),
+    "dmc": ("dm_control default", "fast, no distractor", "distracting (images)", "distracting, hard"),
     "metaworld": ("metaworld default", "metaworld fast", "metaworld distracting"),
 }
 DISTRACTING = {"dmc": "distracting (images)", "metaworld": "metaworld distracting"}
@@ -242,7 +247,10 @@ def _dmc_report(args, steps, rates, cpu_rates):
         "steps_per_s": {name: round(r, 1) for name, r in rate.items()},
         "ratio_to_dm_control_default": round(ratio["dm_control default"], 2),
         "ratio_to_fast_no_distractor": round(ratio["fast, no distractor"], 3),
-        "targets": {"ratio_to_dm_control_default": 5.0, "ratio_to_fast_no_distractor": 0.8},
+        "hard_ratio_to_fast_no_distractor": round(float(np.median(
+            np.array(rates["distracting, hard"]) / np.array(rates["fast, no distractor"]))), 3),
+        "targets": {"ratio_to_dm_control_default": 5.0, "ratio_to_fast_no_distractor": 0.8,
+                    "hard_ratio_to_fast_no_distractor": 0.8},
     }
     _add_parallel(result, args, steps, rate, "distracting (images)")
 
@@ -254,8 +262,11 @@ def _dmc_report(args, steps, rates, cpu_rates):
     _print_parallel(args, result)
     ok_default = result["ratio_to_dm_control_default"] >= 5.0
     ok_fast = result["ratio_to_fast_no_distractor"] >= 0.8
+    ok_hard = result["hard_ratio_to_fast_no_distractor"] >= 0.8
     print(f"target >= 5x dm_control default: {'met' if ok_default else 'MISSED'}; "
-          f"target >= 0.8x fast render: {'met' if ok_fast else 'MISSED'}")
+          f"target >= 0.8x fast render: {'met' if ok_fast else 'MISSED'}; "
+          f"hard >= 0.8x fast render: {result['hard_ratio_to_fast_no_distractor']:.2f}x, "
+          f"{'met' if ok_hard else 'MISSED'}")
     return result
 
 
