@@ -6,7 +6,7 @@ Prints, measured in this one run:
   * the matmul FLOP rate of the feature-replay updates as a fraction of a plain large matmul's
     FLOP rate (target >= 0.6), for one member and for a batch of `--members` (one member per seed,
     as `tarp transfer --seeds` trains them; target 0.8 at 5).
-Usage: python benchmarks/transfer_speed.py [--seconds 30] [--rounds 5] [--threads 2]
+Usage: python benchmarks/transfer_speed.py [--seconds 30] [--rounds 5] [--threads 2] [--members 5] [--size paper]
 """
 
 import argparse
@@ -46,11 +46,13 @@ def main():
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=5, help="Alternating measurement rounds.")
     parser.add_argument("--members", type=int, default=5, help="Members of the batched measurement.")
+    parser.add_argument("--size", default="paper", choices=("paper", "small"),
+                        help="Network preset (paper: 1024x2; small: 256x2), batch 256 either way.")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
-    config = sac_config("dmc", size="paper")
+    config = sac_config("dmc", size=args.size, overrides={"sac.batch_size": 256})
     batch = int(config["sac.batch_size"])
 
     features = FeatureReplay(FILL, 1, LATENT, ACTION_DIM)
@@ -114,7 +116,7 @@ def main():
         "batched_member_updates_per_s": round(batched_rate * members, 2),
         "batched_flop_rate_fraction": round(batched_efficiency, 3),
     }
-    print(f"SAC at paper sizes (hidden {result['hidden']}, batch {batch}, {args.threads} threads)")
+    print(f"SAC at {args.size} sizes (hidden {result['hidden']}, batch {batch}, {args.threads} threads)")
     print(f"  feature replay      {feature_rate:8.2f} updates/s")
     print(f"  image replay        {image_rate:8.2f} updates/s (frozen encoder on every sampled batch)")
     print(f"  ratio               {feature_rate / image_rate:8.2f}x   (target >= 1.8x)")

@@ -49,3 +49,32 @@ def test_encoder_is_trained_by_the_critic_only_when_asked(train_encoder):
     sac.update(obs, torch.zeros(1, 4, 6), torch.ones(1, 4), torch.ones(1, 4), obs)
     changed = any(not torch.equal(a, b) for a, b in zip(weights, encoder.parameters()))
     assert changed == train_encoder
+
+
+def test_a_trained_encoder_learns_at_its_own_rate():
+    """sac.encoder_lr is the encoder's learning rate (it once trained at sac.lr whatever it said)."""
+    from tarp_core.nets import ConvEncoder
+
+    config = expert_config({"sac.hidden": 32, "sac.lr": 3e-4, "sac.encoder_lr": 1e-5})
+    encoders = [ConvEncoder(), ConvEncoder()]
+    sac = SAC(256, 6, config, members=2, encoder=encoders, train_encoder=True, member_seeds=[0, 1])
+    groups = sac.critic_opt.param_groups
+    assert [g["lr"] for g in groups] == [3e-4, 1e-5]
+    encoder_params = {id(p) for e in encoders for p in e.parameters()}
+    assert {id(p) for p in groups[1]["params"]} == encoder_params
+    assert not encoder_params & {id(p) for p in groups[0]["params"]}
+
+
+def test_a_member_state_moves_between_batches_of_any_size():
+    """member_state(m) of a 3-member SAC loads into a lone SAC (and back) with identical updates after."""
+    config = expert_config({"sac.hidden": 32})
+    batch = SAC(4, 2, config, members=3, member_seeds=[0, 1, 2])
+    obs = torch.randn(3, 16, 4)
+    batch.update(obs, torch.rand(3, 16, 2) * 2 - 1, torch.randn(3, 16), torch.full((3, 16), 0.99), obs)
+    lone = SAC(4, 2, config, members=1, member_seeds=[9])
+    lone.load_member_state(0, batch.member_state(1))
+    state = lone.member_state(0)
+    assert all(torch.equal(state["weights"][k], v) for k, v in batch.member_state(1)["weights"].items())
+    a = lone.update(obs[1:2], torch.zeros(1, 16, 2), torch.ones(1, 16), torch.ones(1, 16), obs[1:2])
+    b = batch.update(obs, torch.zeros(3, 16, 2), torch.ones(3, 16), torch.ones(3, 16), obs)
+    assert torch.allclose(a["critic_loss"][0], b["critic_loss"][1])

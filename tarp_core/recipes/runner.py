@@ -95,9 +95,11 @@ def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, threads: Opt
     return result
 
 
-def _units(jobs: List[Job]) -> List[List[Job]]:
+def _units(jobs: List[Job], workers: int = 1) -> List[List[Job]]:
     """What runs as one call: the transfer jobs that differ only in their seed train as one batch
-    (one SAC member per seed); every other job alone."""
+    (one SAC member per seed), split into `workers` batches so that every worker has one (on a CPU the
+    update is compute-bound: two single-seed processes beat one batch of all seeds, docs/results.md);
+    every other job alone."""
     groups: Dict[str, List[Job]] = {}
     for job in jobs:
         if job.stage != "transfer":
@@ -106,13 +108,17 @@ def _units(jobs: List[Job]) -> List[List[Job]]:
         shape = json.dumps({"params": {k: v for k, v in job.params.items() if k != "seed"},
                             "needs": job.needs}, sort_keys=True, default=str)
         groups.setdefault(shape, []).append(job)
-    return list(groups.values())
+    units = []
+    for group in groups.values():
+        size = -(-len(group) // max(1, min(workers, len(group))))  # ceil: `workers` batches at most
+        units += [group[i:i + size] for i in range(0, len(group), size)]
+    return units
 
 
 def _execute(jobs: List[Job], outputs, context, parallel: bool, progress: ProgressFn):
     """Yield each job's JobResult as it finishes (serially, or in a process pool)."""
     inputs = lambda job: {name: [outputs[k].output for k in keys] for name, keys in job.needs.items()}  # noqa: E731
-    units = _units(jobs)
+    units = _units(jobs, context["workers"] if parallel else 1)
     if not parallel or len(units) < 2:
         for unit in units:
             yield from run_jobs(unit, [inputs(job) for job in unit], context, progress)

@@ -128,7 +128,8 @@ class _WorkerPair:
 class MemberEnvs:
     """M members' (train, eval) env pairs; `workers` puts each pair in its own process."""
 
-    def __init__(self, train: Sequence[EnvSpec], evaluation: Sequence[EnvSpec], workers: bool = True):
+    def __init__(self, train: Sequence[EnvSpec], evaluation: Sequence[EnvSpec], workers: bool = True,
+                 gpu: Optional[int] = None):
         if len(train) != len(evaluation):
             raise ValueError("one evaluation env per training env")
         self.members = len(train)
@@ -136,6 +137,8 @@ class MemberEnvs:
             # Software rendering in the calling thread (no llvmpipe thread pool per worker), set before
             # the workers import mujoco; spawn, as torch and MuJoCo's GL contexts do not survive fork.
             os.environ.setdefault("LP_NUM_THREADS", "0")
+            if gpu is not None:  # MuJoCo's EGL renders on the learner's GPU
+                os.environ.setdefault("MUJOCO_EGL_DEVICE_ID", str(gpu))
             context = mp.get_context("spawn")
             self._pairs = [_WorkerPair(context, t, e) for t, e in zip(train, evaluation)]
             for pair in self._pairs:

@@ -229,7 +229,9 @@ def transfer_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequ
     specs = [EnvSpec(suite, task, seed, distractors, observation, episode_steps) for seed in seeds]
     eval_steps = config.get("eval_episode_steps") or episode_steps
     eval_specs = [EnvSpec(suite, task, seed + 10_000, distractors, observation, eval_steps) for seed in seeds]
-    with MemberEnvs(specs, eval_specs, workers=len(seeds) > 1 if env_workers is None else env_workers) as envs:
+    gpu = torch_device.index or 0 if torch_device.type == "cuda" else None
+    with MemberEnvs(specs, eval_specs, workers=len(seeds) > 1 if env_workers is None else env_workers,
+                    gpu=gpu) as envs:
         first = envs.reset({m: episode_seed(seed, 0) for m, seed in enumerate(seeds)})
         state_dim = first[0][1]["state"].shape[0]
         has_success = "success" in first[0][1]
