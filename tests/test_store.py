@@ -90,7 +90,7 @@ def test_upgrade_of_empty_db_matches_schema_sql(tmp_path, sqlite_url):
     reference.executescript((SCHEMA_DIR / "schema.sql").read_text())
     assert migrated == _describe(reference)
     assert set(migrated) == {"alembic_version", "runs", "metrics", "datasets", "run_datasets", "artifacts",
-                             "run_tags", "store_info"}
+                             "run_tags", "store_info", "job_claims"}
     assert ("ix_metrics_run_id_key_step", ("run_id", "key", "step"), 0) in migrated["metrics"]["indexes"]
 
 

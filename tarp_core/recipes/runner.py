@@ -21,6 +21,7 @@ from typing import Callable, Dict, List, Optional
 from tarp_core.devices import RUNTIME_KEYS
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
+from tarp_core.recipes.claims import claimed
 from tarp_core.recipes.recipe import STAGES, Job, Recipe, plan
 from tarp_core.workers import exit_with_parent
 
@@ -135,31 +136,9 @@ def _execute(jobs: List[Job], outputs, context, parallel: bool, progress: Progre
 
 
 def run_jobs(jobs: List[Job], inputs: List[Dict], context: Dict, progress: ProgressFn = no_progress) -> List[JobResult]:
-    """Run one job, or one batch of transfer jobs that differ only in their seed (in this process)."""
-    if len(jobs) == 1:
-        return [run_job(jobs[0], inputs[0], context, progress)]
-    import torch
-
-    from tarp_core.store import Store
-
-    previous_threads = torch.get_num_threads()
-    torch.set_num_threads(context["threads"])
-    started = time.monotonic()
-    try:
-        outcomes = _transfer_batch(jobs, inputs[0], Store(context["store_url"]), context, progress)
-    except KeyboardInterrupt:
-        raise
-    except Exception as err:  # noqa: BLE001 - every job of the batch failed with it
-        message = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        return [JobResult(j.key, j.stage, "failed", seconds=time.monotonic() - started, error=message) for j in jobs]
-    finally:
-        torch.set_num_threads(previous_threads)
-    seconds = time.monotonic() - started
-    return [JobResult(j.key, j.stage, status, run_id, run_id, seconds) for j, (status, run_id) in zip(jobs, outcomes)]
-
-
-def run_job(job: Job, inputs: Dict, context: Dict, progress: ProgressFn = no_progress) -> JobResult:
-    """Run one job (in this process); errors become a failed JobResult, interruptions propagate."""
+    """Run one job, or one batch of transfer jobs that differ only in their seed, in this process, holding
+    their claims in the store (another runner of the same jobs waits, then reuses what this one made).
+    Errors become failed JobResults (the jobs that need them are blocked); interruptions propagate."""
     import torch
 
     from tarp_core.store import Store
@@ -169,15 +148,22 @@ def run_job(job: Job, inputs: Dict, context: Dict, progress: ProgressFn = no_pro
     store = Store(context["store_url"])
     started = time.monotonic()
     try:
-        status, output, run_id = RUNNERS[job.stage](job, inputs, store, context, progress)
+        with claimed(store, [job.key for job in jobs]):
+            if len(jobs) == 1:
+                outcomes = [RUNNERS[jobs[0].stage](jobs[0], inputs[0], store, context, progress)]
+            else:
+                outcomes = [(status, run_id, run_id) for status, run_id in
+                            _transfer_batch(jobs, inputs[0], store, context, progress)]
     except KeyboardInterrupt:
         raise
     except Exception as err:  # noqa: BLE001 - recorded, and the jobs that need it are blocked
         message = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        return JobResult(job.key, job.stage, "failed", seconds=time.monotonic() - started, error=message)
+        return [JobResult(j.key, j.stage, "failed", seconds=time.monotonic() - started, error=message) for j in jobs]
     finally:
         torch.set_num_threads(previous_threads)
-    return JobResult(job.key, job.stage, status, output, run_id, time.monotonic() - started)
+    seconds = time.monotonic() - started
+    return [JobResult(j.key, j.stage, status, output, run_id, seconds)
+            for j, (status, output, run_id) in zip(jobs, outcomes)]
 
 
 # ---- one function per stage: (job, inputs, store, context, progress) -> (status, output, run id) ----------

@@ -138,3 +138,18 @@ class StoreInfo(Base):
 
     uid: Mapped[str] = mapped_column(String(36), primary_key=True)
     created_at: Mapped[datetime] = mapped_column(Timestamp)
+
+
+class JobClaim(Base):
+    """Which runner is doing a recipe job now: the job's key, the claiming process and how long its
+    claim holds (`lease_until`, pushed forward by the runner's heartbeat). A claim whose lease ran out
+    (its runner died) may be taken over; two runners of one recipe never do the same job at once."""
+
+    __tablename__ = "job_claims"
+
+    key: Mapped[str] = mapped_column(String(255), primary_key=True)
+    owner: Mapped[str] = mapped_column(String(128))
+    host: Mapped[Optional[str]] = mapped_column(String(255), nullable=True)
+    pid: Mapped[Optional[int]] = mapped_column(Integer, nullable=True)
+    claimed_at: Mapped[datetime] = mapped_column(Timestamp)
+    lease_until: Mapped[datetime] = mapped_column(Timestamp)

@@ -32,13 +32,14 @@ from sqlalchemy import and_, delete, func, insert, or_, select, update
 
 from tarp_core.errors import BadInput, unknown
 from tarp_core.store.engine import create_store_engine, display_url, migrate, write_engine
-from tarp_core.store.models import Artifact, Dataset, Metric, Run, RunDataset, RunTag, StoreInfo
+from tarp_core.store.models import Artifact, Dataset, JobClaim, Metric, Run, RunDataset, RunTag, StoreInfo
 from tarp_core.store.records import (FINAL_STATUSES, RESUMABLE_STATUSES, RUN_KINDS, RUN_STATUSES,
                                      SUPERVISIONS, ArtifactRecord, DatasetRecord, MetricRow, RunRecord)
 
 RUNS, METRICS, DATASETS = Run.__table__, Metric.__table__, Dataset.__table__
 RUN_DATASETS, ARTIFACTS, RUN_TAGS = RunDataset.__table__, Artifact.__table__, RunTag.__table__
-STORE_INFO = StoreInfo.__table__
+STORE_INFO, CLAIMS = StoreInfo.__table__, JobClaim.__table__
+CLAIM_LEASE_S = 60.0  # a runner renews its claims well within this; a dead runner's claims expire after it
 
 # An open run's process writes its heartbeat at least this often (a background thread does it
 # when the run logs nothing for that long).
@@ -402,6 +403,37 @@ class Store:
     def _write(self):
         return self._writer.begin()
 
+    # ---- job claims: two runners of one recipe share its jobs -----------------------------
+
+    def claim_job(self, key: str, owner: str, lease_s: float = CLAIM_LEASE_S) -> Optional[str]:
+        """Claim job `key` for `owner` until `lease_s` from now. None when the claim is the caller's
+        (new, renewed, or taken over from a claim whose lease ran out); otherwise who holds it, in
+        words. One transaction that holds the row, so of two runners claiming at once one wins."""
+        now = _now()
+        row = {"key": str(key), "owner": str(owner), "host": socket.gethostname(), "pid": os.getpid(),
+               "claimed_at": now, "lease_until": now + timedelta(seconds=float(lease_s))}
+        with self._write() as conn:
+            _insert_once(conn, CLAIMS, [row], select(CLAIMS.c.key).where(CLAIMS.c.key == row["key"]), ("key",))
+            held = conn.execute(select(CLAIMS).where(CLAIMS.c.key == row["key"]).with_for_update()).first()
+            if held.owner != row["owner"] and _aware(held.lease_until) > now:
+                return f"{held.host} pid {held.pid} (lease until {_aware(held.lease_until):%H:%M:%S} UTC)"
+            values = {k: v for k, v in row.items() if k != "key" and not (k == "claimed_at" and held.owner == owner)}
+            conn.execute(update(CLAIMS).where(CLAIMS.c.key == row["key"]).values(**values))
+        return None
+
+    def renew_claims(self, keys: Iterable[str], owner: str, lease_s: float = CLAIM_LEASE_S) -> int:
+        """Push the leases of `owner`'s claims on `keys` forward; returns how many it still held."""
+        until = _now() + timedelta(seconds=float(lease_s))
+        with self._write() as conn:
+            return int(conn.execute(update(CLAIMS).where(CLAIMS.c.key.in_([str(k) for k in keys]),
+                                                         CLAIMS.c.owner == str(owner))
+                                    .values(lease_until=until)).rowcount)
+
+    def release_claims(self, keys: Iterable[str], owner: str) -> None:
+        """Drop `owner`'s claims on `keys` (another owner's claims are left alone)."""
+        with self._write() as conn:
+            conn.execute(delete(CLAIMS).where(CLAIMS.c.key.in_([str(k) for k in keys]), CLAIMS.c.owner == str(owner)))
+
 
 def _reopen(url, flush_rows, flush_seconds, abandoned_after_s=None) -> Store:
     return Store(url, flush_rows=flush_rows, flush_seconds=flush_seconds,
@@ -644,6 +676,11 @@ def _conflict_insert(conn, table):
     else:
         return None
     return dialect_insert(table)
+
+
+def _aware(moment: datetime) -> datetime:
+    """A stored timestamp as an aware UTC datetime (SQLite gives them back naive)."""
+    return moment if moment.tzinfo is not None else moment.replace(tzinfo=timezone.utc)
 
 
 def _insert_once(conn, table, rows, existing_query, key_columns) -> None:
