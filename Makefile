@@ -10,7 +10,7 @@ $(BIN)/.installed: pyproject.toml
 	$(BIN)/pip install --quiet --upgrade pip
 	# The CPU wheel of torch first: an unpinned torch would pull a multi-GB CUDA build.
 	$(BIN)/pip install --quiet torch==2.13.0
-	$(BIN)/pip install --quiet -e '.[test,doom,postgres,minari]'
+	$(BIN)/pip install --quiet -e '.[test,doom,postgres,minari,ray]'
 	touch $@
 
 install: $(BIN)/.installed chromium

@@ -1,6 +1,8 @@
 """`tarp experiment`: the paper's experiments as recipes (tarp_core/recipes/*.toml) run with one command."""
 
+import contextlib
 import json
+import sys
 from typing import Optional
 from pathlib import Path
 
@@ -72,7 +74,14 @@ def run(
     threads: Optional[int] = typer.Option(None, "--threads", min=1,
                                           help="Torch threads per run (default 1: two threads wait on each "
                                                "other whenever another job holds a core; docs/results.md)."),
-    root: Path = typer.Option(Path("."), "--root", help="Folder for datasets/, checkpoints/ and saliency/."),
+    root: Path = typer.Option(Path("."), "--root", help="Folder for datasets/, checkpoints/ and saliency/ (on a "
+                                                       "cluster: a folder every node sees)."),
+    executor: str = typer.Option("local", "--executor",
+                                 help="local (this machine: --workers processes) or ray (every job a Ray task; "
+                                      "needs pip install 'tarp[ray]')."),
+    address: Optional[str] = typer.Option(None, "--address",
+                                          help="The Ray cluster for --executor ray: auto or HOST:PORT (default: a "
+                                               "local Ray instance started and stopped by this command)."),
     as_json: bool = typer.Option(False, "--json", help="Print every job's outcome as JSON."),
 ):
     """Run a recipe: every collection, pretraining, transfer and probe its figure needs.
@@ -85,9 +94,11 @@ def run(
 
     recipe = load_recipe(name)
     store = get_store()
-    with rich_progress("steps") as progress:
+    # Ray's driver prints its workers' troubles to stdout; stdout is for the result (--json) alone.
+    with rich_progress("steps") as progress, contextlib.redirect_stdout(sys.stderr):
         result = run_recipe(recipe, scale, store, workers=workers, threads=threads, root=root, progress=progress,
-                            log=lambda line: console.print(escape(line), highlight=False))
+                            log=lambda line: console.print(escape(line), highlight=False), executor=executor,
+                            address=address)
     counts = result.counts()
     if as_json:
         typer.echo(json.dumps({"recipe": recipe.name, "scale": scale, "counts": counts,

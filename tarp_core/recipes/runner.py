@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import os
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -19,9 +20,10 @@ from pathlib import Path
 from typing import Callable, Dict, List, Optional
 
 from tarp_core.devices import RUNTIME_KEYS
-from tarp_core.errors import BadInput
+from tarp_core.errors import BadInput, unknown
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.recipes.claims import claimed
+from tarp_core.store.engine import absolute_url
 from tarp_core.recipes.recipe import STAGES, Job, Recipe, plan
 from tarp_core.workers import exit_with_parent
 
@@ -57,20 +59,44 @@ class RecipeResult:
 
 
 def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, threads: Optional[int] = None,
-               root: Path = Path("."), progress: ProgressFn = no_progress, log: LogFn = lambda line: None) -> RecipeResult:
+               root: Path = Path("."), progress: ProgressFn = no_progress, log: LogFn = lambda line: None,
+               executor: str = "local", address: Optional[str] = None) -> RecipeResult:
     """Run every job of `recipe` at `scale`; `workers` processes run a stage's independent jobs at once
     (collections use them as collection workers instead); each run uses `threads` torch threads (default 1:
     two threads stall whenever another job holds a core). A failed job blocks the jobs that need it, not the others; the result
-    lists both."""
+    lists both. `executor` "ray" runs every job as a Ray task on the cluster at `address` (None: a local
+    Ray instance started and stopped here; see tarp_core.executors.ray_cluster)."""
+    from tarp_core.executors import EXECUTORS
+
+    if executor not in EXECUTORS:
+        raise unknown("executor", executor, EXECUTORS)
+    if address is not None and executor != "ray":
+        raise BadInput("--address is for --executor ray")
     if workers < 1:
         raise BadInput(f"--workers must be >= 1, got {workers}")
     if threads is not None and threads < 1:
         raise BadInput(f"--threads must be >= 1, got {threads}")
     jobs = plan(recipe, scale)
+    context = {"store_url": absolute_url(store.url), "root": str(Path(root).resolve()), "workers": workers,
+               "threads": threads or 1, "executor": executor}
+    started_ray = False
+    if executor == "ray":
+        from tarp_core.executors.ray_cluster import connect
+
+        started_ray = connect(address)
+    try:
+        return _run_stages(recipe, scale, jobs, store, context, progress, log)
+    finally:
+        if started_ray:
+            import ray
+
+            ray.shutdown()
+
+
+def _run_stages(recipe, scale, jobs, store, context, progress, log) -> RecipeResult:
     result = RecipeResult(recipe.name, scale)
     outputs: Dict[str, JobResult] = {}
-    context = {"store_url": store.url, "root": str(Path(root).resolve()), "workers": workers,
-               "threads": threads or 1}
+    workers = context["workers"]
     total = len(jobs)
     for stage in STAGES:
         batch = [j for j in jobs if j.stage == stage]
@@ -120,6 +146,11 @@ def _execute(jobs: List[Job], outputs, context, parallel: bool, progress: Progre
     """Yield each job's JobResult as it finishes (serially, or in a process pool)."""
     inputs = lambda job: {name: [outputs[k].output for k in keys] for name, keys in job.needs.items()}  # noqa: E731
     units = _units(jobs, context["workers"] if parallel else 1)
+    if context.get("executor") == "ray":
+        from tarp_core.executors import ray_cluster
+
+        yield from ray_cluster.execute(units, inputs, context, progress)
+        return
     if not parallel or len(units) < 2:
         for unit in units:
             yield from run_jobs(unit, [inputs(job) for job in unit], context, progress)
@@ -135,6 +166,18 @@ def _execute(jobs: List[Job], outputs, context, parallel: bool, progress: Progre
                 yield from future.result()
 
 
+def _check_inputs_visible(inputs: List[Dict]) -> None:
+    """The files earlier jobs made must be visible here (on a cluster: a filesystem every node shares)."""
+    import socket
+
+    for named in inputs:
+        for values in named.values():
+            for value in values:
+                if isinstance(value, str) and os.path.isabs(value) and not os.path.exists(value):
+                    raise BadInput(f"input {value} is not visible on node {socket.gethostname()}: the workspace "
+                                   "must be on a filesystem every node shares")
+
+
 def run_jobs(jobs: List[Job], inputs: List[Dict], context: Dict, progress: ProgressFn = no_progress) -> List[JobResult]:
     """Run one job, or one batch of transfer jobs that differ only in their seed, in this process, holding
     their claims in the store (another runner of the same jobs waits, then reuses what this one made).
@@ -145,9 +188,10 @@ def run_jobs(jobs: List[Job], inputs: List[Dict], context: Dict, progress: Progr
 
     previous_threads = torch.get_num_threads()  # restored: in-process jobs share the caller's torch
     torch.set_num_threads(context["threads"])
-    store = Store(context["store_url"])
     started = time.monotonic()
     try:
+        _check_inputs_visible(inputs)
+        store = Store(context["store_url"])
         with claimed(store, [job.key for job in jobs]):
             if len(jobs) == 1:
                 outcomes = [RUNNERS[jobs[0].stage](jobs[0], inputs[0], store, context, progress)]

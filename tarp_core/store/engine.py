@@ -55,6 +55,16 @@ def parse_url(url) -> URL:
     return parsed
 
 
+def absolute_url(url) -> str:
+    """`url` with a relative SQLite path made absolute (so processes in other folders, or on the nodes of
+    a cluster that share the filesystem, open the same file); other URLs unchanged, password kept."""
+    parsed = parse_url(url)
+    if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database != ":memory:" \
+            and not os.path.isabs(parsed.database):
+        parsed = parsed.set(database=os.path.abspath(parsed.database))
+    return parsed.render_as_string(hide_password=False)
+
+
 def create_store_engine(url) -> Engine:
     """An Engine for `url` with tarp's SQLite settings; BadInput for an unusable URL."""
     parsed = parse_url(url)

@@ -39,7 +39,8 @@ from tarp_core.store.records import (FINAL_STATUSES, RESUMABLE_STATUSES, RUN_KIN
 RUNS, METRICS, DATASETS = Run.__table__, Metric.__table__, Dataset.__table__
 RUN_DATASETS, ARTIFACTS, RUN_TAGS = RunDataset.__table__, Artifact.__table__, RunTag.__table__
 STORE_INFO, CLAIMS = StoreInfo.__table__, JobClaim.__table__
-CLAIM_LEASE_S = 60.0  # a runner renews its claims well within this; a dead runner's claims expire after it
+# A runner renews its claims well within this; a dead runner's claims expire after it (TARP_CLAIM_LEASE_S).
+CLAIM_LEASE_S = float(os.environ.get("TARP_CLAIM_LEASE_S", 60.0))
 
 # An open run's process writes its heartbeat at least this often (a background thread does it
 # when the run logs nothing for that long).
@@ -47,7 +48,7 @@ HEARTBEAT_EVERY_S = 10.0
 # A run recorded running whose heartbeat is older than this reads as abandoned: three missed
 # beats plus a margin for a busy machine and for clock skew between the hosts of one store.
 # Read at each query, so a test may patch it; a Store(abandoned_after_s=...) overrides it.
-ABANDONED_AFTER_S = 3 * HEARTBEAT_EVERY_S + 30.0
+ABANDONED_AFTER_S = float(os.environ.get("TARP_ABANDONED_AFTER_S", 3 * HEARTBEAT_EVERY_S + 30.0))
 MAX_KEY_LENGTH = 128
 
 

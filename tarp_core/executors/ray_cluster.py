@@ -1,0 +1,52 @@
+"""Recipe jobs as Ray tasks: on the cluster at `address`, or on a local Ray instance started (and stopped)
+here when there is none. Ray is an optional extra (`pip install 'tarp[ray]'`).
+
+Each task is one unit of `tarp_core.recipes.runner.run_jobs` (one job, or one seed batch of transfers),
+asks for the CPUs its torch threads use, reaches the store through its URL and the workspace through a
+path every node must see (a shared filesystem). A task whose worker dies is retried by Ray; the retry
+waits for the dead worker's claim to expire, then continues the run from its checkpoint where its kind
+keeps one (transfers, pretraining). The driver's MUJOCO_GL and TARP_* variables travel to the workers.
+"""
+
+import os
+from typing import Callable, Dict, Iterator, List, Optional
+
+from tarp_core.errors import BadInput
+
+RETRIES = 3  # a task is retried this often when its worker process dies
+
+
+def _env_vars() -> Dict[str, str]:
+    return {k: v for k, v in os.environ.items() if k.startswith("TARP_") or k in ("MUJOCO_GL", "LP_NUM_THREADS")}
+
+
+def connect(address: Optional[str]) -> bool:
+    """ray.init against `address` (None: a local instance started here); True when this call started Ray."""
+    try:
+        import ray
+    except ImportError:
+        raise BadInput("--executor ray needs Ray: pip install 'tarp[ray]'") from None
+    if ray.is_initialized():
+        return False
+    try:
+        ray.init(address=address, include_dashboard=False, log_to_driver=False, configure_logging=False,
+                 runtime_env={"env_vars": _env_vars()})
+    except ConnectionError as err:
+        raise BadInput(f"no Ray cluster at {address}: {str(err).splitlines()[0]}") from None
+    return True
+
+
+def execute(units: List[list], inputs: Callable, context: Dict, progress) -> Iterator:
+    """Yield every JobResult of `units` as their Ray tasks finish (progress stays on the workers)."""
+    import ray
+
+    from tarp_core.recipes.runner import run_jobs
+
+    task = ray.remote(max_retries=RETRIES)(run_jobs)
+    pending = {task.options(num_cpus=context["threads"], name=f"tarp {unit[0].key}")
+               .remote(unit, [inputs(job) for job in unit], context): unit for unit in units}
+    while pending:
+        done, _ = ray.wait(list(pending), num_returns=1)
+        for ref in done:
+            pending.pop(ref)
+            yield from ray.get(ref)
