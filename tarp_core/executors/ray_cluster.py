@@ -9,7 +9,7 @@ keeps one (transfers, pretraining). The driver's MUJOCO_GL and TARP_* variables 
 """
 
 import os
-from typing import Callable, Dict, Iterator, List, Optional
+from typing import Dict, List, Optional
 
 from tarp_core.errors import BadInput
 
@@ -36,17 +36,33 @@ def connect(address: Optional[str]) -> bool:
     return True
 
 
-def execute(units: List[list], inputs: Callable, context: Dict, progress) -> Iterator:
-    """Yield every JobResult of `units` as their Ray tasks finish (progress stays on the workers)."""
-    import ray
+class RayExecutor:
+    """Units of jobs as Ray tasks (progress stays on the workers)."""
 
-    from tarp_core.recipes.runner import run_jobs
+    parallel = True
 
-    task = ray.remote(max_retries=RETRIES)(run_jobs)
-    pending = {task.options(num_cpus=context["threads"], name=f"tarp {unit[0].key}")
-               .remote(unit, [inputs(job) for job in unit], context): unit for unit in units}
-    while pending:
-        done, _ = ray.wait(list(pending), num_returns=1)
-        for ref in done:
-            pending.pop(ref)
-            yield from ray.get(ref)
+    def __init__(self):
+        import ray
+
+        from tarp_core.recipes.runner import run_jobs
+
+        self._ray = ray
+        self._task = ray.remote(max_retries=RETRIES)(run_jobs)
+        self._refs = []
+
+    @property
+    def busy(self) -> bool:
+        return bool(self._refs)
+
+    def submit(self, unit, inputs, context, progress) -> None:
+        self._refs.append(self._task.options(num_cpus=context["threads"], name=f"tarp {unit[0].key}")
+                          .remote(unit, inputs, context))
+
+    def wait_one(self) -> List:
+        done, self._refs = self._ray.wait(self._refs, num_returns=1)
+        return self._ray.get(done[0])
+
+    def close(self) -> None:
+        for ref in self._refs:
+            self._ray.cancel(ref, force=True)
+        self._refs = []

@@ -94,32 +94,114 @@ def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, threads: Opt
 
 
 def _run_stages(recipe, scale, jobs, store, context, progress, log) -> RecipeResult:
+    """Run the jobs as their inputs become ready (not stage by stage): a transfer starts as soon as the
+    pretraining run it needs is done. Collections run here, one at a time (they use the workers as
+    collection workers); the rest go to the executor: this process (one worker), a process pool, or Ray."""
     result = RecipeResult(recipe.name, scale)
     outputs: Dict[str, JobResult] = {}
-    workers = context["workers"]
+    by_key = {j.key: j for j in jobs}
     total = len(jobs)
-    for stage in STAGES:
-        batch = [j for j in jobs if j.stage == stage]
-        ready, blocked = [], []
-        for job in batch:
-            missing = [k for keys in job.needs.values() for k in keys if outputs[k].status not in ("done", "reused")]
-            (blocked if missing else ready).append((job, missing))
-        for job, missing in blocked:
-            outputs[job.key] = JobResult(job.key, stage, "blocked", error=f"needs {missing[0]}, which failed")
-        parallel = workers > 1 and stage not in ("collect",)
-        by_key = {j.key: j for j, _ in ready}
-        for done in _execute(list(by_key.values()), outputs, context, parallel, progress):
-            outputs[done.key] = done
-            if done.run_id is not None:
-                store.tag_run(done.run_id, {"recipe": recipe.name,
-                                            **{f"{recipe.name}/{k}": v for k, v in by_key[done.key].tags.items()}})
-            what = {"done": f"done in {done.seconds:.0f} s", "reused": "reused",
-                    "failed": f"FAILED: {done.error}"}[done.status]
-            log(f"[{len(outputs)}/{total}] {done.key}: {what}" + (f" (run {done.run_id})" if done.run_id else ""))
-        for job, _ in blocked:
-            log(f"[{len(outputs)}/{total}] {job.key}: blocked: {outputs[job.key].error}")
+    inputs = lambda job: {name: [outputs[k].output for k in keys] for name, keys in job.needs.items()}  # noqa: E731
+    needs = lambda job: [k for keys in job.needs.values() for k in keys]  # noqa: E731
+
+    def record(done: JobResult) -> None:
+        outputs[done.key] = done
+        if done.run_id is not None:
+            store.tag_run(done.run_id, {"recipe": recipe.name,
+                                        **{f"{recipe.name}/{k}": v for k, v in by_key[done.key].tags.items()}})
+        what = {"done": f"done in {done.seconds:.0f} s", "reused": "reused", "failed": f"FAILED: {done.error}",
+                "blocked": f"blocked: {done.error}"}[done.status]
+        log(f"[{len(outputs)}/{total}] {done.key}: {what}" + (f" (run {done.run_id})" if done.run_id else ""))
+
+    pending, executor = list(jobs), _executor(context)
+    try:
+        while pending or executor.busy:
+            for job in list(pending):
+                failed = [k for k in needs(job) if k in outputs and outputs[k].status in ("failed", "blocked")]
+                if failed:
+                    pending.remove(job)
+                    record(JobResult(job.key, job.stage, "blocked", error=f"needs {failed[0]}, which failed"))
+            ready = [j for j in pending if all(k in outputs and outputs[k].status in ("done", "reused")
+                                               for k in needs(j))]
+            collections = [j for j in ready if j.stage == "collect"]
+            if collections and (executor.parallel or collections[0] is ready[0]):
+                pending.remove(collections[0])  # collections run here, one at a time
+                for done in run_jobs([collections[0]], [inputs(collections[0])], context, progress):
+                    record(done)
+                continue
+            units = _units([j for j in ready if j.stage != "collect"], context["workers"] if executor.parallel else 1)
+            if not executor.parallel:  # one unit at a time, in plan order: the first ready job's
+                units = [u for u in units if ready[0] in u][:1]
+            for unit in units:
+                for job in unit:
+                    pending.remove(job)
+                executor.submit(unit, [inputs(job) for job in unit], context, progress)
+            if not executor.busy:
+                break
+            for done in executor.wait_one():
+                record(done)
+    finally:
+        executor.close()
     result.jobs = [outputs[j.key] for j in jobs]
     return result
+
+
+class _InProcess:
+    """The executor of one worker: runs each submitted unit here, when it is waited for."""
+
+    parallel = False
+
+    def __init__(self):
+        self._queue = []
+
+    @property
+    def busy(self) -> bool:
+        return bool(self._queue)
+
+    def submit(self, unit, inputs, context, progress) -> None:
+        self._queue.append((unit, inputs, context, progress))
+
+    def wait_one(self) -> List[JobResult]:
+        unit, inputs, context, progress = self._queue.pop(0)
+        return run_jobs(unit, inputs, context, progress)
+
+    def close(self) -> None:
+        self._queue.clear()
+
+
+class _Pool:
+    """`workers` spawned processes (no forked torch or renderer state) that end with this one."""
+
+    parallel = True
+
+    def __init__(self, workers: int):
+        spawn = multiprocessing.get_context("spawn")
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=spawn, initializer=exit_with_parent)
+        self._futures = set()
+
+    @property
+    def busy(self) -> bool:
+        return bool(self._futures)
+
+    def submit(self, unit, inputs, context, progress) -> None:
+        self._futures.add(self._pool.submit(run_jobs, unit, inputs, context))  # progress stays in the workers
+
+    def wait_one(self) -> List[JobResult]:
+        finished, _ = wait(self._futures, return_when=FIRST_COMPLETED)
+        future = next(iter(finished))
+        self._futures.discard(future)
+        return future.result()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _executor(context):
+    if context.get("executor") == "ray":
+        from tarp_core.executors.ray_cluster import RayExecutor
+
+        return RayExecutor()
+    return _Pool(context["workers"]) if context["workers"] > 1 else _InProcess()
 
 
 def _units(jobs: List[Job], workers: int = 1) -> List[List[Job]]:
@@ -140,30 +222,6 @@ def _units(jobs: List[Job], workers: int = 1) -> List[List[Job]]:
         size = -(-len(group) // max(1, min(workers, len(group))))  # ceil: `workers` batches at most
         units += [group[i:i + size] for i in range(0, len(group), size)]
     return units
-
-
-def _execute(jobs: List[Job], outputs, context, parallel: bool, progress: ProgressFn):
-    """Yield each job's JobResult as it finishes (serially, or in a process pool)."""
-    inputs = lambda job: {name: [outputs[k].output for k in keys] for name, keys in job.needs.items()}  # noqa: E731
-    units = _units(jobs, context["workers"] if parallel else 1)
-    if context.get("executor") == "ray":
-        from tarp_core.executors import ray_cluster
-
-        yield from ray_cluster.execute(units, inputs, context, progress)
-        return
-    if not parallel or len(units) < 2:
-        for unit in units:
-            yield from run_jobs(unit, [inputs(job) for job in unit], context, progress)
-        return
-    spawn = multiprocessing.get_context("spawn")  # no forked torch or renderer state
-    with ProcessPoolExecutor(max_workers=context["workers"], mp_context=spawn,
-                             initializer=exit_with_parent) as pool:
-        pending = {pool.submit(run_jobs, unit, [inputs(job) for job in unit], context): unit for unit in units}
-        while pending:
-            finished, _ = wait(pending, return_when=FIRST_COMPLETED)
-            for future in finished:
-                pending.pop(future)
-                yield from future.result()
 
 
 def _check_inputs_visible(inputs: List[Dict]) -> None:
@@ -235,7 +293,8 @@ def _expert(job, inputs, store, context, progress):
 
 
 def _collect(job, inputs, store, context, progress):
-    from tarp_core.data.collect import collect, dataset_path
+    from tarp_core.data.datasets import dataset_path
+    from tarp_core.runs.collect import collect
 
     p = job.params
     policy = p["policy"]
