@@ -42,12 +42,12 @@ class Runner:
     """One configuration of one task: runs whole expert episodes and keeps their timings."""
 
     def __init__(self, task, key):
-        from tarp_core.envs import get_suite
         from tarp_core.envs.driving import make_env
+        from tarp_core.policies import get_expert
 
         self.key = key
         self.env = make_env(task, seed=0, **CONFIGS[key][1])
-        self.expert = get_suite("driving").expert(task)
+        self.expert = get_expert("driving", task)
         if key == "viewer":
             self.env.sim.configure({"screen_width": 128, "screen_height": 128, "scaling": 2.0,
                                     "centering_position": [0.5, 0.5]})

@@ -25,11 +25,11 @@ from pathlib import Path
 import torch
 
 from tarp_core.config import pretrain_config
-from tarp_core.data.collect import collect
 from tarp_core.data.offline import OfflineData
 from tarp_core.objectives import OBJECTIVES, make_objective
 from tarp_core.objectives.augment import random_shift
 from tarp_core.objectives.trainer import train
+from tarp_core.runs.collect import collect
 
 TASKS = ("stand", "walk", "walk_back")
 BATCH = 128

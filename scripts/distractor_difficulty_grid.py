@@ -28,11 +28,11 @@ LABEL_WIDTH = 150
 
 
 def episode_frames(suite_name: str, task: str, spec: str) -> list:
-    from tarp_core.envs import get_suite, make
+    from tarp_core.envs import make
+    from tarp_core.policies import get_expert
 
-    suite = get_suite(suite_name)
     env = make(suite_name, task, seed=SEED, distractors=spec)
-    policy = suite.expert(task)
+    policy = get_expert(suite_name, task)
     frames = []
     obs, info = env.reset(seed=SEED)
     policy.reset(SEED)

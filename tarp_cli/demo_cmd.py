@@ -30,7 +30,7 @@ def demo(
     import torch
 
     from tarp_core.config import sac_config
-    from tarp_core.data.collect import collect
+    from tarp_core.runs.collect import collect
     from tarp_core.envs import get_suite
     from tarp_core.objectives.trainer import pretrain
     from tarp_core.report import format_markdown, transfer_report, write_transfer_plots

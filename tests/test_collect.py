@@ -8,10 +8,11 @@ import sys
 import numpy as np
 import pytest
 
-from tarp_core.data.collect import collect, dataset_path, episode_seed, plan_collection
+from tarp_core.data.datasets import dataset_path, episode_seed
 from tarp_core.data.hdf5 import dataset_checksum, open_dataset
 from tarp_core.envs import make
 from tarp_core.errors import BadInput
+from tarp_core.runs.collect import collect, plan_collection
 
 STEPS = 6  # agent steps per episode (max_steps), so each collection takes a fraction of a second
 

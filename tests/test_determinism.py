@@ -8,11 +8,11 @@ import torch
 
 from helpers import SMALL, Recorder, one_thread, write_squares  # noqa: F401
 from tarp_core.config import pretrain_config
-from tarp_core.data.collect import collect
 from tarp_core.data.hdf5 import open_dataset
 from tarp_core.data.offline import OfflineData
 from tarp_core.objectives import OBJECTIVES, make_objective
 from tarp_core.objectives.trainer import pretrain, train
+from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
 STEPS = 6

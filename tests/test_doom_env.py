@@ -17,7 +17,7 @@ from tarp_core.envs import get_suite, make
 from tarp_core.envs.doom import ACTION, ACTION_NAMES, STATE_FIELDS, STATE_INDEX
 from tarp_core.envs.doom_reward import Measurements, doom_reward, task_weights
 from tarp_core.errors import BadInput
-from tarp_core.policies import make_policy
+from tarp_core.policies import get_expert, make_policy
 from tarp_core.policies.doom_experts import DoomExpert
 
 needs_vizdoom = pytest.mark.skipif(importlib.util.find_spec("vizdoom") is None,
@@ -56,7 +56,7 @@ def test_missing_vizdoom_is_one_line_bad_input(monkeypatch):
     monkeypatch.setitem(sys.modules, "vizdoom", None)  # what `import vizdoom` sees when it is not installed
     suite = get_suite("doom")
     assert suite.pretrain_tasks == ("frags", "health", "ammo_health_no_frags") and suite.target_tasks == ("balanced",)
-    for use in (lambda: make("doom", "frags"), lambda: suite.expert("frags")):
+    for use in (lambda: make("doom", "frags"), lambda: get_expert("doom", "frags")):
         with pytest.raises(BadInput, match=r"pip install 'tarp\[doom\]'") as err:
             use()
         assert "\n" not in str(err.value)

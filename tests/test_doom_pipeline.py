@@ -9,7 +9,6 @@ import pytest
 import torch
 
 from tarp_core.config import ppo_config
-from tarp_core.data.collect import collect
 from tarp_core.data.hdf5 import open_dataset
 from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import load_encoder
@@ -19,6 +18,7 @@ from tarp_core.envs.doom_reward import PRETRAIN_TASKS
 from tarp_core.errors import BadInput
 from tarp_core.objectives.trainer import pretrain
 from tarp_core.rl.ppo_transfer import ppo_transfer
+from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
 from helpers import run_tarp as tarp

@@ -11,13 +11,14 @@ from tarp_core.envs.driving import (CURVY_GOAL_DISTANCE, INTERSECTION_TRAFFIC, S
 from tarp_core.envs.driving_render import EGO_COLOUR, OFFROAD_COLOUR, ROAD_GREY
 from tarp_core.envs.driving_reward import carla_reward, collision_intensity
 from tarp_core.errors import BadInput
+from tarp_core.policies import get_expert
 
 SUITE = get_suite("driving")
 
 
 def _expert_steps(env, steps, seed=0, task=None):
     """(observations, rewards, infos, done) of up to `steps` expert steps from a seeded reset."""
-    expert = SUITE.expert(task or env.task)
+    expert = get_expert("driving", task or env.task)
     obs, info = env.reset(seed=seed)
     expert.reset(seed)
     observations, rewards, infos = [obs], [], [info]

@@ -9,11 +9,11 @@ import pytest
 import torch
 
 from tarp_core.config import pretrain_config, sac_config
-from tarp_core.data.collect import collect
 from tarp_core.data.hdf5 import open_dataset
 from tarp_core.encoders import load_encoder
 from tarp_core.objectives.trainer import pretrain
 from tarp_core.rl.transfer import transfer
+from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
 from helpers import run_tarp as tarp

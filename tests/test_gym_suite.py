@@ -10,6 +10,7 @@ import pytest
 from helpers import run_tarp
 from tarp_core.envs import env_options, get_suite, make
 from tarp_core.errors import BadInput
+from tarp_core.policies import get_expert
 
 
 class Reach(gym.Env):
@@ -100,7 +101,7 @@ def test_bad_names_and_settings_are_one_line_errors():
     with pytest.raises(BadInput, match="gym:<gymnasium id>"):
         get_suite("gym")
     with pytest.raises(BadInput, match="no expert"):
-        get_suite("gym:CartPole-v1").expert("CartPole-v1")
+        get_expert("gym:CartPole-v1", "CartPole-v1")
     with pytest.raises(BadInput, match="env.image_size, env.frame_stack"):
         env_options({"env.size": 3})
     with pytest.raises(BadInput, match="positive integer"):

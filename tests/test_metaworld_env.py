@@ -11,6 +11,7 @@ import pytest
 
 from tarp_core.envs import get_suite, make
 from tarp_core.envs.distractors import KEY_COLOUR, key_mask
+from tarp_core.policies import get_expert
 
 SUITE = get_suite("metaworld")
 STEPS = 4
@@ -189,7 +190,7 @@ def test_two_envs_in_one_process_render_like_one_env_alone():
 @pytest.mark.parametrize("task", ["door-lock", "button-press-wall"])
 def test_scripted_expert_succeeds_with_action_repeat_2(task):
     env = make("metaworld", task, seed=0, observation="state")
-    expert = SUITE.expert(task)
+    expert = get_expert("metaworld", task)
     try:
         obs, info = env.reset(seed=11)
         successes, done = [info["success"]], False
@@ -213,7 +214,7 @@ def test_door_open_expert_leaves_the_state_alone():
     try:
         obs, info = env.reset(seed=0)
         before = info["state"].copy()
-        SUITE.expert("door-open").act(obs, info)
+        get_expert("metaworld", "door-open").act(obs, info)
         assert np.array_equal(info["state"], before) and np.array_equal(obs, before)
     finally:
         env.close()
@@ -235,9 +236,9 @@ def _episode_success(task, policy, seed):
 
 def test_handle_pull_side_expert_is_adapted_to_action_repeat_2():
     """On this start Meta-World's own policy lets go of the handle at repeat 2; ours pulls it up."""
-    from tarp_core.data.collect import episode_seed
+    from tarp_core.data.datasets import episode_seed
     from tarp_core.policies.metaworld_experts import ScriptedPolicy
 
     seed = episode_seed(0, 4)
     assert _episode_success("handle-pull-side", ScriptedPolicy("handle-pull-side", action_repeat=1), seed) == 0.0
-    assert _episode_success("handle-pull-side", SUITE.expert("handle-pull-side"), seed) == 1.0
+    assert _episode_success("handle-pull-side", get_expert("metaworld", "handle-pull-side"), seed) == 1.0

@@ -5,13 +5,13 @@ import torch
 
 from tarp_core import config as presets
 from tarp_core.config import sac_config
-from tarp_core.data.collect import collect
 from tarp_core.envs import make
 from tarp_core.errors import BadInput
 from tarp_core.objectives import make_objective
 from tarp_core.objectives.policy_bc import PolicyBC
 from tarp_core.objectives.trainer import pretrain, train
 from tarp_core.rl.transfer import _Agent, _build_sac, resolve_representation, transfer
+from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
 from helpers import Recorder

@@ -8,7 +8,6 @@ import pytest
 import torch
 
 from tarp_core.config import sac_config, sqil_config
-from tarp_core.data.collect import collect
 from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import save_encoder
 from tarp_core.envs import make
@@ -17,6 +16,7 @@ from tarp_core.nets import ConvEncoder
 from tarp_core.rl.sac import SAC
 from tarp_core.rl.sqil import SQILDemos, encode_frames, sqil_transfer
 from tarp_core.rl.transfer import checkpoint_folder, transfer
+from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
 from helpers import one_thread, run_tarp  # noqa: F401

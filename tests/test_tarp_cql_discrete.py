@@ -10,13 +10,13 @@ import pytest
 import torch
 
 from tarp_core.config import pretrain_config
-from tarp_core.data.collect import collect
 from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import load_encoder
 from tarp_core.envs.doom import ACTION_NAMES
 from tarp_core.envs.doom_reward import PRETRAIN_TASKS
 from tarp_core.objectives import make_objective
 from tarp_core.objectives.trainer import train
+from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
 from helpers import Recorder, one_thread  # noqa: F401

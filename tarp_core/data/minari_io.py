@@ -77,7 +77,7 @@ def _safe(text: str) -> str:
 
 def default_dataset_id(attrs: dict) -> str:
     """`tarp/<suite>/<task>-<policy>-v0`, each part made Minari-safe (gym:CartPole-v1 -> gym_CartPole-v1)."""
-    from tarp_core.policies import policy_name
+    from tarp_core.data.datasets import policy_name
 
     return f"tarp/{_safe(attrs['suite'])}/{_safe(attrs['task'])}-{_safe(policy_name(attrs['policy']))}-v0"
 
@@ -294,7 +294,7 @@ def import_minari(source: str, out_dir="datasets", out_path=None, suite: Optiona
     import gymnasium as gym
 
     minari = require_minari()
-    from tarp_core.data.collect import dataset_path
+    from tarp_core.data.datasets import dataset_path
     from tarp_core.envs import get_suite
 
     folder = _data_folder(source)

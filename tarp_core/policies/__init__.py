@@ -5,7 +5,9 @@ A policy has `reset(seed)` and `act(obs, info) -> action`; experts may read info
 
 import numpy as np
 
+from tarp_core.data.datasets import policy_name  # noqa: F401 - the label is the dataset file's; kept importable here
 from tarp_core.errors import BadInput
+from tarp_core.policies.experts import EXPERTS, get_expert  # noqa: F401 - importing it provides the suites' experts
 
 POLICY_SPECS = ("expert", "random", "noisy:<std>", "checkpoint:<path>")
 
@@ -41,23 +43,12 @@ class NoisyPolicy:
         return np.clip(noisy, self.action_space.low, self.action_space.high)
 
 
-def policy_name(spec: str) -> str:
-    """A file-name-safe label of a policy spec (noisy:0.3 -> noisy0.3, checkpoint:x/y.pt -> checkpoint-y)."""
-    if spec.startswith("checkpoint:"):
-        from pathlib import Path
-
-        return "checkpoint-" + Path(spec.split(":", 1)[1]).stem
-    return spec.replace(":", "")
-
-
 def make_policy(spec: str, suite: str, task: str, env, seed: int = 0):
     """Build the behaviour policy named by `spec` for `task` of `suite`; BadInput for a bad spec."""
-    from tarp_core.envs import get_suite
-
     if spec == "random":
         return RandomPolicy(env.action_space, seed)
     if spec == "expert":
-        return get_suite(suite).expert(task)
+        return get_expert(suite, task)
     if spec.startswith("noisy:"):
         raw = spec.split(":", 1)[1]
         try:
@@ -66,7 +57,7 @@ def make_policy(spec: str, suite: str, task: str, env, seed: int = 0):
             raise BadInput(f"noisy policy needs a number for its std, got {raw!r} (e.g. noisy:0.3)") from None
         if std < 0:
             raise BadInput(f"noisy policy std must be >= 0, got {std}")
-        return NoisyPolicy(get_suite(suite).expert(task), std, env.action_space, seed)
+        return NoisyPolicy(get_expert(suite, task), std, env.action_space, seed)
     if spec.startswith("checkpoint:"):
         from tarp_core.policies.expert import load_expert_file
 

@@ -71,7 +71,7 @@ def success_rates(tasks, episodes: int = 10, seed: int = 0, progress=None):
     such a collection. The env gives state observations: the expert reads the state, and rendering
     changes nothing of the physics, so this is the collection without its pixels (several times faster).
     """
-    from tarp_core.data.collect import episode_seed
+    from tarp_core.data.datasets import episode_seed
     from tarp_core.envs import make
 
     rows = []

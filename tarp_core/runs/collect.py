@@ -1,5 +1,8 @@
 """Offline data collection: run a behaviour policy in a suite's env and write one dataset file per task.
 
+The run layer's collect: it builds the env (tarp_core.envs) and the policy (tarp_core.policies) and
+writes through the data layer (tarp_core.data: the file format, the file's path, the episode seeds).
+
     path = collect("dmc", "walk", "expert", episodes=20, workers=2)
 
 Episode `i` is always reset with the seed `episode_seed(seed, i)`, so the file's contents depend on
@@ -23,28 +26,16 @@ from typing import Optional, Tuple
 
 import numpy as np
 
+from tarp_core.data.datasets import DEFAULT_OUT_DIR, dataset_path, episode_seed
 from tarp_core.data.hdf5 import (PARTIAL_SUFFIX, SUPERVISION, DatasetWriter, Episode, action_space_dict,
                                  dataset_checksum, open_dataset)
 from tarp_core.errors import BadInput, unknown
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.workers import exit_with_parent
 
-DEFAULT_OUT_DIR = "datasets"
 # Set for worker processes before they start: one render thread and one math thread per worker.
 WORKER_ENV = {"LP_NUM_THREADS": "0", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 WORKER_POLL_S = 1.0
-
-
-def episode_seed(seed: int, index: int) -> int:
-    """The environment seed of episode `index` of a collection with seed `seed` (fits in 32 bits)."""
-    return int(np.random.SeedSequence([int(seed), int(index)]).generate_state(1)[0])
-
-
-def dataset_path(out_dir, suite: str, task: str, policy_spec: str) -> Path:
-    """`<out_dir>/<suite>/<task>-<policy>.h5`, with the policy spec made file-name safe."""
-    from tarp_core.policies import policy_name
-
-    return Path(out_dir) / suite / f"{task}-{policy_name(policy_spec)}.h5"
 
 
 @dataclass

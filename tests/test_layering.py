@@ -1,0 +1,84 @@
+"""The layering rules of docs (DESIGN.md, "Dependencies point one way"), checked on the source.
+
+Every import in tarp_core (module level and inside functions, `import x` and `from x import y`,
+relative ones resolved) is read with `ast`; a module breaking a rule is named with the line.
+"""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "tarp_core"
+
+# (layer, the packages its modules must not import)
+RULES = {
+    "tarp_core.envs": ("tarp_core.policies", "tarp_core.rl", "tarp_core.objectives", "tarp_core.data",
+                       "tarp_core.store"),
+    "tarp_core.data": ("tarp_core.envs", "tarp_core.policies", "tarp_core.rl", "tarp_core.objectives"),
+    "tarp_core.store": ("torch",),
+}
+
+# Known breaks still to remove, each a (file, imported module): a new one fails, and so does a fixed
+# one left listed here. `tarp datasets import` checks a Minari dataset against its suite inside the
+# data layer (issue 12: that look-up belongs to the run layer).
+KNOWN = {("tarp_core/data/minari_io.py", "tarp_core.envs")}
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE.parent).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def imports(path: Path, name: str = None):
+    """(imported module, line) for every import statement in the file at `path` (module `name`)."""
+    name = name or module_name(path)
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            for alias in node.names:
+                yield alias.name, node.lineno
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                base = ".".join(anchor + ([base] if base else []))
+            yield base, node.lineno
+            if base == "tarp_core":  # `from tarp_core import policies` imports tarp_core.policies
+                for alias in node.names:
+                    yield f"{base}.{alias.name}", node.lineno
+
+
+def within(module: str, package: str) -> bool:
+    return module == package or module.startswith(package + ".")
+
+
+def violations(layer: str, forbidden):
+    """{(file, forbidden package): [lines]} of the modules of `layer`."""
+    found = {}
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if not within(module_name(path), layer):
+            continue
+        for imported, line in imports(path):
+            for bad in forbidden:
+                if within(imported, bad):
+                    found.setdefault((str(path.relative_to(PACKAGE.parent)), bad), []).append(line)
+    return found
+
+
+@pytest.mark.parametrize("layer", sorted(RULES))
+def test_layer_imports_nothing_above_it(layer):
+    found = violations(layer, RULES[layer])
+    new = [f"{file}:{','.join(map(str, lines))} imports {bad}" for (file, bad), lines in sorted(found.items())
+           if (file, bad) not in KNOWN]
+    assert not new, "\n".join(new)
+    fixed = [k for k in KNOWN if within(k[0].replace("/", ".")[:-3], layer) and k not in found]
+    assert not fixed, f"no longer broken, remove from KNOWN: {fixed}"
+
+
+def test_the_checker_sees_imports_inside_functions_and_relative_ones(tmp_path):
+    source = tmp_path / "m.py"
+    source.write_text("import torch\n\ndef f():\n    from ..policies.expert import load_expert\n"
+                      "    from tarp_core import rl\n")
+    found = set(imports(source, "tarp_core.envs.m"))
+    assert {("torch", 1), ("tarp_core.policies.expert", 4), ("tarp_core.rl", 5)} <= found
