@@ -101,7 +101,6 @@ def evaluate(
     Each task is recorded in the store as an expert run (method eval): the fixed reference that
     tarp report divides a task's scores by (--normalise-by expert).
     """
-    import tarp_core.policies  # noqa: F401 - provides the built-in suites' experts (tarp_core.policies.experts)
     from tarp_core.envs import get_suite
     from tarp_core.rl.expert_training import evaluate_experts
 

@@ -169,7 +169,6 @@ def test_cli_names_its_references_and_falls_back_or_refuses_without_one(tmp_path
 
 def test_expert_eval_records_the_reference(tmp_path):
     from tarp_core.report.normalise import expert_reference
-    import tarp_core.policies  # noqa: F401 - provides the built-in suites' experts (rl asks Suite.expert)
     from tarp_core.rl.expert_training import evaluate_experts
 
     store = Store(f"sqlite:///{tmp_path / 'runs.db'}")

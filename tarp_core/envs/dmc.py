@@ -25,7 +25,7 @@ from dm_control.utils import rewards
 
 from tarp_core.envs.distractors import KEY_COLOUR
 from tarp_core.envs.pixels import PixelObservation, observe
-from tarp_core.envs.registry import Suite, provided_expert
+from tarp_core.envs.registry import Suite
 
 TASKS = ("stand", "walk", "walk_back", "run")
 CAMERA = 0  # "side": tracks the walker's centre of mass
@@ -208,5 +208,4 @@ def make_env(task, seed=0, image_size=64, frame_stack=3, action_repeat=2, distra
 
 
 SUITE = Suite(name="dmc", pretrain_tasks=("stand", "walk", "walk_back"), target_tasks=("run",),
-              image_size=64, frame_stack=3, action_repeat=2, channels=3, make_env=make_env,
-              expert=provided_expert("dmc"))
+              image_size=64, frame_stack=3, action_repeat=2, channels=3, make_env=make_env)

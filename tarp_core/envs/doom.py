@@ -52,7 +52,7 @@ import numpy as np
 
 from tarp_core.envs.doom_reward import PRETRAIN_TASKS, TARGET_TASKS, Measurements, doom_reward, task_weights
 from tarp_core.envs.pixels import PixelObservation, observe
-from tarp_core.envs.registry import Suite, provided_expert, reset_seed
+from tarp_core.envs.registry import Suite, reset_seed
 from tarp_core.errors import BadInput
 
 INSTALL_HINT = "the doom suite needs ViZDoom, which is not installed: pip install 'tarp[doom]'"
@@ -309,4 +309,4 @@ def make_env(task, seed=0, image_size=64, frame_stack=4, action_repeat=1, distra
 
 SUITE = Suite(name="doom", pretrain_tasks=PRETRAIN_TASKS, target_tasks=TARGET_TASKS, image_size=64,
               frame_stack=4, action_repeat=1, channels=1, make_env=make_env,
-              expert=provided_expert("doom"), discrete=True)
+              discrete=True)

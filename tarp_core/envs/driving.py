@@ -52,7 +52,7 @@ from tarp_core.envs.distractors import KEY_COLOUR  # noqa: E402
 from tarp_core.envs.driving_render import EGO_COLOUR, OFFROAD_COLOUR, ROAD_GREY, TopDownView  # noqa: E402
 from tarp_core.envs.driving_reward import carla_reward, collision_intensity, reward_terms  # noqa: E402
 from tarp_core.envs.pixels import PixelObservation, observe  # noqa: E402
-from tarp_core.envs.registry import Suite, provided_expert  # noqa: E402
+from tarp_core.envs.registry import Suite  # noqa: E402
 
 SIMULATION_FREQUENCY = 15  # Hz
 POLICY_FREQUENCY = 5       # Hz: agent steps per simulated second
@@ -554,5 +554,4 @@ def make_env(task, seed=0, image_size=128, frame_stack=3, action_repeat=1, distr
 
 
 SUITE = Suite(name="driving", pretrain_tasks=("straight", "right_turn", "left_turn"), target_tasks=("curvy_road",),
-              image_size=128, frame_stack=3, action_repeat=1, channels=3, make_env=make_env,
-              expert=provided_expert("driving"))
+              image_size=128, frame_stack=3, action_repeat=1, channels=3, make_env=make_env)

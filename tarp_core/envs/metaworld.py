@@ -29,7 +29,7 @@ import numpy as np
 
 from tarp_core.envs.distractors import KEY_COLOUR
 from tarp_core.envs.pixels import PixelObservation, observe
-from tarp_core.envs.registry import Suite, provided_expert
+from tarp_core.envs.registry import Suite
 
 PRETRAIN_TASKS = ("button-press", "button-press-topdown", "button-press-topdown-wall", "plate-slide",
                   "plate-slide-back", "plate-slide-side", "handle-pull", "handle-pull-side", "handle-press",
@@ -174,5 +174,4 @@ def make_env(task, seed=0, image_size=64, frame_stack=3, action_repeat=2, distra
 
 
 SUITE = Suite(name="metaworld", pretrain_tasks=PRETRAIN_TASKS, target_tasks=TARGET_TASKS,
-              image_size=64, frame_stack=3, action_repeat=2, channels=3, make_env=make_env,
-              expert=provided_expert("metaworld"))
+              image_size=64, frame_stack=3, action_repeat=2, channels=3, make_env=make_env)

@@ -26,8 +26,8 @@ class Suite:
     `make_env(task, seed=..., image_size=..., frame_stack=..., action_repeat=...,
     distractors=..., observation="pixels"|"state")` builds one gymnasium Env.
     `expert(task)` returns a Policy that solves `task` (it may read info["state"]); a plug-in suite
-    gives its own, a built-in suite's is `provided_expert(name)`: its experts are the policies
-    layer's (ask `tarp_core.policies.get_expert(suite, task)`).
+    may give its own; the built-in suites' experts are the policies layer's (envs import no
+    policies): ask `tarp_core.policies.get_expert(suite, task)` for any suite's.
     """
 
     name: str
@@ -49,25 +49,6 @@ class Suite:
         if task not in self.tasks:
             raise unknown(f"task for suite {self.name!r}:", task, self.tasks)
         return task
-
-
-_PROVIDED: MutableMapping[str, Callable] = {}
-
-
-def provide_expert(name: str, factory: Callable) -> None:
-    """Install the expert factory(task) of built-in suite `name` (done by tarp_core.policies on import)."""
-    _PROVIDED[name] = factory
-
-
-def provided_expert(name: str) -> Callable:
-    """A built-in suite's `expert(task)`: the factory tarp_core.policies provides (envs import no policies)."""
-    def expert(task):
-        if name not in _PROVIDED:
-            raise BadInput(f"the experts of suite {name!r} are tarp_core.policies': "
-                           f"use tarp_core.policies.get_expert({name!r}, task)")
-        return _PROVIDED[name](task)
-
-    return expert
 
 
 def _plugin_suite(name: str, obj, origin: str) -> Callable[[], Suite]:

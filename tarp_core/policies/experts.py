@@ -9,7 +9,6 @@ own `Suite.expert`.
 """
 
 from tarp_core.envs import get_suite
-from tarp_core.envs.registry import provide_expert
 from tarp_core.errors import BadInput
 
 
@@ -42,9 +41,6 @@ def _doom(task):
 
 # suite name -> expert factory(task); each imports its suite's simulator only when it is used
 EXPERTS = {"dmc": _dmc, "metaworld": _metaworld, "driving": _driving, "doom": _doom}
-
-for _name, _factory in EXPERTS.items():
-    provide_expert(_name, _factory)
 
 
 def get_expert(suite: str, task: str):

@@ -195,7 +195,7 @@ def _load_state(path, sac: SAC, replay: FeatureReplay, rng, tasks, identity: Dic
 
 def evaluate_experts(suite: str, tasks: Sequence[str], episodes: int = 10, seed: int = 12345, store=None,
                      progress: ProgressFn = no_progress) -> list:
-    """Mean return of each task's expert (the suite's `expert(task)`) over `episodes` fresh episodes
+    """Mean return of each task's expert (`tarp_core.policies.get_expert`) over `episodes` fresh episodes
     (seeds seed, seed + 1, ...; the expert reads the state, so no frames are rendered).
 
     With `store`, each task is recorded as an expert run with method "eval" (its episode/return per
@@ -204,6 +204,7 @@ def evaluate_experts(suite: str, tasks: Sequence[str], episodes: int = 10, seed:
     "min_return", "run_id"}].
     """
     from tarp_core.envs import get_suite
+    from tarp_core.policies import get_expert
     from tarp_core.report.normalise import EPISODE_RETURN_KEY, EXPERT_EVAL_METHOD, EXPERT_RETURN_KEY
     from tarp_core.rl.evaluate import run_episodes
 
@@ -213,7 +214,7 @@ def evaluate_experts(suite: str, tasks: Sequence[str], episodes: int = 10, seed:
         raise BadInput(f"--episodes must be at least 1, got {episodes}")
     rows = []
     for task in tasks:
-        policy = spec.expert(task)
+        policy = get_expert(suite, task)
         run = (store.start_run(kind="expert", method=EXPERT_EVAL_METHOD, suite=suite, task=task, seed=int(seed),
                                config={"episodes": int(episodes), "policy": "expert"})
                if store is not None else None)
