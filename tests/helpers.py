@@ -10,7 +10,7 @@ import torch
 
 from test_offline_data import square_episode, write_squares
 
-__all__ = ["SMALL", "Recorder", "one_thread", "run_tarp", "square_episode", "write_squares"]
+__all__ = ["SMALL", "Recorder", "one_thread", "run_tarp", "square_episode", "walker_recipe", "write_squares"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -57,3 +57,28 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(threads)
+
+
+def walker_recipe(methods, encoders, scales: str = "") -> str:
+    """A recipe file's text: walker expert data of the pretraining tasks, `methods` pretrained on it and
+    transferred to run with `encoders` ("pretrained", "scratch", ...); `scales` adds TOML (a [scales.tiny])."""
+    return f"""
+description = "A small walker study for a test."
+figure = "test"
+suite = "dmc"
+plot = "transfer"
+
+[[data]]
+name = "expert"
+tasks = "pretrain"
+policy = "expert"
+
+[[pretrain]]
+methods = {list(methods)!r}
+data = "expert"
+
+[transfer]
+encoders = {list(encoders)!r}
+tasks = "target"
+{scales}
+""".replace("'", '"')

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from helpers import REPO
+from helpers import REPO, walker_recipe
 from postgres_fixtures import postgres_server, postgres_url  # noqa: F401 - fixtures
 from tarp_core.recipes.claims import claimed
 from tarp_core.store import Store
@@ -69,28 +69,7 @@ def test_a_waiting_runner_goes_on_once_the_holder_releases(tmp_path):
     assert order == ["waits", "first done", "second runs"]
 
 
-RECIPE = """
-description = "Two pretrainings and a two-seed transfer, at the tiny scale."
-figure = "test"
-suite = "dmc"
-plot = "transfer"
-
-[[data]]
-name = "expert"
-tasks = "pretrain"
-policy = "expert"
-
-[[pretrain]]
-methods = ["atc", "tarp-bc"]
-data = "expert"
-
-[transfer]
-encoders = ["pretrained", "scratch"]
-tasks = "target"
-
-[scales.tiny]
-seeds = [0, 1]
-"""
+RECIPE = walker_recipe(["atc", "tarp-bc"], ["pretrained", "scratch"], "[scales.tiny]\nseeds = [0, 1]")
 
 
 def test_two_runners_of_one_recipe_against_one_store_make_every_run_once(tmp_path):

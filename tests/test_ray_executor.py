@@ -14,39 +14,21 @@ from pathlib import Path
 
 import pytest
 
-from helpers import REPO
+from helpers import REPO, walker_recipe
 from postgres_fixtures import postgres_server, postgres_url  # noqa: F401 - fixtures
 from tarp_core.store import Store
 
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'tarp[ray]')")
 RAY = Path(sys.executable).with_name("ray")
 
-RECIPE = """
-description = "One pretraining and a two-seed transfer, at the tiny scale."
-figure = "test"
-suite = "dmc"
-plot = "transfer"
-
-[[data]]
-name = "expert"
-tasks = "pretrain"
-policy = "expert"
-
-[[pretrain]]
-methods = ["tarp-bc"]
-data = "expert"
-
-[transfer]
-encoders = ["pretrained"]
-tasks = "target"
-
+RECIPE = walker_recipe(["tarp-bc"], ["pretrained"], """
 [scales.tiny]
 seeds = [0, 1]
 transfer_steps = 2000
 transfer_set = { "sac.initial_steps" = 24, "sac.batch_size" = 8, eval_every = 500, eval_episodes = 1, episode_steps = 30, checkpoint_every = 100 }
-"""
+""")
 # Short leases so that a killed worker's claim and run are taken over within seconds, not a minute.
-FAST = {"TARP_CLAIM_LEASE_S": "12", "TARP_ABANDONED_AFTER_S": "12", "MUJOCO_GL": "egl", "RAY_USAGE_STATS_ENABLED": "0"}
+FAST = {"TARP_CLAIM_LEASE_S": "30", "TARP_ABANDONED_AFTER_S": "12", "MUJOCO_GL": "egl", "RAY_USAGE_STATS_ENABLED": "0"}
 
 
 def _free_port() -> int:
@@ -59,7 +41,9 @@ def _free_port() -> int:
 def cluster():
     """A Ray head and a second node on this machine, one CPU each; stopped (and its files gone) after."""
     temp = Path(tempfile.mkdtemp(prefix="tarp-ray-"))  # short: Ray's socket paths must stay < 108 bytes
-    env = dict(os.environ, **FAST, PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # HOME in the temporary folder too: a token that an earlier local Ray instance left in ~/.ray would
+    # make the head ask the second node for it.
+    env = dict(os.environ, **FAST, HOME=str(temp), PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     port = _free_port()
     common = ["--num-cpus", "1", "--node-ip-address", "127.0.0.1", "--disable-usage-stats"]
     head = subprocess.run([str(RAY), "start", "--head", "--port", str(port), "--include-dashboard", "false",
@@ -91,7 +75,7 @@ def test_a_recipe_on_a_two_node_ray_cluster_survives_a_killed_worker(cluster, po
     runner = subprocess.Popen([sys.executable, "-m", "tarp_cli", "experiment", "run", str(recipe), "--scale", "tiny",
                                "--executor", "ray", "--address", address, "--root", str(tmp_path), "--json"],
                               cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    store = Store(postgres_url)
+    store = Store(postgres_url, abandoned_after_s=float(FAST["TARP_ABANDONED_AFTER_S"]))
     deadline, killed = time.time() + 600, None
     while killed is None and runner.poll() is None and time.time() < deadline:
         transfers = [r for r in store.list_runs(kind="transfer") if r.status == "running"]

@@ -1,31 +1,11 @@
 """Recipes run jobs as their inputs become ready, not stage by stage: with two workers, a transfer starts
 as soon as the pretraining run it needs is done, while a slower pretraining is still running."""
 
+from helpers import walker_recipe
 from tarp_core.recipes import load_recipe, run_recipe
 from tarp_core.store import Store
 
-RECIPE = """
-description = "A quick and a slow pretraining, each transferred."
-figure = "test"
-suite = "dmc"
-plot = "transfer"
-
-[[data]]
-name = "expert"
-tasks = "pretrain"
-policy = "expert"
-
-[[pretrain]]
-methods = ["tarp-bc", "pred-o"]
-data = "expert"
-
-[transfer]
-encoders = ["pretrained"]
-tasks = "target"
-
-[scales.tiny]
-pred_steps = 120
-"""
+RECIPE = walker_recipe(["tarp-bc", "pred-o"], ["pretrained"], "[scales.tiny]\npred_steps = 120")
 
 
 def test_a_transfer_starts_once_its_own_pretraining_is_done(tmp_path):

@@ -39,8 +39,6 @@ from tarp_core.store.records import (FINAL_STATUSES, RESUMABLE_STATUSES, RUN_KIN
 RUNS, METRICS, DATASETS = Run.__table__, Metric.__table__, Dataset.__table__
 RUN_DATASETS, ARTIFACTS, RUN_TAGS = RunDataset.__table__, Artifact.__table__, RunTag.__table__
 STORE_INFO, CLAIMS = StoreInfo.__table__, JobClaim.__table__
-# A runner renews its claims well within this; a dead runner's claims expire after it (TARP_CLAIM_LEASE_S).
-CLAIM_LEASE_S = float(os.environ.get("TARP_CLAIM_LEASE_S", 60.0))
 
 # An open run's process writes its heartbeat at least this often (a background thread does it
 # when the run logs nothing for that long).
@@ -49,6 +47,11 @@ HEARTBEAT_EVERY_S = 10.0
 # beats plus a margin for a busy machine and for clock skew between the hosts of one store.
 # Read at each query, so a test may patch it; a Store(abandoned_after_s=...) overrides it.
 ABANDONED_AFTER_S = float(os.environ.get("TARP_ABANDONED_AFTER_S", 3 * HEARTBEAT_EVERY_S + 30.0))
+# A runner renews its job claims every third of this; a dead runner's claims expire after it
+# (TARP_CLAIM_LEASE_S). Long enough that when a claim expires, the runs its runner had open already
+# read as abandoned (renewed up to a third of the lease before the death, while the run's last
+# heartbeat is at most HEARTBEAT_EVERY_S old), so the runner that takes the claim over resumes them.
+CLAIM_LEASE_S = float(os.environ.get("TARP_CLAIM_LEASE_S", 1.5 * ABANDONED_AFTER_S + HEARTBEAT_EVERY_S))
 MAX_KEY_LENGTH = 128
 
 
