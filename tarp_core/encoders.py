@@ -22,9 +22,9 @@ ENCODER_FILE = "encoder.pt"
 CHECKED_KEYS = ("image_size", "channels", "frame_stack")
 
 
-def default_checkpoint_dir(run_id) -> Path:
-    """Where a pretrain run keeps its checkpoints unless told otherwise: checkpoints/pretrain-<id>/."""
-    return Path("checkpoints") / f"pretrain-{run_id}"
+def default_checkpoint_dir(run_id, root=Path("checkpoints")) -> Path:
+    """Where a pretrain run keeps its checkpoints unless told otherwise: <root>/pretrain-<id>/."""
+    return Path(root) / f"pretrain-{run_id}"
 
 
 def atomic_save(obj, path) -> Path:

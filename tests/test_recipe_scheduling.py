@@ -18,3 +18,28 @@ def test_a_transfer_starts_once_its_own_pretraining_is_done(tmp_path):
     quick_transfer, slow_pretrain = runs[("transfer", "tarp-bc")], runs[("pretrain", "pred-o")]
     assert quick_transfer.started_at < slow_pretrain.ended_at  # not held back until every pretraining ended
     assert runs[("transfer", "pred-o")].started_at >= slow_pretrain.ended_at
+
+
+def test_an_interrupted_pretraining_continues_in_the_same_run_when_the_recipe_runs_again(tmp_path):
+    import pytest
+
+    path = tmp_path / "resume.toml"
+    path.write_text(walker_recipe(["tarp-bc"], ["pretrained"], "[scales.tiny]\npretrain_steps = 40\n"
+                                  "pretrain_set = { batch_size = 8, checkpoint_every = 10, log_every = 5 }"))
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+
+    def interrupt(phase, done, total=None, **fields):
+        if phase.startswith("pretrain tarp-bc") and done >= 25:
+            raise KeyboardInterrupt  # Ctrl-C after the checkpoint at step 20
+
+    with pytest.raises(KeyboardInterrupt):
+        run_recipe(load_recipe(str(path)), "tiny", store, root=tmp_path, progress=interrupt)
+    [stopped] = store.list_runs(kind="pretrain")
+    assert stopped.status == "interrupted"
+    result = run_recipe(load_recipe(str(path)), "tiny", store, root=tmp_path)
+    assert not result.failed
+    [run] = store.list_runs(kind="pretrain")
+    assert run.id == stopped.id and run.status == "completed"  # the same run, not a second one
+    steps = [m.step for m in store.metrics(run.id, "loss")]
+    assert steps == sorted(set(steps)) and steps[-1] == 40 and 20 in steps  # rows after step 20 logged once
+    assert run.checkpoint_path.startswith(str(tmp_path / "checkpoints"))  # under the recipe's root, not the cwd

@@ -200,8 +200,12 @@ class DoomEnv(gym.Env):
     def _make_game(self, vzd, seed):
         import os
 
+        import tempfile
+
         game = vzd.DoomGame()
         game.load_config(os.path.join(vzd.scenarios_path, SCENARIO))
+        # The engine writes its own settings file (_vizdoom.ini); not into the user's working directory.
+        game.set_doom_config_path(os.path.join(tempfile.gettempdir(), "tarp-vizdoom.ini"))
         resolution, shape = _resolution(vzd, self.image_size)
         game.set_screen_resolution(resolution)
         game.set_screen_format(vzd.ScreenFormat.GRAY8)

@@ -204,7 +204,7 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
 
 
 def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: Optional[Dict] = None,
-             checkpoint_dir=None, progress: ProgressFn = no_progress) -> Dict:
+             checkpoint_dir=None, progress: ProgressFn = no_progress, checkpoint_root=Path("checkpoints")) -> Dict:
     """One pretrain run from dataset files to encoder checkpoint, recorded in `store`.
 
     Loads the files (suite from `suite` or the files), resolves the config
@@ -213,7 +213,7 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     registers unknown files, and trains. Checkpoints go to `checkpoint_dir`: one holding the
     files of an unfinished pretrain run of this store with this config and these datasets is
     resumed in that same run; one holding any other run's files is refused (BadInput). The
-    default is checkpoints/pretrain-<run id>/, or checkpoints/pretrain-<run id>-<store uid>/
+    default is <checkpoint_root>/pretrain-<run id>/, or <checkpoint_root>/pretrain-<run id>-<store uid>/
     when the former holds another store's files (run ids start at 1 in every store).
     Returns {"run_id", "method", "suite", "tasks", "datasets", "steps", "metrics",
     "samples_per_s", "checkpoint", "dataset_steps", "resumed"}.
@@ -258,7 +258,7 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
         for dataset_id in dataset_ids:
             run.use_dataset(dataset_id)
         if folder is None:
-            folder = _fresh_default_folder(store, run.id)
+            folder = _fresh_default_folder(store, run.id, checkpoint_root)
         try:
             result = train(objective, data, config, run=run, checkpoint_dir=folder, progress=progress)
         except KeyboardInterrupt as err:
@@ -271,14 +271,19 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
             "checkpoint": result["checkpoint"], "resumed": resume_id is not None}
 
 
-def _fresh_default_folder(store, run_id: int) -> Path:
-    """checkpoints/pretrain-<run id>/, unless it holds files (another store's run of the same id): then
-    checkpoints/pretrain-<run id>-<store uid>/. BadInput when both are taken."""
-    folder = default_checkpoint_dir(run_id)
+def default_folders(store, run_id: int, root=Path("checkpoints")):
+    """The two default checkpoint folders of pretrain run `run_id`: <root>/pretrain-<id>/ and, for when
+    that one holds another store's files, <root>/pretrain-<id>-<store uid>/."""
+    folder = default_checkpoint_dir(run_id, root)
+    uid = ownership.store_uid(store) or "local"
+    return folder, folder.with_name(f"{folder.name}-{uid[:8]}")
+
+
+def _fresh_default_folder(store, run_id: int, root=Path("checkpoints")) -> Path:
+    """The first free of `default_folders`; BadInput when both are taken."""
+    folder, fresh = default_folders(store, run_id, root)
     if ownership.folder_is_free(folder):
         return folder
-    uid = ownership.store_uid(store) or "local"
-    fresh = folder.with_name(f"{folder.name}-{uid[:8]}")
     if ownership.folder_is_free(fresh):
         return fresh
     raise BadInput(f"{folder} and {fresh} both hold another run's files; move them aside or pass --out")

@@ -319,21 +319,30 @@ def _pretrain(job, inputs, store, context, progress):
     files = [str(Path(f).resolve()) for f in inputs["files"]]
     overrides = {**p["overrides"], "steps": p["steps"], "threads": context["threads"]}
     config = pretrain_config(p["method"], p["suite"], overrides)
-    found = _completed_pretrain(store, p["method"], p["suite"], config, files)
+    found = _matching_pretrain(store, p["method"], p["suite"], config, files, ("completed",))
     if found is not None:
         return "reused", found, found
-    result = pretrain(store, p["method"], files, suite=p["suite"], overrides=overrides,
-                      checkpoint_dir=None, progress=progress)
+    root = Path(context["root"]) / "checkpoints"
+    folder = None  # an unfinished run of this job (its worker died, or Ctrl-C) continues from its checkpoint
+    unfinished = _matching_pretrain(store, p["method"], p["suite"], config, files, ("interrupted", "failed", "abandoned"))
+    if unfinished is not None:
+        from tarp_core.checkpoint_identity import folder_is_free
+        from tarp_core.objectives.trainer import default_folders
+
+        folder = next((f for f in default_folders(store, unfinished, root) if not folder_is_free(f)), None)
+    result = pretrain(store, p["method"], files, suite=p["suite"], overrides=overrides, checkpoint_dir=folder,
+                      progress=progress, checkpoint_root=root)
     return "done", result["run_id"], result["run_id"]
 
 
-def _completed_pretrain(store, method, suite, config, files) -> Optional[int]:
-    """A completed pretrain run of `method` with this config (torch threads aside) on exactly these files."""
+def _matching_pretrain(store, method, suite, config, files, statuses) -> Optional[int]:
+    """The newest pretrain run of `method` in one of `statuses`, with this config (runtime keys aside) on
+    exactly these files."""
     from tarp_core.store import normalize_config
 
     wanted = {k: v for k, v in normalize_config(config).items() if k not in RUNTIME_KEYS}
-    for run in reversed(store.list_runs(kind="pretrain", method=method, suite=suite, status="completed")):
-        if {k: v for k, v in run.config.items() if k not in RUNTIME_KEYS} != wanted:
+    for run in reversed(store.list_runs(kind="pretrain", method=method, suite=suite)):
+        if run.status not in statuses or {k: v for k, v in run.config.items() if k not in RUNTIME_KEYS} != wanted:
             continue
         if sorted(d.path for d in store.run_datasets(run.id)) == sorted(files):
             return run.id
