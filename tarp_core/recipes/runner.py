@@ -371,7 +371,7 @@ def _transfer_plan(job, inputs):
 
 def _unfinished(store, p, wanted) -> Optional[int]:
     """An interrupted, failed or abandoned SAC/SQIL run of this transfer (same config and seed): resumed."""
-    from tarp_core.store.store import normalize_config
+    from tarp_core.store import normalize_config
 
     want = {k: v for k, v in normalize_config(wanted).items() if k not in RUNTIME_KEYS}
     for run in reversed(store.list_runs(kind="transfer", suite=p["suite"], task=p["task"])):

@@ -22,6 +22,7 @@ a function of what the checkpoint holds.
 
 import copy
 import hashlib
+import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -315,8 +316,7 @@ def _open_members(store, rep, config, seeds, resume, dataset_ids, suite, task, r
 
 
 def _identity(member: _Member) -> Dict:
-    config = {k: v for k, v in member.run.config.items() if k not in RUNTIME_KEYS}
-    return identity(member.run.store, member.run.id, config)
+    return identity(member.run.store, member.run.id, member.run.config)  # runtime keys do not enter it
 
 
 def load_resume_state(path: Path) -> Dict:
@@ -448,7 +448,8 @@ def _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, i
                                 for member in members])
         else:
             actions = _act(sac, members, {m: member.x for m, member in enumerate(members)}, False, device)
-        envs.step_async({m: agent.scale(actions[m]) for m in range(len(members))})
+        env_actions = [agent.scale(a) for a in actions]
+        envs.step_async(dict(enumerate(env_actions)))
         clock.agent_steps += 1
         clock.env_steps += repeat
         if clock.env_steps >= initial and clock.agent_steps % update_every == 0 and clock.agent_steps > 1:
@@ -469,7 +470,7 @@ def _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, i
                 member.replay.add(member.x[None], action[None], np.array([reward]), np.array([terminated]),
                                   next_x[None])
             member.episode_return += float(reward)
-            member.episode_actions.append(agent.scale(action))
+            member.episode_actions.append(env_actions[m])
             member.obs, member.x = next_obs, next_x
             if terminated or truncated:
                 member.run.log(clock.env_steps, {"train/return": member.episode_return})
@@ -534,8 +535,7 @@ def resume_transfer(run_ids: Sequence[int], store, progress: ProgressFn = no_pro
         step = 0
         if path.exists():
             state = load_resume_state(path)
-            check_identity(state.get(IDENTITY_KEY), identity(store, run.id, {
-                k: v for k, v in config.items() if k not in RUNTIME_KEYS}), path)
+            check_identity(state.get(IDENTITY_KEY), identity(store, run.id, config), path)
             step = int(state["env_steps"])
         source = str(config["encoder"])
         if source.startswith("policy-transfer") and run.parent_id is not None:
@@ -543,7 +543,7 @@ def resume_transfer(run_ids: Sequence[int], store, progress: ProgressFn = no_pro
         elif run.parent_id is not None and not Path(source).exists():
             source = str(run.parent_id)
         shared = {k: v for k, v in config.items() if k not in RUNTIME_KEYS}
-        key = (run.suite, run.task, source, json_key(shared), step)
+        key = (run.suite, run.task, source, json.dumps(shared, sort_keys=True, default=str), step)
         groups.setdefault(key, {})[int(run.seed)] = run.id
         plans[key] = (run.suite, run.task, source, config)
     done = []
@@ -561,8 +561,3 @@ def resume_transfer(run_ids: Sequence[int], store, progress: ProgressFn = no_pro
                                env_workers=env_workers, resume=seeds)
     return done
 
-
-def json_key(config: Dict) -> str:
-    import json
-
-    return json.dumps(config, sort_keys=True, default=str)
