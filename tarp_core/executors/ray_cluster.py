@@ -54,6 +54,10 @@ class RayExecutor:
     def busy(self) -> bool:
         return bool(self._refs)
 
+    @property
+    def free(self) -> int:
+        return 1 << 30  # the cluster queues what it cannot place yet
+
     def submit(self, unit, inputs, context, progress) -> None:
         self._refs.append(self._task.options(num_cpus=context["threads"], name=f"tarp {unit[0].key}")
                           .remote(unit, inputs, context))

@@ -15,7 +15,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 from tarp_core.errors import BadInput, unknown
 
 RECIPES_DIR = Path(__file__).resolve().parent
-SCALES = ("tiny", "small", "paper")
+SCALES = ("tiny", "small", "medium", "paper")
 STAGES = ("expert", "collect", "pretrain", "transfer", "probe", "saliency")  # the order jobs run in
 SCRATCH = "scratch"  # a randomly initialised encoder
 BASELINES = (SCRATCH, "oracle", "policy-transfer")
@@ -106,13 +106,12 @@ def plan(recipe: Recipe, scale: str) -> List[Job]:
 
     suite = get_suite(recipe.suite)
     budget = recipe.scale(scale)
-    seeds = [int(s) for s in budget["seeds"]]
     data = _data_groups(recipe, suite, budget)
     jobs: List[Job] = []
     for group in data.values():
         jobs.extend(group["jobs"])
     encoders = _pretrain_jobs(recipe, suite, budget, data, jobs)
-    _transfer_jobs(recipe, suite, budget, data, encoders, seeds, jobs)
+    _transfer_jobs(recipe, suite, budget, data, encoders, jobs)
     _analysis_jobs(recipe, budget, data, encoders, jobs)
     order = {stage: i for i, stage in enumerate(STAGES)}
     unique = {}
@@ -208,7 +207,7 @@ def _pretrain_jobs(recipe: Recipe, suite, budget: Dict, data: Dict, jobs: List[J
     return encoders
 
 
-def _transfer_jobs(recipe, suite, budget, data, encoders, seeds, jobs) -> None:
+def _transfer_jobs(recipe, suite, budget, data, encoders, jobs) -> None:
     entry = recipe.raw.get("transfer")
     if entry is None:
         return
@@ -236,8 +235,10 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, seeds, jobs) -> None:
         for source, pretrain_job in sources:
             if finetune and source in ("oracle", "policy-transfer"):
                 continue  # nothing to finetune / always finetuned
+            trains_encoder = finetune or source in (SCRATCH, "policy-transfer")
+            seeds = budget["trained_encoder_seeds"] if trains_encoder else budget["seeds"]
             for task in tasks:
-                for seed in seeds:
+                for seed in (int(s) for s in seeds):
                     tags = dict(pretrain_job.tags) if pretrain_job is not None else {}
                     tags.update(finetune="finetuned" if finetune or source == "policy-transfer" else "frozen",
                                 algo=algo)
@@ -269,11 +270,14 @@ def _analysis_jobs(recipe, budget, data, encoders, jobs) -> None:
         for method, pretrain_job in chosen:
             tags = dict(pretrain_job.tags) if pretrain_job is not None else {}
             needs = {"encoder": (pretrain_job.key,)} if pretrain_job is not None else {}
+            seeds = budget["probe_seeds"] if stage == "probe" else [0]
             for target in targets:
-                key = " ".join(w for w in (stage, target, method, _variant(tags)) if w)
-                params = {"target": target, "steps": int(budget["probe_steps"]),
-                          "frames": int(budget["saliency_frames"]), "encoder": method}
-                jobs.append(Job(stage, key, params, needs={**needs, "files": tuple(group["keys"])}, tags=tags))
+                for seed in (int(s) for s in seeds):
+                    key = " ".join(w for w in (stage, target, method, _variant(tags),
+                                               f"seed {seed}" if len(seeds) > 1 else "") if w)
+                    params = {"target": target, "steps": int(budget["probe_steps"]), "seed": seed,
+                              "frames": int(budget["saliency_frames"]), "encoder": method}
+                    jobs.append(Job(stage, key, params, needs={**needs, "files": tuple(group["keys"])}, tags=tags))
 
 
 def _variant(tags: Mapping[str, str]) -> str:

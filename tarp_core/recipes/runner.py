@@ -28,6 +28,7 @@ from tarp_core.recipes.recipe import STAGES, Job, Recipe, plan
 from tarp_core.workers import exit_with_parent
 
 LogFn = Callable[[str], None]
+PRIORITY = ("expert", "collect", "pretrain", "probe", "saliency", "transfer")  # of ready jobs, when slots are few
 
 
 @dataclass
@@ -132,6 +133,10 @@ def _run_stages(recipe, scale, jobs, store, context, progress, log) -> RecipeRes
             units = _units([j for j in ready if j.stage != "collect"], context["workers"] if executor.parallel else 1)
             if not executor.parallel:  # one unit at a time, in plan order: the first ready job's
                 units = [u for u in units if ready[0] in u][:1]
+            # Only as many units as the executor has free slots, the quick stages first: a probe that
+            # takes minutes does not wait behind transfers that take hours, nor a pretraining (which
+            # unblocks transfers) behind a scratch transfer that was ready first.
+            units = sorted(units, key=lambda unit: PRIORITY.index(unit[0].stage))[:executor.free]
             for unit in units:
                 for job in unit:
                     pending.remove(job)
@@ -158,6 +163,10 @@ class _InProcess:
     def busy(self) -> bool:
         return bool(self._queue)
 
+    @property
+    def free(self) -> int:
+        return 0 if self._queue else 1
+
     def submit(self, unit, inputs, context, progress) -> None:
         self._queue.append((unit, inputs, context, progress))
 
@@ -177,11 +186,16 @@ class _Pool:
     def __init__(self, workers: int):
         spawn = multiprocessing.get_context("spawn")
         self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=spawn, initializer=exit_with_parent)
+        self._workers = workers
         self._futures = set()
 
     @property
     def busy(self) -> bool:
         return bool(self._futures)
+
+    @property
+    def free(self) -> int:
+        return self._workers - len(self._futures)
 
     def submit(self, unit, inputs, context, progress) -> None:
         self._futures.add(self._pool.submit(run_jobs, unit, inputs, context))  # progress stays in the workers
@@ -438,11 +452,11 @@ def _probe(job, inputs, store, context, progress):
 
     p = job.params
     encoder, files = _analysed_encoder(job, inputs), [str(f) for f in inputs["files"]]
-    found = find_probe(store, encoder, p["target"], files, p["steps"])
+    found = find_probe(store, encoder, p["target"], files, p["steps"], seed=p["seed"])
     if found is not None:
         return "reused", found, found
-    run_id = probe(encoder, p["target"], store, files=files, steps=p["steps"], threads=context["threads"],
-                   progress=progress)
+    run_id = probe(encoder, p["target"], store, files=files, steps=p["steps"], seed=p["seed"],
+                   threads=context["threads"], progress=progress)
     return "done", run_id, run_id
 
 
