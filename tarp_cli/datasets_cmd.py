@@ -189,7 +189,8 @@ def import_command(
     """
     from tarp_core.config import parse_overrides
     from tarp_core.data.hdf5 import dataset_checksum
-    from tarp_core.data.minari_io import import_minari, require_minari
+    from tarp_core.data.minari_io import require_minari
+    from tarp_core.runs.minari_import import import_minari
     from tarp_core.envs import env_options
 
     require_minari()

@@ -20,9 +20,8 @@ RULES = {
 }
 
 # Known breaks still to remove, each a (file, imported module): a new one fails, and so does a fixed
-# one left listed here. `tarp datasets import` checks a Minari dataset against its suite inside the
-# data layer (issue 12: that look-up belongs to the run layer).
-KNOWN = {("tarp_core/data/minari_io.py", "tarp_core.envs")}
+# one left listed here. None today.
+KNOWN = set()
 
 
 def module_name(path: Path) -> str:

@@ -11,7 +11,8 @@ import pytest
 
 from helpers import run_tarp
 from tarp_core.data.hdf5 import DatasetWriter, Episode, open_dataset
-from tarp_core.data.minari_io import default_dataset_id, export_minari, import_minari
+from tarp_core.data.minari_io import default_dataset_id, export_minari
+from tarp_core.runs.minari_import import import_minari
 from tarp_core.data.offline import OfflineData
 from tarp_core.envs import make
 from tarp_core.errors import BadInput

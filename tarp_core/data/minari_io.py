@@ -1,7 +1,7 @@
 """Minari datasets in and out: one tarp dataset file <-> one Minari dataset (needs `pip install 'tarp[minari]'`).
 
     export_minari("datasets/dmc/walk-expert.h5", root="minari")   # -> minari/tarp/dmc/walk-expert-v0/
-    import_minari("tarp/dmc/walk-expert-v0", out_dir="datasets")   # MINARI_DATASETS_PATH names the root
+    import_minari("tarp/dmc/walk-expert-v0", out_dir="datasets")   # tarp_core.runs.minari_import; MINARI_DATASETS_PATH names the root
 
 A Minari dataset (minari 0.5) is the folder `<root>/<namespace>/<name>-v<N>/data/` holding
 `metadata.json` (the dataset id, the serialised observation and action spaces, counts, ...) and
@@ -280,47 +280,62 @@ def _episode(data, seed, layout: str, frame_stack: int, channels: int, discrete:
     )
 
 
-def import_minari(source: str, out_dir="datasets", out_path=None, suite: Optional[str] = None,
-                  task: Optional[str] = None, env_options: Optional[dict] = None, force: bool = False,
-                  progress: ProgressFn = no_progress) -> ImportResult:
-    """Turn the Minari dataset `source` (an id under MINARI_DATASETS_PATH, or its folder) into one tarp file.
+@dataclass
+class MinariSource:
+    """A Minari dataset opened for import, with what it says about where it came from."""
 
-    The file goes to `out_path`, or `<out_dir>/<suite>/<task>-<policy>.h5` (a file tarp exported gets
-    the name collect gave it; any other `<task>-minari-<id>.h5`). `env_options` (image_size,
-    frame_stack) replace the expected image size and frame stack. BadInput (one line) for a dataset
-    without images, frames that do not fit the suite, an unknown suite or task, or an existing file
-    without `force`.
-    """
-    import gymnasium as gym
+    folder: Path
+    dataset: object          # minari.MinariDataset
+    metadata: dict
+    dataset_id: str
+    tarp_attrs: Optional[dict]  # the attributes of the tarp file it was exported from, if it was
+    env_id: Optional[str]       # the gymnasium env that recorded it, if it names one
 
+    @property
+    def what(self) -> str:
+        return f"Minari dataset {self.dataset_id}"
+
+    def suite_name(self) -> Optional[str]:
+        """The suite its frames belong to, as far as it says: tarp's, else gym:<env id>."""
+        if self.tarp_attrs:
+            return self.tarp_attrs["suite"]
+        return f"gym:{self.env_id}" if self.env_id else None
+
+    def task_for(self, suite: str) -> Optional[str]:
+        return self.tarp_attrs["task"] if self.tarp_attrs and self.tarp_attrs["suite"] == suite else None
+
+
+def open_minari(source: str) -> MinariSource:
+    """The Minari dataset `source` (an id under MINARI_DATASETS_PATH, or its folder); BadInput when minari
+    cannot read it."""
     minari = require_minari()
-    from tarp_core.data.datasets import dataset_path
-    from tarp_core.envs import get_suite
-
     folder = _data_folder(source)
     try:
         dataset = minari.MinariDataset(folder)
         metadata = dataset.storage.metadata
     except (ValueError, KeyError, OSError, AssertionError) as err:
         raise BadInput(f"{folder}: minari cannot read it: {err}") from None
-    dataset_id = str(metadata.get("dataset_id", source))
-    what = f"Minari dataset {dataset_id}"
-    tarp_attrs = metadata.get(TARP_KEY)
     env_spec = dataset.env_spec
-    if suite is None:
-        if tarp_attrs:
-            suite = tarp_attrs["suite"]
-        elif env_spec is not None:
-            suite = f"gym:{env_spec.id}"
-        else:
-            raise BadInput(f"{what} was not written by tarp and names no gymnasium env: give --suite and --task")
-    spec = get_suite(suite)
-    if task is None:
-        task = tarp_attrs["task"] if tarp_attrs and tarp_attrs["suite"] == spec.name else (
-            spec.tasks[0] if len(spec.tasks) == 1 else None)
-        if task is None:
-            raise BadInput(f"{what}: give --task (one of {', '.join(spec.tasks)})")
-    spec.check_task(task)
+    return MinariSource(folder, dataset, metadata, str(metadata.get("dataset_id", source)),
+                        metadata.get(TARP_KEY), env_spec.id if env_spec is not None else None)
+
+
+def write_import(src: MinariSource, spec, task: str, out_dir="datasets", out_path=None,
+                 env_options: Optional[dict] = None, force: bool = False,
+                 progress: ProgressFn = no_progress) -> ImportResult:
+    """Write `src` as one tarp file of suite `spec` (a tarp_core.envs Suite, resolved by the caller: the
+    data layer does not read the env registry) and `task`.
+
+    The file goes to `out_path`, or `<out_dir>/<suite>/<task>-<policy>.h5` (a file tarp exported gets
+    the name collect gave it; any other `<task>-minari-<id>.h5`). `env_options` (image_size,
+    frame_stack) replace the expected image size and frame stack. BadInput (one line) for a dataset
+    without images, frames that do not fit the suite, or an existing file without `force`.
+    """
+    import gymnasium as gym
+
+    from tarp_core.data.datasets import dataset_path
+
+    dataset, metadata, dataset_id, what, tarp_attrs = src.dataset, src.metadata, src.dataset_id, src.what, src.tarp_attrs
     own = bool(tarp_attrs) and tarp_attrs["suite"] == spec.name and tarp_attrs["task"] == task
     options = dict(env_options or {})
     image_size = int(options.get("image_size", tarp_attrs["image_shape"][0] if own else spec.image_size))
