@@ -8,7 +8,7 @@ import typer
 
 FORMATS = ("table", "csv", "json", "markdown")
 PLOTS = ("transfer", "finetune", "probe", "saliency", "num-tasks", "data-quality", "multi-source")
-TABLES = ("transfer", "aggregate")
+TABLES = ("transfer", "aggregate", "cost")
 METRICS = {"return": "eval/return", "success": "eval/success"}
 
 # One string per paragraph: typer keeps the line breaks of later docstring paragraphs.
@@ -23,6 +23,11 @@ HELP = "\n\n".join((
     "them: interquartile mean, mean and optimality gap of the final scores (each task divided by its "
     "reference return, see --normalise-by), with 95% stratified-bootstrap intervals (runs resampled within "
     "each task), and the env steps the mean curve took to reach --fraction of the best method's final value.",
+    "--at STEPS adds the return at those env steps (seeds interpolated there, a step past a run's last "
+    "evaluation missing for it); --reference METHOD compares every method with one (e.g. scratch): its "
+    "return divided by the reference's at each --at step, and the env steps its mean curve needs to reach "
+    "the reference's final return.",
+    "--table cost: wall time and throughput of the selected runs, one row per run kind, method and size.",
     "--html DIR writes DIR/index.html: every figure and table of the selected runs on one "
     "self-contained page.",
 ))
@@ -39,11 +44,24 @@ def register(app: typer.Typer) -> None:
                  "runs (tarp probe) with their table; 'saliency' the saliency maps of the latest saliency run "
                  "of each method (or of --runs) side by side on the same frames; 'num-tasks', 'data-quality', "
                  "'multi-source' the transfer curves of those recipes' runs (tarp experiment run), one per "
-                 "method and pretraining-data variant, e.g. 'tarp-bc [random]'."),
+                 "method and pretraining-data variant, e.g. 'tarp-bc \\[random]'."),
         table: str = typer.Option(
             "transfer", "--table", metavar="TABLE",
             help="transfer: a row per method and task; aggregate: a row per method and suite over all "
-                 "seeds and tasks (IQM, mean, optimality gap, steps to --fraction)."),
+                 "seeds and tasks (IQM, mean, optimality gap, steps to --fraction); cost: wall time of the "
+                 "selected runs of every kind, a row per kind, method and size (median and total seconds, "
+                 "processes, steps/s), to plan a study; there --task keeps pretraining and probe runs, which serve every task."),
+        at: Optional[str] = typer.Option(
+            None, "--at", metavar="STEPS",
+            help="For --table transfer: add each method's mean return at these env steps (comma list, e.g. "
+                 "100000,200000 or 100k,200k) with its 95% bootstrap interval and how many seeds reached the "
+                 "step; seeds are interpolated between evaluations, never extrapolated past their last one."),
+        reference: Optional[str] = typer.Option(
+            None, "--reference", metavar="METHOD",
+            help="Compare every method with METHOD (a method of the table, e.g. scratch): the env steps its "
+                 "mean curve needs to reach METHOD's final return ('not reached' if never) and, with --at, "
+                 "its return / METHOD's at each step (ratio of means, 95% bootstrap interval over both's "
+                 "seeds). With --table aggregate: the env steps to METHOD's final normalised score."),
         fraction: float = typer.Option(
             0.8, "--fraction", metavar="X",
             help="For --table aggregate: learning efficiency is the first env step at which a method's "
@@ -55,7 +73,8 @@ def register(app: typer.Typer) -> None:
         suite: Optional[str] = typer.Option(None, "--suite", help="Only runs of this suite (e.g. dmc)."),
         task: Optional[str] = typer.Option(None, "--task", help="Only runs on this target task (e.g. run)."),
         runs: Optional[str] = typer.Option(None, "--runs", metavar="IDS",
-                                           help="Only these transfer run ids, comma-separated: 1,2,3."),
+                                           help="Only these transfer run ids, comma-separated: 1,2,3 "
+                                                "(run ids of any kind for --table cost)."),
         recipe: Optional[str] = typer.Option(
             None, "--recipe", metavar="NAME",
             help="Only the runs recipe NAME made or reused (tarp experiment run tags them)."),
@@ -89,8 +108,8 @@ def register(app: typer.Typer) -> None:
         """Print the transfer or aggregate table; --plot writes PNGs, --html the one-page report."""
         from tarp_cli.context import get_store
         from tarp_core.errors import BadInput, unknown
-        from tarp_core.report import (VARIANT_PLOTS, build_aggregate_rows, parse_run_ids, transfer_report,
-                                      write_finetune_plots, write_plots)
+        from tarp_core.report import (VARIANT_PLOTS, build_aggregate_rows, parse_run_ids, parse_steps,
+                                      transfer_report, write_finetune_plots, write_plots)
 
         fmt = "json" if as_json else fmt.lower()
         if fmt not in FORMATS:
@@ -104,6 +123,16 @@ def register(app: typer.Typer) -> None:
         if not 0.0 < fraction <= 1.0:
             raise BadInput(f"--fraction must lie in (0, 1], got {fraction:g}")
         run_ids = parse_run_ids(runs)
+        at_steps = parse_steps(at)
+        if table == "cost":
+            if plot is not None or html_dir is not None or at_steps or reference is not None:
+                raise BadInput("--table cost takes no --plot, --html, --at or --reference")
+            _print_cost(get_store(), suite, task, run_ids, recipe, include_incomplete, fmt)
+            return
+        if at_steps and table != "transfer":
+            raise BadInput("--at adds columns to --table transfer; leave it out of --table aggregate")
+        if (at_steps or reference is not None) and plot in ("probe", "saliency"):
+            raise BadInput(f"--at and --reference compare transfer curves; --plot {plot} has none")
         if metric not in METRICS:
             raise unknown("metric", metric, sorted(METRICS))
         from tarp_core.report.normalise import NORMALISE_BY, references
@@ -119,7 +148,7 @@ def register(app: typer.Typer) -> None:
 
             path = write_html_report(get_store(), html_dir, suite=suite, task=task, run_ids=run_ids,
                                      include_incomplete=include_incomplete, metric=METRICS[metric],
-                                     fraction=fraction, recipe=recipe)
+                                     fraction=fraction, recipe=recipe, at_steps=at_steps, reference=reference)
             typer.echo(json.dumps({"html": str(path)}) if fmt == "json" else f"wrote {path}")
             return
 
@@ -156,7 +185,8 @@ def register(app: typer.Typer) -> None:
         result = transfer_report(get_store(), suite=suite, task=task, run_ids=run_ids,
                                  include_incomplete=include_incomplete, metric=METRICS[metric],
                                  normalise=curves_normalised, variants=variants, normalise_by=by,
-                                 strict_reference=strict)
+                                 strict_reference=strict, at_steps=at_steps,
+                                 reference=reference if table == "transfer" else None)
         if plot == "finetune":
             written = write_finetune_plots(result, out=out)
         else:
@@ -168,7 +198,7 @@ def register(app: typer.Typer) -> None:
                 refs = references(result.groups, by, get_store(), strict=strict) if scores_normalised else None
             rows = build_aggregate_rows(result.groups, fraction=fraction, normalise=scores_normalised,
                                         gap=scores_normalised or metric == "success", refs=refs,
-                                        already_normalised=curves_normalised)
+                                        already_normalised=curves_normalised, reference=reference)
             _print_aggregate(result, rows, refs, written, fmt, include_incomplete)
             return
         _print(result, written, fmt, include_incomplete)
@@ -218,6 +248,11 @@ def _notes(result, written, include_incomplete: bool) -> list:
                      + ", ".join(f"{n} {s}" for s, n in sorted(left_out.items())) + hint)
     if result.references:
         notes.append(_reference_note(result.references.values()))
+    from tarp_core.report.milestones import describe_reference
+
+    target = describe_reference(result.rows)
+    if target:
+        notes.append(target)
     notes += [f"wrote {path}" for path in written]
     return notes
 
@@ -242,9 +277,10 @@ def _print(result, written, fmt: str, include_incomplete: bool) -> None:
         _emit(format_csv(result.rows) if fmt == "csv" else format_markdown(result.rows, metric), notes, fmt)
         return
     from tarp_core.report import table_cells
-    from tarp_core.report.tables import NUMERIC_COLUMNS
+    from tarp_core.report.tables import numeric_columns
 
-    _print_table("transfer results", *table_cells(result.rows, metric), NUMERIC_COLUMNS)
+    titles, body = table_cells(result.rows, metric)
+    _print_table("transfer results", titles, body, numeric_columns(titles))
     for note in notes:
         typer.echo(note)
 
@@ -274,6 +310,36 @@ def _print_aggregate(result, rows, refs, written, fmt: str, include_incomplete: 
     title = "aggregate over seeds and tasks" + (f" (scores / {rows[0].reference} return on the task)"
                                                  if normalised else "")
     _print_table(title, *aggregate_cells(rows))
+    for note in notes:
+        typer.echo(note)
+
+
+def _print_cost(store, suite, task, run_ids, recipe, include_incomplete: bool, fmt: str) -> None:
+    """--table cost: wall time per (kind, method, size) of the selected runs (report/cost.py)."""
+    from tarp_core.errors import BadInput
+    from tarp_core.report import recipe_runs
+    from tarp_core.report.cost import (cost_cells, cost_rows, format_cost_csv, format_cost_json,
+                                       format_cost_markdown)
+
+    if recipe is not None:
+        run_ids = recipe_runs(store, recipe, None, run_ids)  # every kind
+        if not run_ids:
+            raise BadInput(f"recipe {recipe} has no runs among --runs")
+    rows = cost_rows(store, suite=suite, task=task, run_ids=run_ids, include_incomplete=include_incomplete)
+    left = sum(n for r in rows for n in r.left_out.values())
+    notes = [f"left out: {left} runs without an end time or not completed (see 'runs left out')"
+             + ("" if include_incomplete else "; --include-incomplete times failed and interrupted runs too")] \
+        if left else []
+    if fmt == "json":
+        typer.echo(format_cost_json(rows, table="cost", filters={"suite": suite, "task": task, "runs": run_ids,
+                                                               "recipe": recipe,
+                                                               "include_incomplete": include_incomplete}))
+        return
+    if fmt in ("csv", "markdown"):
+        _emit(format_cost_csv(rows) if fmt == "csv" else format_cost_markdown(rows), notes, fmt)
+        return
+    _print_table("wall time per run kind (end - start of each run; a process may train several seeds)",
+                 *cost_cells(rows))
     for note in notes:
         typer.echo(note)
 

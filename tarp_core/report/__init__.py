@@ -10,8 +10,9 @@
 Modules: `curves` (read and align curves), `stats` (bootstrap CI, normalised AUC), `aggregate`
 (rliable's IQM, optimality gap, stratified bootstrap; steps to X%), `aggregate_table` (its rows),
 `style` (the paper's palette), `plots` (PNG), `tables` (rows and their csv/json/markdown forms),
-`normalise` (scores / a fixed reference per task: the expert's return, or the best run), `html`
-(the one-page report).
+`normalise` (scores / a fixed reference per task: the expert's return, or the best run), `milestones`
+(the return at chosen env steps and the comparison with a reference method), `cost` (wall time and
+throughput per run kind), `html` (the one-page report).
 """
 
 import re
@@ -26,6 +27,7 @@ from tarp_core.report.aggregate_table import (AggregateRow, aggregate_cells, bui
                                               format_aggregate_markdown)
 from tarp_core.report.curves import (EVAL_KEY, CurveGroup, align, collect_transfer_curves,
                                      describe_filters, parse_run_ids, run_label)
+from tarp_core.report.milestones import add_study_columns, parse_steps
 from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, reference_kind, references
 from tarp_core.report.normalise import normalise as normalise_curves
 from tarp_core.report.plots import plot_finetune, plot_transfer
@@ -42,7 +44,7 @@ __all__ = [
     "parse_run_ids", "run_label", "build_rows", "table_cells", "format_csv", "format_json",
     "format_markdown", "describe_status_counts", "AggregateRow", "build_aggregate_rows", "aggregate_cells",
     "format_aggregate_csv", "format_aggregate_json", "format_aggregate_markdown", "write_finetune_plots",
-    "PLOT_KINDS",
+    "PLOT_KINDS", "parse_steps",
 ]
 PLOT_KINDS = {"transfer": plot_transfer, "finetune": plot_finetune}
 # Figures that compare a recipe's pretraining-data variants: transfer curves labelled "method [variant]".
@@ -77,6 +79,7 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
                     run_ids: Optional[Sequence[int]] = None, include_incomplete: bool = False,
                     metric: str = EVAL_KEY, normalise: bool = False, variants: Optional[dict] = None,
                     normalise_by: str = "expert", strict_reference: bool = False,
+                    at_steps: Sequence[int] = (), reference: Optional[str] = None,
                     **stats_kwargs) -> TransferReport:
     """Collect, group and summarise transfer runs' `metric` curves. BadInput when no run matches the
     filters, or when runs match but none of the included ones has a curve. `variants` (run id -> a
@@ -86,6 +89,10 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
     the expert's evaluated return recorded in the store, falling back to the best reported run where
     there is none unless `strict_reference`; `normalise_by="best"` for the paper's Meta-World
     convention), and per-method rows averaged over the tasks are added.
+
+    `at_steps` (env steps) and `reference` (a method label, e.g. "scratch") add the study columns of
+    milestones.py to the rows: the value at each step, its ratio to the reference's, and the steps to
+    reach the reference's final value. BadInput when no reported run has the reference's label.
     """
     groups = collect_transfer_curves(store, suite=suite, task=task, run_ids=run_ids,
                                      include_incomplete=include_incomplete, key=metric, variants=variants)
@@ -98,6 +105,8 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
         groups = normalise_curves(groups, refs)
         groups = groups + average_over_tasks(groups)
     rows = build_rows(groups, **stats_kwargs)
+    if at_steps or reference is not None:
+        add_study_columns(rows, groups, at_steps, reference, **stats_kwargs)
     statuses = status_counts(groups)
     if all(r.last_step is None for r in rows):
         hint = "" if include_incomplete else "; --include-incomplete includes unfinished runs"
@@ -107,7 +116,8 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
                           filters={"suite": suite, "task": task, "runs": list(run_ids) if run_ids else None,
                                    "include_incomplete": include_incomplete, "metric": metric,
                                    "normalised": bool(normalise),
-                                   "normalised_by": reference_kind(refs.values()) if normalise else None},
+                                   "normalised_by": reference_kind(refs.values()) if normalise else None,
+                                   "at": list(at_steps), "reference": reference},
                           best={f"{s}/{t}": r.value for (s, t), r in refs.items()},
                           references={f"{s}/{t}": r for (s, t), r in refs.items()})
 
@@ -115,9 +125,9 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
 RECIPE_TAG = "recipe"  # the tag `tarp experiment run` puts on every run a recipe made or reused
 
 
-def recipe_runs(store, recipe: str, kind: str, run_ids: Optional[Sequence[int]] = None) -> list:
-    """Ids of the `kind` runs tagged with `recipe` (and among `run_ids`, when given). BadInput when the
-    recipe tagged no run at all."""
+def recipe_runs(store, recipe: str, kind: Optional[str], run_ids: Optional[Sequence[int]] = None) -> list:
+    """Ids of the `kind` runs (None: of every kind) tagged with `recipe` (and among `run_ids`, when
+    given). BadInput when the recipe tagged no run at all."""
     tagged = store.tagged_runs(RECIPE_TAG, recipe)
     if not tagged:
         raise BadInput(f"no runs are tagged recipe={recipe} (tarp experiment run {recipe} tags the runs it makes)")

@@ -112,6 +112,17 @@ def first_step_reaching(steps, values, target: float) -> Optional[float]:
     return float(steps[hit[0]]) if hit.size else None
 
 
+def steps_to_value(steps, values, target: Optional[float]) -> tuple:
+    """(step, reached): the first evaluation step of a curve at or above `target` (an int when whole),
+    and whether it got there; (None, None) when there is no target to reach."""
+    if target is None:
+        return None, None
+    step = first_step_reaching(steps, values, target)
+    if step is None:
+        return None, False
+    return (int(step) if float(step).is_integer() else step), True
+
+
 def steps_to_fraction(curves: dict, fraction: float = 0.8) -> tuple:
     """Learning efficiency: for each method, the first env step at which its mean-over-seeds curve
     reaches `fraction` of the best method's final value.

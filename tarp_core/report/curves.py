@@ -119,8 +119,21 @@ def align(curves: Sequence[SeedCurve]) -> AlignedCurves:
         return AlignedCurves(np.empty(0), np.empty((len(curves), 0)))
     union = np.unique(np.concatenate([c.steps for c in curves]))
     grid = union[(union >= start) & (union <= end)]
-    values = np.stack([np.interp(grid, c.steps, c.values) for c in curves])
+    values = np.stack([interpolate(c, grid) for c in curves])
     return AlignedCurves(grid, values)
+
+
+def interpolate(curve: SeedCurve, steps) -> np.ndarray:
+    """The curve linearly interpolated at `steps` (which must lie inside its span: callers never extrapolate)."""
+    return np.interp(np.asarray(steps, dtype=np.float64), curve.steps, curve.values)
+
+
+def value_at(curve: SeedCurve, step: float) -> Optional[float]:
+    """The curve's value at `step`, interpolated between its evaluations; None outside its span
+    (before its first or after its last evaluation)."""
+    if step < curve.steps[0] or step > curve.steps[-1]:
+        return None
+    return float(interpolate(curve, [step])[0])
 
 
 def parse_run_ids(text: Optional[str]) -> Optional[list]:
@@ -137,6 +150,14 @@ def parse_run_ids(text: Optional[str]) -> Optional[list]:
         except ValueError:
             raise BadInput(f"bad run id {part!r} in --runs {text!r}; expected integers like 1,2,3") from None
     return ids
+
+
+def check_reference(groups: Sequence[CurveGroup], reference: str) -> None:
+    """BadInput unless some group with a curve is labelled `reference` (the --reference method)."""
+    labels = sorted({g.label for g in groups if g.curves}, key=label_key)
+    if reference not in labels:
+        raise BadInput(f"--reference {reference!r} is not a method of the reported runs; they have: "
+                       + ", ".join(labels))
 
 
 def describe_filters(suite=None, task=None, run_ids=None, include_incomplete=None) -> str:

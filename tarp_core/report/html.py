@@ -24,7 +24,7 @@ from tarp_core.errors import BadInput
 from tarp_core.report.aggregate_table import DEFAULT_FRACTION, aggregate_cells, build_aggregate_rows
 from tarp_core.report.curves import EVAL_KEY
 from tarp_core.report.normalise import ALL_TASKS, references
-from tarp_core.report.tables import NUMERIC_COLUMNS, probe_cells, table_cells
+from tarp_core.report.tables import numeric_columns, probe_cells, table_cells
 
 ANALYSIS_MODULE = "tarp_core.report.analysis"
 PROBE_KIND = "probe"
@@ -104,8 +104,10 @@ def render_page(title: str, meta: Sequence[str], sections: Sequence[Section]) ->
 
 # --- the sections -------------------------------------------------------------------------------
 
-def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List[Section]:
+def _transfer_sections(store, tmp: Path, filters: dict, fraction: float, at_steps: Sequence[int] = (),
+                       reference: Optional[str] = None) -> List[Section]:
     from tarp_core.report import transfer_report, write_finetune_plots, write_transfer_plots
+    from tarp_core.report.milestones import add_study_columns, describe_reference
 
     metric = filters.get("metric", EVAL_KEY)
     filters = {k: filters.get(k) for k in ("suite", "task", "run_ids", "include_incomplete", "metric", "variants")}
@@ -113,6 +115,8 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List
         report = transfer_report(store, **filters)
     except BadInput as err:
         return [Section("Transfer", f"No transfer results: {err}")]
+    if at_steps or reference is not None:  # outside the try: a bad --reference is the user's error
+        add_study_columns(report.rows, report.groups, at_steps, reference)
     sections = []
     plots = {(p.name): p for p in write_transfer_plots(report, out=tmp / "transfer")}
     what = "success rate" if metric.endswith("success") else "return"
@@ -125,15 +129,20 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List
         png = plots.get(f"transfer-{_slug(suite)}-{_slug(task)}.png")
         if png:
             s.figure(png, f"{suite} / {task}: transfer learning curves")
-        titles, body = table_cells([r for r in report.rows if (r.suite, r.task) == (suite, task)], metric)
-        s.table(titles, body, NUMERIC_COLUMNS)
+        pair_rows = [r for r in report.rows if (r.suite, r.task) == (suite, task)]
+        titles, body = table_cells(pair_rows, metric)
+        s.table(titles, body, numeric_columns(titles))
+        target = describe_reference(pair_rows)
+        if target:
+            s.note(target)
         sections.append(s)
 
     multi = sorted({g.suite for g in report.groups} - {None})
     multi = [su for su in multi if len({g.task for g in report.groups if g.suite == su}) > 1
              and metric == EVAL_KEY]  # a ratio to the best return; success rates need none
     for suite in multi:
-        norm = transfer_report(store, **dict(filters, suite=suite), normalise=True)
+        norm = transfer_report(store, **dict(filters, suite=suite), normalise=True, at_steps=at_steps,
+                               reference=reference)
         s = Section(f"Mean over tasks: {suite}",
                     "Each task's curves divided by its reference return, then averaged over the tasks per seed "
                     "(seeds need a run on every task); mean over seeds with a 95% bootstrap band. References: "
@@ -142,12 +151,12 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List
             if _slug(ALL_TASKS) in png.name:
                 s.figure(png, f"{suite}: normalised return, mean over tasks")
         titles, body = table_cells([r for r in norm.rows if r.task == ALL_TASKS], metric)
-        s.table(titles, body, NUMERIC_COLUMNS)
+        s.table(titles, body, numeric_columns(titles))
         sections.append(s)
 
     normalise = not metric.endswith("success")
     refs = references(report.groups, "expert", store) if normalise else None
-    rows = build_aggregate_rows(report.groups, fraction=fraction, normalise=normalise, refs=refs)
+    rows = build_aggregate_rows(report.groups, fraction=fraction, normalise=normalise, refs=refs, reference=reference)
     if rows:
         described = "; ".join(r.describe() for _, r in sorted(refs.items())) if refs else ""
         s = Section("Aggregates over seeds and tasks",
@@ -157,7 +166,8 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float) -> List
                     + ", optimality gap (mean shortfall from 1), with 95% stratified-bootstrap intervals (runs "
                     f"resampled within each task); and the first env step at which the method's mean curve reached "
                     f"{fraction * 100:g}% of the best method's final value (the suite's mean over tasks where it "
-                    "has several).")
+                    "has several)" + (f", and the first at which it reached {reference}'s final score" if reference
+                                      else "") + ".")
         titles, body, numeric = aggregate_cells(rows)
         s.table(titles, body, numeric)
         sections.append(s)
@@ -228,9 +238,12 @@ def _run_summary(store) -> str:
 def write_html_report(store, out_dir, suite: Optional[str] = None, task: Optional[str] = None,
                       run_ids: Optional[Sequence[int]] = None, include_incomplete: bool = False,
                       metric: str = EVAL_KEY, fraction: float = DEFAULT_FRACTION, recipe: Optional[str] = None,
-                      title: Optional[str] = None, now: Optional[datetime] = None) -> Path:
-    """Write out_dir/index.html; returns its path. `recipe` keeps the runs that recipe tagged. BadInput
-    when the selection has nothing to show."""
+                      title: Optional[str] = None, now: Optional[datetime] = None, at_steps: Sequence[int] = (),
+                      reference: Optional[str] = None) -> Path:
+    """Write out_dir/index.html; returns its path. `recipe` keeps the runs that recipe tagged; `at_steps`
+    and `reference` add the study columns (milestones.py) to the transfer tables, and `reference` the
+    steps to its final score to the aggregate table. BadInput when the selection has nothing to show,
+    or no transfer run has the reference's label."""
     from tarp_core.report import recipe_runs, recipe_variants
 
     filters = {"suite": suite, "task": task, "run_ids": run_ids, "include_incomplete": include_incomplete,
@@ -248,7 +261,7 @@ def write_html_report(store, out_dir, suite: Optional[str] = None, task: Optiona
         raise BadInput(f"--html {str(out)!r} is a file; give a folder (the page is written as index.html in it)")
     with tempfile.TemporaryDirectory(prefix="tarp-report-") as tmp:
         tmp = Path(tmp)
-        sections = ((transfer_section or _transfer_sections(store, tmp, filters, fraction))
+        sections = ((transfer_section or _transfer_sections(store, tmp, filters, fraction, at_steps, reference))
                     + _analysis_sections(store, tmp, filters))
         if not any(item for s in sections for item in s.items):
             raise BadInput("nothing to report: " + " ".join(s.text for s in sections) if sections

@@ -2,7 +2,9 @@
 
 Per row: seeds, the return at the last step all seeds reached (mean over seeds and a 95% percentile
 bootstrap interval), the area under the curve divided by its step span (so it reads as the
-step-weighted mean return over training; same interval), and the common step span.
+step-weighted mean return over training; same interval), and the common step span. Rows filled by
+milestones.add_study_columns also carry the return at chosen env steps and the comparison with a
+reference method; their fields follow FIELDS (study_fields) and their columns follow "env steps".
 """
 
 import csv
@@ -54,6 +56,13 @@ class ReportRow:
     run_ids: list = field(default_factory=list)
     # status (or "no data") -> number of this group's runs that are not in the numbers
     left_out: dict = field(default_factory=dict)
+    # --at and --reference (milestones.py); empty unless asked for
+    at: list = field(default_factory=list)  # milestones.AtStep, one per requested step
+    reference_method: Optional[str] = None
+    reference_final_step: Optional[int] = None
+    reference_final_return: Optional[float] = None
+    steps_to_reference: Optional[int] = None  # None: not reached (reached_reference False) or not measured
+    reached_reference: Optional[bool] = None  # None: no reference curve on this task, or no curve here
 
 
 def _num(x) -> Optional[float]:
@@ -133,16 +142,55 @@ def show_left_out(rows: Sequence[ReportRow]) -> bool:
     return any(r.left_out for r in rows)
 
 
+def study_titles(rows: Sequence[ReportRow], metric: str = "eval/return") -> list:
+    """Titles of the --at and --reference columns."""
+    what = "success rate" if metric.endswith("success") else "return"
+    reference = next((r.reference_method for r in rows if r.reference_method), None)
+    titles = []
+    for step in _at_steps(rows):
+        titles.append(f"{what} @ {step:,} (mean [95% CI], seeds reached)")
+        if reference:
+            titles.append(f"{what} @ {step:,} / {reference}'s [95% CI]")
+    if reference:
+        titles.append(f"env steps to {reference}'s final {what}")
+    return titles
+
+
+def _fmt_ratio(at) -> str:
+    if at.ratio is None:
+        return "-"
+    if at.ratio_ci_lo is None:
+        return f"{at.ratio:.2f}"
+    return f"{at.ratio:.2f} [{at.ratio_ci_lo:.2f}, {at.ratio_ci_hi:.2f}]"
+
+
+def _fmt_reached(r: ReportRow) -> str:
+    if r.reached_reference is None:
+        return "-"
+    return _fmt_steps(r.steps_to_reference) if r.reached_reference else "not reached"
+
+
+def study_cells(r: ReportRow, reference: bool) -> list:
+    cells = []
+    for a in r.at:
+        cells.append(f"{_fmt_ci(a.mean, a.ci_lo, a.ci_hi)} ({a.seeds}/{a.seeds_total})")
+        if reference:
+            cells.append(_fmt_ratio(a))
+    return cells + ([_fmt_reached(r)] if reference else [])
+
+
 def table_cells(rows: Sequence[ReportRow], metric: str = "eval/return") -> tuple:
-    """(titles, rows of strings) for a plain table; a 'runs left out' column only when any are."""
+    """(titles, rows of strings) for a plain table: the study columns (--at, --reference) after the
+    env steps when asked for; a 'runs left out' column only when any are."""
     extra = show_left_out(rows)
-    titles = list(table_titles(metric)) + ([LEFT_OUT_TITLE] if extra else [])
+    reference = _has_reference(rows)
+    titles = list(table_titles(metric)) + study_titles(rows, metric) + ([LEFT_OUT_TITLE] if extra else [])
     body = []
     for r in rows:
         cells = [r.suite or "-", r.task or "-", r.method or "-", str(r.seeds),
                  _fmt_ci(r.return_last_mean, r.return_last_ci_lo, r.return_last_ci_hi),
                  _fmt_ci(r.auc_mean_return, r.auc_mean_return_ci_lo, r.auc_mean_return_ci_hi),
-                 _fmt_steps(r.last_step)]
+                 _fmt_steps(r.last_step)] + study_cells(r, reference)
         if extra:
             cells.append(_fmt_left_out(r.left_out))
         body.append(cells)
@@ -164,9 +212,51 @@ def probe_cells(rows) -> tuple:
 
 # --- machine-readable forms ---
 
+REFERENCE_FIELDS = ("reference_method", "reference_final_step", "reference_final_return",
+                    "steps_to_reference", "reached_reference")
+
+
+def _has_reference(rows: Sequence[ReportRow]) -> bool:
+    return any(r.reference_method for r in rows)
+
+
+def _at_steps(rows: Sequence[ReportRow]) -> list:
+    return [a.step for a in rows[0].at] if rows else []
+
+
+def study_fields(rows: Sequence[ReportRow]) -> list:
+    """The --at and --reference field names these rows carry, in order (return_at_100000_mean, ...)."""
+    names = []
+    for step in _at_steps(rows):
+        names += [f"return_at_{step}_{k}" for k in ("mean", "ci_lo", "ci_hi", "seeds", "seeds_total")]
+        if _has_reference(rows):
+            names += [f"ratio_at_{step}", f"ratio_at_{step}_ci_lo", f"ratio_at_{step}_ci_hi"]
+    return names + (list(REFERENCE_FIELDS) if _has_reference(rows) else [])
+
+
+def _study_record(row: ReportRow) -> dict:
+    out = {}
+    for a in row.at:
+        out.update({f"return_at_{a.step}_mean": a.mean, f"return_at_{a.step}_ci_lo": a.ci_lo,
+                    f"return_at_{a.step}_ci_hi": a.ci_hi, f"return_at_{a.step}_seeds": a.seeds,
+                    f"return_at_{a.step}_seeds_total": a.seeds_total, f"ratio_at_{a.step}": a.ratio,
+                    f"ratio_at_{a.step}_ci_lo": a.ratio_ci_lo, f"ratio_at_{a.step}_ci_hi": a.ratio_ci_hi})
+    out.update({k: getattr(row, k) for k in REFERENCE_FIELDS})
+    return out
+
+
+def record_fields(rows: Sequence[ReportRow]) -> list:
+    return list(FIELDS) + study_fields(rows)
+
+
 def to_records(rows: Sequence[ReportRow]) -> list:
-    """Rows as JSON-ready dicts (missing numbers are None)."""
-    return [{k: asdict(r)[k] for k in FIELDS} for r in rows]
+    """Rows as JSON-ready dicts (missing numbers are None): FIELDS, then the study fields."""
+    fields = record_fields(rows)
+    out = []
+    for r in rows:
+        full = {**asdict(r), **_study_record(r)}
+        out.append({k: full[k] for k in fields})
+    return out
 
 
 def records_csv(records: Sequence[dict], fields: Sequence[str]) -> str:
@@ -195,11 +285,13 @@ def markdown_table(titles: Sequence[str], body: Sequence[Sequence[str]], numeric
     return "\n".join(lines) + "\n"
 
 
-NUMERIC_COLUMNS = {3, 4, 5, 6}
+def numeric_columns(titles: Sequence[str]) -> set:
+    """Right-aligned columns of the transfer table: everything after the method but the runs left out."""
+    return {i for i, t in enumerate(titles) if i >= 3 and t != LEFT_OUT_TITLE}
 
 
 def format_csv(rows: Sequence[ReportRow]) -> str:
-    return records_csv(to_records(rows), FIELDS)
+    return records_csv(to_records(rows), record_fields(rows))
 
 
 def format_json(rows: Sequence[ReportRow], **extra) -> str:
@@ -210,4 +302,4 @@ def format_json(rows: Sequence[ReportRow], **extra) -> str:
 def format_markdown(rows: Sequence[ReportRow], metric: str = "eval/return") -> str:
     """A GitHub-flavoured pipe table, ready to paste into docs/results.md."""
     titles, body = table_cells(rows, metric)
-    return markdown_table(titles, body, NUMERIC_COLUMNS)
+    return markdown_table(titles, body, numeric_columns(titles))

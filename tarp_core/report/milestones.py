@@ -1,0 +1,133 @@
+"""The transfer table's study columns: each method's return at chosen env steps (--at), and how it
+compares with a reference method such as scratch (--reference).
+
+- At a step, a seed's value is its curve interpolated there (curves.value_at); a step before a seed's
+  first or after its last evaluation is missing for that seed, never extrapolated. The mean is over
+  the seeds that reached the step, with a 95% percentile-bootstrap interval (stats.bootstrap_ci), and
+  the row says how many of its seeds that is.
+- Against the reference: the ratio of the row's mean at each step to the reference's mean at the same
+  step on the same (suite, task), its interval resampling the seeds of both (stats.ratio_ci); and the
+  first evaluation step at which the row's mean-over-seeds curve (aggregate_table.mean_curve) reaches
+  the reference's final mean return (the transfer table's "return @ last step" of the reference).
+  Like the aggregate table's steps to X%, that step is read off the mean curve and has no interval.
+"""
+
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+import numpy as np
+
+from tarp_core.errors import BadInput
+from tarp_core.report.aggregate import steps_to_value
+from tarp_core.report.aggregate_table import mean_curve
+from tarp_core.report.curves import CurveGroup, check_reference, value_at
+from tarp_core.report.stats import DEFAULT_RESAMPLES, DEFAULT_RNG_SEED, bootstrap_ci, ratio_ci
+
+
+@dataclass
+class AtStep:
+    """A row's value at one env step, and its ratio to the reference method's value there."""
+
+    step: int
+    seeds: int                 # seeds whose curve spans the step
+    seeds_total: int           # seeds of the row
+    mean: Optional[float] = None
+    ci_lo: Optional[float] = None
+    ci_hi: Optional[float] = None
+    ratio: Optional[float] = None  # mean / the reference's mean (None: no reference, or it is not positive)
+    ratio_ci_lo: Optional[float] = None
+    ratio_ci_hi: Optional[float] = None
+
+
+def parse_steps(text: Optional[str], option: str = "--at") -> list:
+    """`"100000,200000"` (also 100k, 1e5) -> [100000, 200000], sorted, duplicates dropped; None or blank
+    -> []. Anything that is not a whole number of steps >= 0 is BadInput."""
+    if text is None or not text.strip():
+        return []
+    steps = set()
+    for part in (p.strip() for p in text.split(",")):
+        if not part:
+            continue
+        try:
+            value = float(part[:-1]) * 1000 if part[-1] in "kK" else float(part)
+        except ValueError:
+            value = None
+        if value is None or not np.isfinite(value) or value < 0 or not value.is_integer():
+            raise BadInput(f"bad env step {part!r} in {option} {text!r}; expected whole numbers >= 0 like "
+                           "100000,200000")
+        steps.add(int(value))
+    return sorted(steps)
+
+
+def seed_values(group: CurveGroup, step: float) -> np.ndarray:
+    """The values at `step` of the group's seeds that reached it."""
+    found = [value_at(c, step) for c in group.curves]
+    return np.array([v for v in found if v is not None], dtype=np.float64)
+
+
+def _num(x) -> Optional[float]:
+    return None if x is None or not np.isfinite(x) else float(x)
+
+
+def at_steps(group: CurveGroup, steps: Sequence[int], reference: Optional[CurveGroup] = None,
+             confidence: float = 0.95, n_resamples: int = DEFAULT_RESAMPLES,
+             seed: int = DEFAULT_RNG_SEED) -> list:
+    """One AtStep per step; ratios only when `reference` (another group on the same task) is given."""
+    out = []
+    for step in steps:
+        values = seed_values(group, step)
+        at = AtStep(int(step), seeds=int(values.size), seeds_total=len(group.curves))
+        if values.size:
+            mean, lo, hi = bootstrap_ci(values, confidence, n_resamples, seed)
+            at.mean, at.ci_lo, at.ci_hi = _num(mean), _num(lo), _num(hi)
+        if reference is not None and reference is not group and values.size:
+            base = seed_values(reference, step)
+            if base.size:
+                at.ratio, at.ratio_ci_lo, at.ratio_ci_hi = ratio_ci(values, base, confidence, n_resamples, seed)
+        elif reference is group and values.size:
+            at.ratio = 1.0  # the reference against itself: exactly 1, no interval
+        out.append(at)
+    return out
+
+
+def steps_to_reach(group: CurveGroup, target: Optional[float]) -> tuple:
+    """(step or None, reached): the first evaluation step of the group's mean curve at or above
+    `target`. reached is None when there is nothing to measure (no target, or no common curve)."""
+    curve = mean_curve(group.curves)
+    return steps_to_value(*curve, target) if curve is not None else (None, None)
+
+
+def add_study_columns(rows: Sequence, groups: Sequence[CurveGroup], steps: Sequence[int] = (),
+                      reference: Optional[str] = None, confidence: float = 0.95,
+                      n_resamples: int = DEFAULT_RESAMPLES, seed: int = DEFAULT_RNG_SEED) -> None:
+    """Fill the --at and --reference fields of the report rows (tables.ReportRow), which correspond
+    one to one to `groups`. The reference is looked up per (suite, task); a task without it leaves
+    the reference fields of its rows empty."""
+    if reference is not None:
+        check_reference(groups, reference)
+    refs = {(g.suite, g.task): g for g in groups if reference is not None and g.label == reference and g.curves}
+    for row, group in zip(rows, groups):
+        ref = refs.get((group.suite, group.task))
+        row.at = at_steps(group, steps, ref, confidence, n_resamples, seed)
+        if reference is None:
+            continue
+        row.reference_method = reference
+        if ref is None:
+            continue
+        ref_curve = mean_curve(ref.curves)
+        if ref_curve is not None:
+            row.reference_final_step = int(ref_curve[0][-1]) if float(ref_curve[0][-1]).is_integer() \
+                else float(ref_curve[0][-1])
+            row.reference_final_return = float(ref_curve[1][-1])
+        row.steps_to_reference, row.reached_reference = steps_to_reach(group, row.reference_final_return)
+
+
+def describe_reference(rows: Sequence) -> Optional[str]:
+    """One line naming each task's reference target: "scratch's final return: dmc/run 60.0 at 200,000"."""
+    targets = sorted({(r.suite or "-", r.task or "-", r.reference_final_return, r.reference_final_step)
+                      for r in rows if r.reference_final_return is not None})
+    if not targets:
+        return None
+    method = next(r.reference_method for r in rows if r.reference_method)
+    return f"{method}'s final return (mean over seeds at its last common step): " + "; ".join(
+        f"{s}/{t} {value:.1f} at {step:,}" for s, t, value, step in targets)
