@@ -69,7 +69,8 @@ def test_a_waiting_runner_goes_on_once_the_holder_releases(tmp_path):
     assert order == ["waits", "first done", "second runs"]
 
 
-RECIPE = walker_recipe(["atc", "tarp-bc"], ["pretrained", "scratch"], "[scales.tiny]\nseeds = [0, 1]")
+RECIPE = walker_recipe(["atc", "tarp-bc"], ["pretrained", "scratch"],
+                       "[scales.tiny]\nseeds = [0, 1]\ntrained_encoder_seeds = [0, 1]")
 
 
 def test_two_runners_of_one_recipe_against_one_store_make_every_run_once(tmp_path):

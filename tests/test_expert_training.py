@@ -6,7 +6,8 @@ import torch
 from tarp_core.config import expert_config
 from tarp_core.errors import BadInput
 from tarp_core.policies.expert import load_expert_file
-from tarp_core.rl.expert_training import open_expert_run, train_experts
+from tarp_core.rl.expert_training import train_experts
+from tarp_core.runs.expert import open_expert_run
 from tarp_core.store import Store
 
 TINY = {"steps": 300, "sac.initial_steps": 200, "eval_every": 150, "eval_episodes": 1, "sac.hidden": 32,

@@ -18,7 +18,9 @@ from PIL import Image
 from helpers import SMALL, square_episode
 from tarp_cli.context import state
 from tarp_cli.main import app
-from tarp_core.analysis import find_probe, load_analysis_input, probe, probe_summary, split_episodes, train_probe
+from tarp_core.runs.probe import ProbeSpec
+from tarp_core.runs.probe import key as probe_key
+from tarp_core.analysis import load_analysis_input, probe, probe_summary, split_episodes, train_probe
 from tarp_core.analysis.inputs import episode_frames
 from tarp_core.data.hdf5 import DatasetWriter
 from tarp_core.encoders import save_encoder
@@ -99,10 +101,11 @@ def test_state_probe_beats_constant_features_and_lands_in_the_store(trained):
     assert result["held_out_episodes"] == 4 and result["train_episodes"] == 16
     assert result["held_out_frames"] == 4 * 31
 
-    # A recipe resuming finds the completed probe by encoder, target, data and config.
-    assert find_probe(store, encoder_run, "state", files, steps=300, overrides={"log_every": 100}) == run.id
-    assert find_probe(store, encoder_run, "state", files, steps=301, overrides={"log_every": 100}) is None
-    assert find_probe(store, encoder_run, "background", files, steps=300, overrides={"log_every": 100}) is None
+    # A recipe resuming finds the completed probe by its key: encoder, target, data and config.
+    spec = ProbeSpec(str(encoder_run), "state", data=tuple(files), overrides={**PROBE, "steps": 300})
+    assert store.find_by_key(probe_key(spec, store)).id == run.id
+    assert store.find_by_key(probe_key(dataclasses.replace(spec, overrides={**PROBE, "steps": 301}), store)) is None
+    assert store.find_by_key(probe_key(dataclasses.replace(spec, target="background"), store)) is None
 
 
 def test_background_probe_beats_chance_when_the_background_is_visible(trained, tmp_path):

@@ -1,6 +1,7 @@
 """Saliency maps of frozen encoders (tarp saliency) and the side-by-side report, on tiny real data."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -8,7 +9,9 @@ import torch
 from PIL import Image
 
 from helpers import SMALL
-from tarp_core.analysis import (choose_frames, find_saliency, load_analysis_input, saliency, saliency_maps,
+from tarp_core.runs.saliency import SaliencySpec
+from tarp_core.runs.saliency import key as saliency_key
+from tarp_core.analysis import (choose_frames, load_analysis_input, saliency, saliency_maps,
                                 saliency_summary)
 from tarp_core.analysis.inputs import frame_starts
 from tarp_core.errors import BadInput
@@ -57,8 +60,9 @@ def test_maps_are_non_negative_on_the_same_frames_for_every_encoder(trained, tmp
     with Image.open(figure) as image:
         assert image.format == "PNG" and image.size[0] > 3 * 150 and image.size[1] > 4 * 150
 
-    assert find_saliency(store, encoder_run, files, frames=4) == bc["run_id"]
-    assert find_saliency(store, encoder_run, files, frames=4, seed=1) is None
+    spec = SaliencySpec(str(encoder_run), data=tuple(files), frames=4)
+    assert store.find_by_key(saliency_key(spec, store)).id == bc["run_id"]
+    assert store.find_by_key(saliency_key(replace(spec, seed=1), store)) is None
     other = saliency(encoder_run, store, frames=4, seed=1, out_dir=tmp_path, threads=1)
     with pytest.raises(BadInput, match="different frames"):
         plot_saliency(store, [bc["run_id"], other], tmp_path / "mixed.png")

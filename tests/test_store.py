@@ -325,31 +325,28 @@ def test_config_must_be_json_and_finite(store):
         store.start_run("probe", config={"f": object()})
 
 
-def test_find_completed_matches_json_equal_configs(store):
+def test_a_run_has_the_key_of_what_it_computes_and_is_found_by_it(store, tmp_path):
+    from tarp_core.store.keys import run_key
+
     config = {"lr": 1e-4, "tasks": ["stand", "walk"], "steps": 100}
-    store.start_run("transfer", "atc", "dmc", "run", 0, config=config).finish("failed", "x")
-    assert store.find_completed("transfer", "atc", "dmc", "run", 0, config) is None
-    done = store.start_run("transfer", "atc", "dmc", "run", 0, config=config)
+    failed = store.start_run("transfer", "atc", "dmc", "run", 0, config={**config, "threads": 2})
+    failed.finish("failed", "x")
+    key = run_key("transfer", None, "dmc", "run", 0, {"steps": 100.0, "tasks": ("stand", "walk"), "lr": 1e-4})
+    assert store.get_run(failed.id).key == key  # key order, float, tuple and runtime keys aside
+    assert store.find_by_key(key) is None and store.find_by_key(key, ("failed",)).id == failed.id
+    done = store.start_run("transfer", "tarp-bc", "dmc", "run", 0, config={**config, "representation": "frozen"})
     done.finish()
-    same = {"steps": 100.0, "tasks": ("stand", "walk"), "lr": 1e-4}  # key order, float, tuple
-    assert store.find_completed("transfer", "atc", "dmc", "run", 0, same).id == done.id
-    assert store.find_completed("transfer", "atc", "dmc", "run", 1, config) is None
-    assert store.find_completed("transfer", "atc", "dmc", "run", 0, {**config, "steps": 200}) is None
-    assert store.find_completed("transfer", "atc", "dmc", None, 0, config) is None
-
-    assert store.find_completed("transfer", "atc", "dmc", "run", 0, {"steps": 100}) is None  # exact by default
-
-
-def test_find_completed_by_subset_ignores_derived_entries_and_may_ignore_method(store):
-    config = {"lr": 1e-4, "steps": 100, "encoder": "3", "representation": "pretrained"}
-    done = store.start_run("transfer", "tarp-bc", "dmc", "run", 0, config=config)
-    done.finish()
-    asked = {"lr": 1e-4, "steps": 100, "encoder": "3"}
-    assert store.find_completed("transfer", None, "dmc", "run", 0, asked, subset=True).id == done.id
-    assert store.find_completed("transfer", "tarp-bc", "dmc", "run", 0, asked, subset=True).id == done.id
-    assert store.find_completed("transfer", "atc", "dmc", "run", 0, asked, subset=True) is None
-    assert store.find_completed("transfer", None, "dmc", "run", 0, {**asked, "encoder": "4"}, subset=True) is None
-    assert store.find_completed("transfer", None, "dmc", "run", 0, {**asked, "finetune": True}, subset=True) is None
+    assert store.find_by_key(key).id == done.id  # a derived entry and a transfer's method do not enter it
+    assert run_key("transfer", None, "dmc", "run", 1, config) != key
+    assert run_key("transfer", None, "dmc", "walk", 0, config) != key
+    assert run_key("pretrain", "atc", "dmc", None, 0, config) != run_key("pretrain", "vae", "dmc", None, 0, config)
+    # The data it reads enter by checksum: the key follows use_dataset.
+    other = store.start_run("pretrain", "atc", "dmc", None, 0, config=config)
+    before = store.get_run(other.id).key
+    other.use_dataset(_dataset(store, tmp_path / "a.h5", checksum="sha256:aa"))
+    assert store.get_run(other.id).key == run_key("pretrain", "atc", "dmc", None, 0, config, ["sha256:aa"]) != before
+    with pytest.raises(BadInput, match="unknown run status"):
+        store.find_by_key(key, ("finished",))
 
 
 def test_tags_label_runs_once_and_find_them(store):

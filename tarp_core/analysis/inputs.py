@@ -64,23 +64,19 @@ def _pretrain_datasets(store, parent: Optional[int], who: str) -> List[str]:
     return [r.path for r in records]
 
 
-def load_analysis_input(store, encoder, data: Optional[Sequence[str]] = None, seed: int = 0,
-                        progress: ProgressFn = no_progress) -> AnalysisInput:
-    """Resolve `encoder` (run id, checkpoint path or "scratch") and load the data to analyse it on.
-
-    BadInput for a missing encoder or dataset, an encoder whose image size, channels or frame
-    stack do not fit the datasets, or an encoder without recorded datasets when `data` is None.
-    """
-    from tarp_core.data.hdf5 import validate_dataset
-    from tarp_core.data.offline import default_datasets, default_suite, find_datasets
-    from tarp_core.encoders import load_checkpoint, load_encoder
+def analysis_files(store, encoder, data: Optional[Sequence[str]] = None, datasets_root=None):
+    """(dataset files, encoder checkpoint or None, who, its pretrain run in this store or None) of an
+    analysis: `data` expanded, else the encoder's pretraining datasets, else (scratch) the default
+    datasets under `datasets_root` (default: datasets/)."""
+    from tarp_core.data.offline import DATASETS_ROOT, default_datasets, default_suite, find_datasets
+    from tarp_core.encoders import load_checkpoint
     from tarp_core.envs import get_suite
 
     source = str(encoder)
     if source == SCRATCH:
-        files = find_datasets(data) if data else default_datasets(get_suite(default_suite()))
+        root = DATASETS_ROOT if datasets_root is None else str(datasets_root)
+        files = find_datasets(data) if data else default_datasets(get_suite(default_suite(root)), root=root)
         ckpt, who, parent = None, SCRATCH, None
-        frame_stack = get_suite(validate_dataset(files[0])["suite"]).frame_stack
     else:
         ckpt, who = load_checkpoint(source, store)
         parent = ckpt.get("run_id")
@@ -89,9 +85,28 @@ def load_analysis_input(store, encoder, data: Optional[Sequence[str]] = None, se
                                    or (written_by is not None and written_by != store.uid)):
             parent = None  # a checkpoint from another store: its run id means nothing here
         files = find_datasets(data) if data else _pretrain_datasets(store, parent, who)
-        frame_stack = int(ckpt["spec"]["frame_stack"])
     if not files:
         raise BadInput("no dataset files given")
+    return [str(f) for f in files], ckpt, who, parent
+
+
+def load_analysis_input(store, encoder, data: Optional[Sequence[str]] = None, seed: int = 0,
+                        progress: ProgressFn = no_progress) -> AnalysisInput:
+    """Resolve `encoder` (run id, checkpoint path or "scratch") and load the data to analyse it on.
+
+    BadInput for a missing encoder or dataset, an encoder whose image size, channels or frame
+    stack do not fit the datasets, or an encoder without recorded datasets when `data` is None.
+    """
+    from tarp_core.data.hdf5 import validate_dataset
+    from tarp_core.encoders import load_encoder
+    from tarp_core.envs import get_suite
+
+    source = str(encoder)
+    files, ckpt, who, parent = analysis_files(store, encoder, data)
+    if ckpt is None:
+        frame_stack = get_suite(validate_dataset(files[0])["suite"]).frame_stack
+    else:
+        frame_stack = int(ckpt["spec"]["frame_stack"])
     loaded = OfflineData.load(files, frame_stack=frame_stack, progress=progress)
     info = loaded.info
     if ckpt is None:

@@ -209,24 +209,6 @@ def resolved(files: Sequence[str]) -> list:
     return [str(Path(f).resolve()) for f in find_datasets(files)]
 
 
-def find_analysis(store, wanted: Mapping) -> Optional[int]:
-    """The latest completed probe run whose config holds every entry of `wanted`, or None."""
-    from tarp_core.store.store import normalize_config
-
-    wanted = normalize_config(wanted)
-    for run in reversed(store.list_runs(kind="probe", status="completed")):
-        if all(k in run.config and run.config[k] == v for k, v in wanted.items()):
-            return run.id
-    return None
-
-
-def find_probe(store, encoder, target: str, files: Sequence[str], steps: Optional[int] = None,
-               seed: Optional[int] = None, overrides: Optional[Mapping] = None) -> Optional[int]:
-    """The run id of a completed probe with this encoder, target, data and config, or None (for resuming)."""
-    config = probe_config(target, _with(overrides, steps=steps, seed=seed))
-    return find_analysis(store, {**config, "encoder": str(encoder), "datasets": resolved(files)})
-
-
 def probe_summary(store, run_id: int) -> Dict:
     """What a probe run found: {"run_id", "target", "method", "encoder", "parent_run", "suite", "seed",
     "datasets", "metrics" (final values), "train_episodes", "held_out_episodes", "train_frames",

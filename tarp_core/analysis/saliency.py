@@ -157,7 +157,7 @@ def saliency(encoder, store, files: Optional[Sequence[str]] = None, frames: int 
     loaded = inp.data
     index = choose_frames(loaded, frames, seed)
     first = frame_starts(loaded, index)
-    config = {**_wanted(inp.source, inp.files, frames, seed, reduce), "encoder_checkpoint": inp.checkpoint}
+    config = {**_config(inp.source, inp.files, frames, seed, reduce), "encoder_checkpoint": inp.checkpoint}
     dataset_ids = register_datasets(store, inp.files)
     out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
 
@@ -194,19 +194,11 @@ def saliency(encoder, store, files: Optional[Sequence[str]] = None, frames: int 
     return run.id
 
 
-def _wanted(encoder, files, frames, seed, reduce) -> Dict:
+def _config(encoder, files, frames, seed, reduce) -> Dict:
     from tarp_core.analysis.probe import resolved
 
     return {"target": SALIENCY_TARGET, "frames": int(frames), "seed": int(seed), "reduce": reduce,
             "encoder": str(encoder), "datasets": resolved(files)}
-
-
-def find_saliency(store, encoder, files: Sequence[str], frames: int = DEFAULT_FRAMES, seed: int = 0,
-                  reduce: str = "jacobian") -> Optional[int]:
-    """The run id of completed saliency maps of this encoder, data, frames and seed, or None."""
-    from tarp_core.analysis.probe import find_analysis
-
-    return find_analysis(store, _wanted(encoder, files, frames, seed, reduce))
 
 
 def saliency_summary(store, run_id: int) -> Dict:

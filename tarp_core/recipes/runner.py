@@ -1,5 +1,6 @@
-"""Carry out a recipe's plan: each job makes one run in the store, unless the store already holds a
-completed run with the same config and seed (then that run is reused), so an interrupted recipe
+"""Carry out a recipe's plan: each job is a spec of the run layer (tarp_core.runs) that makes one run in
+the store, unless the store already holds a completed run of the spec's key whose files are still here
+(then that run is reused; an unfinished one continues from its checkpoint), so an interrupted recipe
 resumes where it stopped. Every run the recipe made or reused is tagged recipe=<name> and
 <name>/<axis>=<variant>.
 
@@ -19,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List, Optional
 
-from tarp_core.devices import RUNTIME_KEYS
 from tarp_core.errors import BadInput, unknown
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.recipes.claims import claimed
@@ -283,32 +283,22 @@ def run_jobs(jobs: List[Job], inputs: List[Dict], context: Dict, progress: Progr
 
 
 # ---- one function per stage: (job, inputs, store, context, progress) -> (status, output, run id) ----------
-
-def _partial_experts_dir(context, scale: str) -> Path:
-    return Path(context["root"]) / "checkpoints" / "recipes" / f"partial-experts-{scale}"
-
+# Each builds its kind's spec (tarp_core.runs) with reuse: a completed run of the spec's key whose files
+# are still here is reused, an unfinished one continues from its checkpoint where its kind keeps one.
 
 def _expert(job, inputs, store, context, progress):
-    from tarp_core.config import expert_config
-    from tarp_core.rl.expert_training import open_expert_run, train_experts
+    from tarp_core.runs import expert
 
     p = job.params
-    out = _partial_experts_dir(context, p["scale"])
-    paths = {task: out / f"{p['suite']}-{task}.pt" for task in p["tasks"]}  # train_experts' names
-    if all(path.is_file() for path in paths.values()):
-        return "reused", {t: str(path) for t, path in paths.items()}, None
-    config = expert_config({"steps": p["steps"]})
-    active, state = open_expert_run(store, out / f"state-{p['suite']}.pt", config, explicit=False,
-                                    suite=p["suite"], tasks=p["tasks"], seed=0, method="partial")
-    with active as run:
-        train_experts(p["suite"], p["tasks"], config, out, seed=0, run=run, progress=progress,
-                      threads=context["threads"], state_path=state)
-    return "done", {t: str(path) for t, path in paths.items()}, run.id
+    out = Path(context["root"]) / "checkpoints" / "recipes" / f"partial-experts-{p['scale']}"
+    spec = expert.ExpertSpec(p["suite"], tuple(p["tasks"]), seed=0, overrides={"steps": p["steps"]}, out=str(out),
+                             method="partial", threads=context["threads"], reuse=True, workspace=context["root"])
+    outcome = expert.run(spec, store, progress)
+    return outcome.status, {t: str(path) for t, path in expert.weight_paths(spec).items()}, outcome.run_id
 
 
 def _collect(job, inputs, store, context, progress):
-    from tarp_core.data.datasets import dataset_path
-    from tarp_core.runs.collect import collect
+    from tarp_core.runs import collect
 
     p = job.params
     policy = p["policy"]
@@ -316,125 +306,40 @@ def _collect(job, inputs, store, context, progress):
         policy = "checkpoint:" + inputs["expert"][0][p["task"]]
     folder = (f"{p['scale']}-{p['episodes']}ep" + (f"-{p['max_steps']}steps" if p["max_steps"] else "")
               + ("-demos" if p["supervision"] == "demonstrations" else ""))  # one folder per collection setting
-    out_dir = Path(context["root"]) / "datasets" / "recipes" / folder
-    before = dataset_path(out_dir, p["suite"], p["task"], policy)
-    existed = before.is_file()
-    path = collect(p["suite"], p["task"], policy, p["episodes"], out_dir=out_dir, seed=0,
-                   workers=context["workers"], resume=True, supervision=p["supervision"], store=store,
-                   progress=progress, max_steps=p["max_steps"])
-    return ("reused" if existed else "done"), str(path), None
+    spec = collect.CollectSpec(p["suite"], (p["task"],), policy=policy, episodes=p["episodes"], seed=0,
+                               workers=context["workers"], supervision=p["supervision"], max_steps=p["max_steps"],
+                               out=str(Path("datasets") / "recipes" / folder), reuse=True,
+                               workspace=context["root"])
+    [outcome] = collect.run(spec, store, progress)
+    return outcome.status, str(outcome.result.path), None
 
 
 def _pretrain(job, inputs, store, context, progress):
-    from tarp_core.config import pretrain_config
-    from tarp_core.objectives.trainer import pretrain
+    from tarp_core.runs import pretrain
 
     p = job.params
-    files = [str(Path(f).resolve()) for f in inputs["files"]]
-    overrides = {**p["overrides"], "steps": p["steps"], "threads": context["threads"]}
-    config = pretrain_config(p["method"], p["suite"], overrides)
-    found = _matching_pretrain(store, p["method"], p["suite"], config, files, ("completed",))
-    if found is not None:
-        return "reused", found, found
-    root = Path(context["root"]) / "checkpoints"
-    folder = None  # an unfinished run of this job (its worker died, or Ctrl-C) continues from its checkpoint
-    unfinished = _matching_pretrain(store, p["method"], p["suite"], config, files, ("interrupted", "failed", "abandoned"))
-    if unfinished is not None:
-        from tarp_core.checkpoint_identity import folder_is_free
-        from tarp_core.objectives.trainer import default_folders
-
-        folder = next((f for f in default_folders(store, unfinished, root) if not folder_is_free(f)), None)
-    result = pretrain(store, p["method"], files, suite=p["suite"], overrides=overrides, checkpoint_dir=folder,
-                      progress=progress, checkpoint_root=root)
-    return "done", result["run_id"], result["run_id"]
-
-
-def _matching_pretrain(store, method, suite, config, files, statuses) -> Optional[int]:
-    """The newest pretrain run of `method` in one of `statuses`, with this config (runtime keys aside) on
-    exactly these files."""
-    from tarp_core.store import normalize_config
-
-    wanted = {k: v for k, v in normalize_config(config).items() if k not in RUNTIME_KEYS}
-    for run in reversed(store.list_runs(kind="pretrain", method=method, suite=suite)):
-        if run.status not in statuses or {k: v for k, v in run.config.items() if k not in RUNTIME_KEYS} != wanted:
-            continue
-        if sorted(d.path for d in store.run_datasets(run.id)) == sorted(files):
-            return run.id
-    return None
-
-
-def _transfer_plan(job, inputs):
-    """(source, config, wanted) of a transfer job: the representation it names, its config, and the
-    config entries a completed or unfinished run must hold to be this job's run."""
-    from tarp_core.config import ppo_config, sac_config, sqil_config
-    from tarp_core.envs import get_suite
-
-    p = job.params
-    suite = get_suite(p["suite"])
-    source = p["source"]
-    if "encoder" in job.needs:
-        run_id = inputs["encoder"][0]
-        source = f"policy-transfer:{run_id}" if source == "policy-transfer" else str(run_id)
-    make_config = ppo_config if suite.discrete else sqil_config if p["algo"] == "sqil" else sac_config
-    config = make_config(p["suite"], p["size"], p["overrides"])
-    wanted = {**config, "encoder": source, "distractors": "images", "algo": "ppo" if suite.discrete else p["algo"]}
-    if not source.startswith("policy-transfer"):
-        wanted["finetune"] = p["finetune"]
-    return source, config, wanted
-
-
-def _unfinished(store, p, wanted) -> Optional[int]:
-    """An interrupted, failed or abandoned SAC/SQIL run of this transfer (same config and seed): resumed."""
-    from tarp_core.store import normalize_config
-
-    want = {k: v for k, v in normalize_config(wanted).items() if k not in RUNTIME_KEYS}
-    for run in reversed(store.list_runs(kind="transfer", suite=p["suite"], task=p["task"])):
-        if run.seed == p["seed"] and run.status in ("interrupted", "failed", "abandoned") and \
-                all(run.config.get(k) == v for k, v in want.items()):
-            return run.id
-    return None
+    spec = pretrain.PretrainSpec(p["method"], suite=p["suite"], data=tuple(str(f) for f in inputs["files"]),
+                                 overrides={**p["overrides"], "steps": p["steps"], "threads": context["threads"]},
+                                 reuse=True, workspace=context["root"])
+    outcome = pretrain.run(spec, store, progress)
+    return outcome.status, outcome.run_id, outcome.run_id
 
 
 def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
-    """(status, run id) of each job of a batch that differs only in the seed: completed runs are reused,
-    unfinished ones resumed from their checkpoints, the rest trained together as one seed batch."""
-    from tarp_core.envs import get_suite
-    from tarp_core.rl.transfer import resume_transfer, transfer_seeds
+    """(status, run id) of each job of a batch that differs only in the seed: one spec of all their seeds."""
+    from tarp_core.runs import transfer
 
     p = jobs[0].params
-    source, config, wanted = _transfer_plan(jobs[0], inputs)
-    outcome, resume, fresh = {}, [], []
-    for job in jobs:
-        seed = job.params["seed"]
-        found = store.find_completed("transfer", None, p["suite"], p["task"], seed, wanted, subset=True)
-        if found is not None:
-            outcome[seed] = ("reused", found.id)
-        elif wanted["algo"] != "ppo" and (unfinished := _unfinished(store, job.params, wanted)) is not None:
-            resume.append(unfinished)
-        else:
-            fresh.append(seed)
-    checkpoints = Path(context["root"]) / "checkpoints"
-    if get_suite(p["suite"]).discrete:  # PPO: one seed at a time, no resumption
-        from tarp_core.rl.ppo_transfer import ppo_transfer
-
-        for seed in fresh:
-            outcome[seed] = ("done", ppo_transfer(p["suite"], p["task"], source, config, seed=seed,
-                                                  finetune=p["finetune"], distractors="images", store=store,
-                                                  progress=progress, checkpoint_root=checkpoints))
-        return [outcome[j.params["seed"]] for j in jobs]
-    for run_id in resume_transfer(resume, store, progress=progress, checkpoint_root=checkpoints) if resume else ():
-        outcome[store.get_run(run_id).seed] = ("done", run_id)
-    if fresh:
-        imitation = None
-        if p["algo"] == "sqil":
-            from tarp_core.rl.sqil import sqil_demos
-
-            imitation = sqil_demos([str(f) for f in inputs["demos"]], config)
-        ids = transfer_seeds(p["suite"], p["task"], source, config, fresh, finetune=p["finetune"],
-                             distractors="images", store=store, progress=progress, checkpoint_root=checkpoints,
-                             imitation=imitation)
-        outcome.update({seed: ("done", run_id) for seed, run_id in zip(fresh, ids)})
-    return [outcome[j.params["seed"]] for j in jobs]
+    source = p["source"]
+    if "encoder" in jobs[0].needs:
+        run_id = inputs["encoder"][0]
+        source = f"policy-transfer:{run_id}" if source == "policy-transfer" else str(run_id)
+    spec = transfer.TransferSpec(p["suite"], source, task=p["task"], seeds=tuple(j.params["seed"] for j in jobs),
+                                 algo=None if p["algo"] == "sac" else p["algo"], size=p["size"],
+                                 finetune=p["finetune"], distractors="images", overrides=p["overrides"],
+                                 demos=tuple(str(f) for f in inputs.get("demos", ())), reuse=True,
+                                 workspace=context["root"])
+    return [(o.status, o.run_id) for o in transfer.run(spec, store, progress)]
 
 
 def _transfer(job, inputs, store, context, progress):
@@ -448,30 +353,25 @@ def _analysed_encoder(job, inputs) -> str:
 
 
 def _probe(job, inputs, store, context, progress):
-    from tarp_core.analysis.probe import find_probe, probe
+    from tarp_core.runs import probe
 
     p = job.params
-    encoder, files = _analysed_encoder(job, inputs), [str(f) for f in inputs["files"]]
-    found = find_probe(store, encoder, p["target"], files, p["steps"], seed=p["seed"])
-    if found is not None:
-        return "reused", found, found
-    run_id = probe(encoder, p["target"], store, files=files, steps=p["steps"], seed=p["seed"],
-                   threads=context["threads"], progress=progress)
-    return "done", run_id, run_id
+    overrides = {k: p[k] for k in ("steps", "seed") if p.get(k) is not None}
+    spec = probe.ProbeSpec(_analysed_encoder(job, inputs), p["target"], data=tuple(str(f) for f in inputs["files"]),
+                           overrides=overrides, threads=context["threads"], reuse=True, workspace=context["root"])
+    outcome = probe.run(spec, store, progress)
+    return outcome.status, outcome.run_id, outcome.run_id
 
 
 def _saliency(job, inputs, store, context, progress):
-    from tarp_core.analysis.saliency import find_saliency, saliency
+    from tarp_core.runs import saliency
 
     p = job.params
-    encoder, files = _analysed_encoder(job, inputs), [str(f) for f in inputs["files"]]
-    found = find_saliency(store, encoder, files, p["frames"])
-    if found is not None:
-        return "reused", found, found
-    out = Path(context["root"]) / "saliency"
-    run_id = saliency(encoder, store, files=files, frames=p["frames"], out_dir=out, threads=context["threads"],
-                      progress=progress)
-    return "done", run_id, run_id
+    spec = saliency.SaliencySpec(_analysed_encoder(job, inputs), data=tuple(str(f) for f in inputs["files"]),
+                                 frames=p["frames"], out="saliency", threads=context["threads"], reuse=True,
+                                 workspace=context["root"])
+    outcome = saliency.run(spec, store, progress)
+    return outcome.status, outcome.run_id, outcome.run_id
 
 
 RUNNERS = {"expert": _expert, "collect": _collect, "pretrain": _pretrain, "transfer": _transfer,

@@ -5,9 +5,9 @@ experts costs little more than training one. Expert weights are a 1-member actor
 that reads `info["state"]`; `tarp_core.policies.expert` loads them.
 
 The training state file carries the identity of the run that wrote it
-(tarp_core.checkpoint_identity) and is continued only by that run: `open_expert_run`
-reopens the unfinished store run that wrote it, and `train_experts` refuses a state
-file of any other run.
+(tarp_core.checkpoint_identity) and is continued only by that run: the run layer
+(tarp_core.runs.expert.open_expert_run) reopens the unfinished store run that wrote it, and
+`train_experts` refuses a state file of any other run.
 """
 
 from contextlib import nullcontext
@@ -142,32 +142,6 @@ def saved_identity(state_path) -> Optional[Dict]:
         return None
     state = torch.load(path, map_location="cpu", weights_only=False)
     return dict(state.get(ownership.IDENTITY_KEY) or {})
-
-
-def open_expert_run(store, state_path, config: Dict, explicit: bool, suite: str, tasks: Sequence[str],
-                    seed: int, method: str = "sac-state") -> Tuple[object, Path]:
-    """(the store run that trains into `state_path`, the state path it uses).
-
-    The unfinished expert run of this store that wrote `state_path` with this config is resumed;
-    otherwise a new run starts. A state file of any other run (another store's, a completed run's,
-    another config's) is refused in one line when the path was `explicit`, and otherwise makes the
-    new run use a fresh path beside it, <folder>-run<id>-<store uid>/<name>.
-    """
-    path = Path(state_path)
-    try:
-        resume_id = ownership.owner_to_resume(store, saved_identity(path), config, path, "expert")
-        taken = False
-    except BadInput:
-        if explicit:
-            raise
-        resume_id, taken = None, True
-    if resume_id is not None:
-        return store.resume_run(resume_id, config=config), path
-    run = store.start_run(kind="expert", method=method, suite=suite, task=",".join(tasks), seed=seed, config=config)
-    if taken:
-        uid = ownership.store_uid(store) or "local"
-        path = path.parent.with_name(f"{path.parent.name}-run{run.id}-{uid[:8]}") / path.name
-    return run, path
 
 
 def _save_state(path, sac: SAC, replay: FeatureReplay, rng, tasks, step: int, identity: Dict) -> None:

@@ -3,7 +3,12 @@
 The run layer's collect: it builds the env (tarp_core.envs) and the policy (tarp_core.policies) and
 writes through the data layer (tarp_core.data: the file format, the file's path, the episode seeds).
 
-    path = collect("dmc", "walk", "expert", episodes=20, workers=2)
+    outcomes = run(CollectSpec("dmc", tasks=("walk",), policy="expert", episodes=20, workers=2), store)
+    path = collect("dmc", "walk", "expert", episodes=20, workers=2)   # one task, no spec
+
+Files land in <workspace>/<out>/<suite>/<task>-<policy>.h5 (out: "datasets"), or at `out` itself when
+it names one .h5 file of one task. With `reuse`, a task whose completed collection (this spec's key)
+left its file here is reused, and any other continues a partial file or finds a finished one.
 
 Episode `i` is always reset with the seed `episode_seed(seed, i)`, so the file's contents depend on
 the seed and the episode count, not on how many workers collected it or whether it was resumed.
@@ -22,7 +27,7 @@ import traceback
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Optional, Tuple
+from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -31,6 +36,8 @@ from tarp_core.data.hdf5 import (PARTIAL_SUFFIX, SUPERVISION, DatasetWriter, Epi
                                  dataset_checksum, open_dataset)
 from tarp_core.errors import BadInput, unknown
 from tarp_core.progress import ProgressFn, no_progress
+from tarp_core.runs.spec import Outcome, SpecBase, default_workspace, finished_run
+from tarp_core.store.keys import run_key
 from tarp_core.workers import exit_with_parent
 
 # Set for worker processes before they start: one render thread and one math thread per worker.
@@ -372,9 +379,8 @@ def run_collection(plan: CollectPlan, store=None, progress: ProgressFn = no_prog
             _register(store, result, plan.supervision, None)
         return result
 
-    config = {"episodes": plan.episodes, "workers": plan.workers, "distractors": plan.distractors,
-              "supervision": plan.supervision, "max_steps": plan.max_steps, "resume": plan.resume,
-              "path": str(plan.path.resolve()), **{f"env.{k}": v for k, v in plan.env_options.items()}}
+    config = {**_keyed_config(plan.episodes, plan.distractors, plan.supervision, plan.max_steps, plan.path,
+                              plan.env_options), "workers": plan.workers, "resume": plan.resume}
     run_ctx = (store.run(kind="collect", method=plan.policy_spec, suite=plan.suite, task=plan.task,
                          seed=plan.seed, config=config) if store is not None else _no_run())
     with run_ctx as run:
@@ -425,3 +431,82 @@ def collect(suite: str, task: str, policy_spec: str, episodes: int, out_dir=DEFA
                            resume=resume, force=force, distractors=distractors, supervision=supervision,
                            max_steps=max_steps, out_path=out_path, env_options=env_options)
     return run_collection(plan, store=store, progress=progress).path
+
+
+def _keyed_config(episodes, distractors, supervision, max_steps, path, env_options) -> dict:
+    """The entries of a collect run's config that say what it collects (the rest: how, and what came of it)."""
+    return {"episodes": int(episodes), "distractors": distractors, "supervision": supervision,
+            "max_steps": None if max_steps is None else int(max_steps), "path": str(Path(path).resolve()),
+            **{f"env.{k}": v for k, v in dict(env_options or {}).items()}}
+
+
+# ---------------------------------------------------------------------------------------------
+# the spec
+
+@dataclass(frozen=True)
+class CollectSpec(SpecBase):
+    suite: str
+    tasks: Tuple[str, ...]
+    policy: str = "expert"             # expert, random, noisy:<std>, checkpoint:<path>
+    episodes: int = 20
+    seed: int = 0
+    workers: int = 1
+    distractors: str = "images"
+    supervision: str = "rewards"
+    max_steps: Optional[int] = None
+    env_options: Dict = field(default_factory=dict)  # image_size, frame_stack, action_repeat
+    out: str = DEFAULT_OUT_DIR         # folder (relative: under the workspace), or one .h5 file of one task
+    resume: bool = False
+    force: bool = False
+    reuse: bool = False
+    workspace: str = field(default_factory=default_workspace)
+
+    kind = "collect"
+    TUPLE_FIELDS = ("tasks",)
+
+    def __post_init__(self):
+        super().__post_init__()
+        object.__setattr__(self, "env_options", dict(self.env_options or {}))
+
+
+def output_path(spec: CollectSpec, task: str) -> Path:
+    out = spec.path(spec.out)
+    if out.suffix == ".h5":
+        if len(spec.tasks) != 1:
+            raise BadInput(f"--out {spec.out} names one file, but {len(spec.tasks)} tasks are collected; "
+                           f"give a folder instead")
+        return out
+    return dataset_path(out, spec.suite, task, spec.policy)
+
+
+def key(spec: CollectSpec, task: str) -> str:
+    """The key of the collection of `task`: what it collects, where to, with which policy and seed."""
+    from tarp_core.store import normalize_config
+
+    config = _keyed_config(spec.episodes, spec.distractors, spec.supervision, spec.max_steps,
+                           output_path(spec, task), spec.env_options)
+    return run_key("collect", spec.policy, spec.suite, task, spec.seed, normalize_config(config))
+
+
+def run(spec: CollectSpec, store, progress: ProgressFn = no_progress) -> List[Outcome]:
+    """Collect every task (each request checked, names, policies and files, before anything is written);
+    one Outcome per task, its result the CollectResult."""
+    outcomes: Dict[str, Outcome] = {}
+    if spec.reuse:
+        for task in spec.tasks:
+            path = output_path(spec, task)
+            found = finished_run(store, key(spec, task), lambda record: path.is_file())
+            if found is not None:
+                kept = CollectPlan(spec.suite, task, spec.policy, spec.episodes, path)
+                outcomes[task] = Outcome(found, "reused", _summary(kept, [], collected=0))
+    plans = {task: plan_collection(spec.suite, task, spec.policy, spec.episodes, seed=spec.seed,
+                                   workers=spec.workers, resume=spec.resume or spec.reuse, force=spec.force,
+                                   distractors=spec.distractors, supervision=spec.supervision,
+                                   max_steps=spec.max_steps, out_path=output_path(spec, task),
+                                   env_options=spec.env_options)
+             for task in spec.tasks if task not in outcomes}
+    for task, plan in plans.items():
+        result = run_collection(plan, store=store, progress=progress)
+        status = "reused" if plan.already_complete else "done"
+        outcomes[task] = Outcome(result.run_id, status, result)
+    return [outcomes[task] for task in spec.tasks]

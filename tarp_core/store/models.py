@@ -53,8 +53,10 @@ class Run(Base):
     parent_id: Mapped[Optional[int]] = mapped_column(ForeignKey("runs.id", ondelete="SET NULL"))
     checkpoint_path: Mapped[Optional[str]] = mapped_column(Text)
     pid: Mapped[Optional[int]] = mapped_column(Integer)  # the process running it (set on start, resume)
+    key: Mapped[Optional[str]] = mapped_column(String(64))  # what it computes (tarp_core.store.keys.run_key)
 
     __table_args__ = (
+        Index("ix_runs_key", "key"),
         Index("ix_runs_kind_suite_task", "kind", "suite", "task"),
         Index("ix_runs_parent_id", "parent_id"),
         Index("ix_runs_status", "status"),

@@ -48,6 +48,7 @@ class RunRecord:
     parent_id: Optional[int]
     checkpoint_path: Optional[str]
     pid: Optional[int] = None
+    key: Optional[str] = None  # tarp_core.store.keys.run_key of what it computes
 
     @classmethod
     def from_row(cls, row, abandoned_before: Optional[datetime] = None) -> "RunRecord":
@@ -63,7 +64,8 @@ class RunRecord:
                    created_at=utc(row.created_at), started_at=utc(row.started_at),
                    ended_at=utc(row.ended_at), heartbeat_at=utc(row.heartbeat_at), host=row.host,
                    code_version=row.code_version, parent_id=row.parent_id,
-                   checkpoint_path=row.checkpoint_path, pid=getattr(row, "pid", None))
+                   checkpoint_path=row.checkpoint_path, pid=getattr(row, "pid", None),
+                   key=getattr(row, "key", None))
 
     @property
     def duration_s(self) -> Optional[float]:

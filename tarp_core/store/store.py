@@ -32,6 +32,7 @@ from sqlalchemy import and_, delete, func, insert, or_, select, update
 
 from tarp_core.errors import BadInput, unknown
 from tarp_core.store.engine import create_store_engine, display_url, migrate, write_engine
+from tarp_core.store.keys import run_key
 from tarp_core.store.models import Artifact, Dataset, JobClaim, Metric, Run, RunDataset, RunTag, StoreInfo
 from tarp_core.store.records import (FINAL_STATUSES, RESUMABLE_STATUSES, RUN_KINDS, RUN_STATUSES,
                                      SUPERVISIONS, ArtifactRecord, DatasetRecord, MetricRow, RunRecord)
@@ -136,6 +137,7 @@ class Store:
                 seed=None if seed is None else int(seed), config=config, status="running",
                 created_at=now, started_at=now, heartbeat_at=now, host=socket.gethostname(),
                 pid=os.getpid(), code_version=code_version(), parent_id=parent_id)).inserted_primary_key[0]
+            _store_key(conn, run_id)
         return ActiveRun(self, int(run_id), config)
 
     def resume_run(self, run_id: int, config: Optional[Mapping] = None) -> "ActiveRun":
@@ -167,6 +169,7 @@ class Store:
             conn.execute(update(RUNS).where(RUNS.c.id == run_id).values(
                 status="running", error=None, ended_at=None, heartbeat_at=now,
                 host=socket.gethostname(), pid=os.getpid(), config=merged))
+            _store_key(conn, run_id)
         return ActiveRun(self, run_id, merged)
 
     @contextmanager
@@ -211,28 +214,19 @@ class Store:
         with self._engine.connect() as conn:
             return [RunRecord.from_row(row, cutoff) for row in conn.execute(query)]
 
-    def find_completed(self, kind: str, method: Optional[str], suite: Optional[str],
-                       task: Optional[str], seed: Optional[int],
-                       config: Mapping, subset: bool = False) -> Optional[RunRecord]:
-        """The latest completed run with these fields and a JSON-equal config, or None.
-
-        With `subset`, the run's config need only hold every entry of `config` (a run function
-        adds entries it derives from its arguments), and method None matches any method.
-        """
-        wanted = normalize_config(config or {})
-        query = select(RUNS).where(RUNS.c.kind == kind, RUNS.c.status == "completed")
-        fields = [("suite", suite), ("task", task), ("seed", seed)]
-        if method is not None or not subset:
-            fields.append(("method", method))
-        for column, value in fields:
-            query = query.where(RUNS.c[column].is_(None) if value is None else RUNS.c[column] == value)
+    def find_by_key(self, key: str, statuses: Sequence[str] = ("completed",)) -> Optional[RunRecord]:
+        """The newest run with this key (tarp_core.store.keys.run_key) in one of `statuses` ("abandoned"
+        included: a running run whose heartbeat stopped), or None."""
+        for status in statuses:
+            if status not in RUN_STATUSES:
+                raise unknown("run status", status, RUN_STATUSES)
+        cutoff = self._abandoned_before()
         with self._engine.connect() as conn:
-            rows = conn.execute(query.order_by(RUNS.c.id.desc())).all()
-        # Compared here, not in SQL: JSON equality is not portable across databases.
+            rows = conn.execute(select(RUNS).where(RUNS.c.key == str(key)).order_by(RUNS.c.id.desc())).all()
         for row in rows:
-            if row.config == wanted or (subset and all(k in row.config and row.config[k] == v
-                                                       for k, v in wanted.items())):
-                return RunRecord.from_row(row)
+            record = RunRecord.from_row(row, cutoff)
+            if record.status in statuses:
+                return record
         return None
 
     # ---- metrics --------------------------------------------------------------------------
@@ -585,6 +579,7 @@ class ActiveRun:
                 raise BadInput(f"no dataset with id {dataset_id} in {self.store.display_url}")
             _insert_once(conn, RUN_DATASETS, [{"run_id": self.id, "dataset_id": dataset_id}],
                          select(RUN_DATASETS).where(RUN_DATASETS.c.run_id == self.id), ("run_id", "dataset_id"))
+            _store_key(conn, self.id)
 
     def update_config(self, values: Mapping) -> None:
         """Merge these keys into the run's stored config."""
@@ -594,6 +589,7 @@ class ActiveRun:
                                   .with_for_update()).scalar_one()
             merged = {**(stored or {}), **values}
             conn.execute(update(RUNS).where(RUNS.c.id == self.id).values(config=merged))
+            _store_key(conn, self.id)
         self._config = merged
 
     # ---- the end --------------------------------------------------------------------------
@@ -669,6 +665,15 @@ def _finish_abandoned_runs() -> None:
 
 
 # ---- value checks and helpers ------------------------------------------------------------------
+
+def _store_key(conn, run_id) -> None:
+    """Set a run's key from its row and the checksums of its datasets (whenever either changes)."""
+    row = conn.execute(select(RUNS).where(RUNS.c.id == int(run_id))).one()
+    checksums = conn.execute(select(DATASETS.c.checksum).join(RUN_DATASETS, RUN_DATASETS.c.dataset_id == DATASETS.c.id)
+                             .where(RUN_DATASETS.c.run_id == int(run_id))).scalars().all()
+    key = run_key(row.kind, row.method, row.suite, row.task, row.seed, row.config, checksums)
+    conn.execute(update(RUNS).where(RUNS.c.id == int(run_id)).values(key=key))
+
 
 def _conflict_insert(conn, table):
     """INSERT ... ON CONFLICT for this connection's database (SQLite, PostgreSQL), else None."""

@@ -1,0 +1,74 @@
+"""A probe run: an MLP trained on a frozen encoder's features to predict the state or the background.
+
+    outcome = run(ProbeSpec(encoder="3", target="state", overrides={"steps": 200}), store)
+
+The data default to the datasets the encoder's pretrain run read (for `scratch`: the suite's
+defaults under <workspace>/datasets/). With `reuse`, a completed probe of this spec's key is reused.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Tuple
+
+from tarp_core.progress import ProgressFn, no_progress
+from tarp_core.runs.spec import Outcome, SpecBase, default_workspace, finished_run, spec_key
+
+
+@dataclass(frozen=True)
+class ProbeSpec(SpecBase):
+    encoder: str                       # pretrain run id, encoder checkpoint file or scratch
+    target: str                        # state | background
+    data: Tuple[str, ...] = ()         # dataset files or folders (default: the encoder's pretraining data)
+    overrides: Dict = field(default_factory=dict)  # steps, seed, batch_size, lr, ...
+    threads: int = 1
+    device: str = "cpu"
+    reuse: bool = False
+    workspace: str = field(default_factory=default_workspace)
+
+    kind = "probe"
+    TUPLE_FIELDS = ("data",)
+
+
+def input_files(spec, store) -> List[str]:
+    """The dataset files an analysis spec (probe, saliency) reads, absolute."""
+    from pathlib import Path
+
+    from tarp_core.analysis.inputs import analysis_files
+
+    data = [str(spec.path(d)) for d in spec.data] or None
+    files = analysis_files(store, spec.encoder, data, datasets_root=spec.path("datasets"))[0]
+    return [str(Path(f).resolve()) for f in files]
+
+
+def data_suite(files: List[str]) -> str:
+    from tarp_core.data.hdf5 import validate_dataset
+
+    return validate_dataset(files[0])["suite"]
+
+
+def key(spec: ProbeSpec, store, files: Optional[List[str]] = None) -> str:
+    from tarp_core.analysis.probe import probe_config
+
+    files = input_files(spec, store) if files is None else files
+    config = {**probe_config(spec.target, spec.overrides), "encoder": str(spec.encoder)}
+    return spec_key("probe", None, data_suite(files), None, int(config["seed"]), config, files, store)
+
+
+def run(spec: ProbeSpec, store, progress: ProgressFn = no_progress) -> Outcome:
+    """Probe (or, with `reuse`, find the completed probe of this key); the outcome's result is
+    tarp_core.analysis.probe.probe_summary of the run."""
+    from tarp_core.analysis.probe import probe, probe_config, probe_summary
+    from tarp_core.devices import resolve_device
+
+    resolve_device(spec.device)  # a missing GPU is refused before anything starts
+    probe_config(spec.target, spec.overrides)  # an unknown target or hyperparameter, before anything is read
+    files = input_files(spec, store)
+    status, run_id = "reused", None
+    if spec.reuse:
+        run_id = finished_run(store, key(spec, store, files), lambda record: True)  # its output is metrics
+    if run_id is None:
+        status = "done"
+        run_id = probe(spec.encoder, spec.target, store, files=files, overrides=spec.overrides, threads=spec.threads,
+                       progress=progress, device=spec.device)
+    return Outcome(run_id, status, probe_summary(store, run_id))

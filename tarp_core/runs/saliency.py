@@ -1,0 +1,70 @@
+"""A saliency run: where a frozen encoder looks, drawn over seeded frames (a probe run, target saliency).
+
+    outcome = run(SaliencySpec(encoder="3", frames=8), store)
+
+The PNG and the raw maps go to <workspace>/reports/saliency/ unless `out` names the folder. With
+`reuse`, a completed saliency run of this spec's key whose files are still here is reused.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import List, Optional, Tuple
+
+from tarp_core.progress import ProgressFn, no_progress
+from tarp_core.runs.probe import data_suite, input_files
+from tarp_core.runs.spec import Outcome, SpecBase, default_workspace, finished_run, spec_key
+
+DEFAULT_OUT = os.path.join("reports", "saliency")
+
+
+@dataclass(frozen=True)
+class SaliencySpec(SpecBase):
+    encoder: str                       # pretrain run id, encoder checkpoint file or scratch
+    data: Tuple[str, ...] = ()         # dataset files or folders (default: the encoder's pretraining data)
+    frames: int = 8
+    seed: int = 0
+    reduce: str = "jacobian"
+    out: str = DEFAULT_OUT             # folder of the PNG and the maps (relative: under the workspace)
+    threads: int = 1
+    device: str = "cpu"
+    reuse: bool = False
+    workspace: str = field(default_factory=default_workspace)
+
+    kind = "saliency"
+    TUPLE_FIELDS = ("data",)
+
+
+def key(spec: SaliencySpec, store, files: Optional[List[str]] = None) -> str:
+    from tarp_core.analysis.saliency import SALIENCY_TARGET
+
+    files = input_files(spec, store) if files is None else files
+    config = {"target": SALIENCY_TARGET, "frames": int(spec.frames), "seed": int(spec.seed), "reduce": spec.reduce,
+              "encoder": str(spec.encoder)}
+    return spec_key("probe", None, data_suite(files), None, int(spec.seed), config, files, store)
+
+
+def _files_present(store, record) -> bool:
+    artifacts = store.artifacts(record.id)
+    return bool(artifacts) and all(os.path.isfile(a.path) for a in artifacts)
+
+
+def run(spec: SaliencySpec, store, progress: ProgressFn = no_progress) -> Outcome:
+    """Draw the maps (or, with `reuse`, find them); the outcome's result is saliency_summary of the run."""
+    from tarp_core.analysis.saliency import REDUCTIONS, saliency, saliency_summary
+    from tarp_core.devices import resolve_device
+    from tarp_core.errors import unknown
+
+    resolve_device(spec.device)  # a missing GPU is refused before anything starts
+    if spec.reduce not in REDUCTIONS:
+        raise unknown("saliency reduction", spec.reduce, REDUCTIONS)
+    files = input_files(spec, store)
+    status, run_id = "reused", None
+    if spec.reuse:
+        run_id = finished_run(store, key(spec, store, files), lambda record: _files_present(store, record))
+    if run_id is None:
+        status = "done"
+        run_id = saliency(spec.encoder, store, files=files, frames=spec.frames, seed=spec.seed, reduce=spec.reduce,
+                          out_dir=spec.path(spec.out), threads=spec.threads, progress=progress, device=spec.device)
+    return Outcome(run_id, status, saliency_summary(store, run_id))

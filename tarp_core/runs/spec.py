@@ -1,0 +1,98 @@
+"""What every run spec shares: serialisation, the workspace its files land under, its key, its outcome.
+
+A spec is a frozen dataclass naming what to run (`to_dict()` / `from_dict()` round-trip it through
+JSON types). Its `workspace` is an absolute folder (default: the working directory when the spec is
+made, recorded in the spec): every file a run makes or finds by default is under it (datasets/,
+checkpoints/, reports/saliency/). Its key is `tarp_core.store.keys.run_key` of its resolved config,
+the checksums of its input data and its seed: the key the store gives the run it makes.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Dict, Iterable, List, Optional, Sequence
+
+from tarp_core.store.keys import run_key
+
+
+def default_workspace() -> str:
+    return os.getcwd()
+
+
+class SpecBase:
+    """Mixin of the spec dataclasses: `kind` (class attribute), the workspace, to_dict/from_dict."""
+
+    kind = ""
+    TUPLE_FIELDS: Sequence[str] = ()  # list-valued fields, held as tuples (the spec is frozen)
+
+    def __post_init__(self):
+        object.__setattr__(self, "workspace", str(Path(self.workspace).expanduser().resolve()))
+        for name in self.TUPLE_FIELDS:
+            value = getattr(self, name)
+            object.__setattr__(self, name, tuple(value) if value is not None else ())
+        if hasattr(self, "overrides"):
+            object.__setattr__(self, "overrides", dict(self.overrides or {}))
+
+    def to_dict(self) -> Dict[str, Any]:
+        """JSON types only (tuples as lists), with the spec's kind."""
+        out = {"kind": self.kind}
+        for name, value in asdict(self).items():
+            out[name] = list(value) if isinstance(value, tuple) else value
+        return out
+
+    @classmethod
+    def from_dict(cls, values: Dict[str, Any]):
+        if values.get("kind", cls.kind) != cls.kind:
+            raise ValueError(f"a {values['kind']} spec is not a {cls.kind} spec")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - names - {"kind"})
+        if unknown:
+            raise ValueError(f"unknown {cls.kind} spec fields: {', '.join(unknown)}")
+        return cls(**{k: v for k, v in values.items() if k in names})
+
+    def path(self, *parts) -> Path:
+        """A path under the workspace; an absolute `parts[0]` stands for itself."""
+        return Path(self.workspace).joinpath(*map(str, parts))
+
+
+def spec_key(kind: str, method: Optional[str], suite: Optional[str], task: Optional[str], seed: Optional[int],
+             config: Dict, files: Iterable[str], store=None) -> str:
+    """The key of a run that reads dataset `files`: their checksums as the store records them
+    (registering unknown files, so the run finds the same), or from their bytes without a store."""
+    from tarp_core.store import normalize_config
+
+    return run_key(kind, method, suite, task, seed, normalize_config(config), data_checksums(files, store))
+
+
+def data_checksums(files: Iterable[str], store=None) -> List[str]:
+    from tarp_core.data.hdf5 import dataset_checksum
+
+    if store is None:
+        return [dataset_checksum(f) for f in files]
+    from tarp_core.data.offline import register_datasets
+
+    ids = register_datasets(store, list(files))
+    return [store.get_dataset(i).checksum for i in ids]
+
+
+@dataclass
+class Outcome:
+    """What one run of a spec gave: its store run, "done" (made now) or "reused" (found by key), and
+    the kind's result (a collection's summary, a pretraining's metrics, ...)."""
+
+    run_id: Optional[int]
+    status: str = "done"
+    result: Any = None
+
+
+def finished_run(store, key: str, outputs_present) -> Optional[int]:
+    """The newest completed run with `key` whose output files are still here (`outputs_present(record)`);
+    a completed run whose files are gone does not count as done."""
+    record = store.find_by_key(key, ("completed",))
+    return record.id if record is not None and outputs_present(record) else None
+
+
+def checkpoint_present(record) -> bool:
+    return bool(record.checkpoint_path) and os.path.isfile(record.checkpoint_path)

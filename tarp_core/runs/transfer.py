@@ -1,0 +1,197 @@
+"""A transfer run: downstream learning on a target task with a representation, one store run per seed.
+
+    outcomes = run(TransferSpec("dmc", task="run", encoder="3", seeds=(0, 1, 2)), store)
+
+The learner is chosen here and nowhere else (`learner`): PPO on suites with discrete actions, else
+SAC, or SQIL (SAC on expert demonstrations) with algo "sqil". The seeds train together as members
+of one batched SAC, at most `seed_batch` per process. Checkpoints go to <workspace>/checkpoints/.
+With `reuse`, a seed whose completed run (this spec's key at that seed) still has its agent file is
+reused, and an unfinished SAC/SQIL run of it (interrupted, failed, abandoned) continues from its
+checkpoint in the same run; the other seeds train as one batch.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Tuple
+
+from tarp_core.errors import BadInput
+from tarp_core.progress import ProgressFn, no_progress
+from tarp_core.runs.spec import Outcome, SpecBase, checkpoint_present, default_workspace, finished_run, spec_key
+
+ALGOS = ("sac", "sqil")  # chosen by name; PPO is what discrete suites get
+
+
+@dataclass(frozen=True)
+class TransferSpec(SpecBase):
+    suite: str
+    encoder: str                        # pretrain run id, checkpoint file, scratch, oracle, policy-transfer[:<id>]
+    task: Optional[str] = None          # default: the suite's first target task
+    seeds: Tuple[int, ...] = (0,)
+    algo: Optional[str] = None          # sac | sqil; None: sac, or PPO on discrete suites
+    size: str = "small"
+    finetune: bool = False
+    distractors: str = "images"
+    overrides: Dict = field(default_factory=dict)
+    demos: Tuple[str, ...] = ()         # SQIL's demonstration files (default: the store's newest expert dataset)
+    seed_batch: Optional[int] = None    # at most this many seeds per process (None: all)
+    device: str = "cpu"
+    threads: Optional[int] = None       # torch threads (None: the process's setting)
+    reuse: bool = False
+    workspace: str = field(default_factory=default_workspace)
+
+    kind = "transfer"
+    TUPLE_FIELDS = ("seeds", "demos")
+
+
+def learner(spec: TransferSpec) -> str:
+    """ppo | sac | sqil: the one place the learner is chosen."""
+    from tarp_core.envs import get_suite
+
+    if spec.algo not in (None, *ALGOS):
+        raise BadInput(f"unknown --algo {spec.algo!r}; accepted: {', '.join(ALGOS)}")
+    discrete = get_suite(spec.suite).discrete
+    if spec.algo is not None and discrete:
+        raise BadInput(f"--algo {spec.algo} needs continuous actions; suite {spec.suite} has discrete actions "
+                       "(PPO, no --algo)")
+    return "ppo" if discrete else spec.algo or "sac"
+
+
+def target_task(spec: TransferSpec) -> str:
+    from tarp_core.envs import get_suite
+
+    suite = get_suite(spec.suite)
+    return suite.check_task(spec.task or suite.target_tasks[0])
+
+
+def learner_config(spec: TransferSpec) -> Dict:
+    """The learner's hyperparameters: its preset at `size` with the overrides."""
+    from tarp_core.config import ppo_config, sac_config, sqil_config
+
+    make = {"ppo": ppo_config, "sac": sac_config, "sqil": sqil_config}[learner(spec)]
+    return make(spec.suite, spec.size, spec.overrides)
+
+
+def recorded_config(spec: TransferSpec, config: Dict) -> Dict:
+    """`config` plus what the learner records beside it (the keys tarp_core.store.keys does not derive)."""
+    from tarp_core.rl.policy_transfer import is_policy_transfer
+
+    algo = learner(spec)
+    finetune = bool(spec.finetune) or (algo != "ppo" and is_policy_transfer(spec.encoder))
+    return dict(config, encoder=str(spec.encoder), finetune=finetune, distractors=spec.distractors, algo=algo)
+
+
+def keys(spec: TransferSpec, store=None, demos: Optional[List[str]] = None) -> Dict[int, str]:
+    """{seed: key}: the key of each seed's run."""
+    config = recorded_config(spec, learner_config(spec))
+    task = target_task(spec)
+    files = list(demos if demos is not None else spec.demos) if learner(spec) == "sqil" else []
+    return {seed: spec_key("transfer", None, spec.suite, task, seed, config, files, store) for seed in spec.seeds}
+
+
+def check(spec: TransferSpec, store) -> Tuple[str, Dict, List[str]]:
+    """(task, learner config, demonstration files) after refusing, before any run starts, what cannot
+    run: a bad algo, a baseline the learner cannot use, a missing encoder or demonstrations."""
+    from tarp_core.envs.distractors import DistractorSpec
+    from tarp_core.rl.policy_transfer import is_policy_transfer
+    from tarp_core.rl.transfer import resolve_representation
+
+    task = target_task(spec)
+    if len(set(spec.seeds)) != len(spec.seeds) or not spec.seeds:
+        raise BadInput(f"seeds must be given and differ, got {list(spec.seeds)}")
+    DistractorSpec.parse(spec.distractors)
+    algo = learner(spec)
+    if algo == "sqil" and is_policy_transfer(spec.encoder):
+        raise BadInput("--algo sqil learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")
+    if spec.demos and algo != "sqil":
+        raise BadInput("--demos is for --algo sqil")
+    config = learner_config(spec)
+    if algo == "ppo" and is_policy_transfer(spec.encoder):
+        raise BadInput(f"policy-transfer finetunes a SAC policy; suite {spec.suite} has discrete actions (PPO)")
+    # A bad encoder is refused here (policy-transfer: its policy is pretrained later if the store has none).
+    resolve_representation(spec.encoder, spec.suite, spec.finetune, store, config=config, pretrain_missing=False)
+    demos: List[str] = []
+    if algo == "sqil":
+        from tarp_core.rl.sqil import default_demos
+
+        demos = ([str(spec.path(d)) for d in spec.demos] if spec.demos
+                 else [default_demos(store, spec.suite, task)])
+    return task, config, demos
+
+
+def run(spec: TransferSpec, store, progress: ProgressFn = no_progress) -> List[Outcome]:
+    """Train (or, with `reuse`, find or continue) each seed's run; one Outcome per seed, in seed order."""
+    import torch
+
+    previous = torch.get_num_threads()
+    if spec.threads is not None:
+        torch.set_num_threads(int(spec.threads))
+    try:
+        return _run(spec, store, progress)
+    finally:
+        torch.set_num_threads(previous)
+
+
+def _run(spec, store, progress) -> List[Outcome]:
+    from tarp_core.rl.policy_transfer import is_policy_transfer
+    from tarp_core.rl.transfer import resolve_representation
+    from tarp_core.store import RESUMABLE_STATUSES
+
+    task, config, demos = check(spec, store)
+    algo = learner(spec)
+    outcomes: Dict[int, Outcome] = {}
+    resume: Dict[int, int] = {}
+    if spec.reuse:
+        for seed, this in keys(spec, store, demos).items():
+            found = finished_run(store, this, checkpoint_present)
+            if found is not None:
+                outcomes[seed] = Outcome(found, "reused")
+            elif algo != "ppo" and (unfinished := store.find_by_key(this, RESUMABLE_STATUSES)) is not None:
+                resume[seed] = unfinished.id
+    fresh = [seed for seed in spec.seeds if seed not in outcomes and seed not in resume]
+    checkpoints = spec.path("checkpoints")
+    if resume:
+        from tarp_core.rl.transfer import resume_transfer
+
+        for run_id in resume_transfer(list(resume.values()), store, progress=progress, checkpoint_root=checkpoints,
+                                      device=spec.device):
+            outcomes[store.get_run(run_id).seed] = Outcome(run_id)
+    if fresh and is_policy_transfer(spec.encoder):  # pretrain the policy once, before the first seed
+        resolve_representation(spec.encoder, spec.suite, spec.finetune, store, config=config, progress=progress)
+    batch = len(fresh) if spec.seed_batch is None else int(spec.seed_batch)
+    for first in range(0, len(fresh), max(batch, 1)):
+        seeds = fresh[first:first + batch]
+        for seed, run_id in zip(seeds, _train(spec, task, algo, config, demos, seeds, store, progress, checkpoints)):
+            outcomes[seed] = Outcome(run_id)
+    return [outcomes[seed] for seed in spec.seeds]
+
+
+def _train(spec, task, algo, config, demos, seeds, store, progress, checkpoints) -> List[int]:
+    if algo == "ppo":  # one seed at a time, no resumption
+        from tarp_core.rl.ppo_transfer import ppo_transfer
+
+        return [ppo_transfer(spec.suite, task, spec.encoder, config, seed=seed, finetune=spec.finetune,
+                             distractors=spec.distractors, store=store, progress=progress,
+                             checkpoint_root=checkpoints, device=spec.device) for seed in seeds]
+    from tarp_core.rl.transfer import transfer_seeds
+
+    imitation = None
+    if algo == "sqil":
+        from tarp_core.rl.sqil import sqil_demos
+
+        imitation = sqil_demos(demos, config)
+    return transfer_seeds(spec.suite, task, spec.encoder, config, seeds, finetune=spec.finetune,
+                          distractors=spec.distractors, store=store, progress=progress, checkpoint_root=checkpoints,
+                          imitation=imitation, device=spec.device)
+
+
+def resume(run_ids: List[int], store, progress: ProgressFn = no_progress, workspace: Optional[str] = None,
+           device: str = "cpu") -> List[int]:
+    """Continue killed or interrupted SAC/SQIL transfer runs from their checkpoints under
+    <workspace>/checkpoints/ (default: the working directory's), in the same runs."""
+    from pathlib import Path
+
+    from tarp_core.rl.transfer import resume_transfer
+
+    root = Path(workspace or default_workspace()).resolve() / "checkpoints"
+    return resume_transfer(run_ids, store, progress=progress, checkpoint_root=root, device=device)

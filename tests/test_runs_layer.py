@@ -1,0 +1,204 @@
+"""The run layer (tarp_core.runs): specs round-trip, their keys are the keys the store gives the runs
+they make (and migration 0005 gives runs made before it), and a recipe reuses a run by key unless its
+files are gone."""
+
+import json
+import os
+import subprocess
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from sqlalchemy import text
+
+from helpers import REPO, walker_recipe, write_squares
+from tarp_core.runs import collect, expert, pretrain, probe, saliency, transfer
+from tarp_core.store import Store
+from tarp_core.store import engine as store_engine
+
+TINY_PRETRAIN = {"steps": 2, "batch_size": 8, "log_every": 1, "checkpoint_every": 2}
+TINY_SAC = {"steps": 40, "sac.initial_steps": 10, "eval_every": 20, "eval_episodes": 1, "sac.hidden": 32,
+            "sac.batch_size": 8, "eval_episode_steps": 10, "episode_steps": 20}
+
+
+def squares(root: Path, seed: int = 0) -> Path:
+    """<root>/datasets/dmc/<task>-expert.h5 of the three pretrain tasks (tiny square episodes)."""
+    folder = root / "datasets" / "dmc"
+    for i, task in enumerate(("stand", "walk", "walk_back")):
+        write_squares(folder / f"{task}-expert.h5", task, episodes=2, steps=6, seed=seed + i)
+    return folder
+
+
+def test_every_spec_round_trips_through_json(tmp_path):
+    specs = [collect.CollectSpec("dmc", ("walk", "stand"), episodes=3, env_options={"image_size": 32},
+                                 workspace=tmp_path),
+             expert.ExpertSpec("dmc", ("stand",), overrides={"steps": 10}, workspace=tmp_path),
+             pretrain.PretrainSpec("tarp-bc", suite="dmc", data=("datasets/dmc",), overrides=TINY_PRETRAIN,
+                                   workspace=tmp_path),
+             transfer.TransferSpec("dmc", "3", seeds=(0, 1), algo="sqil", demos=("d.h5",), overrides=TINY_SAC,
+                                   workspace=tmp_path),
+             probe.ProbeSpec("scratch", "background", data=("a.h5",), overrides={"steps": 3}, workspace=tmp_path),
+             saliency.SaliencySpec("4", frames=2, reduce="l2", workspace=tmp_path)]
+    for spec in specs:
+        values = json.loads(json.dumps(spec.to_dict()))
+        assert values["kind"] == spec.kind and values["workspace"] == str(tmp_path.resolve())
+        assert type(spec).from_dict(values) == spec
+    with pytest.raises(ValueError, match="not a probe spec"):
+        probe.ProbeSpec.from_dict(specs[0].to_dict())
+    with pytest.raises(ValueError, match="unknown pretrain spec fields: colour"):
+        pretrain.PretrainSpec.from_dict({**specs[2].to_dict(), "colour": "red"})
+
+
+def test_the_workspace_defaults_to_the_working_directory_and_is_recorded(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    spec = pretrain.PretrainSpec("atc")
+    assert spec.workspace == str(tmp_path.resolve()) and spec.to_dict()["workspace"] == spec.workspace
+
+
+_KEY_IN_A_FRESH_PROCESS = """
+import json, sys
+from tarp_core.runs import pretrain
+print(pretrain.key(pretrain.PretrainSpec.from_dict(json.loads(sys.argv[1]))))
+"""
+
+
+def test_a_key_is_stable_across_processes_and_changes_with_config_data_and_seed(tmp_path):
+    squares(tmp_path)
+    spec = pretrain.PretrainSpec("tarp-bc", suite="dmc", data=("datasets/dmc",), overrides=TINY_PRETRAIN,
+                                 workspace=tmp_path)
+    key = pretrain.key(spec)
+    there = subprocess.run([sys.executable, "-c", _KEY_IN_A_FRESH_PROCESS, json.dumps(spec.to_dict())],
+                           capture_output=True, text=True, cwd=REPO, check=True,
+                           env=dict(os.environ, PYTHONHASHSEED="123"))
+    assert there.stdout.strip() == key
+    runtime = replace(spec, overrides={**TINY_PRETRAIN, "threads": 2, "device": "cpu"})
+    assert pretrain.key(runtime) == key  # runtime keys do not make a run different
+    assert pretrain.key(replace(spec, overrides={**TINY_PRETRAIN, "lr": 3e-4})) != key
+    assert pretrain.key(replace(spec, overrides={**TINY_PRETRAIN, "seed": 1})) != key
+    assert pretrain.key(replace(spec, method="atc")) != key
+    write_squares(tmp_path / "datasets" / "dmc" / "walk-expert.h5", "walk", episodes=2, steps=6, seed=7)
+    assert pretrain.key(spec) != key  # other data: another checksum
+
+    run_spec = transfer.TransferSpec("dmc", "oracle", seeds=(0, 1), overrides=TINY_SAC, workspace=tmp_path)
+    keys = transfer.keys(run_spec)
+    assert len(set(keys.values())) == 2  # one run per seed
+    assert transfer.keys(replace(run_spec, device="cuda", threads=2, seed_batch=1)) == keys
+    assert transfer.keys(replace(run_spec, seeds=(1,)))[1] == keys[1]  # a seed's key is its own
+    assert transfer.keys(replace(run_spec, finetune=True)) != keys
+
+
+def test_the_key_of_a_spec_is_the_key_the_store_gives_its_run_and_reuse_needs_the_files(tmp_path):
+    squares(tmp_path)
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    spec = pretrain.PretrainSpec("tarp-bc", suite="dmc", overrides=TINY_PRETRAIN, workspace=tmp_path)
+    made = pretrain.run(spec, store)
+    record = store.get_run(made.run_id)
+    assert record.key == pretrain.key(spec, store) == pretrain.key(spec)  # the store's checksums are the bytes'
+    assert record.checkpoint_path.startswith(str(tmp_path / "checkpoints"))
+    assert pretrain.run(spec, store).run_id == made.run_id + 1  # without reuse a spec makes a run ...
+    again = pretrain.run(replace(spec, reuse=True), store)  # ... with it, the run of its key is found
+    assert (again.status, again.run_id) == ("reused", made.run_id + 1)
+    encoder = str(made.run_id)
+
+    probed = probe.run(probe.ProbeSpec(encoder, "state", overrides={"steps": 2, "log_every": 1}, workspace=tmp_path),
+                       store)
+    probe_spec = probe.ProbeSpec(encoder, "state", overrides={"steps": 2, "log_every": 1}, reuse=True,
+                                 workspace=tmp_path)
+    assert store.get_run(probed.run_id).key == probe.key(probe_spec, store)
+    assert probe.run(probe_spec, store).status == "reused"
+
+    maps_spec = saliency.SaliencySpec(encoder, frames=2, reuse=True, workspace=tmp_path)
+    drawn = saliency.run(maps_spec, store)
+    assert drawn.status == "done" and store.get_run(drawn.run_id).key == saliency.key(maps_spec, store)
+    assert drawn.result["png"].startswith(str(tmp_path / "reports" / "saliency"))
+    assert saliency.run(maps_spec, store).run_id == drawn.run_id
+    os.remove(drawn.result["png"])  # its output is gone: not done
+    redrawn = saliency.run(maps_spec, store)
+    assert redrawn.status == "done" and redrawn.run_id != drawn.run_id
+
+    os.remove(store.get_run(again.run_id).checkpoint_path)
+    os.remove(record.checkpoint_path)
+    remade = pretrain.run(replace(spec, reuse=True), store)
+    assert remade.status == "done" and remade.run_id > redrawn.run_id
+
+
+def test_collect_and_transfer_keys_are_their_runs_keys(tmp_path):
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    spec = collect.CollectSpec("dmc", ("walk",), episodes=1, max_steps=4, workspace=tmp_path)
+    [collected] = collect.run(spec, store)
+    assert collected.result.path == tmp_path / "datasets" / "dmc" / "walk-expert.h5"
+    assert store.get_run(collected.run_id).key == collect.key(spec, "walk")
+    [reused] = collect.run(replace(spec, reuse=True), store)
+    assert (reused.status, reused.run_id) == ("reused", collected.run_id)
+    os.remove(collected.result.path)  # gone: collected again
+    [again] = collect.run(replace(spec, reuse=True), store)
+    assert again.status == "done" and again.result.path.is_file()
+
+    run_spec = transfer.TransferSpec("dmc", "oracle", task="run", seeds=(0, 1), overrides=TINY_SAC,
+                                     distractors="none", workspace=tmp_path)
+    outcomes = transfer.run(run_spec, store)
+    keys = transfer.keys(run_spec)
+    assert [store.get_run(o.run_id).key for o in outcomes] == [keys[0], keys[1]]
+    assert all(store.get_run(o.run_id).checkpoint_path.startswith(str(tmp_path / "checkpoints")) for o in outcomes)
+    os.remove(store.get_run(outcomes[1].run_id).checkpoint_path)
+    redone = transfer.run(replace(run_spec, reuse=True), store)
+    assert [o.status for o in redone] == ["reused", "done"] and redone[0].run_id == outcomes[0].run_id
+
+
+def test_migration_0005_fills_the_keys_of_runs_made_before_it(tmp_path):
+    from alembic import command
+
+    from tarp_core.config import pretrain_config
+    from tarp_core.data.hdf5 import dataset_checksum
+
+    folder = squares(tmp_path)
+    files = sorted(str(p) for p in folder.glob("*.h5"))
+    url = f"sqlite:///{tmp_path}/runs.db"
+    engine = store_engine.create_store_engine(url)
+    config = {**pretrain_config("tarp-bc", "dmc", TINY_PRETRAIN), "threads": 3}
+    with engine.begin() as conn:
+        command.upgrade(store_engine._alembic_config(conn), "0004")
+        conn.execute(text("INSERT INTO runs (id, kind, method, suite, seed, config, status, created_at) VALUES "
+                          "(1, 'pretrain', 'tarp-bc', 'dmc', 0, :config, 'completed', '2026-01-01 00:00:00'), "
+                          "(2, 'pretrain', 'tarp-bc', 'dmc', 0, :config, 'interrupted', '2026-01-01 00:00:00')"),
+                     {"config": json.dumps(config)})
+        for i, path in enumerate(files, start=1):
+            conn.execute(text("INSERT INTO datasets (id, path, suite, task, policy, episodes, steps, size_bytes, "
+                              "checksum, supervision, created_at, updated_at) VALUES (:id, :path, 'dmc', 'x', "
+                              "'expert', 2, 12, 1, :sum, 'rewards', '2026-01-01', '2026-01-01')"),
+                         {"id": i, "path": path, "sum": dataset_checksum(path)})
+            conn.execute(text("INSERT INTO run_datasets (run_id, dataset_id) VALUES (1, :id), (2, :id)"), {"id": i})
+    engine.dispose()
+    with Store(url) as store:
+        spec = pretrain.PretrainSpec("tarp-bc", suite="dmc", overrides=TINY_PRETRAIN, workspace=tmp_path)
+        key = pretrain.key(spec, store)
+        assert store.get_run(1).key == store.get_run(2).key == key
+        assert store.find_by_key(key).id == 1
+        assert store.find_by_key(key, ("interrupted", "failed")).id == 2
+        assert store.find_by_key("no such key") is None
+
+
+def test_a_recipe_reuses_runs_by_key_and_makes_again_what_lost_its_files(tmp_path):
+    from tarp_core.recipes import load_recipe, run_recipe
+
+    path = tmp_path / "study.toml"
+    path.write_text(walker_recipe(["tarp-bc"], ["pretrained"]))
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    first = run_recipe(load_recipe(str(path)), "tiny", store, root=tmp_path)
+    assert not first.failed and {j.status for j in first.jobs} == {"done"}
+    second = run_recipe(load_recipe(str(path)), "tiny", store, root=tmp_path)
+    assert {j.status for j in second.jobs} == {"reused"}
+    assert [j.run_id for j in second.jobs] == [j.run_id for j in first.jobs]
+
+    pretrained = next(j for j in first.jobs if j.stage == "pretrain")
+    os.remove(store.get_run(pretrained.run_id).checkpoint_path)  # the encoder file is gone from this machine
+    data = next(j for j in first.jobs if j.stage == "collect")
+    os.remove(data.output)  # and one dataset
+    third = run_recipe(load_recipe(str(path)), "tiny", store, root=tmp_path)
+    statuses = {j.key: j.status for j in third.jobs}
+    assert not third.failed
+    assert statuses[data.key] == "done" and os.path.isfile(data.output)  # recollected
+    remade = next(j for j in third.jobs if j.stage == "pretrain")
+    assert remade.status == "done" and remade.run_id != pretrained.run_id
+    assert all(j.status == "done" for j in third.jobs if j.stage == "transfer")  # on the new encoder
