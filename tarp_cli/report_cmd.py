@@ -50,7 +50,8 @@ def register(app: typer.Typer) -> None:
             help="transfer: a row per method and task; aggregate: a row per method and suite over all "
                  "seeds and tasks (IQM, mean, optimality gap, steps to --fraction); cost: wall time of the "
                  "selected runs of every kind, a row per kind, method and size (median and total seconds, "
-                 "processes, steps/s), to plan a study; there --task keeps pretraining and probe runs, which serve every task."),
+                 "processes, steps/s), to plan a study; there --task keeps pretraining and probe runs, which "
+                 "serve every task."),
         at: Optional[str] = typer.Option(
             None, "--at", metavar="STEPS",
             help="For --table transfer: add each method's mean return at these env steps (comma list, e.g. "
@@ -59,7 +60,8 @@ def register(app: typer.Typer) -> None:
         reference: Optional[str] = typer.Option(
             None, "--reference", metavar="METHOD",
             help="Compare every method with METHOD (a method of the table, e.g. scratch): the env steps its "
-                 "mean curve needs to reach METHOD's final return ('not reached' if never) and, with --at, "
+                 "mean curve needs to reach METHOD's final return ('not reached by N' if it does not within "
+                 "the steps all its seeds cover) and, with --at, "
                  "its return / METHOD's at each step (ratio of means, 95% bootstrap interval over both's "
                  "seeds). With --table aggregate: the env steps to METHOD's final normalised score."),
         fraction: float = typer.Option(

@@ -202,7 +202,8 @@ def test_study_columns_in_the_text_table_json_and_csv(report):
     assert cells["atc"]["return @ 150,000 (mean [95% CI], seeds reached)"].endswith("(2/3)")
     assert cells["tarp-bc"]["return @ 100,000 / scratch's [95% CI]"].startswith("4.67 [")
     assert cells["tarp-bc"]["env steps to scratch's final return"] == "50,000"
-    assert cells["vae"]["env steps to scratch's final return"] == "not reached"
+    assert cells["vae"]["env steps to scratch's final return"] == "not reached by 200,000"
+    assert cells["atc"]["env steps to scratch's final return"] == "not reached by 100,000"  # its common span
     doc = json.loads(format_json(report.rows))
     tarp = next(r for r in doc["rows"] if r["method"] == "tarp-bc")
     assert tarp["return_at_100000_mean"] == pytest.approx(140.0) and tarp["return_at_100000_seeds"] == 3

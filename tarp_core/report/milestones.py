@@ -8,7 +8,8 @@ compares with a reference method such as scratch (--reference).
 - Against the reference: the ratio of the row's mean at each step to the reference's mean at the same
   step on the same (suite, task), its interval resampling the seeds of both (stats.ratio_ci); and the
   first evaluation step at which the row's mean-over-seeds curve (aggregate_table.mean_curve) reaches
-  the reference's final mean return (the transfer table's "return @ last step" of the reference).
+  the reference's final mean return (the transfer table's "return @ last step" of the reference). The
+  mean curve spans the steps all the row's seeds cover, so "not reached by N" names where that ends.
   Like the aggregate table's steps to X%, that step is read off the mean curve and has no interval.
 """
 

@@ -167,7 +167,9 @@ def _fmt_ratio(at) -> str:
 def _fmt_reached(r: ReportRow) -> str:
     if r.reached_reference is None:
         return "-"
-    return _fmt_steps(r.steps_to_reference) if r.reached_reference else "not reached"
+    if r.reached_reference:
+        return _fmt_steps(r.steps_to_reference)
+    return f"not reached by {_fmt_steps(r.last_step)}"  # the end of the span all its seeds cover
 
 
 def study_cells(r: ReportRow, reference: bool) -> list:
