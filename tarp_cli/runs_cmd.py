@@ -195,3 +195,28 @@ def _status(status: str) -> str:
 def _text(value) -> str:
     """A plain value for a rich table cell (markup in it shown literally)."""
     return "-" if value is None else escape(str(value))
+
+
+@runs_app.command("backup")
+def backup_command(
+    dest: str = typer.Argument(..., help="The file to write, e.g. docs/studies/walker-study.db."),
+    force: bool = typer.Option(False, "--force", help="Overwrite DEST if it exists."),
+    as_json: bool = typer.Option(False, "--json", help="Print the copy's path and counts as JSON."),
+):
+    """Copy an SQLite store (--db) to DEST while runs may be writing to it: one consistent file of every
+    run, metric, tag and dataset record, to share a study (tarp report --db sqlite:///DEST reads it).
+    Datasets and checkpoints are not copied: a recipe run against the copy makes the files it misses again."""
+    from tarp_core.store import Store
+    from tarp_core.store.backup import backup_sqlite_store
+
+    store = get_store()
+    path = backup_sqlite_store(store.url, dest, force=force)
+    copy = Store(f"sqlite:///{path.resolve()}")
+    runs = copy.list_runs()
+    summary = {"path": str(path), "runs": len(runs), "completed": sum(r.status == "completed" for r in runs),
+               "bytes": path.stat().st_size}
+    if as_json:
+        typer.echo(json.dumps(summary))
+        return
+    console.print(f"{escape(str(path))}: {summary['runs']} runs ({summary['completed']} completed), "
+                  f"{summary['bytes'] / 1e6:.1f} MB")
