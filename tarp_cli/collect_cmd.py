@@ -84,9 +84,9 @@ def collect_command(
     Each file is written as <file>.partial, one flushed episode at a time, and renamed when complete; an interrupted collection continues with --resume. Every file is recorded in the store with its checksum (see tarp datasets list).
     """
     from tarp_core.config import parse_overrides
-    from tarp_core.runs.collect import plan_collection, run_collection
     from tarp_core.envs import ENV_OPTIONS, env_options, get_suite
     from tarp_core.envs.distractors import DistractorSpec
+    from tarp_core.runs import collect
 
     options, other = env_options(parse_overrides(set_))
     if other:
@@ -96,23 +96,13 @@ def collect_command(
         raise BadInput("--resume and --force exclude each other: keep the finished episodes or start over")
     distractors = str(DistractorSpec.parse(distractors).with_difficulty(difficulty))
     suite = get_suite(env)
-    task_names = resolve_tasks(suite, tasks)
-    out_path = None
-    if out.suffix == ".h5":
-        if len(task_names) != 1:
-            raise BadInput(f"--out {out} names one file, but {len(task_names)} tasks are collected; "
-                           f"give a folder instead")
-        out_path = out
-    # Every request is checked (names, policies, files) before anything is written.
-    plans = [plan_collection(env, task, policy, episodes, out_dir=out, seed=seed, workers=workers,
-                             resume=resume, force=force, distractors=distractors, supervision=supervision,
-                             max_steps=max_steps, out_path=out_path, env_options=options)
-             for task in task_names]
+    spec = collect.CollectSpec(env, tuple(resolve_tasks(suite, tasks)), policy=policy, episodes=episodes, seed=seed,
+                               workers=workers, distractors=distractors, supervision=supervision,
+                               max_steps=max_steps, env_options=options, out=str(out), resume=resume, force=force)
+    collect.output_path(spec, spec.tasks[0])  # --out naming one file of several tasks is refused first
     store = get_store()
-    results = []
     with rich_progress("episodes") as progress:
-        for plan in plans:
-            results.append(run_collection(plan, store=store, progress=progress))
+        results = [outcome.result for outcome in collect.run(spec, store, progress)]
 
     if as_json:
         typer.echo(json.dumps([r.as_dict() for r in results], indent=2))

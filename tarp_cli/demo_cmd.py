@@ -1,7 +1,6 @@
 """`tarp demo`: the whole chain at tiny scale in a fresh directory."""
 
 import json
-import os
 import time
 from pathlib import Path
 
@@ -29,19 +28,16 @@ def demo(
     `run`, and write the report PNG: the paper's comparison in miniature (a few minutes on 2 cores)."""
     import torch
 
-    from tarp_core.config import sac_config
-    from tarp_core.runs.collect import collect
     from tarp_core.envs import get_suite
-    from tarp_core.objectives.trainer import pretrain
     from tarp_core.report import format_markdown, transfer_report, write_transfer_plots
-    from tarp_core.rl.transfer import transfer
+    from tarp_core.runs import collect, pretrain, transfer
     from tarp_core.store import Store
 
     directory = directory.resolve()
     if directory.exists() and any(directory.iterdir()) and not force:
         raise BadInput(f"{directory} is not empty; pass --force to reuse it or --dir to pick another folder")
     directory.mkdir(parents=True, exist_ok=True)
-    os.chdir(directory)  # every default path (datasets/, checkpoints/, reports/) lands in the demo folder
+    workspace = str(directory)  # every file (datasets/, checkpoints/, reports/) lands in the demo folder
     store = Store(f"sqlite:///{directory / 'runs.db'}")
     suite = get_suite("dmc")
     torch.set_num_threads(1)  # two threads stall whenever another job holds a core (docs/results.md)
@@ -49,24 +45,26 @@ def demo(
 
     with rich_progress("steps") as progress:
         console.rule("1/4 collect expert data")
-        files = [str(collect("dmc", task, "expert", episodes, out_dir="datasets", workers=workers,
-                             max_steps=max_steps, store=store, progress=progress, resume=force))
-                 for task in suite.pretrain_tasks]
+        data = collect.CollectSpec("dmc", suite.pretrain_tasks, policy="expert", episodes=episodes, workers=workers,
+                                   max_steps=max_steps, resume=force, workspace=workspace)
+        files = [str(outcome.result.path) for outcome in collect.run(data, store, progress)]
         console.rule("2/4 pretrain encoders")
         encoders = {}
         for method in ("tarp-bc", "atc"):
-            result = pretrain(store, method, files, suite="dmc",
-                              overrides={"steps": pretrain_steps, "checkpoint_every": pretrain_steps,
-                                         "log_every": 50}, progress=progress)
-            encoders[method] = result["run_id"]
+            spec = pretrain.PretrainSpec(method, suite="dmc", data=tuple(files),
+                                         overrides={"steps": pretrain_steps, "checkpoint_every": pretrain_steps,
+                                                    "log_every": 50}, workspace=workspace)
+            encoders[method] = pretrain.run(spec, store, progress).run_id
         console.rule("3/4 transfer to run")
-        config = sac_config("dmc", "small", {"steps": transfer_steps, "sac.initial_steps": 1000,
-                                             "eval_every": transfer_steps // 4, "eval_episodes": 1})
+        overrides = {"steps": transfer_steps, "sac.initial_steps": 1000, "eval_every": transfer_steps // 4,
+                     "eval_episodes": 1}
         for label, source in [*encoders.items(), ("scratch", "scratch")]:
-            transfer("dmc", suite.target_tasks[0], str(source), config, seed=0, store=store, progress=progress)
+            spec = transfer.TransferSpec("dmc", str(source), task=suite.target_tasks[0], seeds=(0,), size="small",
+                                         overrides=overrides, workspace=workspace)
+            transfer.run(spec, store, progress)
         console.rule("4/4 report")
         report = transfer_report(store, suite="dmc", task=suite.target_tasks[0])
-        plots = write_transfer_plots(report, out="reports")
+        plots = write_transfer_plots(report, out=directory / "reports")
 
     # The result goes to stdout (progress and section rules draw on stderr).
     typer.echo(format_markdown(report.rows))

@@ -38,11 +38,10 @@ def train(
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Train a state-based SAC expert per task; keeps the best evaluated actor (mean of eval episodes)."""
-    from tarp_core.config import expert_config, parse_overrides
-    from tarp_core.envs import get_suite
-    from tarp_core.policies.expert import WEIGHTS_DIR
-    from tarp_core.rl.expert_training import open_expert_run, train_experts
+    from tarp_core.config import parse_overrides
     from tarp_core.devices import resolve_device
+    from tarp_core.envs import get_suite
+    from tarp_core.runs import expert
 
     resolve_device(device)  # a missing GPU is refused before anything starts
 
@@ -53,25 +52,20 @@ def train(
         overrides["steps"] = steps
     if stop_at is not None:
         overrides["stop_at_return"] = stop_at
-    config = expert_config(overrides)
-    out_dir = out or WEIGHTS_DIR
-    default_state = Path("checkpoints") / f"expert-{env}-{'-'.join(tasks)}-seed{seed}" / "train.pt"
+    spec = expert.ExpertSpec(env, tuple(tasks), seed=seed, overrides=overrides,
+                             out=None if out is None else str(out), state=None if state is None else str(state),
+                             overwrite=overwrite, threads=threads, device=device)
     store = get_store()
-    active, state = open_expert_run(store, state or default_state, config, explicit=state is not None,
-                                    suite=env, tasks=tasks, seed=seed)
-    with active as run, rich_progress("steps") as progress:
-        result = train_experts(env, tasks, config, out_dir, seed=seed, run=run, progress=progress, threads=threads,
-                               overwrite=overwrite, state_path=state, device=device)
-        for info in result.values():
-            run.add_artifact("checkpoint", info["path"])
-        run.update_config({"results": result})
+    with rich_progress("steps") as progress:
+        outcome = expert.run(spec, store, progress)
+    result = outcome.result
     if as_json:
-        typer.echo(json.dumps({"run_id": run.id, "experts": result}, indent=2))
+        typer.echo(json.dumps({"run_id": outcome.run_id, "experts": result}, indent=2))
     else:
         for t, info in result.items():
             console.print(f"{env}/{t}: eval return {info['eval_return']:.1f} at {info['agent_steps']} agent steps "
                           f"-> {info['path']}")
-        console.print(f"run {run.id}")
+        console.print(f"run {outcome.run_id}")
 
 
 def list_experts(as_json: bool = typer.Option(False, "--json")):

@@ -79,10 +79,9 @@ def pretrain_command(
     Batches come from the datasets in memory; metrics go to the store (--db) every log_every steps, the full training state to the checkpoint folder every checkpoint_every steps, and the encoder to <folder>/encoder.pt at the end. Transfer it with: tarp transfer --encoder <run id>.
     """
     from tarp_core.config import parse_overrides
-    from tarp_core.data.offline import default_datasets, default_suite, find_datasets
     from tarp_core.envs import get_suite
     from tarp_core.objectives import check_method
-    from tarp_core.objectives.trainer import pretrain
+    from tarp_core.runs import pretrain
 
     check_method(method)
     if device is not None:
@@ -91,7 +90,6 @@ def pretrain_command(
         resolve_device(device)  # a missing GPU is refused before anything is read
     if env is not None:
         get_suite(env)  # an unknown env is refused before anything is read
-    files = find_datasets(data) if data else default_datasets(get_suite(env or default_suite()))
     values: Dict = parse_overrides(overrides or [])
     if steps is not None:
         values["steps"] = steps
@@ -103,11 +101,11 @@ def pretrain_command(
         values["threads"] = threads
     if device is not None:
         values["device"] = device
+    spec = pretrain.PretrainSpec(method, suite=env, data=tuple(data or ()), overrides=values, out=out)
 
     try:
         with rich_progress("steps") as progress:
-            result = pretrain(get_store(), method, files, suite=env, overrides=values, checkpoint_dir=out,
-                              progress=progress)
+            result = pretrain.run(spec, get_store(), progress).result
     except KeyboardInterrupt as err:
         for note in getattr(err, "__notes__", []):
             console.print(escape(note), highlight=False)
@@ -121,8 +119,8 @@ def pretrain_command(
     console.print(f"pretrain run {result['run_id']}{resumed}: {method} on {suite.name} ({', '.join(result['tasks'])}), "
                   f"{result['steps']} steps on {result['dataset_steps']} dataset steps from "
                   f"{len(result['datasets'])} files", highlight=False)
-    shown = {k: v for k, v in result["metrics"].items() if k != "samples_per_s"}
-    console.print("  " + "  ".join(f"{k} {v:.4g}" for k, v in shown.items()), highlight=False)
+    metrics = {k: v for k, v in result["metrics"].items() if k != "samples_per_s"}
+    console.print("  " + "  ".join(f"{k} {v:.4g}" for k, v in metrics.items()), highlight=False)
     console.print(f"encoder checkpoint: {escape(result['checkpoint'])}", highlight=False)
     console.print(f"next: tarp transfer --env {suite.name} --task {suite.target_tasks[0]} --encoder "
                   f"{result['run_id']}", highlight=False)

@@ -42,9 +42,10 @@ def probe_command(
     score it on held-out episodes. The probe is a run of kind probe in the store (parent: the encoder's
     pretrain run); compare methods with: tarp report --plot probe.
     """
-    from tarp_core.analysis.probe import probe, probe_config, probe_summary
+    from tarp_core.analysis.probe import probe_config
     from tarp_core.config import parse_overrides
     from tarp_core.devices import resolve_device
+    from tarp_core.runs import probe
 
     resolve_device(device)  # a missing GPU is refused before anything starts
 
@@ -54,10 +55,10 @@ def probe_command(
     if seed is not None:
         values["seed"] = seed
     probe_config(target, values)  # an unknown target or hyperparameter is refused before anything is read
+    spec = probe.ProbeSpec(encoder, target, data=tuple(data or ()), overrides=values, threads=threads, device=device)
     store = get_store()
     with rich_progress("steps") as progress:
-        run_id = probe(encoder, target, store, files=data, overrides=values, threads=threads, progress=progress, device=device)
-    result = probe_summary(store, run_id)
+        result = probe.run(spec, store, progress).result
 
     if as_json:
         typer.echo(json.dumps(result, indent=2))

@@ -43,19 +43,20 @@ def saliency_command(
     Recorded as a probe run (config target saliency) with the PNG and the maps as artifacts; lay methods
     side by side with: tarp report --plot saliency.
     """
-    from tarp_core.analysis.saliency import REDUCTIONS, saliency, saliency_summary
-    from tarp_core.errors import unknown
+    from tarp_core.analysis.saliency import REDUCTIONS
     from tarp_core.devices import resolve_device
+    from tarp_core.errors import unknown
+    from tarp_core.runs import saliency
 
     resolve_device(device)  # a missing GPU is refused before anything starts
 
     if reduce not in REDUCTIONS:
         raise unknown("saliency reduction", reduce, REDUCTIONS)
+    spec = saliency.SaliencySpec(encoder, data=tuple(data or ()), frames=frames, seed=seed, reduce=reduce,
+                                 out=out or saliency.DEFAULT_OUT, threads=threads, device=device)
     store = get_store()
     with rich_progress("frames") as progress:
-        run_id = saliency(encoder, store, files=data, frames=frames, seed=seed, reduce=reduce, out_dir=out,
-                          threads=threads, progress=progress, device=device)
-    result = saliency_summary(store, run_id)
+        result = saliency.run(spec, store, progress).result
     if as_json:
         typer.echo(json.dumps(result, indent=2))
         return

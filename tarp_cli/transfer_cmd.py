@@ -77,85 +77,33 @@ def transfer(
     import torch
 
     from tarp_core.devices import resolve_device
+    from tarp_core.runs import transfer as transfer_run
 
     resolve_device(device)  # a missing GPU is refused before anything starts
     torch.set_num_threads(threads)
     if resume is not None:
-        return _resume(resume, device, as_json)
+        run_ids = parse_seeds(resume, "--resume")
+        store = get_store()
+        with rich_progress("env steps") as progress:
+            done = transfer_run.resume(run_ids, store, os.getcwd(), progress=progress, device=device)
+        return _print_results(store, done, as_json)
     if encoder is None:
         raise BadInput("--encoder is required (a pretrain run id, a checkpoint file, scratch, oracle or "
                        "policy-transfer), unless --resume names runs to continue")
 
-    from tarp_core.config import parse_overrides, sac_config
-    from tarp_core.envs import get_suite
-    from tarp_core.envs.distractors import DistractorSpec
-    from tarp_core.rl.policy_transfer import is_policy_transfer
-    from tarp_core.rl.transfer import resolve_representation
-    from tarp_core.rl.transfer import transfer_seeds
+    from tarp_core.config import parse_overrides
 
-    suite = get_suite(env)
-    task = suite.check_task(task or suite.target_tasks[0])
-    seed_list = parse_seeds(seeds)
-    DistractorSpec.parse(distractors)
     overrides = parse_overrides(set_)
     if steps is not None:
         overrides["steps"] = steps
-    if algo not in (None, "sac", "sqil"):
-        raise BadInput(f"unknown --algo {algo!r}; accepted: sac, sqil")
-    if algo is not None and suite.discrete:
-        raise BadInput(f"--algo {algo} needs continuous actions; suite {env} has discrete actions (PPO, no --algo)")
-    if algo == "sqil" and is_policy_transfer(encoder):
-        raise BadInput("--algo sqil learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")
-    if demos is not None and algo != "sqil":
-        raise BadInput("--demos is for --algo sqil")
-    if algo == "sqil":
-        from tarp_core.config import sqil_config
-        from tarp_core.rl.sqil import sqil_demos
-
-        config = sqil_config(env, size, overrides)
-    elif suite.discrete:  # PPO (appendix D's ViZDoom learner) for discrete actions
-        from tarp_core.config import ppo_config
-        from tarp_core.rl.ppo_transfer import ppo_transfer
-
-        config = ppo_config(env, size, overrides)
-    else:
-        config = sac_config(env, size, overrides)
-    if suite.discrete and is_policy_transfer(encoder):
-        raise BadInput(f"policy-transfer finetunes a SAC policy; suite {env} has discrete actions (PPO)")
+    spec = transfer_run.TransferSpec(env, encoder, task=task, seeds=tuple(parse_seeds(seeds)), algo=algo, size=size,
+                                     finetune=finetune, distractors=distractors, overrides=overrides,
+                                     demos=() if demos is None else (demos,), seed_batch=seed_batch, device=device)
     store = get_store()
-    # Refuse a bad encoder before any run starts (policy-transfer: pretrain its policy if the store has none).
-    resolve_representation(encoder, env, finetune, store, config=config, pretrain_missing=False)
-    if algo == "sqil":  # refuse missing demos before any run starts, then read them once per batch
-        from tarp_core.rl.sqil import default_demos
-
-        demos = os.path.abspath(demos) if demos is not None else default_demos(store, env, task)
-    batch = len(seed_list) if seed_batch is None else seed_batch
-    batches = [seed_list[i:i + batch] for i in range(0, len(seed_list), batch)]
-    run_ids = []
+    transfer_run.check(spec, store)  # refused before any run starts and before the progress bars
     with rich_progress("env steps") as progress:
-        if is_policy_transfer(encoder):  # pretrain the policy once, before the first seed
-            resolve_representation(encoder, env, finetune, store, config=config, progress=progress)
-        for seeds_now in batches:
-            if suite.discrete:
-                run_ids += [ppo_transfer(env, task, encoder, config, seed=seed, finetune=finetune,
-                                         distractors=distractors, store=store, progress=progress, device=device)
-                            for seed in seeds_now]
-                continue
-            imitation = sqil_demos(demos, config) if algo == "sqil" else None
-            run_ids += transfer_seeds(env, task, encoder, config, seeds_now, finetune=finetune,
-                                      distractors=distractors, store=store, progress=progress,
-                                      imitation=imitation, device=device)
-    _print_results(store, run_ids, as_json)
-
-
-def _resume(resume: str, device: str, as_json: bool) -> None:
-    from tarp_core.rl.transfer import resume_transfer
-
-    run_ids = parse_seeds(resume, "--resume")
-    store = get_store()
-    with rich_progress("env steps") as progress:
-        done = resume_transfer(run_ids, store, progress=progress, device=device)
-    _print_results(store, done, as_json)
+        outcomes = transfer_run.run(spec, store, progress)
+    _print_results(store, [o.run_id for o in outcomes], as_json)
 
 
 def _print_results(store, run_ids, as_json: bool) -> None:

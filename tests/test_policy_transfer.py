@@ -11,6 +11,7 @@ from tarp_core.objectives import make_objective
 from tarp_core.objectives.policy_bc import PolicyBC
 from tarp_core.objectives.trainer import pretrain, train
 from tarp_core.rl.transfer import _Agent, _build_sac, resolve_representation, transfer
+from tarp_core.runs.transfer import TransferSpec, ensure_policy
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
@@ -76,14 +77,20 @@ def test_policy_transfer_pretrains_a_policy_when_the_store_has_none(dmc_data, tm
                             else PolicyBC.defaults, key, value)
     store = Store(f"sqlite:///{tmp_path}/runs.db")
     config = sac_config("dmc", "small", TINY)
-    unresolved = resolve_representation("policy-transfer", "dmc", False, store, config=config, pretrain_missing=False)
+    unresolved = resolve_representation("policy-transfer", "dmc", False, store, config=config)
     assert unresolved.encoder is None and store.list_runs() == []
+    with pytest.raises(BadInput, match="no completed policy-bc run in the store fits this SAC actor"):
+        transfer("dmc", "run", "policy-transfer", config, distractors="none", store=store,
+                 checkpoint_root=tmp_path / "ckpt")
+    spec = TransferSpec("dmc", "policy-transfer", overrides=TINY, workspace=dmc_data)
+    made = ensure_policy(spec, config, store)  # the run layer pretrains it, on the workspace's datasets
     rep = resolve_representation("policy-transfer", "dmc", False, store, config=config)
     [run] = store.list_runs(kind="pretrain")
-    assert (run.method, run.status, rep.parent_run) == ("policy-bc", "completed", run.id)
+    assert (run.method, run.status, rep.parent_run, made) == ("policy-bc", "completed", run.id, run.id)
     assert run.config["policy.hidden"] == 32  # sized to fit this SAC actor
-    # A second resolve reuses it; an actor of another width does not fit it and names the fix.
-    assert resolve_representation("policy-transfer", "dmc", False, store, config=config).parent_run == run.id
+    assert run.checkpoint_path.startswith(str(dmc_data / "checkpoints"))
+    # A second look-up reuses it; an actor of another width does not fit it and names the fix.
+    assert ensure_policy(spec, config, store) == run.id
     wide = sac_config("dmc", "small", dict(TINY, **{"sac.hidden": 64}))
     with pytest.raises(BadInput, match="--set policy.hidden=64"):
         resolve_representation(f"policy-transfer:{run.id}", "dmc", False, store, config=wide)

@@ -1,8 +1,9 @@
 """The policy-transfer baseline: a BC policy pretrained on all pretraining tasks, finetuned by SAC.
 
 `--encoder policy-transfer` uses the latest completed `policy-bc` pretrain run of the
-suite whose policy head fits the downstream SAC actor (`sac.hidden`, `sac.layers`),
-and pretrains one on the suite's default datasets when the store holds none;
+suite whose policy head fits the downstream SAC actor (`sac.hidden`, `sac.layers`);
+the run layer (tarp_core.runs.transfer) pretrains one on the suite's default datasets when the store
+holds none;
 `--encoder policy-transfer:<run id>` names the run. SAC then starts from the whole
 pretrained policy: the encoder (trained further by the critic, as with --finetune)
 and the actor's weights; only the critics start from scratch.
@@ -11,7 +12,6 @@ and the actor's weights; only the critics start from scratch.
 from typing import Dict, Optional, Tuple
 
 from tarp_core.errors import BadInput
-from tarp_core.progress import ProgressFn, no_progress
 
 NAME = "policy-transfer"
 POLICY_METHOD = "policy-bc"
@@ -35,9 +35,9 @@ def _explicit_run(source: str) -> Optional[int]:
     return int(text)
 
 
-def policy_run(source: str, suite: str, config: Dict, store, pretrain_missing: bool = True,
-               progress: ProgressFn = no_progress, threads: int = 1) -> Optional[int]:
-    """The id of the policy-bc pretrain run that `source` means (pretraining one if allowed and needed)."""
+def policy_run(source: str, suite: str, config: Dict, store) -> Optional[int]:
+    """The id of the policy-bc pretrain run that `source` means: the one it names, else the store's newest
+    completed one whose policy fits this SAC actor, else None (tarp_core.runs.transfer pretrains one)."""
     explicit = _explicit_run(source)
     if explicit is not None:
         run = store.get_run(explicit)
@@ -55,16 +55,12 @@ def policy_run(source: str, suite: str, config: Dict, store, pretrain_missing: b
     for run in reversed(store.list_runs(kind="pretrain", method=POLICY_METHOD, suite=suite, status="completed")):
         if _head_fits(run.config, config):
             return run.id
-    if not pretrain_missing:
-        return None
-    from tarp_core.data.offline import default_datasets
-    from tarp_core.envs import get_suite
-    from tarp_core.objectives.trainer import pretrain
+    return None
 
-    overrides = {"policy.hidden": int(config["sac.hidden"]), "policy.layers": int(config["sac.layers"]),
-                 "threads": int(threads)}
-    result = pretrain(store, POLICY_METHOD, default_datasets(get_suite(suite)), suite, overrides, progress=progress)
-    return int(result["run_id"])
+
+def policy_overrides(config: Dict) -> Dict:
+    """The policy-bc hyperparameters that make its policy fit the SAC actor of `config`."""
+    return {"policy.hidden": int(config["sac.hidden"]), "policy.layers": int(config["sac.layers"])}
 
 
 def load_policy(run_id: int, store, expect: Dict, suite: str) -> Tuple[object, Dict, Dict]:

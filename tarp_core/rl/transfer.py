@@ -59,13 +59,13 @@ class Representation:
     scratch: bool = False          # the encoder is drawn at random per seed
 
 
-def resolve_representation(source: str, suite: str, finetune: bool, store=None, config: Optional[Dict] = None,
-                           pretrain_missing: bool = True, progress: ProgressFn = no_progress) -> Representation:
+def resolve_representation(source: str, suite: str, finetune: bool, store=None,
+                           config: Optional[Dict] = None) -> Representation:
     """`scratch`, `oracle`, `policy-transfer[:<run id>]`, a pretrain run id or an encoder checkpoint path.
 
     policy-transfer needs the SAC `config` (its actor must fit the pretrained policy) and the
-    store; it pretrains the policy when the store has none and `pretrain_missing` allows it
-    (otherwise its representation has no encoder yet: a check, not a result).
+    store; while the store holds no policy that fits, its representation has no encoder yet (a check,
+    not a result: tarp_core.runs.transfer pretrains the policy first).
     """
     from tarp_core.encoders import load_encoder
     from tarp_core.nets import ConvEncoder
@@ -76,8 +76,7 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
     if policy_transfer.is_policy_transfer(source):
         if store is None or config is None:
             raise BadInput("policy-transfer needs the experiment store and the SAC config")
-        run_id = policy_transfer.policy_run(source, suite, config, store, pretrain_missing, progress,
-                                            threads=torch.get_num_threads())
+        run_id = policy_transfer.policy_run(source, suite, config, store)
         if run_id is None:
             return Representation("trained", policy_transfer.NAME)
         encoder, ckpt, actor = policy_transfer.load_policy(run_id, store, expect, suite)
@@ -214,7 +213,11 @@ def transfer_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequ
     s = get_suite(suite)
     s.check_task(task)
     torch_device = resolve_device(device)
-    rep = resolve_representation(source, suite, finetune, store, config=config, progress=progress)
+    rep = resolve_representation(source, suite, finetune, store, config=config)
+    if rep.kind == "trained" and rep.encoder is None:  # policy-transfer before its policy was pretrained
+        raise BadInput(f"no completed policy-bc run in the store fits this SAC actor; pretrain one with `tarp pretrain "
+                       f"--method policy-bc --env {suite} --set policy.hidden={config['sac.hidden']} --set "
+                       f"policy.layers={config['sac.layers']}`")
     if imitation is not None:
         if rep.actor is not None:
             raise BadInput("SQIL learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")

@@ -32,17 +32,14 @@ class PretrainSpec(SpecBase):
 
 
 def input_files(spec: PretrainSpec) -> List[str]:
-    """The dataset files the run reads (absolute paths)."""
-    from pathlib import Path
-
+    """The dataset files the run reads, under the workspace unless named absolutely."""
     from tarp_core.data.offline import default_datasets, default_suite, find_datasets
     from tarp_core.envs import get_suite
 
     if spec.data:
-        return [str(Path(f).resolve()) for f in find_datasets([str(spec.path(d)) for d in spec.data])]
+        return find_datasets([str(spec.path(d)) for d in spec.data])
     root = spec.path("datasets")
-    files = default_datasets(get_suite(spec.suite or default_suite(root)), root=root)
-    return [str(Path(f).resolve()) for f in files]
+    return default_datasets(get_suite(spec.suite or default_suite(root)), root=root)
 
 
 def resolved(spec: PretrainSpec, files: List[str]) -> Tuple[str, Dict]:

@@ -3,7 +3,7 @@
 A spec is a frozen dataclass naming what to run (`to_dict()` / `from_dict()` round-trip it through
 JSON types). Its `workspace` is an absolute folder (default: the working directory when the spec is
 made, recorded in the spec): every file a run makes or finds by default is under it (datasets/,
-checkpoints/, reports/saliency/). Its key is `tarp_core.store.keys.run_key` of its resolved config,
+checkpoints/, reports/saliency/); nothing depends on the working directory of the process that runs it. Its key is `tarp_core.store.keys.run_key` of its resolved config,
 the checksums of its input data and its seed: the key the store gives the run it makes.
 """
 
@@ -53,8 +53,18 @@ class SpecBase:
         return cls(**{k: v for k, v in values.items() if k in names})
 
     def path(self, *parts) -> Path:
-        """A path under the workspace; an absolute `parts[0]` stands for itself."""
-        return Path(self.workspace).joinpath(*map(str, parts))
+        return workspace_path(self.workspace, *parts)
+
+
+def workspace_path(workspace, *parts) -> Path:
+    """A path under `workspace` (an absolute `parts[0]` stands for itself). Spelt relative when the
+    workspace is the working directory (so a command's messages read as the user named the paths),
+    absolute otherwise; evaluated where the run runs, so on another node it is absolute."""
+    relative = Path(*map(str, parts))
+    if relative.is_absolute():
+        return relative
+    workspace = Path(workspace).expanduser().resolve()
+    return relative if Path.cwd() == workspace else workspace / relative
 
 
 def spec_key(kind: str, method: Optional[str], suite: Optional[str], task: Optional[str], seed: Optional[int],

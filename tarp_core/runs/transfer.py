@@ -109,7 +109,7 @@ def check(spec: TransferSpec, store) -> Tuple[str, Dict, List[str]]:
     if algo == "ppo" and is_policy_transfer(spec.encoder):
         raise BadInput(f"policy-transfer finetunes a SAC policy; suite {spec.suite} has discrete actions (PPO)")
     # A bad encoder is refused here (policy-transfer: its policy is pretrained later if the store has none).
-    resolve_representation(spec.encoder, spec.suite, spec.finetune, store, config=config, pretrain_missing=False)
+    resolve_representation(spec.encoder, spec.suite, spec.finetune, store, config=config)
     demos: List[str] = []
     if algo == "sqil":
         from tarp_core.rl.sqil import default_demos
@@ -134,7 +134,6 @@ def run(spec: TransferSpec, store, progress: ProgressFn = no_progress) -> List[O
 
 def _run(spec, store, progress) -> List[Outcome]:
     from tarp_core.rl.policy_transfer import is_policy_transfer
-    from tarp_core.rl.transfer import resolve_representation
     from tarp_core.store import RESUMABLE_STATUSES
 
     task, config, demos = check(spec, store)
@@ -157,13 +156,29 @@ def _run(spec, store, progress) -> List[Outcome]:
                                       device=spec.device):
             outcomes[store.get_run(run_id).seed] = Outcome(run_id)
     if fresh and is_policy_transfer(spec.encoder):  # pretrain the policy once, before the first seed
-        resolve_representation(spec.encoder, spec.suite, spec.finetune, store, config=config, progress=progress)
+        ensure_policy(spec, config, store, progress)
     batch = len(fresh) if spec.seed_batch is None else int(spec.seed_batch)
     for first in range(0, len(fresh), max(batch, 1)):
         seeds = fresh[first:first + batch]
         for seed, run_id in zip(seeds, _train(spec, task, algo, config, demos, seeds, store, progress, checkpoints)):
             outcomes[seed] = Outcome(run_id)
     return [outcomes[seed] for seed in spec.seeds]
+
+
+def ensure_policy(spec: TransferSpec, config: Dict, store, progress: ProgressFn = no_progress) -> int:
+    """The policy-bc run a policy-transfer starts from: the one it names, or the store's newest that fits
+    this SAC actor, or one pretrained now (the suite's default datasets under the workspace)."""
+    import torch
+
+    from tarp_core.rl.policy_transfer import POLICY_METHOD, policy_overrides, policy_run
+    from tarp_core.runs import pretrain
+
+    found = policy_run(spec.encoder, spec.suite, config, store)
+    if found is not None:
+        return found
+    overrides = {**policy_overrides(config), "threads": torch.get_num_threads()}
+    policy = pretrain.PretrainSpec(POLICY_METHOD, suite=spec.suite, overrides=overrides, workspace=spec.workspace)
+    return pretrain.run(policy, store, progress).run_id
 
 
 def _train(spec, task, algo, config, demos, seeds, store, progress, checkpoints) -> List[int]:
@@ -185,13 +200,12 @@ def _train(spec, task, algo, config, demos, seeds, store, progress, checkpoints)
                           imitation=imitation, device=spec.device)
 
 
-def resume(run_ids: List[int], store, progress: ProgressFn = no_progress, workspace: Optional[str] = None,
+def resume(run_ids: List[int], store, workspace: str, progress: ProgressFn = no_progress,
            device: str = "cpu") -> List[int]:
     """Continue killed or interrupted SAC/SQIL transfer runs from their checkpoints under
-    <workspace>/checkpoints/ (default: the working directory's), in the same runs."""
-    from pathlib import Path
-
+    <workspace>/checkpoints/, in the same runs."""
     from tarp_core.rl.transfer import resume_transfer
+    from tarp_core.runs.spec import workspace_path
 
-    root = Path(workspace or default_workspace()).resolve() / "checkpoints"
-    return resume_transfer(run_ids, store, progress=progress, checkpoint_root=root, device=device)
+    return resume_transfer(run_ids, store, progress=progress, checkpoint_root=workspace_path(workspace, "checkpoints"),
+                           device=device)
