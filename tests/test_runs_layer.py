@@ -13,6 +13,7 @@ import pytest
 from sqlalchemy import text
 
 from helpers import REPO, walker_recipe, write_squares
+from postgres_fixtures import postgres_server, postgres_url  # noqa: F401 - fixtures
 from tarp_core.runs import collect, expert, pretrain, probe, saliency, transfer
 from tarp_core.store import Store
 from tarp_core.store import engine as store_engine
@@ -20,6 +21,12 @@ from tarp_core.store import engine as store_engine
 TINY_PRETRAIN = {"steps": 2, "batch_size": 8, "log_every": 1, "checkpoint_every": 2}
 TINY_SAC = {"steps": 40, "sac.initial_steps": 10, "eval_every": 20, "eval_episodes": 1, "sac.hidden": 32,
             "sac.batch_size": 8, "eval_episode_steps": 10, "episode_steps": 20}
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def url(request, tmp_path):
+    """A fresh SQLite file, and a fresh PostgreSQL database."""
+    return f"sqlite:///{tmp_path}/runs.db" if request.param == "sqlite" else request.getfixturevalue("postgres_url")
 
 
 def squares(root: Path, seed: int = 0) -> Path:
@@ -146,7 +153,7 @@ def test_collect_and_transfer_keys_are_their_runs_keys(tmp_path):
     assert [o.status for o in redone] == ["reused", "done"] and redone[0].run_id == outcomes[0].run_id
 
 
-def test_migration_0005_fills_the_keys_of_runs_made_before_it(tmp_path):
+def test_migration_0005_fills_the_keys_of_runs_made_before_it(tmp_path, url):
     from alembic import command
 
     from tarp_core.config import pretrain_config
@@ -154,7 +161,6 @@ def test_migration_0005_fills_the_keys_of_runs_made_before_it(tmp_path):
 
     folder = squares(tmp_path)
     files = sorted(str(p) for p in folder.glob("*.h5"))
-    url = f"sqlite:///{tmp_path}/runs.db"
     engine = store_engine.create_store_engine(url)
     config = {**pretrain_config("tarp-bc", "dmc", TINY_PRETRAIN), "threads": 3}
     with engine.begin() as conn:
