@@ -153,6 +153,34 @@ def test_collect_and_transfer_keys_are_their_runs_keys(tmp_path):
     assert [o.status for o in redone] == ["reused", "done"] and redone[0].run_id == outcomes[0].run_id
 
 
+def test_a_sqil_key_counts_its_demonstrations_by_checksum(tmp_path):
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    demos = collect.CollectSpec("dmc", ("run",), episodes=1, max_steps=12, distractors="none",
+                                supervision="demonstrations", workspace=tmp_path)
+    [collected] = collect.run(demos, store)
+    spec = transfer.TransferSpec("dmc", "oracle", task="run", algo="sqil", overrides=TINY_SAC, distractors="none",
+                                 demos=("datasets/dmc/run-expert.h5",), workspace=tmp_path)
+    [made] = transfer.run(spec, store)
+    record = store.get_run(made.run_id)
+    assert record.config["algo"] == "sqil" and record.key == transfer.keys(spec, store)[0]
+    assert transfer.keys(replace(spec, demos=()), store) == transfer.keys(spec, store)  # the store's default demos
+    assert transfer.keys(replace(spec, algo=None), store) != transfer.keys(spec, store)  # SAC
+
+
+def test_expert_keys_and_reuse_need_the_weight_files(tmp_path):
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    tiny = {"steps": 60, "sac.initial_steps": 40, "eval_every": 60, "eval_episodes": 1, "sac.hidden": 16,
+            "sac.batch_size": 8}
+    spec = expert.ExpertSpec("dmc", ("stand",), overrides=tiny, out="weights", reuse=True, workspace=tmp_path)
+    made = expert.run(spec, store)
+    assert made.status == "done" and store.get_run(made.run_id).key == expert.key(spec)
+    assert (tmp_path / "checkpoints" / "expert-dmc-stand-seed0" / "train.pt").is_file()  # its state, in the workspace
+    assert expert.run(spec, store).status == "reused"
+    os.remove(expert.weight_paths(spec)["stand"])
+    again = expert.run(spec, store)
+    assert again.status == "done" and expert.weight_paths(spec)["stand"].is_file()
+
+
 def test_migration_0005_fills_the_keys_of_runs_made_before_it(tmp_path, url):
     from alembic import command
 

@@ -81,11 +81,23 @@ def recorded_config(spec: TransferSpec, config: Dict) -> Dict:
     return dict(config, encoder=str(spec.encoder), finetune=finetune, distractors=spec.distractors, algo=algo)
 
 
-def keys(spec: TransferSpec, store=None, demos: Optional[List[str]] = None) -> Dict[int, str]:
-    """{seed: key}: the key of each seed's run."""
+def demo_files(spec: TransferSpec, store, task: str) -> List[str]:
+    """SQIL's demonstration files: the spec's (under the workspace), else the store's newest expert
+    dataset of the task; none for the other learners."""
+    if learner(spec) != "sqil":
+        return []
+    if spec.demos:
+        return [str(spec.path(d)) for d in spec.demos]
+    from tarp_core.rl.sqil import default_demos
+
+    return [default_demos(store, spec.suite, task)]
+
+
+def keys(spec: TransferSpec, store=None) -> Dict[int, str]:
+    """{seed: key}: the key of each seed's run (SQIL's default demonstrations need the store)."""
     config = recorded_config(spec, learner_config(spec))
     task = target_task(spec)
-    files = list(demos if demos is not None else spec.demos) if learner(spec) == "sqil" else []
+    files = demo_files(spec, store, task)
     return {seed: spec_key("transfer", None, spec.suite, task, seed, config, files, store) for seed in spec.seeds}
 
 
@@ -110,13 +122,7 @@ def check(spec: TransferSpec, store) -> Tuple[str, Dict, List[str]]:
         raise BadInput(f"policy-transfer finetunes a SAC policy; suite {spec.suite} has discrete actions (PPO)")
     # A bad encoder is refused here (policy-transfer: its policy is pretrained later if the store has none).
     resolve_representation(spec.encoder, spec.suite, spec.finetune, store, config=config)
-    demos: List[str] = []
-    if algo == "sqil":
-        from tarp_core.rl.sqil import default_demos
-
-        demos = ([str(spec.path(d)) for d in spec.demos] if spec.demos
-                 else [default_demos(store, spec.suite, task)])
-    return task, config, demos
+    return task, config, demo_files(spec, store, task)
 
 
 def run(spec: TransferSpec, store, progress: ProgressFn = no_progress) -> List[Outcome]:
@@ -141,7 +147,7 @@ def _run(spec, store, progress) -> List[Outcome]:
     outcomes: Dict[int, Outcome] = {}
     resume: Dict[int, int] = {}
     if spec.reuse:
-        for seed, this in keys(spec, store, demos).items():
+        for seed, this in keys(spec, store).items():
             found = finished_run(store, this, checkpoint_present)
             if found is not None:
                 outcomes[seed] = Outcome(found, "reused")
