@@ -13,7 +13,8 @@ from tarp_core.recipes import load_recipe, plan, recipe_names, run_recipe
 from tarp_core.store import Store
 
 # Order: recipes that share runs follow the one that makes them.
-ORDER = ["transfer-dmc", "finetune-dmc", "probing-dmc", "imitation-dmc", "data-quality-dmc", "multi-source-dmc",
+ORDER = ["transfer-dmc", "finetune-dmc", "probing-dmc", "walker-study", "imitation-dmc", "data-quality-dmc",
+         "multi-source-dmc",
          "transfer-driving", "finetune-driving", "multi-source-driving", "transfer-doom", "finetune-doom",
          "transfer-metaworld", "finetune-metaworld", "num-tasks-metaworld"]
 

@@ -12,7 +12,7 @@ The training state file carries the identity of the run that wrote it
 
 from contextlib import nullcontext
 from pathlib import Path
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Dict, Optional, Sequence
 
 import numpy as np
 import torch
