@@ -10,6 +10,9 @@ layer (tarp_core.runs) can compute the key of a spec before the run exists, and 
 migration 0005) the key of a recorded run from its row, and both agree. The method enters only for
 the kinds that name it themselves; a transfer's or probe's method is its encoder's, named in its
 config. Imports nothing of torch, nor of the store's tables (the migration calls it).
+
+Changing what enters a key changes the key of every recorded run: it needs a migration that computes
+`runs.key` again (as 0005 does), or the runs made before it are never found.
 """
 
 import hashlib
