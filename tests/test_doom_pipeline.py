@@ -102,12 +102,14 @@ def test_cli_collects_with_two_workers(tmp_path):
     assert json.loads(done.stdout)
 
 
-def test_ppo_transfer_refuses_policy_transfer_and_continuous_actions(chain):
+def test_ppo_transfer_refuses_policy_transfer_and_continuous_actions(chain, tmp_path):
     _, store, _, _ = chain
     with pytest.raises(BadInput, match="policy-transfer finetunes a pretrained SAC actor"):
-        ppo_transfer("doom", "balanced", "policy-transfer", ppo_config("doom", "small", TINY_PPO), store=store)
+        ppo_transfer("doom", "balanced", "policy-transfer", ppo_config("doom", "small", TINY_PPO), store=store,
+                     checkpoint_root=tmp_path)
     with pytest.raises(BadInput, match="PPO transfer needs discrete actions"):
-        ppo_transfer("dmc", "run", "oracle", ppo_config("dmc", "small", TINY_PPO), store=store)
+        ppo_transfer("dmc", "run", "oracle", ppo_config("dmc", "small", TINY_PPO), store=store,
+                     checkpoint_root=tmp_path)
     assert store.list_runs(kind="transfer", suite="dmc") == []  # refused before a run started
 
 

@@ -49,15 +49,16 @@ def test_frozen_encoder_features_fill_the_replay(store, tmp_path):
 def test_mismatched_encoder_is_refused_with_its_spec(store, tmp_path):
     path = save_encoder(tmp_path / "enc128.pt", ConvEncoder(image_size=128), method="tarp-bc", run_id=None)
     with pytest.raises(BadInput, match="128x128"):
-        transfer("dmc", "run", str(path), sac_config("dmc", "small", TINY), store=store)
+        transfer("dmc", "run", str(path), sac_config("dmc", "small", TINY), store=store,
+                 checkpoint_root=tmp_path / "ckpt")
     assert store.list_runs(kind="transfer") == []
 
 
-def test_unknown_task_and_missing_run_are_bad_input(store):
+def test_unknown_task_and_missing_run_are_bad_input(store, tmp_path):
     with pytest.raises(BadInput, match="accepted: stand, walk, walk_back, run"):
-        transfer("dmc", "jump", "oracle", sac_config("dmc"), store=store)
+        transfer("dmc", "jump", "oracle", sac_config("dmc"), store=store, checkpoint_root=tmp_path)
     with pytest.raises(BadInput, match="no run with id 99"):
-        transfer("dmc", "run", "99", sac_config("dmc"), store=store)
+        transfer("dmc", "run", "99", sac_config("dmc"), store=store, checkpoint_root=tmp_path)
 
 
 def test_cli_runs_one_run_per_seed_and_prints_json(tmp_path):

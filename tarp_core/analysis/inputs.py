@@ -67,15 +67,17 @@ def _pretrain_datasets(store, parent: Optional[int], who: str) -> List[str]:
 def analysis_files(store, encoder, data: Optional[Sequence[str]] = None, datasets_root=None):
     """(dataset files, encoder checkpoint or None, who, its pretrain run in this store or None) of an
     analysis: `data` expanded, else the encoder's pretraining datasets, else (scratch) the default
-    datasets under `datasets_root` (default: datasets/)."""
-    from tarp_core.data.offline import DATASETS_ROOT, default_datasets, default_suite, find_datasets
+    datasets under `datasets_root` (the run layer's <workspace>/datasets/)."""
+    from tarp_core.data.offline import default_datasets, default_suite, find_datasets
     from tarp_core.encoders import load_checkpoint
     from tarp_core.envs import get_suite
 
     source = str(encoder)
     if source == SCRATCH:
-        root = DATASETS_ROOT if datasets_root is None else str(datasets_root)
-        files = find_datasets(data) if data else default_datasets(get_suite(default_suite(root)), root=root)
+        if not data and datasets_root is None:
+            raise BadInput("a scratch encoder has no pretraining data: name the dataset files")
+        files = find_datasets(data) if data else default_datasets(get_suite(default_suite(str(datasets_root))),
+                                                                    root=str(datasets_root))
         ckpt, who, parent = None, SCRATCH, None
     else:
         ckpt, who = load_checkpoint(source, store)

@@ -32,7 +32,6 @@ from tarp_core.progress import ProgressFn, no_progress
 SALIENCY_TARGET = "saliency"
 REDUCTIONS = ("jacobian", "l2", "sum")   # jacobian: the paper's; l2 and sum: earlier tarp's
 DEFAULT_FRAMES = 8
-DEFAULT_OUT = Path("reports") / "saliency"
 PNG_KIND, MAPS_KIND = "saliency", "saliency-maps"
 MEAN_KEY = "saliency/mean_abs_grad"
 OVERLAY_ALPHA = 0.55
@@ -138,14 +137,14 @@ def write_saliency_png(frames: np.ndarray, maps: np.ndarray, path, title: str) -
 
 
 def saliency(encoder, store, files: Optional[Sequence[str]] = None, frames: int = DEFAULT_FRAMES,
-             seed: int = 0, reduce: str = "jacobian", out_dir=None, threads: int = 1,
+             seed: int = 0, reduce: str = "jacobian", *, out_dir, threads: int = 1,
              progress: ProgressFn = no_progress, device: str = "cpu") -> int:
     """Saliency maps of one encoder on seeded frames, recorded as a probe run with target "saliency";
     returns its run id.
 
     `encoder`: pretrain run id, checkpoint path or "scratch"; `files`: dataset files (default: the
     encoder's pretraining datasets). Writes <out_dir>/saliency-<run id>-<method>.png and .npz
-    (out_dir defaults to reports/saliency/), artifacts of the run; `saliency_summary` reads them back.
+    (tarp saliency's default: <workspace>/reports/saliency/), artifacts of the run; `saliency_summary` reads them back.
     """
     from tarp_core.data.offline import register_datasets
 
@@ -159,7 +158,7 @@ def saliency(encoder, store, files: Optional[Sequence[str]] = None, frames: int 
     first = frame_starts(loaded, index)
     config = {**_config(inp.source, inp.files, frames, seed, reduce), "encoder_checkpoint": inp.checkpoint}
     dataset_ids = register_datasets(store, inp.files)
-    out = Path(out_dir) if out_dir is not None else DEFAULT_OUT
+    out = Path(out_dir)
 
     previous = torch.get_num_threads()
     torch.set_num_threads(int(threads))

@@ -204,7 +204,7 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
 
 
 def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: Optional[Dict] = None,
-             checkpoint_dir=None, progress: ProgressFn = no_progress, checkpoint_root=Path("checkpoints")) -> Dict:
+             checkpoint_dir=None, progress: ProgressFn = no_progress, checkpoint_root=None) -> Dict:
     """One pretrain run from dataset files to encoder checkpoint, recorded in `store`.
 
     Loads the files (suite from `suite` or the files), resolves the config
@@ -214,8 +214,8 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     files of an unfinished pretrain run of this store with this config and these datasets is
     resumed in that same run; one holding any other run's files is refused (BadInput). The
     default is <checkpoint_root>/pretrain-<run id>/, or <checkpoint_root>/pretrain-<run id>-<store uid>/
-    when the former holds another store's files (run ids start at 1 in every store).
-    Returns {"run_id", "method", "suite", "tasks", "datasets", "steps", "metrics",
+    when the former holds another store's files (run ids start at 1 in every store); one of the
+    two must be given. Returns {"run_id", "method", "suite", "tasks", "datasets", "steps", "metrics",
     "samples_per_s", "checkpoint", "dataset_steps", "resumed"}.
     """
     from tarp_core.config import pretrain_config
@@ -224,6 +224,8 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     from tarp_core.envs import get_suite
     from tarp_core.objectives import check_method, make_objective
 
+    if checkpoint_dir is None and checkpoint_root is None:
+        raise TypeError("pretrain needs checkpoint_dir or checkpoint_root (the run layer passes its workspace's)")
     objective_class = check_method(method)
     files = find_datasets(files)
     if not files:
@@ -271,7 +273,7 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
             "checkpoint": result["checkpoint"], "resumed": resume_id is not None}
 
 
-def default_folders(store, run_id: int, root=Path("checkpoints")):
+def default_folders(store, run_id: int, root):
     """The two default checkpoint folders of pretrain run `run_id`: <root>/pretrain-<id>/ and, for when
     that one holds another store's files, <root>/pretrain-<id>-<store uid>/."""
     folder = default_checkpoint_dir(run_id, root)
@@ -279,7 +281,7 @@ def default_folders(store, run_id: int, root=Path("checkpoints")):
     return folder, folder.with_name(f"{folder.name}-{uid[:8]}")
 
 
-def _fresh_default_folder(store, run_id: int, root=Path("checkpoints")) -> Path:
+def _fresh_default_folder(store, run_id: int, root) -> Path:
     """The first free of `default_folders`; BadInput when both are taken."""
     folder, fresh = default_folders(store, run_id, root)
     if ownership.folder_is_free(folder):

@@ -63,7 +63,7 @@ class _Agent:
 
 def ppo_transfer(suite: str, task: str, source: Union[str, Representation], config: Dict, seed: int = 0,
                  finetune: bool = False, distractors: str = "none", store=None,
-                 progress: ProgressFn = no_progress, checkpoint_root: Path = Path("checkpoints"), device: str = "cpu"):
+                 progress: ProgressFn = no_progress, *, checkpoint_root: Path, device: str = "cpu"):
     """Train PPO on `task` with the representation named by `source` (or already resolved); returns the run id.
 
     `config` is tarp_core.config.ppo_config(...). The learning curve goes to the store as

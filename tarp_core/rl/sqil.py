@@ -164,7 +164,7 @@ def sqil_demos(demos, config: Dict) -> SQILDemos:
 
 def sqil_transfer(suite: str, task: str, source: str, config: Dict, demos: Optional[str] = None, seed: int = 0,
                   finetune: bool = False, distractors: str = "images", store=None,
-                  progress: ProgressFn = no_progress, checkpoint_root: Path = Path("checkpoints")) -> int:
+                  progress: ProgressFn = no_progress, *, checkpoint_root: Path) -> int:
     """SQIL on `task` with the representation named by `source`; returns the run id.
 
     `config` is tarp_core.config.sqil_config(...); `demos` a dataset file or several (default: the

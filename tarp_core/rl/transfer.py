@@ -182,8 +182,8 @@ def checkpoint_folder(root: Path, store, run_id: int) -> Path:
 
 
 def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, finetune: bool = False,
-             distractors: str = "images", store=None, progress: ProgressFn = no_progress,
-             checkpoint_root: Path = Path("checkpoints"), imitation=None, device: str = "cpu",
+             distractors: str = "images", store=None, progress: ProgressFn = no_progress, *,
+             checkpoint_root: Path, imitation=None, device: str = "cpu",
              env_workers: bool = False) -> int:
     """One seed's transfer (see `transfer_seeds`); returns its run id."""
     return transfer_seeds(suite, task, source, config, [seed], finetune=finetune, distractors=distractors,
@@ -192,8 +192,8 @@ def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, fi
 
 
 def transfer_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequence[int], finetune: bool = False,
-                   distractors: str = "images", store=None, progress: ProgressFn = no_progress,
-                   checkpoint_root: Path = Path("checkpoints"), imitation=None, device: str = "cpu",
+                   distractors: str = "images", store=None, progress: ProgressFn = no_progress, *,
+                   checkpoint_root: Path, imitation=None, device: str = "cpu",
                    env_workers: Optional[bool] = None, resume: Optional[Dict[int, int]] = None) -> List[int]:
     """Train SAC on `task` with the representation named by `source`, one batch member per seed; returns
     the run ids in the order of `seeds`.
@@ -513,8 +513,8 @@ def _finish(member: _Member, sac: SAC, m: int, config: Dict) -> None:
     member.run.finish("completed")
 
 
-def resume_transfer(run_ids: Sequence[int], store, progress: ProgressFn = no_progress,
-                    checkpoint_root: Path = Path("checkpoints"), device: str = "cpu",
+def resume_transfer(run_ids: Sequence[int], store, progress: ProgressFn = no_progress, *,
+                    checkpoint_root: Path, device: str = "cpu",
                     env_workers: Optional[bool] = None) -> List[int]:
     """Continue killed or interrupted transfer runs from their last checkpoints, in the same runs.
 
