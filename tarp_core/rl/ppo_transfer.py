@@ -74,9 +74,8 @@ def ppo_transfer(suite: str, task: str, source: Union[str, Representation], conf
 
     import gymnasium as gym
 
-    from tarp_core.store import Store
-
-    store = store or Store()
+    if store is None:  # the run layer passes its store; no default store in the working directory
+        raise TypeError("a transfer needs the experiment store")
     s = get_suite(suite)
     s.check_task(task)
     from tarp_core.rl.policy_transfer import is_policy_transfer

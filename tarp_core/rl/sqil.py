@@ -172,9 +172,9 @@ def sqil_transfer(suite: str, task: str, source: str, config: Dict, demos: Optio
     """
     from tarp_core.rl.policy_transfer import is_policy_transfer
     from tarp_core.rl.transfer import transfer
-    from tarp_core.store import Store
 
-    store = store or Store()
+    if store is None:  # the run layer passes its store; no default store in the working directory
+        raise TypeError("a transfer needs the experiment store")
     s = get_suite(suite)
     s.check_task(task)
     if s.discrete:

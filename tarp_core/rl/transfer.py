@@ -203,9 +203,8 @@ def transfer_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequ
     process (default: when there are several seeds). `resume` maps seeds to the runs they continue
     (see `resume_transfer`).
     """
-    from tarp_core.store import Store
-
-    store = store or Store()
+    if store is None:  # the run layer passes its store; no default store in the working directory
+        raise TypeError("a transfer needs the experiment store")
     seeds = [int(s) for s in seeds]
     if len(set(seeds)) != len(seeds):
         raise BadInput(f"seeds must differ, got {seeds}")
