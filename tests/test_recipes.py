@@ -75,6 +75,29 @@ def test_data_quality_and_multi_source_variants():
     assert {collects[k]["task"] for k in pretrain["tarp-bc"].needs["files"]} == {"walk", "walk_back"}
 
 
+def test_the_medium_scale_and_the_walker_study():
+    jobs = plan(load_recipe("walker-study"), "medium")
+    transfers = [j for j in jobs if j.stage == "transfer"]
+    seeds = defaultdict(set)
+    for job in transfers:
+        seeds[job.params["source"]].add(job.params["seed"])
+    trained = {"scratch", "policy-transfer"}  # train their encoder: fewer seeds
+    assert {s: len(v) for s, v in seeds.items() if s in trained} == {"scratch": 3, "policy-transfer": 3}
+    assert all(len(v) == 5 for s, v in seeds.items() if s not in trained) and "oracle" in seeds
+    assert {j.params["overrides"]["steps"] for j in transfers} == {200000}
+    assert {(j.params["overrides"]["eval_every"], j.params["overrides"]["eval_episodes"]) for j in transfers} == \
+        {(10000, 10)}
+    # encoders named one by one keep their place; "pretrained" stands for the ones not named
+    order = list(dict.fromkeys(j.params["source"] for j in transfers))
+    assert order[:4] == ["oracle", "tarp-bc", "scratch", "atc"] and order[-1] == "policy-transfer"
+    assert sorted(order[4:-1]) == sorted(["tarp-v", "tarp-cql", "tarp-bisim", "vae", "pred-o", "pred-r+o"])
+    probes = [j for j in jobs if j.stage == "probe"]
+    assert len(probes) == 9 * 2 * 3 and {j.params["seed"] for j in probes} == {0, 1, 2}
+    assert len({j.key for j in probes}) == len(probes)
+    pretrain = {j.params["method"]: j.params["steps"] for j in jobs if j.stage == "pretrain"}
+    assert pretrain["tarp-bc"] == 20000 and pretrain["pred-o"] == 5000 and "policy-bc" in pretrain
+
+
 @pytest.mark.parametrize("text, message", [
     ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\nbogus = 1\n', "unknown entries bogus"),
     ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\n[[data]]\nname = "e"\n'
@@ -88,6 +111,9 @@ def test_data_quality_and_multi_source_variants():
     ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "bars"\n', "unknown recipe bad: plot 'bars'"),
     ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "probe"\n[[data]]\nname = "e"\n'
      '[probe]\nencoders = ["oracle"]\ndata = "e"\n', r"\[probe\] encoder 'oracle'"),
+    ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\n[[data]]\nname = "e"\n'
+     '[[pretrain]]\nmethods = ["atc"]\ndata = "e"\n[transfer]\nencoders = ["tarp-bc"]\n',
+     r"\[transfer\] encoder 'tarp-bc'.*atc"),
 ])
 def test_bad_recipe_files_are_refused(tmp_path, text, message):
     path = tmp_path / "bad.toml"

@@ -220,15 +220,21 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, jobs) -> None:
     demos = None
     if algo == "sqil":
         demos = _group(recipe, data, entry.get("demos", "demos"), "[transfer] demos")
-    sources = []  # (source label, pretrain job or None)
-    for name in entry.get("encoders", ["pretrained"]):
-        if name == "pretrained":
-            sources += [(m, job) for (m, _), job in encoders.items() if m != "policy-bc"]
+    sources = []  # (source label, pretrain job or None), in the order the recipe lists them
+    names = entry.get("encoders", ["pretrained"])
+    pretrained = [(m, job) for (m, _), job in encoders.items() if m != "policy-bc"]
+    named = {name for name in names if name not in BASELINES + ("pretrained",)}
+    for name in names:
+        if name == "pretrained":  # every pretrained encoder the list does not name on its own
+            sources += [(m, job) for m, job in pretrained if m not in named]
         elif name in BASELINES:
             policy = [job for (m, _), job in encoders.items() if m == "policy-bc"]
             sources.append((name, policy[0] if name == "policy-transfer" else None))
+        elif any(m == name for m, _ in pretrained):  # one method's encoders, where the list puts them
+            sources += [(m, job) for m, job in pretrained if m == name]
         else:
-            raise unknown(f"recipe {recipe.name}: [transfer] encoder", name, ("pretrained",) + BASELINES)
+            raise unknown(f"recipe {recipe.name}: [transfer] encoder", name,
+                          ("pretrained",) + BASELINES + tuple(dict.fromkeys(m for m, _ in pretrained)))
     set_key = "ppo_set" if suite.discrete else "transfer_set"
     overrides = {"steps": int(budget["transfer_steps"]), **budget.get(set_key, {})}
     for finetune in entry.get("finetune", [False]):
