@@ -3,6 +3,7 @@
 import json
 import time
 from pathlib import Path
+from typing import Optional
 
 import typer
 
@@ -23,9 +24,13 @@ def demo(
     transfer_steps: int = typer.Option(4000, "--transfer-steps", help="Environment steps per transfer run."),
     workers: int = typer.Option(2, "--workers", help="Collection worker processes."),
     force: bool = typer.Option(False, "--force", help="Reuse a non-empty --dir (its old runs stay in its store)."),
+    study: Optional[Path] = typer.Option(None, "--study", help="The walker study's store to show at the end "
+                                         "(default: docs/studies/walker-study.db of this tarp checkout)."),
 ):
     """Collect the three walker pretraining tasks, pretrain tarp-bc and atc, transfer each and scratch to
-    `run`, and write the report PNG: the paper's comparison in miniature (a few minutes on 2 cores)."""
+    `run`, and write the report PNG: the paper's comparison in miniature (a few minutes on 2 cores). Its
+    4,000-step curves are noise by design; it ends with the answer at a telling budget, read back from the
+    walker study's store (docs/studies/walker-study.db, the walker-study recipe at --scale medium)."""
     import torch
 
     from tarp_core.envs import get_suite
@@ -72,3 +77,32 @@ def demo(
                            "plots": [str(p) for p in plots], "minutes": round((time.time() - started) / 60, 1)},
                           indent=2))
     typer.echo(f"explore: cd {directory} && tarp runs list")
+    _show_study(study, directory)
+
+
+def _show_study(study: Optional[Path], directory: Path) -> None:
+    """The walker study's tables and figure, from a copy of its store (the checkout's file stays as it is)."""
+    from tarp_core.report.study import STUDY_COMMAND, repository_study_store, study_summary
+    from tarp_core.store import Store
+    from tarp_core.store.backup import backup_sqlite_store
+
+    source = study or repository_study_store()
+    console.rule("the answer at a telling budget: the walker study")
+    if source is None or not Path(source).is_file():
+        typer.echo(f"no study store at {source or 'docs/studies/walker-study.db'}: it comes with the tarp "
+                   "repository (git clone), or make it: tarp experiment run walker-study --scale medium")
+        return
+    copy = backup_sqlite_store(f"sqlite:///{Path(source).resolve()}", directory / "walker-study.db", force=True)
+    summary = study_summary(Store(f"sqlite:///{copy}"), directory / "reports" / "walker-study")
+    typer.echo(f"\nThe walker study ({source}): {summary.completed} of its runs completed so far "
+               "(walker run, images distractors, 50 expert episodes per task, 20,000 pretraining steps, "
+               "SAC to 200,000 env steps).")
+    if summary.transfer_table:
+        typer.echo("\n" + summary.transfer_table)
+    else:
+        typer.echo("No transfer of the study has completed yet.")
+    if summary.probe_table:
+        typer.echo("\nWhat the encoders keep (probes on held-out run episodes):\n\n" + summary.probe_table)
+    for plot in summary.plots:
+        typer.echo(f"figure: {plot}")
+    typer.echo(f"the same tables: {STUDY_COMMAND}")

@@ -20,3 +20,6 @@ def test_demo_runs_the_chain_and_writes_a_report(tmp_path):
         assert image.size[0] > 300 and len(set(image.convert("L").getdata())) > 10  # not blank
     for method in ("tarp-bc", "atc", "scratch"):
         assert method in result.stdout
+    # it ends with the walker study's answer, read from the checkout's study store
+    assert "The walker study (" in result.stdout and "tarp --db sqlite:///docs/studies/walker-study.db report" \
+        in result.stdout

@@ -43,3 +43,21 @@ def test_an_interrupted_pretraining_continues_in_the_same_run_when_the_recipe_ru
     steps = [m.step for m in store.metrics(run.id, "loss")]
     assert steps == sorted(set(steps)) and steps[-1] == 40 and 20 in steps  # rows after step 20 logged once
     assert run.checkpoint_path.startswith(str(tmp_path / "checkpoints"))  # under the recipe's root, not the cwd
+
+
+def test_with_few_slots_a_study_fills_in_one_comparison_at_a_time():
+    from tarp_core.recipes import plan
+    from tarp_core.recipes.runner import _priorities
+
+    jobs = plan(load_recipe("walker-study"), "medium")
+    priority = _priorities(jobs)
+    order = [j for j in sorted(jobs, key=lambda j: priority[j.key])]
+    stages = [j.stage for j in order]
+    assert set(stages[:stages.index("transfer")]) <= {"collect", "probe", "pretrain"}
+    assert {j.stage for j in order[:58]} == {"collect", "probe"}  # minutes each: whenever they are ready
+    heavy = [("pretrain " + j.params["method"]) if j.stage == "pretrain" else j.params["source"]
+             for j in order if j.stage in ("pretrain", "transfer")]
+    firsts = list(dict.fromkeys(heavy))
+    assert firsts[:5] == ["oracle", "pretrain tarp-bc", "tarp-bc", "scratch", "pretrain atc"]
+    assert firsts[-2:] == ["pretrain policy-bc", "policy-transfer"]
+    assert heavy[:1 + 5 + 1 + 5] == ["oracle"] * 5 + ["pretrain tarp-bc"] + ["tarp-bc"] * 5 + ["scratch"]

@@ -149,7 +149,8 @@ def test_an_interrupted_recipe_resumes_and_reuses_completed_runs(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         run_recipe(recipe, "tiny", store, root=tmp_path, progress=interrupt)
     before = store.list_runs()
-    assert Counter(r.kind for r in before)["pretrain"] == 3
+    # one comparison at a time (runner._priorities): each pretraining just before its own transfers
+    assert [r.kind for r in before if r.kind in ("pretrain", "transfer")] == ["pretrain", "transfer"] * 2
     assert [r.status for r in before if r.kind == "transfer"] == ["completed", "interrupted"]
 
     with pytest.raises(BadInput, match="--threads must be >= 1"):
@@ -159,7 +160,8 @@ def test_an_interrupted_recipe_resumes_and_reuses_completed_runs(tmp_path):
     statuses = {j.key: j.status for j in result.jobs}
     assert statuses["transfer tarp-v+bc [mixed] run seed 0"] == "reused"
     assert statuses["transfer tarp-v [rewards: stand] run seed 0"] == "done"
-    assert all(s == "reused" for k, s in statuses.items() if k.startswith(("collect", "pretrain")))
+    assert all(s == "reused" for k, s in statuses.items() if k.startswith("collect"))
+    assert Counter(s for k, s in statuses.items() if k.startswith("pretrain")) == {"reused": 2, "done": 1}
     after = store.list_runs()
     assert Counter(r.kind for r in after)["pretrain"] == 3  # nothing pretrained twice
     assert sum(r.kind == "transfer" and r.status == "completed" for r in after) == 4

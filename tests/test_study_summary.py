@@ -43,3 +43,24 @@ def test_runs_of_other_recipes_are_not_the_study(tmp_path):
         other.log(0, {"eval/return": 1.0})
     summary = study_summary(store, tmp_path)
     assert summary.runs == 1 and "atc" not in summary.transfer_table
+
+
+def test_the_demo_ends_with_the_study_read_from_a_copy_of_its_store(tmp_path, capsys):
+    from tarp_cli.demo_cmd import _show_study
+
+    source = tmp_path / "study.db"
+    store = Store(f"sqlite:///{source}")
+    for seed in range(2):
+        _tagged_transfer(store, "tarp-bc", seed, 1.4)
+        _tagged_transfer(store, "scratch", seed, 0.3)
+    store.close()
+    before = source.read_bytes()
+    demo = tmp_path / "demo"
+    demo.mkdir()
+    _show_study(source, demo)
+    out = capsys.readouterr().out
+    assert "4 of its runs completed" in out and "4.67" in _row(out, "tarp-bc")
+    assert (demo / "reports" / "walker-study" / "transfer-dmc-run.png").is_file()
+    assert source.read_bytes() == before  # read from a copy: the study's own file is not touched
+    _show_study(tmp_path / "missing.db", demo)
+    assert "no study store at" in capsys.readouterr().out

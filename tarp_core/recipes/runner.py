@@ -28,7 +28,7 @@ from tarp_core.recipes.recipe import STAGES, Job, Recipe, plan
 from tarp_core.workers import exit_with_parent
 
 LogFn = Callable[[str], None]
-PRIORITY = ("expert", "collect", "pretrain", "probe", "saliency", "transfer")  # of ready jobs, when slots are few
+QUICK_STAGES = ("expert", "collect", "probe", "saliency")  # minutes (or upstream of everything): start first
 
 
 @dataclass
@@ -114,7 +114,7 @@ def _run_stages(recipe, scale, jobs, store, context, progress, log) -> RecipeRes
                 "blocked": f"blocked: {done.error}"}[done.status]
         log(f"[{len(outputs)}/{total}] {done.key}: {what}" + (f" (run {done.run_id})" if done.run_id else ""))
 
-    pending, executor = list(jobs), _executor(context)
+    pending, executor, priority = list(jobs), _executor(context), _priorities(jobs)
     try:
         while pending or executor.busy:
             for job in list(pending):
@@ -122,8 +122,8 @@ def _run_stages(recipe, scale, jobs, store, context, progress, log) -> RecipeRes
                 if failed:
                     pending.remove(job)
                     record(JobResult(job.key, job.stage, "blocked", error=f"needs {failed[0]}, which failed"))
-            ready = [j for j in pending if all(k in outputs and outputs[k].status in ("done", "reused")
-                                               for k in needs(j))]
+            ready = sorted((j for j in pending if all(k in outputs and outputs[k].status in ("done", "reused")
+                                                      for k in needs(j))), key=lambda j: priority[j.key])
             collections = [j for j in ready if j.stage == "collect"]
             if collections and (executor.parallel or collections[0] is ready[0]):
                 pending.remove(collections[0])  # collections run here, one at a time
@@ -131,12 +131,8 @@ def _run_stages(recipe, scale, jobs, store, context, progress, log) -> RecipeRes
                     record(done)
                 continue
             units = _units([j for j in ready if j.stage != "collect"], context["workers"] if executor.parallel else 1)
-            if not executor.parallel:  # one unit at a time, in plan order: the first ready job's
-                units = [u for u in units if ready[0] in u][:1]
-            # Only as many units as the executor has free slots, the quick stages first: a probe that
-            # takes minutes does not wait behind transfers that take hours, nor a pretraining (which
-            # unblocks transfers) behind a scratch transfer that was ready first.
-            units = sorted(units, key=lambda unit: PRIORITY.index(unit[0].stage))[:executor.free]
+            # Only as many units as the executor has free slots, the first ready jobs first (_priorities).
+            units = sorted(units, key=lambda unit: min(priority[j.key] for j in unit))[:executor.free]
             for unit in units:
                 for job in unit:
                     pending.remove(job)
@@ -149,6 +145,28 @@ def _run_stages(recipe, scale, jobs, store, context, progress, log) -> RecipeRes
         executor.close()
     result.jobs = [outputs[j.key] for j in jobs]
     return result
+
+
+def _priorities(jobs: List[Job]) -> Dict[str, tuple]:
+    """The order in which ready jobs start when the slots are fewer: quick stages first (a probe that takes
+    minutes never waits behind hours of transfer); then one comparison after another, in the order the
+    recipe lists its transfer encoders, each pretraining just before its own transfers. So a long study
+    fills in whole comparisons one at a time (the oracle, then tarp-bc's pretraining and its transfers,
+    then scratch, ...) instead of pretraining every method before the first transfer starts."""
+    lineage: Dict[str, int] = {}  # a transfer's source (its pretrain job's key, or a baseline) -> its place
+    source = lambda job: job.needs.get("encoder", (job.params["source"],))[0]  # noqa: E731
+    for job in jobs:
+        if job.stage == "transfer":
+            lineage.setdefault(source(job), len(lineage))
+    order = {}
+    for index, job in enumerate(jobs):
+        if job.stage in QUICK_STAGES:
+            order[job.key] = (0, 0, index)
+        elif job.stage == "transfer":
+            order[job.key] = (1, lineage[source(job)], index)
+        else:  # a pretraining: with its encoder's transfers; one that no transfer uses, after them all
+            order[job.key] = (1, lineage.get(job.key, len(lineage)), index)
+    return order
 
 
 class _InProcess:
