@@ -82,6 +82,11 @@ def run(
     address: Optional[str] = typer.Option(None, "--address",
                                           help="The Ray cluster for --executor ray: auto or HOST:PORT (default: a "
                                                "local Ray instance started and stopped by this command)."),
+    device: str = typer.Option("cpu", "--device", help="Where every run computes: cpu, cuda[:N] or auto (CUDA "
+                                                      "when torch sees it; on Ray: on each worker's node)."),
+    gpus_per_job: Optional[float] = typer.Option(None, "--gpus-per-job", min=0,
+                                                 help="For --executor ray: the GPUs each job asks for (default 1 "
+                                                      "with --device cuda, else 0; 0.25 packs four jobs on a GPU)."),
     as_json: bool = typer.Option(False, "--json", help="Print every job's outcome as JSON."),
 ):
     """Run a recipe: every collection, pretraining, transfer and probe its figure needs.
@@ -98,7 +103,7 @@ def run(
     with rich_progress("steps") as progress, contextlib.redirect_stdout(sys.stderr):
         result = run_recipe(recipe, scale, store, workers=workers, threads=threads, root=root, progress=progress,
                             log=lambda line: console.print(escape(line), highlight=False), executor=executor,
-                            address=address)
+                            address=address, device=device, gpus_per_job=gpus_per_job)
     counts = result.counts()
     if as_json:
         typer.echo(json.dumps({"recipe": recipe.name, "scale": scale, "counts": counts,

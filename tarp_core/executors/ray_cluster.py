@@ -2,7 +2,7 @@
 here when there is none. Ray is an optional extra (`pip install 'tarp[ray]'`).
 
 Each task is one unit of `tarp_core.recipes.runner.run_jobs` (one job, or one seed batch of transfers),
-asks for the CPUs its torch threads use, reaches the store through its URL and the workspace through a
+asks for the CPUs its torch threads use and, with `--device cuda`, a GPU share (`--gpus-per-job`), reaches the store through its URL and the workspace through a
 path every node must see (a shared filesystem). A task whose worker dies is retried by Ray; the retry
 waits for the dead worker's claim to expire, then continues the run from its checkpoint where its kind
 keeps one (transfers, pretraining). The driver's MUJOCO_GL and TARP_* variables travel to the workers.
@@ -36,6 +36,16 @@ def connect(address: Optional[str]) -> bool:
     return True
 
 
+GPU_STAGES = ("expert", "pretrain", "transfer", "probe", "saliency")  # collections step envs on CPUs
+
+
+def task_resources(unit, context) -> Dict[str, float]:
+    """What one task asks of the cluster: the CPUs its torch threads use and, for a run that uses the GPU,
+    the recipe's GPU share (Ray then sets CUDA_VISIBLE_DEVICES for the task)."""
+    gpus = context.get("gpus_per_job", 0.0) if any(job.stage in GPU_STAGES for job in unit) else 0.0
+    return {"num_cpus": context["threads"], "num_gpus": gpus}
+
+
 class RayExecutor:
     """Units of jobs as Ray tasks (progress stays on the workers)."""
 
@@ -59,7 +69,7 @@ class RayExecutor:
         return 1 << 30  # the cluster queues what it cannot place yet
 
     def submit(self, unit, inputs, context, progress) -> None:
-        self._refs.append(self._task.options(num_cpus=context["threads"], name=f"tarp {unit[0].key}")
+        self._refs.append(self._task.options(**task_resources(unit, context), name=f"tarp {unit[0].key}")
                           .remote(unit, inputs, context))
 
     def wait_one(self) -> List:

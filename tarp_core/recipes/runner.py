@@ -61,12 +61,15 @@ class RecipeResult:
 
 def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, threads: Optional[int] = None,
                root: Path = Path("."), progress: ProgressFn = no_progress, log: LogFn = lambda line: None,
-               executor: str = "local", address: Optional[str] = None) -> RecipeResult:
+               executor: str = "local", address: Optional[str] = None, device: str = "cpu",
+               gpus_per_job: Optional[float] = None) -> RecipeResult:
     """Run every job of `recipe` at `scale`; `workers` processes run a stage's independent jobs at once
     (collections use them as collection workers instead); each run uses `threads` torch threads (default 1:
     two threads stall whenever another job holds a core). A failed job blocks the jobs that need it, not the others; the result
     lists both. `executor` "ray" runs every job as a Ray task on the cluster at `address` (None: a local
-    Ray instance started and stopped here; see tarp_core.executors.ray_cluster)."""
+    Ray instance started and stopped here; see tarp_core.executors.ray_cluster). `device` is every run's
+    (cpu, cuda[:N], auto: as on each command); on Ray each task asks for `gpus_per_job` GPUs (default 1
+    when `device` names CUDA, else none; a fraction packs several jobs on one GPU)."""
     from tarp_core.executors import EXECUTORS
 
     if executor not in EXECUTORS:
@@ -77,9 +80,19 @@ def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, threads: Opt
         raise BadInput(f"--workers must be >= 1, got {workers}")
     if threads is not None and threads < 1:
         raise BadInput(f"--threads must be >= 1, got {threads}")
+    if gpus_per_job is not None and executor != "ray":
+        raise BadInput("--gpus-per-job is for --executor ray")
+    if gpus_per_job is not None and gpus_per_job < 0:
+        raise BadInput(f"--gpus-per-job must be at least 0, got {gpus_per_job}")
+    if executor != "ray":  # on a cluster the workers' GPUs count, not the driver's
+        from tarp_core.devices import resolve_device
+
+        resolve_device(device)  # an unknown name, or CUDA missing here, before anything starts
+    if gpus_per_job is None:
+        gpus_per_job = 1.0 if device.strip().lower().startswith("cuda") else 0.0
     jobs = plan(recipe, scale)
     context = {"store_url": absolute_url(store.url), "root": str(Path(root).resolve()), "workers": workers,
-               "threads": threads or 1, "executor": executor}
+               "threads": threads or 1, "executor": executor, "device": device, "gpus_per_job": gpus_per_job}
     started_ray = False
     if executor == "ray":
         from tarp_core.executors.ray_cluster import connect
@@ -310,7 +323,8 @@ def _expert(job, inputs, store, context, progress):
     p = job.params
     out = Path(context["root"]) / "checkpoints" / "recipes" / f"partial-experts-{p['scale']}"
     spec = expert.ExpertSpec(p["suite"], tuple(p["tasks"]), seed=0, overrides={"steps": p["steps"]}, out=str(out),
-                             method="partial", threads=context["threads"], reuse=True, workspace=context["root"])
+                             method="partial", threads=context["threads"], device=context["device"], reuse=True,
+                             workspace=context["root"])
     outcome = expert.run(spec, store, progress)
     return outcome.status, {t: str(path) for t, path in expert.weight_paths(spec).items()}, outcome.run_id
 
@@ -337,7 +351,8 @@ def _pretrain(job, inputs, store, context, progress):
 
     p = job.params
     spec = pretrain.PretrainSpec(p["method"], suite=p["suite"], data=tuple(str(f) for f in inputs["files"]),
-                                 overrides={**p["overrides"], "steps": p["steps"], "threads": context["threads"]},
+                                 overrides={**p["overrides"], "steps": p["steps"], "threads": context["threads"],
+                                            "device": context["device"]},
                                  reuse=True, workspace=context["root"])
     outcome = pretrain.run(spec, store, progress)
     return outcome.status, outcome.run_id, outcome.run_id
@@ -355,8 +370,8 @@ def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
     spec = transfer.TransferSpec(p["suite"], source, task=p["task"], seeds=tuple(j.params["seed"] for j in jobs),
                                  algo=None if p["algo"] == "sac" else p["algo"], size=p["size"],
                                  finetune=p["finetune"], distractors="images", overrides=p["overrides"],
-                                 demos=tuple(str(f) for f in inputs.get("demos", ())), reuse=True,
-                                 workspace=context["root"])
+                                 demos=tuple(str(f) for f in inputs.get("demos", ())), device=context["device"],
+                                 reuse=True, workspace=context["root"])
     return [(o.status, o.run_id) for o in transfer.run(spec, store, progress)]
 
 
@@ -376,7 +391,8 @@ def _probe(job, inputs, store, context, progress):
     p = job.params
     overrides = {k: p[k] for k in ("steps", "seed") if p.get(k) is not None}
     spec = probe.ProbeSpec(_analysed_encoder(job, inputs), p["target"], data=tuple(str(f) for f in inputs["files"]),
-                           overrides=overrides, threads=context["threads"], reuse=True, workspace=context["root"])
+                           overrides=overrides, threads=context["threads"], device=context["device"], reuse=True,
+                           workspace=context["root"])
     outcome = probe.run(spec, store, progress)
     return outcome.status, outcome.run_id, outcome.run_id
 
@@ -386,7 +402,8 @@ def _saliency(job, inputs, store, context, progress):
 
     p = job.params
     spec = saliency.SaliencySpec(_analysed_encoder(job, inputs), data=tuple(str(f) for f in inputs["files"]),
-                                 frames=p["frames"], out="saliency", threads=context["threads"], reuse=True,
+                                 frames=p["frames"], out="saliency", threads=context["threads"],
+                                 device=context["device"], reuse=True,
                                  workspace=context["root"])
     outcome = saliency.run(spec, store, progress)
     return outcome.status, outcome.run_id, outcome.run_id
