@@ -61,3 +61,16 @@ def test_with_few_slots_a_study_fills_in_one_comparison_at_a_time():
     assert firsts[:5] == ["oracle", "pretrain tarp-bc", "tarp-bc", "scratch", "pretrain atc"]
     assert firsts[-2:] == ["pretrain policy-bc", "policy-transfer"]
     assert heavy[:1 + 5 + 1 + 5] == ["oracle"] * 5 + ["pretrain tarp-bc"] + ["tarp-bc"] * 5 + ["scratch"]
+
+
+def test_finished_pretrainings_are_found_at_once_when_a_study_resumes(tmp_path):
+    path = tmp_path / "resume.toml"
+    path.write_text(walker_recipe(["tarp-bc", "atc"], ["pretrained"]))
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    assert not run_recipe(load_recipe(str(path)), "tiny", store, root=tmp_path).failed
+    lines = []
+    again = run_recipe(load_recipe(str(path)), "tiny", store, root=tmp_path, log=lines.append)
+    assert {j.status for j in again.jobs} == {"reused"}
+    stages = [line.split("] ", 1)[1].split()[0] for line in lines]
+    # the driver looks finished pretrainings up itself: none waits for a slot behind a transfer
+    assert stages.index("transfer") > max(i for i, s in enumerate(stages) if s == "pretrain")

@@ -128,6 +128,7 @@ def _run_stages(recipe, scale, jobs, store, context, progress, log) -> RecipeRes
         log(f"[{len(outputs)}/{total}] {done.key}: {what}" + (f" (run {done.run_id})" if done.run_id else ""))
 
     pending, executor, priority = list(jobs), _executor(context), _priorities(jobs)
+    looked_up = set()  # pretraining jobs whose finished run the driver looked for
     try:
         while pending or executor.busy:
             for job in list(pending):
@@ -137,6 +138,14 @@ def _run_stages(recipe, scale, jobs, store, context, progress, log) -> RecipeRes
                     record(JobResult(job.key, job.stage, "blocked", error=f"needs {failed[0]}, which failed"))
             ready = sorted((j for j in pending if all(k in outputs and outputs[k].status in ("done", "reused")
                                                       for k in needs(j))), key=lambda j: priority[j.key])
+            reused = [(j, found) for j in ready if j.stage == "pretrain" and j.key not in looked_up
+                      and (found := _finished_pretraining(j, inputs(j), store, context)) is not None]
+            looked_up.update(j.key for j in ready if j.stage == "pretrain")  # once: a miss runs as a job
+            for job, found in reused:
+                pending.remove(job)
+                record(JobResult(job.key, job.stage, "reused", found, found))
+            if reused:
+                continue  # what they unblock is ready now
             collections = [j for j in ready if j.stage == "collect"]
             if collections and (executor.parallel or collections[0] is ready[0]):
                 pending.remove(collections[0])  # collections run here, one at a time
@@ -346,16 +355,32 @@ def _collect(job, inputs, store, context, progress):
     return outcome.status, str(outcome.result.path), None
 
 
-def _pretrain(job, inputs, store, context, progress):
+def _pretrain_spec(job, inputs, context):
     from tarp_core.runs import pretrain
 
     p = job.params
-    spec = pretrain.PretrainSpec(p["method"], suite=p["suite"], data=tuple(str(f) for f in inputs["files"]),
+    return pretrain.PretrainSpec(p["method"], suite=p["suite"], data=tuple(str(f) for f in inputs["files"]),
                                  overrides={**p["overrides"], "steps": p["steps"], "threads": context["threads"],
                                             "device": context["device"]},
                                  reuse=True, workspace=context["root"])
-    outcome = pretrain.run(spec, store, progress)
+
+
+def _pretrain(job, inputs, store, context, progress):
+    from tarp_core.runs import pretrain
+
+    outcome = pretrain.run(_pretrain_spec(job, inputs, context), store, progress)
     return outcome.status, outcome.run_id, outcome.run_id
+
+
+def _finished_pretraining(job, inputs, store, context) -> Optional[int]:
+    """The completed run of a pretraining job whose encoder is still here, looked up by the driver, so that
+    a resumed study does not keep a finished pretraining (and the probes and transfers it unblocks) waiting
+    for a slot behind hours of transfers."""
+    from tarp_core.runs import pretrain
+    from tarp_core.runs.spec import checkpoint_present, finished_run
+
+    spec = _pretrain_spec(job, inputs, context)
+    return finished_run(store, pretrain.key(spec, store, pretrain.input_files(spec)), checkpoint_present)
 
 
 def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
