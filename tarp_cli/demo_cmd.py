@@ -82,7 +82,7 @@ def demo(
 
 def _show_study(study: Optional[Path], directory: Path) -> None:
     """The walker study's tables and figure, from a copy of its store (the checkout's file stays as it is)."""
-    from tarp_core.report.study import STUDY_COMMAND, repository_study_store, study_summary
+    from tarp_core.report.study import PROBE_COMMAND, STUDY_COMMAND, repository_study_store, study_summary
     from tarp_core.store import Store
     from tarp_core.store.backup import backup_sqlite_store
 
@@ -94,7 +94,7 @@ def _show_study(study: Optional[Path], directory: Path) -> None:
         return
     copy = backup_sqlite_store(f"sqlite:///{Path(source).resolve()}", directory / "walker-study.db", force=True)
     summary = study_summary(Store(f"sqlite:///{copy}"), directory / "reports" / "walker-study")
-    typer.echo(f"\nThe walker study ({source}): {summary.completed} of its runs completed so far "
+    typer.echo(f"\nThe walker study ({source}): {summary.completed} of its recipe's runs completed so far "
                "(walker run, images distractors, 50 expert episodes per task, 20,000 pretraining steps, "
                "SAC to 200,000 env steps).")
     if summary.transfer_table:
@@ -105,4 +105,7 @@ def _show_study(study: Optional[Path], directory: Path) -> None:
         typer.echo("\nWhat the encoders keep (probes on held-out run episodes):\n\n" + summary.probe_table)
     for plot in summary.plots:
         typer.echo(f"figure: {plot}")
-    typer.echo(f"the same tables: {STUDY_COMMAND}")
+    if summary.transfer_table:
+        typer.echo(f"the same table: {STUDY_COMMAND}")
+    if summary.probe_table:
+        typer.echo(f"the probes: {PROBE_COMMAND}")

@@ -22,4 +22,4 @@ def test_demo_runs_the_chain_and_writes_a_report(tmp_path):
         assert method in result.stdout
     # it ends with the walker study's answer, read from the checkout's study store
     assert "The walker study (" in result.stdout and "tarp --db sqlite:///docs/studies/walker-study.db report" \
-        in result.stdout
+        in result.stdout  # the command that prints the same table

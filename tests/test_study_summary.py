@@ -59,7 +59,7 @@ def test_the_demo_ends_with_the_study_read_from_a_copy_of_its_store(tmp_path, ca
     demo.mkdir()
     _show_study(source, demo)
     out = capsys.readouterr().out
-    assert "4 of its runs completed" in out and "4.67" in _row(out, "tarp-bc")
+    assert "4 of its recipe's runs completed" in out and "the same table: tarp --db" in out and "4.67" in _row(out, "tarp-bc")
     assert (demo / "reports" / "walker-study" / "transfer-dmc-run.png").is_file()
     assert source.read_bytes() == before  # read from a copy: the study's own file is not touched
     _show_study(tmp_path / "missing.db", demo)

@@ -352,7 +352,7 @@ def _collect(job, inputs, store, context, progress):
                                out=str(Path("datasets") / "recipes" / folder), reuse=True,
                                workspace=context["root"])
     [outcome] = collect.run(spec, store, progress)
-    return outcome.status, str(outcome.result.path), None
+    return outcome.status, str(outcome.result.path), outcome.run_id  # tagged with the recipe like every run
 
 
 def _pretrain_spec(job, inputs, context):

@@ -19,6 +19,7 @@ REFERENCE = "scratch"
 STUDY_FILE = Path("docs") / "studies" / f"{STUDY_RECIPE}.db"
 STUDY_COMMAND = (f"tarp --db sqlite:///{STUDY_FILE} report --recipe {STUDY_RECIPE} --task {TASK} "
                  f"--at {','.join(str(s) for s in AT_STEPS)} --reference {REFERENCE} --format markdown")
+PROBE_COMMAND = f"tarp --db sqlite:///{STUDY_FILE} report --recipe {STUDY_RECIPE} --plot probe --format markdown"
 
 
 def repository_study_store() -> Optional[Path]:
