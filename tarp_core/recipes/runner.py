@@ -377,10 +377,8 @@ def _finished_pretraining(job, inputs, store, context) -> Optional[int]:
     a resumed study does not keep a finished pretraining (and the probes and transfers it unblocks) waiting
     for a slot behind hours of transfers."""
     from tarp_core.runs import pretrain
-    from tarp_core.runs.spec import checkpoint_present, finished_run
 
-    spec = _pretrain_spec(job, inputs, context)
-    return finished_run(store, pretrain.key(spec, store, pretrain.input_files(spec)), checkpoint_present)
+    return pretrain.finished(_pretrain_spec(job, inputs, context), store)
 
 
 def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:

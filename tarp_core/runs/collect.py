@@ -36,7 +36,7 @@ from tarp_core.data.hdf5 import (PARTIAL_SUFFIX, SUPERVISION, DatasetWriter, Epi
                                  dataset_checksum, open_dataset)
 from tarp_core.errors import BadInput, unknown
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.runs.spec import Outcome, SpecBase, default_workspace, finished_run
+from tarp_core.runs.spec import Outcome, RunOptions, finished_run
 from tarp_core.store.keys import run_key
 from tarp_core.workers import exit_with_parent
 
@@ -444,7 +444,7 @@ def _keyed_config(episodes, distractors, supervision, max_steps, path, env_optio
 # the spec
 
 @dataclass(frozen=True)
-class CollectSpec(SpecBase):
+class CollectSpec(RunOptions):
     suite: str
     tasks: Tuple[str, ...]
     policy: str = "expert"             # expert, random, noisy:<std>, checkpoint:<path>
@@ -458,8 +458,6 @@ class CollectSpec(SpecBase):
     out: str = DEFAULT_OUT_DIR         # folder (relative: under the workspace), or one .h5 file of one task
     resume: bool = False
     force: bool = False
-    reuse: bool = False
-    workspace: str = field(default_factory=default_workspace)
 
     kind = "collect"
     TUPLE_FIELDS = ("tasks",)

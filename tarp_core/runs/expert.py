@@ -18,14 +18,14 @@ from typing import Dict, Optional, Sequence, Tuple
 from tarp_core import checkpoint_identity as ownership
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.runs.spec import Outcome, SpecBase, default_workspace, finished_run
+from tarp_core.runs.spec import ComputeOptions, Outcome, finished_run
 from tarp_core.store.keys import run_key
 
 METHOD = "sac-state"
 
 
 @dataclass(frozen=True)
-class ExpertSpec(SpecBase):
+class ExpertSpec(ComputeOptions):
     suite: str
     tasks: Tuple[str, ...]
     seed: int = 0
@@ -34,10 +34,6 @@ class ExpertSpec(SpecBase):
     state: Optional[str] = None        # training-state file; given, another run's file is refused
     method: str = METHOD               # how the run is recorded (recipes' partially trained experts: "partial")
     overwrite: bool = False            # replace existing weights even by a worse expert
-    threads: int = 1
-    device: str = "cpu"
-    reuse: bool = False
-    workspace: str = field(default_factory=default_workspace)
 
     kind = "expert"
     TUPLE_FIELDS = ("tasks",)

@@ -14,18 +14,16 @@ from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
 
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.runs.spec import Outcome, SpecBase, checkpoint_present, default_workspace, finished_run, spec_key
+from tarp_core.runs.spec import Outcome, RunOptions, checkpoint_present, finished_run, spec_key
 
 
 @dataclass(frozen=True)
-class PretrainSpec(SpecBase):
+class PretrainSpec(RunOptions):
     method: str
     suite: Optional[str] = None        # default: the suite of the data
     data: Tuple[str, ...] = ()         # dataset files or folders; () = the suite's defaults under the workspace
     overrides: Dict = field(default_factory=dict)  # --set values, steps, seed, threads, device
     out: Optional[str] = None          # the checkpoint folder (relative: under the workspace)
-    reuse: bool = False
-    workspace: str = field(default_factory=default_workspace)
 
     kind = "pretrain"
     TUPLE_FIELDS = ("data",)
@@ -58,6 +56,11 @@ def key(spec: PretrainSpec, store=None, files: Optional[List[str]] = None) -> st
     return spec_key("pretrain", spec.method, suite, None, int(config["seed"]), config, files, store)
 
 
+def finished(spec: PretrainSpec, store, files: Optional[List[str]] = None) -> Optional[int]:
+    """The completed run of this spec's key whose encoder file is still here, or None."""
+    return finished_run(store, key(spec, store, files), checkpoint_present)
+
+
 def run(spec: PretrainSpec, store, progress: ProgressFn = no_progress) -> Outcome:
     """Pretrain (or, with `reuse`, find or continue the run of this key); the result is
     tarp_core.objectives.trainer.pretrain's dict ({"run_id", "checkpoint", ...}), or for a reused run
@@ -73,12 +76,11 @@ def run(spec: PretrainSpec, store, progress: ProgressFn = no_progress) -> Outcom
     root = spec.path("checkpoints")
     folder = spec.path(spec.out) if spec.out is not None else None
     if spec.reuse:
-        this = key(spec, store, files)
-        found = finished_run(store, this, checkpoint_present)
+        found = finished(spec, store, files)
         if found is not None:
             return Outcome(found, "reused", {"run_id": found, "checkpoint": store.get_run(found).checkpoint_path})
         if folder is None:
-            folder = _unfinished_folder(store, this, root)
+            folder = _unfinished_folder(store, key(spec, store, files), root)
     result = pretrain(store, spec.method, files, suite=spec.suite, overrides=spec.overrides, checkpoint_dir=folder,
                       progress=progress, checkpoint_root=root)
     return Outcome(result["run_id"], "done", result)

@@ -12,19 +12,15 @@ from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
 
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.runs.spec import Outcome, SpecBase, default_workspace, finished_run, spec_key
+from tarp_core.runs.spec import ComputeOptions, Outcome, finished_run, spec_key
 
 
 @dataclass(frozen=True)
-class ProbeSpec(SpecBase):
+class ProbeSpec(ComputeOptions):
     encoder: str                       # pretrain run id, encoder checkpoint file or scratch
     target: str                        # state | background
     data: Tuple[str, ...] = ()         # dataset files or folders (default: the encoder's pretraining data)
     overrides: Dict = field(default_factory=dict)  # steps, seed, batch_size, lr, ...
-    threads: int = 1
-    device: str = "cpu"
-    reuse: bool = False
-    workspace: str = field(default_factory=default_workspace)
 
     kind = "probe"
     TUPLE_FIELDS = ("data",)

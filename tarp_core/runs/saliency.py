@@ -9,28 +9,24 @@ The PNG and the raw maps go to <workspace>/reports/saliency/ unless `out` names 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import List, Optional, Tuple
 
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.runs.probe import data_suite, input_files
-from tarp_core.runs.spec import Outcome, SpecBase, default_workspace, finished_run, spec_key
+from tarp_core.runs.spec import ComputeOptions, Outcome, finished_run, spec_key
 
 DEFAULT_OUT = os.path.join("reports", "saliency")
 
 
 @dataclass(frozen=True)
-class SaliencySpec(SpecBase):
+class SaliencySpec(ComputeOptions):
     encoder: str                       # pretrain run id, encoder checkpoint file or scratch
     data: Tuple[str, ...] = ()         # dataset files or folders (default: the encoder's pretraining data)
     frames: int = 8
     seed: int = 0
     reduce: str = "jacobian"
     out: str = DEFAULT_OUT             # folder of the PNG and the maps (relative: under the workspace)
-    threads: int = 1
-    device: str = "cpu"
-    reuse: bool = False
-    workspace: str = field(default_factory=default_workspace)
 
     kind = "saliency"
     TUPLE_FIELDS = ("data",)

@@ -10,7 +10,7 @@ the checksums of its input data and its seed: the key the store gives the run it
 from __future__ import annotations
 
 import os
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any, Dict, Iterable, List, Optional, Sequence
 
@@ -54,6 +54,24 @@ class SpecBase:
 
     def path(self, *parts) -> Path:
         return workspace_path(self.workspace, *parts)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunOptions(SpecBase):
+    """How a run is made, not what it computes (so none of it enters its key): whether a finished run
+    of the same key is reused, and the workspace its files land under. Keyword-only, so each kind's
+    own fields come first in its constructor."""
+
+    reuse: bool = False
+    workspace: str = field(default_factory=default_workspace)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ComputeOptions(RunOptions):
+    """RunOptions of the kinds that train a network in the calling process: its device and torch threads."""
+
+    device: str = "cpu"
+    threads: Optional[int] = 1
 
 
 def workspace_path(workspace, *parts) -> Path:

@@ -7,7 +7,8 @@ SAC, or SQIL (SAC on expert demonstrations) with algo "sqil". The seeds train to
 of one batched SAC, at most `seed_batch` per process. Checkpoints go to <workspace>/checkpoints/.
 With `reuse`, a seed whose completed run (this spec's key at that seed) still has its agent file is
 reused, and an unfinished SAC/SQIL run of it (interrupted, failed, abandoned) continues from its
-checkpoint in the same run; the other seeds train as one batch.
+checkpoint in the same run. A batch shares one clock, so resumed seeds continue in batches of those
+checkpointed at the same step, and the fresh seeds then train as one batch of their own.
 """
 
 from __future__ import annotations
@@ -17,13 +18,13 @@ from typing import Dict, List, Optional, Tuple
 
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.runs.spec import Outcome, SpecBase, checkpoint_present, default_workspace, finished_run, spec_key
+from tarp_core.runs.spec import ComputeOptions, Outcome, checkpoint_present, finished_run, spec_key
 
 ALGOS = ("sac", "sqil")  # chosen by name; PPO is what discrete suites get
 
 
 @dataclass(frozen=True)
-class TransferSpec(SpecBase):
+class TransferSpec(ComputeOptions):
     suite: str
     encoder: str                        # pretrain run id, checkpoint file, scratch, oracle, policy-transfer[:<id>]
     task: Optional[str] = None          # default: the suite's first target task
@@ -35,10 +36,7 @@ class TransferSpec(SpecBase):
     overrides: Dict = field(default_factory=dict)
     demos: Tuple[str, ...] = ()         # SQIL's demonstration files (default: the store's newest expert dataset)
     seed_batch: Optional[int] = None    # at most this many seeds per process (None: all)
-    device: str = "cpu"
-    threads: Optional[int] = None       # torch threads (None: the process's setting)
-    reuse: bool = False
-    workspace: str = field(default_factory=default_workspace)
+    threads: Optional[int] = field(default=None, kw_only=True)  # torch threads (None: the process's setting)
 
     kind = "transfer"
     TUPLE_FIELDS = ("seeds", "demos")
