@@ -122,5 +122,7 @@ def pretrain_command(
     metrics = {k: v for k, v in result["metrics"].items() if k != "samples_per_s"}
     console.print("  " + "  ".join(f"{k} {v:.4g}" for k, v in metrics.items()), highlight=False)
     console.print(f"encoder checkpoint: {escape(result['checkpoint'])}", highlight=False)
+    env_settings = "".join(f" --set env.{k}={result[k]}" for k in ("image_size", "frame_stack")
+                           if k in result and result[k] != getattr(suite, k))  # data collected with --set
     console.print(f"next: tarp transfer --env {suite.name} --task {suite.target_tasks[0]} --encoder "
-                  f"{result['run_id']}", highlight=False)
+                  f"{result['run_id']}{env_settings}", highlight=False, soft_wrap=True)  # one line to copy

@@ -6,6 +6,7 @@ import gymnasium as gym
 import h5py
 import numpy as np
 import pytest
+import torch
 
 from helpers import run_tarp
 from tarp_core.envs import env_options, get_suite, make
@@ -124,26 +125,42 @@ def test_collect_with_env_settings(tmp_path):
 
 
 def test_collect_pretrain_transfer_end_to_end(tmp_path):
-    """Pendulum (Box actions: SAC) and CartPole (Discrete: PPO), each collect -> pretrain -> transfer, tiny."""
+    """Pendulum (Box actions: SAC) and CartPole (Discrete: PPO), each collect -> pretrain -> transfer, tiny,
+    at the image size and frame stack the user set on collection, carried through every step."""
+    settings = ["--set", "env.image_size=32", "--set", "env.frame_stack=2"]
     runs = {}
     for env_id, method in (("Pendulum-v1", "tarp-v"), ("CartPole-v1", "tarp-bc")):
         env = f"gym:{env_id}"
         done = run_tarp(tmp_path, "collect", "--env", env, "--policy", "random", "--episodes", "2", "--max-steps",
-                        "30", "--json")
+                        "30", "--json", *settings)
         assert done.returncode == 0, done.stderr
         data = json.loads(done.stdout)[0]["path"]
         done = run_tarp(tmp_path, "pretrain", "--env", env, "--method", method, "--data", data, "--steps", "4",
                         "--set", "batch_size=8", "--allow-target-data", "--json")
         assert done.returncode == 0, done.stderr
-        runs[env_id] = json.loads(done.stdout)["run_id"]
-    sac = run_tarp(tmp_path, "transfer", "--env", "gym:Pendulum-v1", "--encoder", str(runs["Pendulum-v1"]),
-                   "--steps", "60", "--set", "sac.initial_steps=20", "--set", "sac.batch_size=8",
-                   "--set", "eval_every=60", "--set", "eval_episodes=1", "--set", "episode_steps=30", "--json")
+        result = json.loads(done.stdout)
+        assert (result["image_size"], result["frame_stack"]) == (32, 2)  # the data's, not the suite's 64 and 3
+        spec = torch.load(tmp_path / result["checkpoint"], weights_only=True)["spec"]
+        assert (spec["image_size"], spec["frame_stack"]) == (32, 2)
+        runs[env_id] = result["run_id"]
+        hint = run_tarp(tmp_path, "pretrain", "--env", env, "--method", method, "--data", data, "--steps", "4",
+                        "--set", "batch_size=8", "--allow-target-data", "--out", str(tmp_path / f"again-{env_id}"))
+        assert hint.returncode == 0 and "--set env.image_size=32 --set env.frame_stack=2" in hint.stdout
+    sac_args = ["transfer", "--env", "gym:Pendulum-v1", "--encoder", str(runs["Pendulum-v1"]),
+                "--steps", "60", "--set", "sac.initial_steps=20", "--set", "sac.batch_size=8",
+                "--set", "eval_every=60", "--set", "eval_episodes=1", "--set", "episode_steps=30", "--json"]
+    refused = run_tarp(tmp_path, *sac_args)  # the suite's 64x64, 3-frame env does not fit the encoder
+    assert refused.returncode == 2 and "pass --set env.image_size=32 --set env.frame_stack=2" in refused.stderr
+    sac = run_tarp(tmp_path, *sac_args, *settings)
     assert sac.returncode == 0, sac.stderr
     assert np.isfinite(json.loads(sac.stdout)[0]["final_return"])
     ppo = run_tarp(tmp_path, "transfer", "--env", "gym:CartPole-v1", "--encoder", str(runs["CartPole-v1"]),
                    "--steps", "64", "--set", "ppo.buffer_size=32", "--set", "ppo.batch_size=16",
                    "--set", "ppo.epochs=1", "--set", "eval_every=64", "--set", "eval_episodes=1",
-                   "--set", "episode_steps=30", "--json")
+                   "--set", "episode_steps=30", "--json", *settings)
     assert ppo.returncode == 0, ppo.stderr
     assert np.isfinite(json.loads(ppo.stdout)[0]["final_return"])
+    scratch = run_tarp(tmp_path, *sac_args[:4], "scratch", *sac_args[5:], *settings)  # no encoder: the settings decide
+    assert scratch.returncode == 0, scratch.stderr
+    recorded = json.loads(run_tarp(tmp_path, "runs", "list", "--kind", "transfer", "--json").stdout)
+    assert {r["config"]["env.image_size"] for r in recorded} == {32} and len(recorded) == 3

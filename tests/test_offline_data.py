@@ -229,3 +229,32 @@ def test_batches_weigh_every_task_the_same_whatever_its_share_of_the_data(tmp_pa
     assert abs(float((by_step["task"] == stand).float().mean()) - 0.1) < 0.02
     with pytest.raises(BadInput, match="unknown sampling 'episode'; accepted: task, step"):
         data.sample(4, torch.Generator(), draw="episode")
+
+
+def test_a_folder_of_suite_folders_names_them(tmp_path):
+    (tmp_path / "datasets" / "dmc").mkdir(parents=True)
+    (tmp_path / "datasets" / "dmc" / "walk-expert.h5").write_bytes(b"")
+    with pytest.raises(BadInput, match=r"no dataset files \(\*.h5\) in folder .*datasets \(its subfolders hold "
+                                        r"some: name one of .*datasets/dmc\)"):
+        find_datasets([str(tmp_path / "datasets")])
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(BadInput, match=r"in folder .*empty$"):
+        find_datasets([str(tmp_path / "empty")])
+
+
+def test_the_recorded_frame_stack_is_the_files_and_must_agree(tmp_path):
+    from tarp_core.data.offline import recorded_frame_stack
+
+    stack2 = tmp_path / "walk-stack2.h5"
+    rng = np.random.default_rng(0)
+    attrs = {"suite": "dmc", "task": "walk", "policy": "expert", "seed": 0, "image_shape": (SIZE, SIZE, 3),
+             "action_space": {"type": "box", "shape": [2], "low": [-1, -1], "high": [1, 1]},
+             "distractors": "none", "supervision": "rewards", "frame_stack": 2}
+    with DatasetWriter(stack2, attrs) as writer:
+        writer.add_episode(square_episode(rng, 5))
+    unrecorded = write_squares(tmp_path / "stand-expert.h5", task="stand", episodes=1, steps=5)
+    assert recorded_frame_stack([str(stack2)], default=3) == 2
+    assert recorded_frame_stack([unrecorded], default=3) == 3  # a file without the attribute: the suite's
+    with pytest.raises(BadInput, match=r"different frame stacks: .*walk-stack2.h5 \(2\), .*stand-expert.h5 \(3\)"):
+        recorded_frame_stack([str(stack2), unrecorded], default=3)
+    assert OfflineData.load([str(stack2)], frame_stack=2).info.frame_stack == 2

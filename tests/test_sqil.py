@@ -123,16 +123,21 @@ def test_demo_features_are_the_encoder_on_env_frame_stacks(demo_store):
     assert data.stack(torch.tensor([first]), torch.tensor([first]))[0, :3].equal(data.frames[first])
 
 
+DMC_ENV = {"image_size": 64, "frame_stack": 3, "action_repeat": 2}  # what resolve_representation gives on dmc
+
+
 def test_batches_are_half_demos_with_reward_one(demo_store):
     from tarp_core.rl.replay import FeatureReplay
 
     _, store, path = demo_store
     with pytest.raises(BadInput, match="holds dmc task run, but SQIL's target is dmc task walk"):
-        SQILDemos(path).prepare(store, "dmc", "walk")
+        SQILDemos(path).prepare(store, "dmc", "walk", DMC_ENV)
     with pytest.raises(BadInput, match="demo_fraction"):
         SQILDemos(path, {"sqil.demo_fraction": 1.0})
     demos = SQILDemos(path, {"sqil.demo_fraction": 0.5})
-    demos.prepare(store, "dmc", "run")
+    with pytest.raises(BadInput, match="has 64x64x3 frames, the dmc env 32x32x3"):
+        demos.prepare(store, "dmc", "run", dict(DMC_ENV, image_size=32))
+    demos.prepare(store, "dmc", "run", DMC_ENV)
 
     class Agent:  # the oracle agent's view: states, actions already in [-1, 1]
         rep = type("Rep", (), {"kind": "oracle"})()

@@ -100,13 +100,14 @@ def load_analysis_input(store, encoder, data: Optional[Sequence[str]] = None, se
     stack do not fit the datasets, or an encoder without recorded datasets when `data` is None.
     """
     from tarp_core.data.hdf5 import validate_dataset
+    from tarp_core.data.offline import recorded_frame_stack
     from tarp_core.encoders import load_encoder
     from tarp_core.envs import get_suite
 
     source = str(encoder)
     files, ckpt, who, parent = analysis_files(store, encoder, data)
     if ckpt is None:
-        frame_stack = get_suite(validate_dataset(files[0])["suite"]).frame_stack
+        frame_stack = recorded_frame_stack(files, get_suite(validate_dataset(files[0])["suite"]).frame_stack)
     else:
         frame_stack = int(ckpt["spec"]["frame_stack"])
     loaded = OfflineData.load(files, frame_stack=frame_stack, progress=progress)

@@ -77,7 +77,11 @@ def find_datasets(paths: Sequence[str]) -> List[str]:
         if os.path.isdir(path):
             found = sorted(os.path.join(path, n) for n in os.listdir(path) if n.endswith((".h5", ".hdf5")))
             if not found:
-                raise BadInput(f"no dataset files (*.h5) in folder {path}")
+                holding = sorted(os.path.join(path, n) for n in os.listdir(path)
+                                 if os.path.isdir(os.path.join(path, n))
+                                 and any(f.endswith((".h5", ".hdf5")) for f in os.listdir(os.path.join(path, n))))
+                hint = f" (its subfolders hold some: name one of {', '.join(holding)})" if holding else ""
+                raise BadInput(f"no dataset files (*.h5) in folder {path}{hint}")
             files += found
         elif os.path.exists(path):
             files.append(path)
@@ -349,6 +353,20 @@ def dataset_tasks(paths: Sequence[str]) -> Dict[str, Tuple[str, str, str]]:
         attrs = validate_dataset(path)
         out[str(path)] = (str(attrs.get("suite", "")), str(attrs["task"]), str(attrs.get("policy", "")))
     return out
+
+
+def recorded_frame_stack(paths: Sequence[str], default: int) -> int:
+    """The frame stack the files were collected with (their `frame_stack` attribute, e.g. from `tarp
+    collect --set env.frame_stack=K`; `default`, the suite's, for a file that does not record one).
+    BadInput when the files differ: an encoder sees one stack size."""
+    from tarp_core.data.hdf5 import validate_dataset
+
+    stacks = {str(path): int(validate_dataset(path).get("frame_stack", default)) for path in paths}
+    if len(set(stacks.values())) > 1:
+        listed = ", ".join(f"{path} ({k})" for path, k in stacks.items())
+        raise BadInput(f"the datasets were collected with different frame stacks: {listed}; pretrain on files "
+                       "of one frame stack")
+    return next(iter(stacks.values()), default)
 
 
 def default_datasets(suite, root=DATASETS_ROOT) -> List[str]:

@@ -216,11 +216,13 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     default is <checkpoint_root>/pretrain-<run id>/, or <checkpoint_root>/pretrain-<run id>-<store uid>/
     when the former holds another store's files (run ids start at 1 in every store); one of the
     two must be given. Returns {"run_id", "method", "suite", "tasks", "datasets", "steps", "metrics",
-    "samples_per_s", "checkpoint", "dataset_steps", "resumed"}.
+    "samples_per_s", "checkpoint", "dataset_steps", "resumed", "image_size", "frame_stack"} (the encoder's
+    input: the data's image size and recorded frame stack).
     """
     from tarp_core.config import pretrain_config
     from tarp_core.data.hdf5 import validate_dataset
-    from tarp_core.data.offline import SAMPLING, OfflineData, find_datasets, refuse_target_data, register_datasets
+    from tarp_core.data.offline import (SAMPLING, OfflineData, find_datasets, recorded_frame_stack, refuse_target_data,
+                                        register_datasets)
     from tarp_core.envs import get_suite
     from tarp_core.objectives import check_method, make_objective
 
@@ -239,7 +241,7 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     resume_id = None
     if folder is not None:
         resume_id = ownership.owner_to_resume(store, saved_identity(folder), config, folder, "pretrain")
-    data = OfflineData.load(files, frame_stack=spec.frame_stack, gamma=objective_class.data_gamma(config),
+    data = OfflineData.load(files, frame_stack=recorded_frame_stack(files, spec.frame_stack), gamma=objective_class.data_gamma(config),
                             progress=progress)
     info = data.info
     if info.suite != spec.name:
@@ -270,7 +272,8 @@ def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: 
     return {"run_id": run.id, "method": method, "suite": spec.name, "tasks": list(info.tasks),
             "datasets": [str(f) for f in files], "dataset_steps": info.steps, "steps": result["steps"],
             "metrics": result["metrics"], "samples_per_s": result["samples_per_s"],
-            "checkpoint": result["checkpoint"], "resumed": resume_id is not None}
+            "checkpoint": result["checkpoint"], "resumed": resume_id is not None,
+            "image_size": info.image_size, "frame_stack": info.frame_stack}
 
 
 def default_folders(store, run_id: int, root):

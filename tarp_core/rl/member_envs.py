@@ -14,7 +14,7 @@ import multiprocessing as mp
 import os
 import signal
 import traceback
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
@@ -32,13 +32,14 @@ class EnvSpec:
     distractors: str
     observation: str
     episode_steps: Optional[int] = None
+    options: Dict = field(default_factory=dict)  # make's observation settings (Representation.env_options)
 
 
 def build_env(spec: EnvSpec):
     from tarp_core.rl.transfer import make_transfer_env
 
     return make_transfer_env(spec.suite, spec.task, spec.seed, spec.distractors, spec.observation,
-                             spec.episode_steps)
+                             spec.episode_steps, spec.options)
 
 
 class _LocalPair:

@@ -88,7 +88,7 @@ def ppo_transfer(suite: str, task: str, source: Union[str, Representation], conf
                        "is for SAC and SQIL transfers")
     torch.manual_seed(seed)  # a scratch encoder is drawn when the representation is resolved
     rep = source if isinstance(source, Representation) else resolve_representation(str(source), suite, finetune,
-                                                                                    store)
+                                                                                    store, config=config)
     if getattr(rep, "actor", None) is not None:
         raise BadInput("PPO transfer cannot start from a pretrained SAC actor (policy-transfer)")
     if rep.kind not in KINDS:
@@ -97,13 +97,13 @@ def ppo_transfer(suite: str, task: str, source: Union[str, Representation], conf
     torch.manual_seed(seed)
     observation = "state" if rep.kind == "oracle" else "pixels"
     episode_steps = config.get("episode_steps")
-    env = make_transfer_env(suite, task, seed, distractors, observation, episode_steps)
-    eval_env = make_transfer_env(suite, task, seed + 10_000, distractors, observation, episode_steps)
+    env = make_transfer_env(suite, task, seed, distractors, observation, episode_steps, rep.env_options)
+    eval_env = make_transfer_env(suite, task, seed + 10_000, distractors, observation, episode_steps, rep.env_options)
     try:
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise BadInput(f"PPO transfer needs discrete actions, but {suite} has {env.action_space}; "
                            f"use SAC transfer (tarp_core.rl.transfer) for continuous actions")
-        repeat = s.action_repeat
+        repeat = rep.env_options["action_repeat"]
         source_name = source if isinstance(source, str) else rep.label
         config = dict(config, encoder=str(source_name), finetune=bool(finetune), distractors=distractors,
                       representation=rep.kind, action_repeat=repeat, learner="ppo", algo="ppo",

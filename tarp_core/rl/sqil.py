@@ -94,15 +94,17 @@ class SQILDemos:
             raise BadInput(f"sqil.demo_fraction must be between 0 and 1 (exclusive), got {self.fraction}")
         self.data, self.buffer, self.dataset_ids, self.config = None, None, (), {}
 
-    def prepare(self, store, suite: str, task: str) -> None:
-        """Read the files (refusing another suite or task, or discrete actions) and register them."""
+    def prepare(self, store, suite: str, task: str, env_options: Dict) -> None:
+        """Read the files (refusing another suite or task, discrete actions, or frames unlike the env's:
+        `env_options`, Representation.env_options) and register them."""
         from tarp_core.data.offline import OfflineData, register_datasets
 
         s = get_suite(suite)
         for path in self.paths:
             if not os.path.isfile(path):
                 raise BadInput(f"demonstration file not found: {path}")
-        data = OfflineData.load(self.paths, frame_stack=s.frame_stack)
+        size = int(env_options["image_size"])
+        data = OfflineData.load(self.paths, frame_stack=int(env_options["frame_stack"]))
         info = data.info
         for path, file_task in zip(self.paths, info.file_tasks):
             if info.suite != suite or file_task != task:
@@ -110,9 +112,9 @@ class SQILDemos:
                                f"{task}; collect demonstrations with `{collect_hint(suite, task)}`")
         if info.discrete:
             raise BadInput(f"{self.paths[0]} has discrete actions; SQIL here builds on SAC (continuous actions)")
-        if (info.image_size, info.channels) != (s.image_size, s.channels):
+        if (info.image_size, info.channels) != (size, s.channels):
             raise BadInput(f"{self.paths[0]} has {info.image_size}x{info.image_size}x{info.channels} frames, "
-                           f"the {suite} env {s.image_size}x{s.image_size}x{s.channels}")
+                           f"the {suite} env {size}x{size}x{s.channels}")
         self.data = data
         self.dataset_ids = tuple(register_datasets(store, self.paths))
         one = len(self.paths) == 1

@@ -57,6 +57,15 @@ class Representation:
     checkpoint: Optional[Dict] = None
     actor: Optional[Dict] = None   # policy-transfer: the pretrained SAC actor's weights
     scratch: bool = False          # the encoder is drawn at random per seed
+    env_options: Dict = field(default_factory=dict)  # make's image_size, frame_stack, action_repeat for it
+
+
+def requested_env_options(config: Optional[Dict]) -> Dict[str, int]:
+    """The observation settings a transfer's config asks for (`--set env.image_size=N`, ...; the keys of
+    tarp_core.envs.ENV_OPTIONS), as make's options; the rest follow the encoder or the suite."""
+    from tarp_core.envs import env_options
+
+    return env_options({k: v for k, v in (config or {}).items() if k.startswith("env.")})[0]
 
 
 def resolve_representation(source: str, suite: str, finetune: bool, store=None,
@@ -66,41 +75,62 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None,
     policy-transfer needs the SAC `config` (its actor must fit the pretrained policy) and the
     store; while the store holds no policy that fits, its representation has no encoder yet (a check,
     not a result: tarp_core.runs.transfer pretrains the policy first).
+
+    The env the agent sees (`env_options`) is the suite's, with the config's `env.*` keys
+    (`--set env.image_size=32`, as the data was collected); an encoder is checked against it.
     """
     from tarp_core.encoders import load_encoder
     from tarp_core.nets import ConvEncoder
     from tarp_core.rl import policy_transfer
 
     s = get_suite(suite)
-    expect = {"image_size": s.image_size, "channels": s.channels, "frame_stack": s.frame_stack}
+    asked = requested_env_options(config)
+    options = {"image_size": s.image_size, "frame_stack": s.frame_stack, "action_repeat": s.action_repeat, **asked}
+    expect = {"image_size": options["image_size"], "channels": s.channels, "frame_stack": options["frame_stack"]}
     if policy_transfer.is_policy_transfer(source):
         if store is None or config is None:
             raise BadInput("policy-transfer needs the experiment store and the SAC config")
         run_id = policy_transfer.policy_run(source, suite, config, store)
         if run_id is None:
-            return Representation("trained", policy_transfer.NAME)
+            return Representation("trained", policy_transfer.NAME, env_options=options)
         encoder, ckpt, actor = policy_transfer.load_policy(run_id, store, expect, suite)
         return Representation("trained", policy_transfer.NAME, encoder, parent_run=run_id, checkpoint=ckpt,
-                              actor=actor)
+                              actor=actor, env_options=options)
     if source == "oracle":
         if finetune:
             raise BadInput("--finetune needs an encoder; the oracle baseline learns from the true state")
-        return Representation("oracle", "oracle")
+        return Representation("oracle", "oracle", env_options=options)
     if source == "scratch":
-        encoder = ConvEncoder(image_size=s.image_size, in_channels=s.channels * s.frame_stack,
-                              frame_stack=s.frame_stack)
-        return Representation("trained", "scratch", encoder, scratch=True)
-    encoder, ckpt = load_encoder(source, store=store, expect=expect, env=suite)
+        encoder = ConvEncoder(image_size=options["image_size"], in_channels=s.channels * options["frame_stack"],
+                              frame_stack=options["frame_stack"])
+        return Representation("trained", "scratch", encoder, scratch=True, env_options=options)
+    try:
+        encoder, ckpt = load_encoder(source, store=store, expect=expect, env=suite)
+    except BadInput as err:
+        raise BadInput(f"{err}{_env_settings_hint(source, store, s.channels)}") from None
     parent = ckpt.get("run_id")
     if parent is not None and store is not None and not store.list_runs(ids=[parent]):
         parent = None  # a checkpoint file from another store: its run id means nothing here
     return Representation("trained" if finetune else "frozen", ckpt.get("method") or "pretrained", encoder,
-                          parent_run=parent, checkpoint=ckpt)
+                          parent_run=parent, checkpoint=ckpt, env_options=options)
 
 
-def make_transfer_env(suite, task, seed, distractors, observation, episode_steps=None):
-    """The target task's env; `episode_steps` (config "episode_steps") caps an episode's agent steps."""
-    env = make(suite, task, seed=seed, distractors=distractors, observation=observation)
+def _env_settings_hint(source, store, channels: int) -> str:
+    """How to ask for the env an encoder of the suite's channels was trained on (its data was collected
+    with `--set env.*`); empty when the channels differ too (another suite's encoder)."""
+    from tarp_core.encoders import load_checkpoint
+
+    spec = load_checkpoint(source, store)[0]["spec"]
+    if spec.get("channels") != channels:
+        return ""
+    return (f"; to transfer to an env like its data, pass --set env.image_size={spec['image_size']} "
+            f"--set env.frame_stack={spec['frame_stack']}")
+
+
+def make_transfer_env(suite, task, seed, distractors, observation, episode_steps=None, options=None):
+    """The target task's env; `episode_steps` (config "episode_steps") caps an episode's agent steps;
+    `options` are make's observation settings (Representation.env_options)."""
+    env = make(suite, task, seed=seed, distractors=distractors, observation=observation, **(options or {}))
     if episode_steps is not None:
         from gymnasium.wrappers import TimeLimit
 
@@ -220,18 +250,19 @@ def transfer_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequ
     if imitation is not None:
         if rep.actor is not None:
             raise BadInput("SQIL learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")
-        imitation.prepare(store, suite, task)  # read, check and register the demos before any run starts
+        imitation.prepare(store, suite, task, rep.env_options)  # read, check, register them before any run starts
     observation = "state" if rep.kind == "oracle" else "pixels"
     episode_steps = config.get("episode_steps")
-    repeat = s.action_repeat
+    repeat = rep.env_options["action_repeat"]
     config = dict(config, encoder=str(source), finetune=bool(finetune) or rep.actor is not None,
                   distractors=distractors, representation=rep.kind, action_repeat=repeat, algo="sac")
     config.update(imitation.config if imitation is not None else {})  # algo "sqil", its demos
     config.update(describe_device(torch_device), threads=torch.get_num_threads(), seed_batch=len(seeds))
 
-    specs = [EnvSpec(suite, task, seed, distractors, observation, episode_steps) for seed in seeds]
+    specs = [EnvSpec(suite, task, seed, distractors, observation, episode_steps, rep.env_options) for seed in seeds]
     eval_steps = config.get("eval_episode_steps") or episode_steps
-    eval_specs = [EnvSpec(suite, task, seed + 10_000, distractors, observation, eval_steps) for seed in seeds]
+    eval_specs = [EnvSpec(suite, task, seed + 10_000, distractors, observation, eval_steps, rep.env_options)
+                  for seed in seeds]
     gpu = torch_device.index or 0 if torch_device.type == "cuda" else None
     with MemberEnvs(specs, eval_specs, workers=len(seeds) > 1 if env_workers is None else env_workers,
                     gpu=gpu) as envs:
@@ -245,7 +276,7 @@ def transfer_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequ
         sac = _build_sac(rep, agent, config, seeds, obs_space, action_space, torch_device)
         dataset_ids = imitation.dataset_ids if imitation is not None else ()
         members = _open_members(store, rep, config, seeds, resume, dataset_ids, suite, task, checkpoint_root,
-                                obs_space, action_space, state_dim, s.frame_stack, torch_device)
+                                obs_space, action_space, state_dim, rep.env_options["frame_stack"], torch_device)
         try:
             clock = _restore(members, sac, envs, agent, rep, config)
             _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, imitation, progress, task)

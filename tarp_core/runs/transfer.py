@@ -63,11 +63,16 @@ def target_task(spec: TransferSpec) -> str:
 
 
 def learner_config(spec: TransferSpec) -> Dict:
-    """The learner's hyperparameters: its preset at `size` with the overrides."""
+    """The learner's hyperparameters: its preset at `size` with the overrides; `env.*` overrides (the
+    env's image size, frame stack, action repeat: tarp_core.envs.ENV_OPTIONS) are kept beside them,
+    so that the run's key and a resumed run see them."""
     from tarp_core.config import ppo_config, sac_config, sqil_config
+    from tarp_core.envs import env_options
 
     make = {"ppo": ppo_config, "sac": sac_config, "sqil": sqil_config}[learner(spec)]
-    return make(spec.suite, spec.size, spec.overrides)
+    _, hyperparameters = env_options(spec.overrides)  # refuses an unknown env.* key or a bad value
+    env = {k: v for k, v in spec.overrides.items() if k not in hyperparameters}
+    return {**make(spec.suite, spec.size, hyperparameters), **env}
 
 
 def recorded_config(spec: TransferSpec, config: Dict) -> Dict:
