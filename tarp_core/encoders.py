@@ -22,7 +22,7 @@ ENCODER_FILE = "encoder.pt"
 CHECKED_KEYS = ("image_size", "channels", "frame_stack")
 
 
-def default_checkpoint_dir(run_id, root=Path("checkpoints")) -> Path:
+def default_checkpoint_dir(run_id, root) -> Path:
     """Where a pretrain run keeps its checkpoints unless told otherwise: <root>/pretrain-<id>/."""
     return Path(root) / f"pretrain-{run_id}"
 

@@ -324,10 +324,7 @@ def register_datasets(store, files: Sequence[str], collect_run_id=None) -> List[
     return ids
 
 
-DATASETS_ROOT = "datasets"
-
-
-def suites_with_data(root=DATASETS_ROOT) -> List[str]:
+def suites_with_data(root) -> List[str]:
     """Names of the `<root>/<suite>/` folders that hold dataset files."""
     if not os.path.isdir(root):
         return []
@@ -336,7 +333,7 @@ def suites_with_data(root=DATASETS_ROOT) -> List[str]:
                   and any(n.endswith(".h5") for n in os.listdir(os.path.join(root, name))))
 
 
-def default_suite(root=DATASETS_ROOT, fallback: str = "dmc") -> str:
+def default_suite(root, fallback: str = "dmc") -> str:
     """The one suite whose datasets are under `root`; `fallback` when there is none."""
     found = suites_with_data(root)
     if len(found) > 1:
@@ -369,7 +366,7 @@ def recorded_frame_stack(paths: Sequence[str], default: int) -> int:
     return next(iter(stacks.values()), default)
 
 
-def default_datasets(suite, root=DATASETS_ROOT) -> List[str]:
+def default_datasets(suite, root) -> List[str]:
     """Each pretrain task's expert-policy files in `<root>/<suite>/`, else every file of that task.
 
     Files are matched on their `suite`, `task` and `policy` attributes, never on their names

@@ -95,7 +95,7 @@ def _restore_training_state(path: Path, objective, optimizer, generator, identit
     return int(state["step"]), dict(state.get("metrics", {}))
 
 
-def train(objective: Objective, sampler, config: Dict, run=None, checkpoint_dir=None,
+def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=None,
           progress: ProgressFn = no_progress, resume: bool = True) -> Dict:
     """Train `objective` on batches from `sampler`; returns {"metrics", "checkpoint", "steps", "samples_per_s",
     "determinism"}.
@@ -127,7 +127,7 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
     log_every = max(1, int(config.get("log_every", 100)))
     checkpoint_every = int(config.get("checkpoint_every", 0))
     run_id = getattr(run, "id", None)
-    folder = Path(checkpoint_dir) if checkpoint_dir is not None else default_checkpoint_dir(run_id or "local")
+    folder = Path(checkpoint_dir)
     folder.mkdir(parents=True, exist_ok=True)
     phase = f"pretrain {objective.name}"
     shift, shift_probability = objective.augmentation

@@ -122,13 +122,14 @@ def _dataset_attrs(plan: CollectPlan, env, suite_info) -> dict:
     }
 
 
-def plan_collection(suite: str, task: str, policy_spec: str, episodes: int, out_dir=DEFAULT_OUT_DIR,
+def plan_collection(suite: str, task: str, policy_spec: str, episodes: int, out_dir=None,
                     seed: int = 0, workers: int = 1, resume: bool = False, force: bool = False,
                     distractors: str = "images", supervision: str = "rewards",
                     max_steps: Optional[int] = None, out_path=None, env_options=None) -> CollectPlan:
     """Check a collection request (names, counts, the output file) without writing anything.
 
-    `out_path` names the file exactly; otherwise it is `dataset_path(out_dir, suite, task, policy_spec)`.
+    `out_path` names the file exactly; otherwise it is `dataset_path(out_dir, suite, task, policy_spec)`
+    (one of the two must be given: no folder defaults to the working directory).
     Builds the env and policy once, so an unknown env, task or policy (or missing expert weights)
     is a BadInput here.
     """
@@ -144,6 +145,8 @@ def plan_collection(suite: str, task: str, policy_spec: str, episodes: int, out_
         raise BadInput(f"workers must be at least 1, got {workers}")
     if max_steps is not None and int(max_steps) < 1:
         raise BadInput(f"max_steps must be at least 1, got {max_steps}")
+    if out_path is None and out_dir is None:
+        raise TypeError("plan_collection needs out_dir or out_path (the run layer passes its workspace's)")
     path = Path(out_path) if out_path is not None else dataset_path(out_dir, suite, task, policy_spec)
     plan = CollectPlan(suite=suite, task=task, policy_spec=policy_spec, episodes=int(episodes), path=path,
                        seed=int(seed), workers=int(workers), resume=resume, force=force,
@@ -419,7 +422,7 @@ def _no_run():
     yield None
 
 
-def collect(suite: str, task: str, policy_spec: str, episodes: int, out_dir=DEFAULT_OUT_DIR, seed: int = 0,
+def collect(suite: str, task: str, policy_spec: str, episodes: int, out_dir=None, seed: int = 0,
             workers: int = 1, resume: bool = False, distractors: str = "images", supervision: str = "rewards",
             store=None, progress: ProgressFn = no_progress, max_steps: Optional[int] = None,
             force: bool = False, out_path=None, env_options=None) -> Path:
