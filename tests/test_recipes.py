@@ -98,6 +98,26 @@ def test_the_medium_scale_and_the_walker_study():
     assert pretrain["tarp-bc"] == 20000 and pretrain["pred-o"] == 5000 and "policy-bc" in pretrain
 
 
+def test_a_distractor_ladder_repeats_the_recipe_at_each_level():
+    jobs = plan(load_recipe("distractors-dmc"), "small")
+    levels = ("images@easy", "images@hard")
+    for stage in ("collect", "pretrain", "transfer"):
+        staged = [j for j in jobs if j.stage == stage]
+        assert {j.tags["distractors"] for j in staged} == set(levels)
+        assert len({j.key for j in staged}) == len(staged)  # no two levels share a job
+    transfers = [j for j in jobs if j.stage == "transfer"]
+    assert {(j.params["source"], j.params["distractors"]) for j in transfers} == {
+        (source, level) for source in ("tarp-bc", "atc", "scratch") for level in levels}
+    assert {j.params["seed"] for j in transfers} == {0, 1}
+    collects = {j.key: j for j in jobs if j.stage == "collect"}
+    for job in (j for j in jobs if j.stage == "pretrain"):  # each level's encoders learn from its own data
+        assert {collects[k].params["distractors"] for k in job.needs["files"]} == {job.tags["distractors"]}
+    default = plan(load_recipe("transfer-dmc"), "tiny")  # one level: no axis, the keys as before
+    assert not any("distractors" in j.tags for j in default)
+    assert "collect dmc stand expert 2 episodes rewards" in {j.key for j in default}
+    assert {j.params["distractors"] for j in default if j.stage == "transfer"} == {"images"}
+
+
 @pytest.mark.parametrize("text, message", [
     ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\nbogus = 1\n', "unknown entries bogus"),
     ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\n[[data]]\nname = "e"\n'
@@ -114,6 +134,12 @@ def test_the_medium_scale_and_the_walker_study():
     ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\n[[data]]\nname = "e"\n'
      '[[pretrain]]\nmethods = ["atc"]\ndata = "e"\n[transfer]\nencoders = ["tarp-bc"]\n',
      r"\[transfer\] encoder 'tarp-bc'.*atc"),
+    ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\ndistractors = ["images@tough"]\n',
+     r"recipe bad: distractors: .*tough"),
+    ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\ndistractors = ["none", "none"]\n',
+     "each level once"),
+    ('description = "x"\nfigure = "y"\nsuite = "dmc"\nplot = "transfer"\ndistractors = 3\n',
+     "distractors must be a distractor spec or a list"),
 ])
 def test_bad_recipe_files_are_refused(tmp_path, text, message):
     path = tmp_path / "bad.toml"

@@ -22,8 +22,9 @@ BASELINES = (SCRATCH, "oracle", "policy-transfer")
 ALGOS = ("sac", "sqil")
 PLOTS = ("transfer", "finetune", "probe", "num-tasks", "data-quality", "multi-source")  # tarp report --plot
 COMPARED = ("data", "finetune")  # variant axes a figure can compare
-TOP_KEYS = {"description", "figure", "suite", "plot", "compare", "scales", "data", "pretrain", "transfer",
-            "probe", "saliency"}
+TOP_KEYS = {"description", "figure", "suite", "plot", "compare", "scales", "distractors", "data", "pretrain",
+            "transfer", "probe", "saliency"}
+DEFAULT_DISTRACTORS = "images"
 
 
 @dataclass(frozen=True)
@@ -102,22 +103,46 @@ def _read_toml(path: Path) -> Dict:
 # ---- planning ------------------------------------------------------------------------------------
 
 def plan(recipe: Recipe, scale: str) -> List[Job]:
+    """The jobs of `recipe` at `scale`. A recipe's `distractors` (one spec or a list: `images@hard`, ...)
+    is what its collections and transfers see; a list repeats the whole recipe at each level, its jobs
+    tagged with the level (`distractors` axis)."""
     from tarp_core.envs import get_suite
 
     suite = get_suite(recipe.suite)
     budget = recipe.scale(scale)
-    data = _data_groups(recipe, suite, budget)
+    levels = _distractor_levels(recipe)
     jobs: List[Job] = []
-    for group in data.values():
-        jobs.extend(group["jobs"])
-    encoders = _pretrain_jobs(recipe, suite, budget, data, jobs)
-    _transfer_jobs(recipe, suite, budget, data, encoders, jobs)
-    _analysis_jobs(recipe, budget, data, encoders, jobs)
+    for level in levels:
+        tags = {"distractors": level} if len(levels) > 1 else {}
+        data = _data_groups(recipe, suite, budget, level, tags)
+        for group in data.values():
+            jobs.extend(group["jobs"])
+        encoders = _pretrain_jobs(recipe, suite, budget, data, jobs, tags)
+        _transfer_jobs(recipe, suite, budget, data, encoders, jobs, level, tags)
+        _analysis_jobs(recipe, budget, data, encoders, jobs, tags)
     order = {stage: i for i, stage in enumerate(STAGES)}
     unique = {}
     for job in jobs:  # two data groups may hold the same collection: it runs once
         unique.setdefault(job.key, job)
     return sorted(unique.values(), key=lambda job: order[job.stage])  # stable within a stage
+
+
+def _distractor_levels(recipe: Recipe) -> List[str]:
+    from tarp_core.envs.distractors import DistractorSpec
+
+    levels = recipe.raw.get("distractors", DEFAULT_DISTRACTORS)
+    levels = [levels] if isinstance(levels, str) else levels
+    if not isinstance(levels, list) or not levels or not all(isinstance(v, str) for v in levels):
+        raise BadInput(f"recipe {recipe.name}: distractors must be a distractor spec or a list of them, "
+                       f"e.g. \"images@hard\"")
+    if len(set(levels)) != len(levels):
+        raise BadInput(f"recipe {recipe.name}: distractors lists {', '.join(levels)}: each level once")
+    for level in levels:
+        try:
+            DistractorSpec.parse(level)
+        except BadInput as err:
+            raise BadInput(f"recipe {recipe.name}: distractors: {err}") from None
+    return levels
 
 
 def _tasks(suite, spec) -> List[str]:
@@ -130,7 +155,7 @@ def _tasks(suite, spec) -> List[str]:
     return [suite.check_task(t) for t in spec]
 
 
-def _data_groups(recipe: Recipe, suite, budget: Dict) -> Dict[str, Dict]:
+def _data_groups(recipe: Recipe, suite, budget: Dict, distractors: str, level_tags: Mapping[str, str]) -> Dict[str, Dict]:
     """name -> {"label", "tasks", "jobs" (collect and partial-expert jobs), "keys" (collect job keys)}."""
     groups: Dict[str, Dict] = {}
     for entry in recipe.raw.get("data", []):
@@ -155,10 +180,13 @@ def _data_groups(recipe: Recipe, suite, budget: Dict) -> Dict[str, Dict]:
             sup = supervision.get(task, "rewards") if isinstance(supervision, dict) else supervision
             if sup not in ("rewards", "demonstrations"):
                 raise BadInput(f"{where}: supervision must be rewards or demonstrations, got {sup!r}")
-            key = f"collect {suite.name} {task} {policy} {episodes} episodes {sup}"
+            key = f"collect {suite.name} {task} {policy} {episodes} episodes {sup}" + (
+                f" {distractors}" if distractors != DEFAULT_DISTRACTORS else "")
             params = {"suite": suite.name, "task": task, "policy": policy, "episodes": episodes,
-                      "supervision": sup, "max_steps": budget.get("max_steps"), "scale": budget["name"]}
-            jobs.append(Job("collect", key, params, needs={"expert": (expert_key,)} if expert_key else {}))
+                      "supervision": sup, "max_steps": budget.get("max_steps"), "scale": budget["name"],
+                      "distractors": distractors}
+            jobs.append(Job("collect", key, params, needs={"expert": (expert_key,)} if expert_key else {},
+                            tags=dict(level_tags)))
             keys.append(key)
         groups[name] = {"label": entry.get("label", name), "tasks": tasks, "jobs": jobs, "keys": keys}
     return groups
@@ -180,7 +208,8 @@ def _methods(spec) -> List[str]:
     return list(spec)
 
 
-def _pretrain_jobs(recipe: Recipe, suite, budget: Dict, data: Dict, jobs: List[Job]) -> Dict[Tuple[str, str], Job]:
+def _pretrain_jobs(recipe: Recipe, suite, budget: Dict, data: Dict, jobs: List[Job],
+                   level_tags: Mapping[str, str]) -> Dict[Tuple[str, str], Job]:
     """(method, data label) -> pretrain job; one per method and data group list."""
     encoders: Dict[Tuple[str, str], Job] = {}
     wants_policy = "policy-transfer" in recipe.raw.get("transfer", {}).get("encoders", [])
@@ -195,7 +224,7 @@ def _pretrain_jobs(recipe: Recipe, suite, budget: Dict, data: Dict, jobs: List[J
         if wants_policy and "policy-bc" not in methods:
             methods.append("policy-bc")  # the policy-transfer baseline's pretrained policy
         collect_keys = tuple(k for g in groups for k in g["keys"])
-        tags = {"data": label} if compared else {}
+        tags = {**({"data": label} if compared else {}), **level_tags}
         for method in methods:
             steps = budget["pred_steps"] if method in ("pred-o", "pred-r+o") else budget["pretrain_steps"]
             key = " ".join(w for w in ("pretrain", method, _variant(tags)) if w)
@@ -207,7 +236,7 @@ def _pretrain_jobs(recipe: Recipe, suite, budget: Dict, data: Dict, jobs: List[J
     return encoders
 
 
-def _transfer_jobs(recipe, suite, budget, data, encoders, jobs) -> None:
+def _transfer_jobs(recipe, suite, budget, data, encoders, jobs, distractors, level_tags) -> None:
     entry = recipe.raw.get("transfer")
     if entry is None:
         return
@@ -245,7 +274,7 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, jobs) -> None:
             seeds = budget["trained_encoder_seeds"] if trains_encoder else budget["seeds"]
             for task in tasks:
                 for seed in (int(s) for s in seeds):
-                    tags = dict(pretrain_job.tags) if pretrain_job is not None else {}
+                    tags = dict(pretrain_job.tags) if pretrain_job is not None else dict(level_tags)
                     tags.update(finetune="finetuned" if finetune or source == "policy-transfer" else "frozen",
                                 algo=algo)
                     key = " ".join(w for w in ("transfer", source, _variant(tags), "finetuned" if finetune else "",
@@ -255,11 +284,12 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, jobs) -> None:
                         needs["demos"] = tuple(demos["keys"])
                     jobs.append(Job("transfer", key, {"suite": suite.name, "task": task, "source": source,
                                                       "seed": seed, "finetune": bool(finetune), "algo": algo,
-                                                      "size": budget["size"], "overrides": overrides},
+                                                      "size": budget["size"], "overrides": overrides,
+                                                      "distractors": distractors},
                                     needs=needs, tags=tags))
 
 
-def _analysis_jobs(recipe, budget, data, encoders, jobs) -> None:
+def _analysis_jobs(recipe, budget, data, encoders, jobs, level_tags) -> None:
     for stage in ("probe", "saliency"):
         entry = recipe.raw.get(stage)
         if entry is None:
@@ -274,7 +304,7 @@ def _analysis_jobs(recipe, budget, data, encoders, jobs) -> None:
             chosen.append((SCRATCH, None))  # a randomly initialised encoder: what no pretraining keeps
         targets = entry.get("targets", ["state", "background"]) if stage == "probe" else ["saliency"]
         for method, pretrain_job in chosen:
-            tags = dict(pretrain_job.tags) if pretrain_job is not None else {}
+            tags = dict(pretrain_job.tags) if pretrain_job is not None else dict(level_tags)
             needs = {"encoder": (pretrain_job.key,)} if pretrain_job is not None else {}
             seeds = budget["probe_seeds"] if stage == "probe" else [0]
             for target in targets:
@@ -287,5 +317,7 @@ def _analysis_jobs(recipe, budget, data, encoders, jobs) -> None:
 
 
 def _variant(tags: Mapping[str, str]) -> str:
-    """The data variant a job belongs to, for its key: "[random]", or "" for a recipe with one data group."""
-    return f"[{tags['data']}]" if "data" in tags else ""
+    """The variant a job belongs to, for its key: its data group and distractor level where the recipe has
+    several ("[random]", "[images@hard]", "[random, images@hard]"), else ""."""
+    parts = [tags[axis] for axis in ("data", "distractors") if axis in tags]
+    return f"[{', '.join(parts)}]" if parts else ""

@@ -14,6 +14,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
+import re
 import time
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
@@ -24,7 +25,7 @@ from tarp_core.errors import BadInput, unknown
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.recipes.claims import claimed
 from tarp_core.store.engine import absolute_url
-from tarp_core.recipes.recipe import STAGES, Job, Recipe, plan
+from tarp_core.recipes.recipe import DEFAULT_DISTRACTORS, STAGES, Job, Recipe, plan
 from tarp_core.workers import exit_with_parent
 
 LogFn = Callable[[str], None]
@@ -345,10 +346,13 @@ def _collect(job, inputs, store, context, progress):
     policy = p["policy"]
     if policy == "partial":
         policy = "checkpoint:" + inputs["expert"][0][p["task"]]
+    distractors = p.get("distractors", DEFAULT_DISTRACTORS)
     folder = (f"{p['scale']}-{p['episodes']}ep" + (f"-{p['max_steps']}steps" if p["max_steps"] else "")
-              + ("-demos" if p["supervision"] == "demonstrations" else ""))  # one folder per collection setting
+              + ("-demos" if p["supervision"] == "demonstrations" else "")
+              + (f"-{_path_safe(distractors)}" if distractors != DEFAULT_DISTRACTORS else ""))  # one per setting
     spec = collect.CollectSpec(p["suite"], (p["task"],), policy=policy, episodes=p["episodes"], seed=0,
                                workers=context["workers"], supervision=p["supervision"], max_steps=p["max_steps"],
+                               distractors=distractors,
                                out=str(Path("datasets") / "recipes" / folder), reuse=True,
                                workspace=context["root"])
     [outcome] = collect.run(spec, store, progress)
@@ -381,6 +385,11 @@ def _finished_pretraining(job, inputs, store, context) -> Optional[int]:
     return pretrain.finished(_pretrain_spec(job, inputs, context), store)
 
 
+def _path_safe(text: str) -> str:
+    """A distractor spec as a folder-name part (a davis:<path> spec holds slashes)."""
+    return re.sub(r"[^A-Za-z0-9@.]+", "-", text).strip("-")
+
+
 def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
     """(status, run id) of each job of a batch that differs only in the seed: one spec of all their seeds."""
     from tarp_core.runs import transfer
@@ -392,7 +401,8 @@ def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
         source = f"policy-transfer:{run_id}" if source == "policy-transfer" else str(run_id)
     spec = transfer.TransferSpec(p["suite"], source, task=p["task"], seeds=tuple(j.params["seed"] for j in jobs),
                                  algo=None if p["algo"] == "sac" else p["algo"], size=p["size"],
-                                 finetune=p["finetune"], distractors="images", overrides=p["overrides"],
+                                 finetune=p["finetune"], distractors=p.get("distractors", DEFAULT_DISTRACTORS),
+                                 overrides=p["overrides"],
                                  demos=tuple(str(f) for f in inputs.get("demos", ())), device=context["device"],
                                  reuse=True, workspace=context["root"])
     return [(o.status, o.run_id) for o in transfer.run(spec, store, progress)]
