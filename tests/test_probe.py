@@ -18,15 +18,17 @@ from PIL import Image
 from helpers import SMALL, square_episode
 from tarp_cli.context import state
 from tarp_cli.main import app
+from tarp_core.runs.pretrain import PretrainSpec
+from tarp_core.runs.pretrain import run as pretrain_run
 from tarp_core.runs.probe import ProbeSpec
 from tarp_core.runs.probe import key as probe_key
-from tarp_core.analysis import load_analysis_input, probe, probe_summary, split_episodes, train_probe
+from tarp_core.runs.probe import run as probe_run
+from tarp_core.analysis import load_analysis_input, probe_summary, split_episodes, train_probe
 from tarp_core.analysis.inputs import episode_frames
 from tarp_core.data.hdf5 import DatasetWriter
 from tarp_core.encoders import save_encoder
 from tarp_core.errors import BadInput
 from tarp_core.nets import ConvEncoder
-from tarp_core.objectives.trainer import pretrain
 from tarp_core.report.analysis import plot_probe, probe_rows
 from tarp_core.store import Store
 
@@ -57,9 +59,14 @@ def pretrained_encoder(folder, steps=150):
     files = [write_backgrounds(folder / f"{task}-expert.h5", task, seed=i)
              for i, task in enumerate(("walk", "walk_back"))]
     store = Store(f"sqlite:///{folder / 'runs.db'}")
-    result = pretrain(store, "tarp-bc", files, checkpoint_dir=folder / "ckpt",
-                      overrides={"steps": steps, "batch_size": 32, "log_every": 50, "threads": 1})
-    return store, result["run_id"], files
+    spec = PretrainSpec("tarp-bc", data=tuple(files), out=str(folder / "ckpt"), workspace=str(folder),
+                        overrides={"steps": steps, "batch_size": 32, "log_every": 50, "threads": 1})
+    return store, pretrain_run(spec, store).result["run_id"], files
+
+
+def run_probe(encoder, target, store, files=(), **overrides):
+    """One probe through the run layer (tarp_core.runs.probe); its run id."""
+    return probe_run(ProbeSpec(str(encoder), target, data=tuple(map(str, files)), overrides=overrides), store).run_id
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +76,7 @@ def trained(tmp_path_factory):
 
 def test_state_probe_beats_constant_features_and_lands_in_the_store(trained):
     store, encoder_run, files = trained
-    result = probe_summary(store, probe(encoder_run, "state", store, overrides=PROBE, threads=1))
+    result = probe_summary(store, run_probe(encoder_run, "state", store, **PROBE))
     mse = result["metrics"]["probe/state_mse"]
 
     # The same probe on constant features can only learn to predict the training mean.
@@ -110,7 +117,7 @@ def test_state_probe_beats_constant_features_and_lands_in_the_store(trained):
 
 def test_background_probe_beats_chance_when_the_background_is_visible(trained, tmp_path):
     store, encoder_run, files = trained
-    result = probe_summary(store, probe("scratch", "background", store, files=files, overrides=PROBE, threads=1))
+    result = probe_summary(store, run_probe("scratch", "background", store, files=files, **PROBE))
     m = result["metrics"]
     assert m["probe/background_classes"] == 4
     assert 0.25 <= m["probe/background_chance"] < 1.0
@@ -122,15 +129,15 @@ def test_background_probe_beats_chance_when_the_background_is_visible(trained, t
     one = write_backgrounds(tmp_path / "walk-expert.h5", backgrounds=1, episodes=4, steps=5)
     before = len(store.list_runs())
     with pytest.raises(BadInput, match="one background"):
-        probe(encoder_run, "background", store, files=[one], overrides=PROBE)
+        run_probe(encoder_run, "background", store, files=[one], **PROBE)
     assert len(store.list_runs()) == before  # refused before a run starts
 
 
 def test_probe_rows_and_plot(trained, tmp_path):
     store, encoder_run, files = trained
     for seed in (1, 2):
-        probe(encoder_run, "state", store, steps=100, seed=seed, overrides=PROBE, threads=1)
-    probe(encoder_run, "background", store, steps=100, seed=1, overrides=PROBE, threads=1)
+        run_probe(encoder_run, "state", store, **{**PROBE, "steps": 100, "seed": seed})
+    run_probe(encoder_run, "background", store, **{**PROBE, "steps": 100, "seed": 1})
     rows = probe_rows(store, suite="dmc")
     state_rows = {r.method: r for r in rows if r.target == "state"}
     assert state_rows["tarp-bc"].seeds >= 2 and state_rows["tarp-bc"].metric == "probe/state_mse"

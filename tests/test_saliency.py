@@ -11,14 +11,20 @@ from PIL import Image
 from helpers import SMALL
 from tarp_core.runs.saliency import SaliencySpec
 from tarp_core.runs.saliency import key as saliency_key
-from tarp_core.analysis import (choose_frames, load_analysis_input, saliency, saliency_maps,
-                                saliency_summary)
+from tarp_core.runs.saliency import run as saliency_run
+from tarp_core.analysis import choose_frames, load_analysis_input, saliency_maps, saliency_summary
 from tarp_core.analysis.inputs import frame_starts
 from tarp_core.errors import BadInput
 from tarp_core.report.analysis import plot_saliency
 from test_probe import cli, pretrained_encoder
 
 torch.set_num_threads(1)
+
+
+def saliency(encoder, store, files=(), *, out_dir, **options):
+    """One saliency run through the run layer (tarp_core.runs.saliency); its run id."""
+    spec = SaliencySpec(str(encoder), data=tuple(map(str, files)), out=str(out_dir), **options)
+    return saliency_run(spec, store).run_id
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +34,8 @@ def trained(tmp_path_factory):
 
 def test_maps_are_non_negative_on_the_same_frames_for_every_encoder(trained, tmp_path):
     store, encoder_run, files = trained
-    bc = saliency_summary(store, saliency(encoder_run, store, frames=4, out_dir=tmp_path, threads=1))
-    scratch = saliency_summary(store, saliency("scratch", store, files=files, frames=4, out_dir=tmp_path, threads=1))
+    bc = saliency_summary(store, saliency(encoder_run, store, frames=4, out_dir=tmp_path))
+    scratch = saliency_summary(store, saliency("scratch", store, files=files, frames=4, out_dir=tmp_path))
     assert bc["frames"] == scratch["frames"]          # same datasets and seed: the same frames
 
     maps = np.load(bc["maps"])
@@ -63,12 +69,12 @@ def test_maps_are_non_negative_on_the_same_frames_for_every_encoder(trained, tmp
     spec = SaliencySpec(str(encoder_run), data=tuple(files), frames=4)
     assert store.find_by_key(saliency_key(spec, store)).id == bc["run_id"]
     assert store.find_by_key(saliency_key(replace(spec, seed=1), store)) is None
-    other = saliency(encoder_run, store, frames=4, seed=1, out_dir=tmp_path, threads=1)
+    other = saliency(encoder_run, store, frames=4, seed=1, out_dir=tmp_path)
     with pytest.raises(BadInput, match="different frames"):
         plot_saliency(store, [bc["run_id"], other], tmp_path / "mixed.png")
     with pytest.raises(BadInput, match="not a saliency run"):
         plot_saliency(store, [encoder_run], tmp_path / "wrong.png")
-    summed = saliency(encoder_run, store, frames=4, reduce="sum", out_dir=tmp_path, threads=1)
+    summed = saliency(encoder_run, store, frames=4, reduce="sum", out_dir=tmp_path)
     with pytest.raises(BadInput, match="use different reductions \\(jacobian, sum\\)"):
         plot_saliency(store, [bc["run_id"], summed], tmp_path / "mixed-reductions.png")
 

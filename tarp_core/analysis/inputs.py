@@ -5,12 +5,15 @@ one loader), or `scratch`: a randomly initialised encoder (seeded), the paper's 
 Its data are explicit dataset files or folders, or by default the datasets its pretrain run
 read (the store's run_datasets). Frames stay uint8 in one array (tarp_core.data.offline) and are
 stacked by index per batch, exactly as pretraining and the env stack them.
+
+Nothing here reads the env registry: what a suite decides (a scratch encoder's default datasets and
+frame stack) is resolved by the run layer (tarp_core.runs.probe) and passed in.
 """
 
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import List, Optional, Sequence, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -64,20 +67,19 @@ def _pretrain_datasets(store, parent: Optional[int], who: str) -> List[str]:
     return [r.path for r in records]
 
 
-def analysis_files(store, encoder, data: Optional[Sequence[str]] = None, datasets_root=None):
+def analysis_files(store, encoder, data: Optional[Sequence[str]] = None,
+                   scratch_files: Optional[Callable[[], Sequence[str]]] = None):
     """(dataset files, encoder checkpoint or None, who, its pretrain run in this store or None) of an
-    analysis: `data` expanded, else the encoder's pretraining datasets, else (scratch) the default
-    datasets under `datasets_root` (the run layer's <workspace>/datasets/)."""
-    from tarp_core.data.offline import default_datasets, default_suite, find_datasets
+    analysis: `data` expanded, else the encoder's pretraining datasets, else (scratch) `scratch_files()`
+    (the run layer's: the suite's default datasets under <workspace>/datasets/)."""
+    from tarp_core.data.offline import find_datasets
     from tarp_core.encoders import load_checkpoint
-    from tarp_core.envs import get_suite
 
     source = str(encoder)
     if source == SCRATCH:
-        if not data and datasets_root is None:
+        if not data and scratch_files is None:
             raise BadInput("a scratch encoder has no pretraining data: name the dataset files")
-        files = find_datasets(data) if data else default_datasets(get_suite(default_suite(str(datasets_root))),
-                                                                    root=str(datasets_root))
+        files = find_datasets(data) if data else scratch_files()
         ckpt, who, parent = None, SCRATCH, None
     else:
         ckpt, who = load_checkpoint(source, store)
@@ -93,21 +95,25 @@ def analysis_files(store, encoder, data: Optional[Sequence[str]] = None, dataset
 
 
 def load_analysis_input(store, encoder, data: Optional[Sequence[str]] = None, seed: int = 0,
-                        progress: ProgressFn = no_progress) -> AnalysisInput:
+                        progress: ProgressFn = no_progress, default_frame_stack: Optional[int] = None) -> AnalysisInput:
     """Resolve `encoder` (run id, checkpoint path or "scratch") and load the data to analyse it on.
 
-    BadInput for a missing encoder or dataset, an encoder whose image size, channels or frame
-    stack do not fit the datasets, or an encoder without recorded datasets when `data` is None.
+    A checkpoint's frame stack is its own; a scratch encoder's is the one the files record, else
+    `default_frame_stack` (the run layer passes the files' suite's). BadInput for a missing encoder or
+    dataset, an encoder whose image size, channels or frame stack do not fit the datasets, or an
+    encoder without recorded datasets when `data` is None.
     """
     from tarp_core.data.hdf5 import validate_dataset
     from tarp_core.data.offline import recorded_frame_stack
     from tarp_core.encoders import load_encoder
-    from tarp_core.envs import get_suite
 
     source = str(encoder)
     files, ckpt, who, parent = analysis_files(store, encoder, data)
     if ckpt is None:
-        frame_stack = recorded_frame_stack(files, get_suite(validate_dataset(files[0])["suite"]).frame_stack)
+        if default_frame_stack is None and any("frame_stack" not in validate_dataset(f) for f in files):
+            raise TypeError("a scratch encoder on files that record no frame stack needs default_frame_stack "
+                            "(the run layer passes the suite's)")
+        frame_stack = recorded_frame_stack(files, default_frame_stack)
     else:
         frame_stack = int(ckpt["spec"]["frame_stack"])
     loaded = OfflineData.load(files, frame_stack=frame_stack, progress=progress)

@@ -13,9 +13,11 @@ MLP (2 x 256 by default) is trained on them with Adam:
   probe/background_seen, the fraction of held-out frames whose background some training episode
   shows (a background never seen in training cannot be classified: the accuracy's ceiling).
 
-Each probe is a store run of kind "probe": method = the encoder's, parent = its pretrain run.
+Each probe is a store run of kind "probe": method = the encoder's, parent = its pretrain run; the run
+layer (tarp_core.runs.probe) opens it and passes it in.
 """
 
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Dict, Mapping, Optional, Sequence
 
@@ -25,7 +27,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from tarp_core import determinism
-from tarp_core.analysis.inputs import encode_frames, episode_frames, load_analysis_input, split_episodes
+from tarp_core.analysis.inputs import AnalysisInput, encode_frames, episode_frames, split_episodes
 from tarp_core.config import apply_overrides
 from tarp_core.devices import resolve_device
 from tarp_core.errors import BadInput, unknown
@@ -135,71 +137,80 @@ def train_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Tens
     return metrics
 
 
-def probe(encoder, target: str, store, files: Optional[Sequence[str]] = None, steps: Optional[int] = None,
-          seed: Optional[int] = None, overrides: Optional[Mapping] = None, threads: int = 1,
-          progress: ProgressFn = no_progress, device: str = "cpu") -> int:
-    """Train one probe on a frozen encoder, record it as a run of kind "probe"; returns its run id.
+@dataclass
+class ProbeSplit:
+    """The episodes a probe trains and is scored on, and (background) the class ids they show."""
 
-    `encoder` is a pretrain run id, an encoder checkpoint path or "scratch"; `files` dataset files
-    or folders (default: the datasets of the encoder's pretrain run); `steps` and `seed` override
-    the hyperparameters as `overrides` can. Bad input is refused before the run starts. Final
-    metrics are logged at the last step; `probe_summary` reads them back.
-    """
-    from tarp_core.data.offline import register_datasets
+    train: np.ndarray                   # episode indices, sorted
+    held_out: np.ndarray
+    classes: Optional[np.ndarray] = None  # the background ids, sorted (target background)
 
-    config = probe_config(target, _with(overrides, steps=steps, seed=seed))
-    inp = load_analysis_input(store, encoder, files, seed=config["seed"], progress=progress)
+
+def probe_split(inp: AnalysisInput, target: str, config: Mapping) -> ProbeSplit:
+    """The seeded train / held-out split of `inp`'s episodes; BadInput (before any run starts) for data
+    of one background (target background) or of fewer than two episodes."""
     loaded = inp.data
+    ids = None
     if target == "background":
         ids = np.unique(loaded.background_ids)
         if len(ids) < 2:
             raise BadInput(f"the datasets show one background (id {ids[0]}): the background probe needs data "
                            "collected with distractors (e.g. tarp collect --distractors images)")
     train_eps, test_eps = split_episodes(loaded.info.episodes, config["held_out"], config["seed"])
-    dataset_ids = register_datasets(store, inp.files)
-    run_config = {**config, "encoder": inp.source, "encoder_checkpoint": inp.checkpoint,
-                  "datasets": resolved(inp.files)}
+    return ProbeSplit(train_eps, test_eps, ids)
 
+
+def probe_run_config(inp: AnalysisInput, config: Mapping) -> Dict:
+    """The config a probe run records: the probe's hyperparameters, the encoder and the datasets."""
+    return {**config, "encoder": inp.source, "encoder_checkpoint": inp.checkpoint, "datasets": resolved(inp.files)}
+
+
+def probe(inp: AnalysisInput, target: str, config: Mapping, run=None, split: Optional[ProbeSplit] = None, *,
+          threads: int = 1, progress: ProgressFn = no_progress, device: str = "cpu") -> Dict[str, float]:
+    """Train one probe on the frozen encoder of `inp` (load_analysis_input) and return its final metrics.
+
+    `config` is probe_config's; `split` probe_split's (made here when None). Every frame of the split's
+    episodes is encoded once; the training loss and held-out metric go to `run.log` (an open store
+    run, or None), and the final metrics are logged at the last step, where `probe_summary` reads
+    them back; `run` is tagged with what determinism.watch found. The run layer
+    (tarp_core.runs.probe) opens the run and records the datasets it uses.
+    """
+    loaded = inp.data
+    split = probe_split(inp, target, config) if split is None else split
     torch_device = resolve_device(device)
     inp.encoder.to(torch_device)
     previous = torch.get_num_threads()
     torch.set_num_threads(int(threads))
     try:
-        with store.run(kind="probe", method=inp.method, suite=inp.suite, seed=int(config["seed"]),
-                       config=run_config, parent_id=inp.parent_run) as run, determinism.watch() as report:
-            for dataset_id in dataset_ids:
-                run.use_dataset(dataset_id)
-            split = {}
-            for name, episodes in (("train", train_eps), ("held-out", test_eps)):
+        with determinism.watch() as report:
+            features = {}
+            for name, episodes in (("train", split.train), ("held-out", split.held_out)):
                 frame, first = episode_frames(loaded, episodes)
                 x = encode_frames(inp.encoder, loaded, frame, first, progress=progress, phase=f"encode {name}",
                                   device=torch_device)
                 if target == "state":
                     y = torch.from_numpy(loaded.states[frame.numpy()])
                 else:  # background ids -> class indices 0..K-1 (ids may be -1 or sparse)
-                    y = torch.from_numpy(np.searchsorted(ids, loaded.background_ids[frame.numpy()]).astype(np.int64))
-                split[name] = (x, y)
-            metrics = train_probe(*split["train"], *split["held-out"], target, config, log=run.log,
-                                  progress=progress, device=torch_device)
-            metrics.update({"probe/train_frames": len(split["train"][0]),
-                            "probe/held_out_frames": len(split["held-out"][0]),
-                            "probe/train_episodes": len(train_eps), "probe/held_out_episodes": len(test_eps)})
+                    y = torch.from_numpy(np.searchsorted(split.classes,
+                                                         loaded.background_ids[frame.numpy()]).astype(np.int64))
+                features[name] = (x, y)
+            metrics = train_probe(*features["train"], *features["held-out"], target, config,
+                                  log=None if run is None else run.log, progress=progress, device=torch_device)
+            metrics.update({"probe/train_frames": len(features["train"][0]),
+                            "probe/held_out_frames": len(features["held-out"][0]),
+                            "probe/train_episodes": len(split.train), "probe/held_out_episodes": len(split.held_out)})
             if target == "background":
-                metrics["probe/background_classes"] = len(ids)
+                metrics["probe/background_classes"] = len(split.classes)
                 # A background no training episode shows cannot be classified: the accuracy's ceiling.
-                seen = torch.isin(split["held-out"][1], split["train"][1])  # host tensors
+                seen = torch.isin(features["held-out"][1], features["train"][1])  # host tensors
                 metrics["probe/background_seen"] = float(seen.float().mean())
             # The headline was logged at the last step already; the rest joins it there.
-            run.log(int(config["steps"]), {k: v for k, v in metrics.items() if k != HEADLINE[target]})
+            if run is not None:
+                run.log(int(config["steps"]), {k: v for k, v in metrics.items() if k != HEADLINE[target]})
         determinism.record(run, report)
     finally:
         torch.set_num_threads(previous)
-    return run.id
-
-
-def _with(overrides: Optional[Mapping], **values) -> Dict:
-    """`overrides` plus the values given (not None)."""
-    return {**(overrides or {}), **{k: v for k, v in values.items() if v is not None}}
+    return metrics
 
 
 def resolved(files: Sequence[str]) -> list:

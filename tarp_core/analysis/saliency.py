@@ -13,17 +13,17 @@ with the same seed sees the SAME frames, and a report can lay methods side by si
 
 Each analysis is a store run of kind "probe" with config target "saliency"; its PNG (frames with
 the saliency drawn over them) is an artifact of kind "saliency", its raw maps (.npz) one of kind
-"saliency-maps".
+"saliency-maps". The run layer (tarp_core.runs.saliency) opens that run and passes it in.
 """
 
 import os
 from pathlib import Path
-from typing import Dict, Optional, Sequence
+from typing import Dict, Tuple
 
 import numpy as np
 import torch
 
-from tarp_core.analysis.inputs import frame_starts, load_analysis_input
+from tarp_core.analysis.inputs import AnalysisInput, frame_starts
 from tarp_core.data.offline import OfflineData
 from tarp_core.devices import resolve_device
 from tarp_core.errors import BadInput, unknown
@@ -136,61 +136,60 @@ def write_saliency_png(frames: np.ndarray, maps: np.ndarray, path, title: str) -
     return save_png(fig, Path(path))
 
 
-def saliency(encoder, store, files: Optional[Sequence[str]] = None, frames: int = DEFAULT_FRAMES,
-             seed: int = 0, reduce: str = "jacobian", *, out_dir, threads: int = 1,
-             progress: ProgressFn = no_progress, device: str = "cpu") -> int:
-    """Saliency maps of one encoder on seeded frames, recorded as a probe run with target "saliency";
-    returns its run id.
+def saliency_frames(inp: AnalysisInput, frames: int = DEFAULT_FRAMES, seed: int = 0) -> Tuple[np.ndarray, np.ndarray]:
+    """(global frame indices, their episodes' first frames) a saliency analysis draws (choose_frames);
+    BadInput, before any run starts, for a count the datasets cannot give."""
+    index = choose_frames(inp.data, frames, seed)
+    return index, frame_starts(inp.data, index)
 
-    `encoder`: pretrain run id, checkpoint path or "scratch"; `files`: dataset files (default: the
-    encoder's pretraining datasets). Writes <out_dir>/saliency-<run id>-<method>.png and .npz
-    (tarp saliency's default: <workspace>/reports/saliency/), artifacts of the run; `saliency_summary` reads them back.
+
+def saliency_config(inp: AnalysisInput, frames: int, seed: int, reduce: str) -> Dict:
+    """The config a saliency run records (a probe run with target "saliency")."""
+    return {**_config(inp.source, inp.files, frames, seed, reduce), "encoder_checkpoint": inp.checkpoint}
+
+
+def saliency(inp: AnalysisInput, run, chosen: Tuple[np.ndarray, np.ndarray], *, reduce: str = "jacobian",
+             seed: int = 0, out_dir, threads: int = 1, progress: ProgressFn = no_progress,
+             device: str = "cpu") -> Dict:
+    """Saliency maps of the encoder of `inp` (load_analysis_input) on the frames `chosen`
+    (saliency_frames), recorded on `run`, an open store run (anything with .id, .log, .add_artifact).
+
+    Writes <out_dir>/saliency-<run id>-<method>.png and .npz (tarp saliency's default:
+    <workspace>/reports/saliency/), artifacts of the run; `saliency_summary` reads them back. Returns
+    {"png", "maps", "mean_abs_grad"}. The run layer (tarp_core.runs.saliency) opens the run.
     """
-    from tarp_core.data.offline import register_datasets
-
     if reduce not in REDUCTIONS:
         raise unknown("saliency reduction", reduce, REDUCTIONS)
-    if frames < 1:
-        raise BadInput(f"--frames must be at least 1, got {frames}")
-    inp = load_analysis_input(store, encoder, files, seed=seed, progress=progress)
     loaded = inp.data
-    index = choose_frames(loaded, frames, seed)
-    first = frame_starts(loaded, index)
-    config = {**_config(inp.source, inp.files, frames, seed, reduce), "encoder_checkpoint": inp.checkpoint}
-    dataset_ids = register_datasets(store, inp.files)
+    index, first = chosen
     out = Path(out_dir)
-
     previous = torch.get_num_threads()
     torch.set_num_threads(int(threads))
     try:
-        with store.run(kind="probe", method=inp.method, suite=inp.suite, seed=int(seed), config=config,
-                       parent_id=inp.parent_run) as run:
-            for dataset_id in dataset_ids:
-                run.use_dataset(dataset_id)
-            stacks = loaded.stack(torch.from_numpy(index), torch.from_numpy(first))
-            torch_device = resolve_device(device)
-            maps = saliency_maps(inp.encoder.to(torch_device), stacks.to(torch_device), reduce)
-            progress("saliency", len(index), len(index))
-            channels = loaded.info.channels
-            shown = stacks[:, -channels:].permute(0, 2, 3, 1).numpy()   # newest frame of each stack, HWC
-            episode = np.searchsorted(loaded.episode_frames[:, 0], index, side="right") - 1
-            stem = f"saliency-{run.id}-{inp.method}"
-            maps_path = out / f"{stem}.npz"
-            out.mkdir(parents=True, exist_ok=True)
-            tmp = out / f"{stem}.partial.npz"
-            np.savez_compressed(tmp, frames=shown, maps=maps, mean_map=maps.mean(0), frame_index=index,
-                                episode=episode, step=index - first, files=np.asarray(inp.files),
-                                method=inp.method, encoder=inp.source, run_id=run.id, reduce=reduce, seed=seed)
-            os.replace(tmp, maps_path)
-            png = write_saliency_png(shown, maps, out / f"{stem}.png",
-                                     f"{inp.method} (encoder {inp.source}): {TITLES[reduce]}")
-            run.add_artifact(PNG_KIND, png)
-            run.add_artifact(MAPS_KIND, maps_path)
-            mean = float(maps.mean())
-            run.log(0, {MEAN_KEY: mean, "saliency/frames": len(index)})
+        stacks = loaded.stack(torch.from_numpy(index), torch.from_numpy(first))
+        torch_device = resolve_device(device)
+        maps = saliency_maps(inp.encoder.to(torch_device), stacks.to(torch_device), reduce)
+        progress("saliency", len(index), len(index))
+        channels = loaded.info.channels
+        shown = stacks[:, -channels:].permute(0, 2, 3, 1).numpy()   # newest frame of each stack, HWC
+        episode = np.searchsorted(loaded.episode_frames[:, 0], index, side="right") - 1
+        stem = f"saliency-{run.id}-{inp.method}"
+        maps_path = out / f"{stem}.npz"
+        out.mkdir(parents=True, exist_ok=True)
+        tmp = out / f"{stem}.partial.npz"
+        np.savez_compressed(tmp, frames=shown, maps=maps, mean_map=maps.mean(0), frame_index=index,
+                            episode=episode, step=index - first, files=np.asarray(inp.files),
+                            method=inp.method, encoder=inp.source, run_id=run.id, reduce=reduce, seed=seed)
+        os.replace(tmp, maps_path)
+        png = write_saliency_png(shown, maps, out / f"{stem}.png",
+                                 f"{inp.method} (encoder {inp.source}): {TITLES[reduce]}")
+        run.add_artifact(PNG_KIND, png)
+        run.add_artifact(MAPS_KIND, maps_path)
+        mean = float(maps.mean())
+        run.log(0, {MEAN_KEY: mean, "saliency/frames": len(index)})
     finally:
         torch.set_num_threads(previous)
-    return run.id
+    return {"png": str(png), "maps": str(maps_path), "mean_abs_grad": mean}
 
 
 def _config(encoder, files, frames, seed, reduce) -> Dict:

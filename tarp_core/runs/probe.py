@@ -33,8 +33,28 @@ def input_files(spec, store) -> List[str]:
     from tarp_core.analysis.inputs import analysis_files
 
     data = [str(spec.path(d)) for d in spec.data] or None
-    files = analysis_files(store, spec.encoder, data, datasets_root=spec.path("datasets"))[0]
+    files = analysis_files(store, spec.encoder, data, scratch_files=lambda: _scratch_files(spec))[0]
     return [str(Path(f).resolve()) for f in files]
+
+
+def _scratch_files(spec) -> List[str]:
+    """A scratch encoder's default data: the suite's default datasets under <workspace>/datasets/."""
+    from tarp_core.data.offline import default_datasets, default_suite
+    from tarp_core.envs import get_suite
+
+    root = str(spec.path("datasets"))
+    return default_datasets(get_suite(default_suite(root)), root=root)
+
+
+def analysis_input(spec, store, files: List[str], seed: int, progress: ProgressFn = no_progress):
+    """The encoder of an analysis spec and the data `files` it is analysed on (AnalysisInput); a scratch
+    encoder on files that record no frame stack takes their suite's."""
+    from tarp_core.analysis.inputs import SCRATCH, load_analysis_input
+    from tarp_core.envs import get_suite
+
+    frame_stack = get_suite(data_suite(files)).frame_stack if str(spec.encoder) == SCRATCH else None
+    return load_analysis_input(store, spec.encoder, files, seed=seed, progress=progress,
+                               default_frame_stack=frame_stack)
 
 
 def data_suite(files: List[str]) -> str:
@@ -54,7 +74,7 @@ def key(spec: ProbeSpec, store, files: Optional[List[str]] = None) -> str:
 def run(spec: ProbeSpec, store, progress: ProgressFn = no_progress) -> Outcome:
     """Probe (or, with `reuse`, find the completed probe of this key); the outcome's result is
     tarp_core.analysis.probe.probe_summary of the run."""
-    from tarp_core.analysis.probe import probe, probe_config, probe_summary
+    from tarp_core.analysis.probe import probe_config, probe_summary
     from tarp_core.devices import resolve_device
 
     resolve_device(spec.device)  # a missing GPU is refused before anything starts
@@ -65,6 +85,23 @@ def run(spec: ProbeSpec, store, progress: ProgressFn = no_progress) -> Outcome:
         run_id = finished_run(store, key(spec, store, files), lambda record: True)  # its output is metrics
     if run_id is None:
         status = "done"
-        run_id = probe(spec.encoder, spec.target, store, files=files, overrides=spec.overrides, threads=spec.threads,
-                       progress=progress, device=spec.device)
+        run_id = _probe(spec, store, files, progress)
     return Outcome(run_id, status, probe_summary(store, run_id))
+
+
+def _probe(spec: ProbeSpec, store, files: List[str], progress: ProgressFn) -> int:
+    """One probe run of kind "probe" (method: the encoder's, parent: its pretrain run); bad input is
+    refused before the run starts. Returns its id."""
+    from tarp_core.analysis.probe import probe, probe_config, probe_run_config, probe_split
+    from tarp_core.data.offline import register_datasets
+
+    config = probe_config(spec.target, spec.overrides)
+    inp = analysis_input(spec, store, files, seed=config["seed"], progress=progress)
+    split = probe_split(inp, spec.target, config)
+    dataset_ids = register_datasets(store, inp.files)
+    with store.run(kind="probe", method=inp.method, suite=inp.suite, seed=int(config["seed"]),
+                   config=probe_run_config(inp, config), parent_id=inp.parent_run) as active:
+        for dataset_id in dataset_ids:
+            active.use_dataset(dataset_id)
+        probe(inp, spec.target, config, active, split, threads=spec.threads, progress=progress, device=spec.device)
+    return active.id

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 from typing import List, Optional, Tuple
 
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.runs.probe import data_suite, input_files
+from tarp_core.runs.probe import analysis_input, data_suite, input_files
 from tarp_core.runs.spec import ComputeOptions, Outcome, finished_run, spec_key
 
 DEFAULT_OUT = os.path.join("reports", "saliency")
@@ -48,7 +48,7 @@ def _files_present(store, record) -> bool:
 
 def run(spec: SaliencySpec, store, progress: ProgressFn = no_progress) -> Outcome:
     """Draw the maps (or, with `reuse`, find them); the outcome's result is saliency_summary of the run."""
-    from tarp_core.analysis.saliency import REDUCTIONS, saliency, saliency_summary
+    from tarp_core.analysis.saliency import REDUCTIONS, saliency_summary
     from tarp_core.devices import resolve_device
     from tarp_core.errors import unknown
 
@@ -61,6 +61,27 @@ def run(spec: SaliencySpec, store, progress: ProgressFn = no_progress) -> Outcom
         run_id = finished_run(store, key(spec, store, files), lambda record: _files_present(store, record))
     if run_id is None:
         status = "done"
-        run_id = saliency(spec.encoder, store, files=files, frames=spec.frames, seed=spec.seed, reduce=spec.reduce,
-                          out_dir=spec.path(spec.out), threads=spec.threads, progress=progress, device=spec.device)
+        run_id = _saliency(spec, store, files, progress)
     return Outcome(run_id, status, saliency_summary(store, run_id))
+
+
+def _saliency(spec: SaliencySpec, store, files: List[str], progress: ProgressFn) -> int:
+    """One saliency run (kind "probe", target "saliency"), its PNG and maps under `out`; bad input is
+    refused before the run starts. Returns its id."""
+    from tarp_core.analysis.saliency import saliency, saliency_config, saliency_frames
+    from tarp_core.data.offline import register_datasets
+    from tarp_core.errors import BadInput
+
+    if spec.frames < 1:
+        raise BadInput(f"--frames must be at least 1, got {spec.frames}")
+    inp = analysis_input(spec, store, files, seed=spec.seed, progress=progress)
+    chosen = saliency_frames(inp, spec.frames, spec.seed)
+    config = saliency_config(inp, spec.frames, spec.seed, spec.reduce)
+    dataset_ids = register_datasets(store, inp.files)
+    with store.run(kind="probe", method=inp.method, suite=inp.suite, seed=int(spec.seed), config=config,
+                   parent_id=inp.parent_run) as active:
+        for dataset_id in dataset_ids:
+            active.use_dataset(dataset_id)
+        saliency(inp, active, chosen, reduce=spec.reduce, seed=spec.seed, out_dir=spec.path(spec.out),
+                 threads=spec.threads, progress=progress, device=spec.device)
+    return active.id
