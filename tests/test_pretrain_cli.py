@@ -96,7 +96,11 @@ def test_atc_on_a_folder_and_a_finished_out_folder_is_not_continued(tmp_path, mo
 
 
 def test_an_interrupted_run_resumes_as_itself_from_its_out_folder(tmp_path, monkeypatch):
-    from tarp_core.objectives.trainer import pretrain
+    from tarp_core.runs.pretrain import PretrainSpec, run
+
+    def pretrain(store, method, files, overrides, out, progress=None):
+        spec = PretrainSpec(method, data=tuple(files), overrides=overrides, out=str(out), workspace=str(tmp_path))
+        return run(spec, store, *([progress] if progress else [])).result
 
     monkeypatch.chdir(tmp_path)
     files = [str(f) for f in sorted(collected(tmp_path, rewards=False).glob("*-expert.h5"))]
@@ -108,7 +112,7 @@ def test_an_interrupted_run_resumes_as_itself_from_its_out_folder(tmp_path, monk
             raise KeyboardInterrupt
 
     try:
-        pretrain(store, "atc", files, overrides=overrides, checkpoint_dir=tmp_path / "out", progress=stop_at_3)
+        pretrain(store, "atc", files, overrides, tmp_path / "out", progress=stop_at_3)
     except KeyboardInterrupt as err:
         assert any("--out" in note for note in err.__notes__)
     (killed,) = store.list_runs(kind="pretrain")
@@ -116,10 +120,10 @@ def test_an_interrupted_run_resumes_as_itself_from_its_out_folder(tmp_path, monk
 
     # Other settings do not continue it; the same ones continue the same run.
     with pytest.raises(BadInput, match="with another config"):
-        pretrain(store, "atc", files, overrides={**overrides, "lr": 1e-3}, checkpoint_dir=tmp_path / "out")
+        pretrain(store, "atc", files, {**overrides, "lr": 1e-3}, tmp_path / "out")
     with pytest.raises(BadInput, match="other datasets"):
-        pretrain(store, "atc", files[:2], overrides=overrides, checkpoint_dir=tmp_path / "out")
-    result = pretrain(store, "atc", files, overrides={**overrides, "threads": 2}, checkpoint_dir=tmp_path / "out")
+        pretrain(store, "atc", files[:2], overrides, tmp_path / "out")
+    result = pretrain(store, "atc", files, {**overrides, "threads": 2}, tmp_path / "out")
     assert result["run_id"] == killed.id and result["resumed"] and result["steps"] == 6
     assert [r.id for r in store.list_runs(kind="pretrain")] == [killed.id]
     assert store.get_run(killed.id).status == "completed"

@@ -11,10 +11,11 @@ the latest such file found there. At the end the encoder checkpoint is written
 
 Every checkpoint carries the identity of the run that wrote it (tarp_core.checkpoint_identity:
 the store's uid, the run id, the config's hash), and training continues only a checkpoint
-whose identity is its own. `pretrain` reopens the store run that wrote an `--out` folder when
-that run did not complete (so a killed run resumes as itself), refuses a folder holding any
-other run's files, and moves a new run whose default folder holds another store's files to a
-fresh folder.
+whose identity is its own. `train` takes the store run already open (or None) and its
+checkpoint folder; the run layer (tarp_core.runs.pretrain) resolves the suite and config, loads the
+data, reopens the store run that wrote an `--out` folder when that run did not complete (so a
+killed run resumes as itself), refuses a folder holding any other run's files, and moves a new
+run whose default folder holds another store's files to a fresh folder.
 """
 
 import math
@@ -29,8 +30,8 @@ import torch
 from tarp_core import checkpoint_identity as ownership
 from tarp_core import determinism
 from tarp_core.devices import describe_device, resolve_device
-from tarp_core.encoders import ENCODER_FILE, atomic_save, default_checkpoint_dir, save_encoder
-from tarp_core.errors import BadInput, TarpError, unknown
+from tarp_core.encoders import ENCODER_FILE, atomic_save, save_encoder
+from tarp_core.errors import BadInput, TarpError
 from tarp_core.objectives.augment import random_shift
 from tarp_core.objectives.base import Objective
 from tarp_core.progress import ProgressFn, no_progress
@@ -201,94 +202,3 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
     elapsed = time.perf_counter() - start
     return {"metrics": logged, "checkpoint": str(encoder_path), "steps": step,
             "samples_per_s": (step - start_step) * batch_size / elapsed if step > start_step and elapsed > 0 else None}
-
-
-def pretrain(store, method: str, files, suite: Optional[str] = None, overrides: Optional[Dict] = None,
-             checkpoint_dir=None, progress: ProgressFn = no_progress, checkpoint_root=None) -> Dict:
-    """One pretrain run from dataset files to encoder checkpoint, recorded in `store`.
-
-    Loads the files (suite from `suite` or the files), resolves the config
-    (`pretrain_config(method, suite, overrides)`), refuses data the method cannot use and data
-    of the suite's target tasks (unless config allow_target_data) before a run starts,
-    registers unknown files, and trains. Checkpoints go to `checkpoint_dir`: one holding the
-    files of an unfinished pretrain run of this store with this config and these datasets is
-    resumed in that same run; one holding any other run's files is refused (BadInput). The
-    default is <checkpoint_root>/pretrain-<run id>/, or <checkpoint_root>/pretrain-<run id>-<store uid>/
-    when the former holds another store's files (run ids start at 1 in every store); one of the
-    two must be given. Returns {"run_id", "method", "suite", "tasks", "datasets", "steps", "metrics",
-    "samples_per_s", "checkpoint", "dataset_steps", "resumed", "image_size", "frame_stack"} (the encoder's
-    input: the data's image size and recorded frame stack).
-    """
-    from tarp_core.config import pretrain_config
-    from tarp_core.data.hdf5 import validate_dataset
-    from tarp_core.data.offline import (SAMPLING, OfflineData, find_datasets, recorded_frame_stack, refuse_target_data,
-                                        register_datasets)
-    from tarp_core.envs import get_suite
-    from tarp_core.objectives import check_method, make_objective
-
-    if checkpoint_dir is None and checkpoint_root is None:
-        raise TypeError("pretrain needs checkpoint_dir or checkpoint_root (the run layer passes its workspace's)")
-    objective_class = check_method(method)
-    files = find_datasets(files)
-    if not files:
-        raise BadInput("no dataset files given")
-    spec = get_suite(suite or validate_dataset(files[0])["suite"])
-    config = pretrain_config(method, spec.name, overrides or {})
-    if config["sampling"] not in SAMPLING:
-        raise unknown("sampling", config["sampling"], SAMPLING)
-    refuse_target_data(spec, files, allow=bool(config["allow_target_data"]))
-    folder = Path(checkpoint_dir) if checkpoint_dir is not None else None
-    resume_id = None
-    if folder is not None:
-        resume_id = ownership.owner_to_resume(store, saved_identity(folder), config, folder, "pretrain")
-    data = OfflineData.load(files, frame_stack=recorded_frame_stack(files, spec.frame_stack), gamma=objective_class.data_gamma(config),
-                            progress=progress)
-    info = data.info
-    if info.suite != spec.name:
-        raise BadInput(f"the env is {spec.name} but the datasets are from suite {info.suite}: {', '.join(files)}")
-    objective = make_objective(method, config, info)
-
-    dataset_ids = register_datasets(store, files)
-    if resume_id is not None:
-        used = sorted(d.id for d in store.run_datasets(resume_id))
-        if used != sorted(set(dataset_ids)):
-            raise BadInput(f"{folder} holds the files of pretrain run {resume_id}, which trained on other datasets; "
-                           f"give it the same --data to continue it, or use another folder")
-        active = store.resume_run(resume_id, config=config)  # the same config (threads aside)
-    else:
-        active = store.start_run(kind="pretrain", method=method, suite=spec.name, seed=int(config["seed"]),
-                                 config=config)
-    with active as run:
-        for dataset_id in dataset_ids:
-            run.use_dataset(dataset_id)
-        if folder is None:
-            folder = _fresh_default_folder(store, run.id, checkpoint_root)
-        try:
-            result = train(objective, data, config, run=run, checkpoint_dir=folder, progress=progress)
-        except KeyboardInterrupt as err:
-            err.add_note(f"run {run.id} interrupted; to continue it from its last checkpoint, run the same "
-                         f"command again with --out {folder}")
-            raise
-    return {"run_id": run.id, "method": method, "suite": spec.name, "tasks": list(info.tasks),
-            "datasets": [str(f) for f in files], "dataset_steps": info.steps, "steps": result["steps"],
-            "metrics": result["metrics"], "samples_per_s": result["samples_per_s"],
-            "checkpoint": result["checkpoint"], "resumed": resume_id is not None,
-            "image_size": info.image_size, "frame_stack": info.frame_stack}
-
-
-def default_folders(store, run_id: int, root):
-    """The two default checkpoint folders of pretrain run `run_id`: <root>/pretrain-<id>/ and, for when
-    that one holds another store's files, <root>/pretrain-<id>-<store uid>/."""
-    folder = default_checkpoint_dir(run_id, root)
-    uid = ownership.store_uid(store) or "local"
-    return folder, folder.with_name(f"{folder.name}-{uid[:8]}")
-
-
-def _fresh_default_folder(store, run_id: int, root) -> Path:
-    """The first free of `default_folders`; BadInput when both are taken."""
-    folder, fresh = default_folders(store, run_id, root)
-    if ownership.folder_is_free(folder):
-        return folder
-    if ownership.folder_is_free(fresh):
-        return fresh
-    raise BadInput(f"{folder} and {fresh} both hold another run's files; move them aside or pass --out")

@@ -11,6 +11,7 @@ one (interrupted, failed, abandoned) continues from its checkpoint in the same r
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
 from tarp_core.progress import ProgressFn, no_progress
@@ -63,11 +64,11 @@ def finished(spec: PretrainSpec, store, files: Optional[List[str]] = None) -> Op
 
 def run(spec: PretrainSpec, store, progress: ProgressFn = no_progress) -> Outcome:
     """Pretrain (or, with `reuse`, find or continue the run of this key); the result is
-    tarp_core.objectives.trainer.pretrain's dict ({"run_id", "checkpoint", ...}), or for a reused run
-    {"run_id", "checkpoint"}."""
+    {"run_id", "method", "suite", "tasks", "datasets", "steps", "metrics", "samples_per_s", "checkpoint",
+    "dataset_steps", "resumed", "image_size", "frame_stack"} (the encoder's input: the data's image size
+    and recorded frame stack), or for a reused run {"run_id", "checkpoint"}."""
     from tarp_core.errors import BadInput
     from tarp_core.objectives import check_method
-    from tarp_core.objectives.trainer import pretrain
 
     check_method(spec.method)
     files = input_files(spec)
@@ -81,16 +82,109 @@ def run(spec: PretrainSpec, store, progress: ProgressFn = no_progress) -> Outcom
             return Outcome(found, "reused", {"run_id": found, "checkpoint": store.get_run(found).checkpoint_path})
         if folder is None:
             folder = _unfinished_folder(store, key(spec, store, files), root)
-    result = pretrain(store, spec.method, files, suite=spec.suite, overrides=spec.overrides, checkpoint_dir=folder,
-                      progress=progress, checkpoint_root=root)
+    result = _pretrain(store, spec.method, files, spec.suite, spec.overrides, folder, root, progress)
     return Outcome(result["run_id"], "done", result)
+
+
+def _pretrain(store, method: str, files, suite: Optional[str], overrides: Dict, folder, root,
+              progress: ProgressFn) -> Dict:
+    """One pretrain run from dataset files to encoder checkpoint, recorded in `store`.
+
+    Loads the files (suite from `suite` or the files), resolves the config
+    (`pretrain_config(method, suite, overrides)`), refuses data the method cannot use and data
+    of the suite's target tasks (unless config allow_target_data) before a run starts,
+    registers unknown files, and trains (tarp_core.objectives.trainer.train). Checkpoints go to
+    `folder`: one holding the files of an unfinished pretrain run of this store with this config and
+    these datasets is resumed in that same run; one holding any other run's files is refused
+    (BadInput). With `folder` None: <root>/pretrain-<run id>/, or <root>/pretrain-<run id>-<store uid>/
+    when the former holds another store's files (run ids start at 1 in every store).
+    """
+    from tarp_core import checkpoint_identity as ownership
+    from tarp_core.config import pretrain_config
+    from tarp_core.data.hdf5 import validate_dataset
+    from tarp_core.data.offline import (SAMPLING, OfflineData, find_datasets, recorded_frame_stack, refuse_target_data,
+                                        register_datasets)
+    from tarp_core.envs import get_suite
+    from tarp_core.errors import BadInput, unknown
+    from tarp_core.objectives import check_method, make_objective
+    from tarp_core.objectives.trainer import saved_identity, train
+
+    objective_class = check_method(method)
+    files = find_datasets(files)
+    if not files:
+        raise BadInput("no dataset files given")
+    suite_spec = get_suite(suite or validate_dataset(files[0])["suite"])
+    config = pretrain_config(method, suite_spec.name, overrides or {})
+    if config["sampling"] not in SAMPLING:
+        raise unknown("sampling", config["sampling"], SAMPLING)
+    refuse_target_data(suite_spec, files, allow=bool(config["allow_target_data"]))
+    folder = Path(folder) if folder is not None else None
+    resume_id = None
+    if folder is not None:
+        resume_id = ownership.owner_to_resume(store, saved_identity(folder), config, folder, "pretrain")
+    data = OfflineData.load(files, frame_stack=recorded_frame_stack(files, suite_spec.frame_stack),
+                            gamma=objective_class.data_gamma(config), progress=progress)
+    info = data.info
+    if info.suite != suite_spec.name:
+        raise BadInput(f"the env is {suite_spec.name} but the datasets are from suite {info.suite}: {', '.join(files)}")
+    objective = make_objective(method, config, info)
+
+    dataset_ids = register_datasets(store, files)
+    if resume_id is not None:
+        used = sorted(d.id for d in store.run_datasets(resume_id))
+        if used != sorted(set(dataset_ids)):
+            raise BadInput(f"{folder} holds the files of pretrain run {resume_id}, which trained on other datasets; "
+                           f"give it the same --data to continue it, or use another folder")
+        active = store.resume_run(resume_id, config=config)  # the same config (threads aside)
+    else:
+        active = store.start_run(kind="pretrain", method=method, suite=suite_spec.name, seed=int(config["seed"]),
+                                 config=config)
+    with active as run_:
+        for dataset_id in dataset_ids:
+            run_.use_dataset(dataset_id)
+        if folder is None:
+            folder = _fresh_default_folder(store, run_.id, root)
+        try:
+            result = train(objective, data, config, run=run_, checkpoint_dir=folder, progress=progress)
+        except KeyboardInterrupt as err:
+            err.add_note(f"run {run_.id} interrupted; to continue it from its last checkpoint, run the same "
+                         f"command again with --out {folder}")
+            raise
+    return {"run_id": run_.id, "method": method, "suite": suite_spec.name, "tasks": list(info.tasks),
+            "datasets": [str(f) for f in files], "dataset_steps": info.steps, "steps": result["steps"],
+            "metrics": result["metrics"], "samples_per_s": result["samples_per_s"],
+            "checkpoint": result["checkpoint"], "resumed": resume_id is not None,
+            "image_size": info.image_size, "frame_stack": info.frame_stack}
+
+
+def default_folders(store, run_id: int, root):
+    """The two default checkpoint folders of pretrain run `run_id`: <root>/pretrain-<id>/ and, for when
+    that one holds another store's files, <root>/pretrain-<id>-<store uid>/."""
+    from tarp_core import checkpoint_identity as ownership
+    from tarp_core.encoders import default_checkpoint_dir
+
+    folder = default_checkpoint_dir(run_id, root)
+    uid = ownership.store_uid(store) or "local"
+    return folder, folder.with_name(f"{folder.name}-{uid[:8]}")
+
+
+def _fresh_default_folder(store, run_id: int, root) -> Path:
+    """The first free of `default_folders`; BadInput when both are taken."""
+    from tarp_core.checkpoint_identity import folder_is_free
+    from tarp_core.errors import BadInput
+
+    folder, fresh = default_folders(store, run_id, root)
+    if folder_is_free(folder):
+        return folder
+    if folder_is_free(fresh):
+        return fresh
+    raise BadInput(f"{folder} and {fresh} both hold another run's files; move them aside or pass --out")
 
 
 def _unfinished_folder(store, this_key: str, root):
     """The checkpoint folder of an unfinished run of this key (its worker died, or Ctrl-C), to continue
     it; None when there is none (or it left no checkpoint)."""
     from tarp_core.checkpoint_identity import folder_is_free
-    from tarp_core.objectives.trainer import default_folders
     from tarp_core.store import RESUMABLE_STATUSES
 
     unfinished = store.find_by_key(this_key, RESUMABLE_STATUSES)
