@@ -96,12 +96,12 @@ def evaluate(
     tarp report divides a task's scores by (--normalise-by expert).
     """
     from tarp_core.envs import get_suite
-    from tarp_core.rl.expert_training import evaluate_experts
+    from tarp_core.runs import expert
 
     suite = get_suite(env)
     tasks = [suite.check_task(x.strip()) for x in task.split(",") if x.strip()]
     with rich_progress("episodes") as progress:
-        rows = evaluate_experts(env, tasks, episodes=episodes, seed=seed, store=get_store(), progress=progress)
+        rows = expert.evaluate(env, tasks, episodes=episodes, seed=seed, store=get_store(), progress=progress)
     if as_json:
         typer.echo(json.dumps(rows, indent=2))
     else:

@@ -7,11 +7,12 @@ from tarp_core.config import expert_config
 from tarp_core.errors import BadInput
 from tarp_core.policies.expert import load_expert_file
 from tarp_core.rl.expert_training import train_experts
-from tarp_core.runs.expert import open_expert_run
+from tarp_core.runs.expert import open_expert_run, state_envs
 from tarp_core.store import Store
 
 TINY = {"steps": 300, "sac.initial_steps": 200, "eval_every": 150, "eval_episodes": 1, "sac.hidden": 32,
         "sac.batch_size": 32}
+DMC = state_envs("dmc")  # the run layer's envs of the suite, observing the state
 
 
 def test_training_saves_weights_and_only_its_own_run_continues_its_state(tmp_path, monkeypatch):
@@ -32,7 +33,7 @@ def test_training_saves_weights_and_only_its_own_run_continues_its_state(tmp_pat
     run, state = open_expert_run(store, default, config, explicit=False, suite="dmc", tasks=["stand"], seed=0)
     assert state == default
     with pytest.raises(KeyboardInterrupt), run:
-        train_experts("dmc", ["stand"], config, tmp_path / "w", run=run, state_path=state)
+        train_experts("dmc", ["stand"], config, tmp_path / "w", run=run, state_path=state, make_env=DMC)
     assert store.get_run(run.id).status == "interrupted"
     assert torch.load(state, weights_only=False)["step"] == 150
 
@@ -41,7 +42,7 @@ def test_training_saves_weights_and_only_its_own_run_continues_its_state(tmp_pat
         open_expert_run(store, default, expert_config(dict(TINY, steps=450)), explicit=True, suite="dmc",
                         tasks=["stand"], seed=0)
     with pytest.raises(BadInput, match="belongs to run 1 of store .*, not an unrecorded run of no store"):
-        train_experts("dmc", ["stand"], config, tmp_path / "w", state_path=state)
+        train_experts("dmc", ["stand"], config, tmp_path / "w", state_path=state, make_env=DMC)
     other = Store(f"sqlite:///{tmp_path / 'other.db'}")
     fresh, fresh_state = open_expert_run(other, default, config, explicit=False, suite="dmc", tasks=["stand"], seed=0)
     assert fresh_state == tmp_path / f"state-run1-{other.uid[:8]}" / "train.pt"
@@ -55,7 +56,7 @@ def test_training_saves_weights_and_only_its_own_run_continues_its_state(tmp_pat
     again, state = open_expert_run(store, default, config, explicit=False, suite="dmc", tasks=["stand"], seed=0)
     assert again.id == run.id and state == default
     with again:
-        result = train_experts("dmc", ["stand"], config, tmp_path / "w", run=again, state_path=state)
+        result = train_experts("dmc", ["stand"], config, tmp_path / "w", run=again, state_path=state, make_env=DMC)
     assert result["stand"]["agent_steps"] == 300 and load_expert_file(result["stand"]["path"]).eval_return > 0
     saved = torch.load(state, weights_only=False)
     assert saved["step"] == 300 and saved["replay"]["size"] == 300
@@ -67,8 +68,8 @@ def test_a_worse_expert_does_not_replace_a_better_one(tmp_path, monkeypatch):
     import tarp_core.rl.expert_training as module
 
     monkeypatch.setattr(module, "mean_return", lambda env, act, episodes, seed: 100.0)
-    train_experts("dmc", ["walk"], expert_config(TINY), tmp_path)
+    train_experts("dmc", ["walk"], expert_config(TINY), tmp_path, make_env=DMC)
     monkeypatch.setattr(module, "mean_return", lambda env, act, episodes, seed: 50.0)
-    result = train_experts("dmc", ["walk"], expert_config(TINY), tmp_path)
+    result = train_experts("dmc", ["walk"], expert_config(TINY), tmp_path, make_env=DMC)
     assert result["walk"]["eval_return"] == 100.0
     assert load_expert_file(tmp_path / "dmc-walk.pt").eval_return == 100.0

@@ -169,10 +169,10 @@ def test_cli_names_its_references_and_falls_back_or_refuses_without_one(tmp_path
 
 def test_expert_eval_records_the_reference(tmp_path):
     from tarp_core.report.normalise import expert_reference
-    from tarp_core.rl.expert_training import evaluate_experts
+    from tarp_core.runs.expert import evaluate
 
     store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
-    (row,) = evaluate_experts("dmc", ["stand"], episodes=1, seed=3, store=store)
+    (row,) = evaluate("dmc", ["stand"], episodes=1, seed=3, store=store)
     ref = expert_reference(store, "dmc", "stand")
     assert ref.by == "expert" and ref.run_id == row["run_id"] and ref.value == pytest.approx(row["mean_return"])
     assert row["mean_return"] > 100  # the shipped expert stands

@@ -8,18 +8,20 @@ The training state file carries the identity of the run that wrote it
 (tarp_core.checkpoint_identity) and is continued only by that run: the run layer
 (tarp_core.runs.expert.open_expert_run) reopens the unfinished store run that wrote it, and
 `train_experts` refuses a state file of any other run.
+
+Nothing here reads the env registry or opens a store run: the run layer (tarp_core.runs.expert)
+passes the open run and `make_env(task, seed)`, the resolved suite's state-observing env of a task
+(tarp_core.runs.expert.state_envs).
 """
 
-from contextlib import nullcontext
 from pathlib import Path
-from typing import Dict, Optional, Sequence
+from typing import Callable, Dict, Optional, Sequence
 
 import numpy as np
 import torch
 
 from tarp_core import checkpoint_identity as ownership
 from tarp_core.devices import resolve_device
-from tarp_core.envs import make
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.evaluate import mean_return
@@ -55,8 +57,12 @@ def _existing(out_dir, suite, tasks) -> Dict[str, Dict]:
 
 def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path, seed: int = 0,
                   run=None, progress: ProgressFn = no_progress, threads: int = 1,
-                  overwrite: bool = False, state_path: Optional[Path] = None, device: str = "cpu") -> Dict[str, Dict]:
+                  overwrite: bool = False, state_path: Optional[Path] = None, device: str = "cpu", *,
+                  make_env: Callable) -> Dict[str, Dict]:
     """Train one SAC expert per task for config["steps"] agent steps; keep each task's best evaluated actor.
+
+    `make_env(task, seed)` builds a task's env observing the state (tarp_core.runs.expert.state_envs);
+    `suite` names the weight files and is recorded in them; `run` is an open store run (or None).
 
     Unless `overwrite`, an expert already in out_dir is replaced only by one that evaluates better.
     With `state_path`, the whole training state (networks, optimisers, replay, step) is saved there
@@ -69,8 +75,8 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    envs = [make(suite, t, seed=seed + 1000 * i, observation="state") for i, t in enumerate(tasks)]
-    eval_envs = [make(suite, t, seed=seed + 1000 * i + 500, observation="state") for i, t in enumerate(tasks)]
+    envs = [make_env(t, seed + 1000 * i) for i, t in enumerate(tasks)]
+    eval_envs = [make_env(t, seed + 1000 * i + 500) for i, t in enumerate(tasks)]
     m = len(tasks)
     state_dim = envs[0].observation_space.shape[0]
     action_dim = envs[0].action_space.shape[0]
@@ -167,46 +173,34 @@ def _load_state(path, sac: SAC, replay: FeatureReplay, rng, tasks, identity: Dic
     return int(state["step"])
 
 
-def evaluate_experts(suite: str, tasks: Sequence[str], episodes: int = 10, seed: int = 12345, store=None,
-                     progress: ProgressFn = no_progress) -> list:
-    """Mean return of each task's expert (`tarp_core.policies.get_expert`) over `episodes` fresh episodes
-    (seeds seed, seed + 1, ...; the expert reads the state, so no frames are rendered).
+def evaluate_expert(task: str, policy, make_env: Callable, episodes: int = 10, seed: int = 12345, run=None,
+                    progress: ProgressFn = no_progress) -> Dict:
+    """Mean return of `policy` (an expert reading the state, so no frames are rendered) over `episodes`
+    fresh episodes of `make_env(task, seed + k)`, k = 0, 1, ... (seeded seed + k).
 
-    With `store`, each task is recorded as an expert run with method "eval" (its episode/return per
-    episode and expert/mean_return): the fixed reference normalised report scores divide by
-    (tarp_core/report/normalise.py). Returns [{"task", "episodes", "mean_return", "std_return",
-    "min_return", "run_id"}].
+    `run` is an open store run (the run layer's expert run with method "eval") or None: each
+    episode's return is logged (EPISODE_RETURN_KEY) and then expert/mean_return, the fixed reference
+    normalised report scores divide by (tarp_core/report/normalise.py). Returns {"task", "episodes",
+    "mean_return", "std_return", "min_return", "run_id"}.
     """
-    from tarp_core.envs import get_suite
-    from tarp_core.policies import get_expert
-    from tarp_core.report.normalise import EPISODE_RETURN_KEY, EXPERT_EVAL_METHOD, EXPERT_RETURN_KEY
+    from tarp_core.report.normalise import EPISODE_RETURN_KEY, EXPERT_RETURN_KEY
     from tarp_core.rl.evaluate import run_episodes
 
-    spec = get_suite(suite)
-    tasks = [spec.check_task(t) for t in tasks]
     if episodes < 1:
         raise BadInput(f"--episodes must be at least 1, got {episodes}")
-    rows = []
-    for task in tasks:
-        policy = get_expert(suite, task)
-        run = (store.start_run(kind="expert", method=EXPERT_EVAL_METHOD, suite=suite, task=task, seed=int(seed),
-                               config={"episodes": int(episodes), "policy": "expert"})
-               if store is not None else None)
-        with (run if run is not None else nullcontext()):
-            returns = []
-            for k in range(episodes):
-                returns += run_episodes(make(suite, task, seed=seed + k, observation="state"), policy.act, 1, seed + k)
-                if run is not None:
-                    run.log(k, {EPISODE_RETURN_KEY: returns[-1]})
-                progress(f"eval {task}", k + 1, episodes, ret=float(np.mean(returns)))
-            row = {"task": task, "episodes": episodes, "mean_return": float(np.mean(returns)),
-                   "std_return": float(np.std(returns)), "min_return": float(np.min(returns)),
-                   "run_id": None if run is None else run.id}
-            if run is not None:
-                run.log(episodes, {EXPERT_RETURN_KEY: row["mean_return"], "expert/std_return": row["std_return"],
-                                   "expert/min_return": row["min_return"]})
-        rows.append(row)
-    return rows
+    returns = []
+    for k in range(episodes):
+        returns += run_episodes(make_env(task, seed + k), policy.act, 1, seed + k)
+        if run is not None:
+            run.log(k, {EPISODE_RETURN_KEY: returns[-1]})
+        progress(f"eval {task}", k + 1, episodes, ret=float(np.mean(returns)))
+    row = {"task": task, "episodes": episodes, "mean_return": float(np.mean(returns)),
+           "std_return": float(np.std(returns)), "min_return": float(np.min(returns)),
+           "run_id": None if run is None else run.id}
+    if run is not None:
+        run.log(episodes, {EXPERT_RETURN_KEY: row["mean_return"], "expert/std_return": row["std_return"],
+                           "expert/min_return": row["min_return"]})
+    return row
 
 
 def _member_act(sac: SAC, member: int, members: int):

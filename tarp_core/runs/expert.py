@@ -6,14 +6,20 @@ Weights go to `out` (default: the package's shipped weights folder), the trainin
 (default <workspace>/checkpoints/expert-<suite>-<tasks>-seed<seed>/train.pt). An unfinished run that
 wrote that state file continues from it, in the same run. With `reuse`, a completed run of this
 spec's key whose weight files are all still here is the outcome ("reused").
+
+    rows = evaluate("dmc", ["walk"], episodes=10, store=store)   # tarp expert eval: the shipped experts' returns
+
+The suite is resolved here, and the learners get its state-observing envs (`state_envs`) and the
+open store run.
 """
 
 from __future__ import annotations
 
 import os
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 from tarp_core import checkpoint_identity as ownership
 from tarp_core.errors import BadInput
@@ -83,11 +89,57 @@ def run(spec: ExpertSpec, store, progress: ProgressFn = no_progress) -> Outcome:
                                     tasks=tasks, seed=spec.seed, method=spec.method)
     with active as run_:
         result = train_experts(spec.suite, tasks, config, out_dir(spec), seed=spec.seed, run=run_, progress=progress,
-                               threads=spec.threads, overwrite=spec.overwrite, state_path=state, device=spec.device)
+                               threads=spec.threads, overwrite=spec.overwrite, state_path=state, device=spec.device,
+                               make_env=state_envs(suite))
         for info in result.values():
             run_.add_artifact("checkpoint", info["path"])
         run_.update_config({"results": result})
     return Outcome(run_.id, "done", result)
+
+
+def state_envs(suite) -> Callable:
+    """`make_env(task, seed)` of `suite` (a name or a tarp_core.envs Suite): the task's env observing the
+    state, as expert training and evaluation step it."""
+    from tarp_core.envs import get_suite
+
+    resolved = get_suite(suite) if isinstance(suite, str) else suite
+
+    def make_env(task: str, seed: int):
+        resolved.check_task(task)
+        return resolved.make_env(task, seed=seed, observation="state")
+
+    return make_env
+
+
+def evaluate(suite: str, tasks: Sequence[str], episodes: int = 10, seed: int = 12345, store=None,
+             progress: ProgressFn = no_progress) -> List[Dict]:
+    """Mean return of each task's expert (`tarp_core.policies.get_expert`) over `episodes` fresh episodes
+    (seeds seed, seed + 1, ...; the expert reads the state, so no frames are rendered).
+
+    With `store`, each task is recorded as an expert run with method "eval" (its episode/return per
+    episode and expert/mean_return): the fixed reference normalised report scores divide by
+    (tarp_core/report/normalise.py). Returns [{"task", "episodes", "mean_return", "std_return",
+    "min_return", "run_id"}] (tarp_core.rl.expert_training.evaluate_expert's rows).
+    """
+    from tarp_core.envs import get_suite
+    from tarp_core.policies import get_expert
+    from tarp_core.report.normalise import EXPERT_EVAL_METHOD
+    from tarp_core.rl.expert_training import evaluate_expert
+
+    resolved = get_suite(suite)
+    tasks = [resolved.check_task(t) for t in tasks]
+    if episodes < 1:
+        raise BadInput(f"--episodes must be at least 1, got {episodes}")
+    make_env = state_envs(resolved)
+    rows = []
+    for task in tasks:
+        policy = get_expert(suite, task)
+        active = (store.start_run(kind="expert", method=EXPERT_EVAL_METHOD, suite=suite, task=task, seed=int(seed),
+                                  config={"episodes": int(episodes), "policy": "expert"})
+                  if store is not None else None)
+        with (active if active is not None else nullcontext()):
+            rows.append(evaluate_expert(task, policy, make_env, episodes, seed, run=active, progress=progress))
+    return rows
 
 
 def open_expert_run(store, state_path, config: Dict, explicit: bool, suite: str, tasks: Sequence[str],
