@@ -31,7 +31,7 @@ def main():
     from tarp_core.nets import ConvEncoder
     from tarp_core.rl.replay import FeatureReplay, FrameReplay
     from tarp_core.rl.sac import SAC
-    from tarp_core.rl.transfer import transfer_seeds
+    from tarp_core.runs.transfer import train_seeds
     from tarp_core.store import Store
 
     root = Path(tempfile.mkdtemp(prefix="tarp-ckpt-"))
@@ -45,8 +45,8 @@ def main():
                                              "eval_episode_steps": 1, "checkpoint_every": 100 * args.steps})
         store = Store(f"sqlite:///{root}/{kind}.db")
         start = time.perf_counter()
-        transfer_seeds("dmc", "run", str(encoder_file) if kind == "frozen" else "scratch", config, [0],
-                       distractors="images", store=store, checkpoint_root=root / "runs")
+        train_seeds("dmc", "run", str(encoder_file) if kind == "frozen" else "scratch", config, [0],
+                    distractors="images", store=store, checkpoint_root=root / "runs")
         rate = args.steps / (time.perf_counter() - start)
 
         capacity = int(config["sac.buffer_size"])

@@ -60,7 +60,7 @@ def main():
     from tarp_core.devices import describe_device, resolve_device
     from tarp_core.encoders import save_encoder
     from tarp_core.nets import ConvEncoder
-    from tarp_core.rl.transfer import transfer_seeds
+    from tarp_core.runs.transfer import train_seeds
     from tarp_core.store import Store
 
     device = resolve_device(args.device)
@@ -75,8 +75,8 @@ def main():
         store = Store(f"sqlite:///{root}/runs-{len(seeds)}.db")
         with Utilisation(device.index or 0) as gpu:
             start = time.perf_counter()
-            transfer_seeds("dmc", "run", str(encoder), config, seeds, distractors="images", store=store,
-                           checkpoint_root=root / "ckpt", device=str(device), env_workers=True)
+            train_seeds("dmc", "run", str(encoder), config, seeds, distractors="images", store=store,
+                        checkpoint_root=root / "ckpt", device=str(device), env_workers=True)
             seconds = time.perf_counter() - start
         result[f"{len(seeds)}_seeds"] = {"env_steps_per_s": round(args.steps * len(seeds) / seconds, 1),
                                          "wall_s": round(seconds, 1), "gpu_utilisation_percent": gpu.mean}

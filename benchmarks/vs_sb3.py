@@ -26,7 +26,7 @@ WARMUP = 1000  # agent steps of random actions
 
 def tarp_rate(encoder_file, seeds, updates, root) -> float:
     from tarp_core.config import sac_config
-    from tarp_core.rl.transfer import transfer_seeds
+    from tarp_core.runs.transfer import train_seeds
     from tarp_core.store import Store
 
     repeat = 2
@@ -36,8 +36,8 @@ def tarp_rate(encoder_file, seeds, updates, root) -> float:
         "sac.update_every": 1, "eval_every": 100 * agent_steps * repeat, "eval_episodes": 1, "eval_episode_steps": 1})
     store = Store(f"sqlite:///{root}/tarp-{len(seeds)}-{time.time_ns()}.db")
     start = time.perf_counter()
-    transfer_seeds("dmc", "run", str(encoder_file), config, seeds, distractors="images", store=store,
-                   checkpoint_root=Path(root) / "ckpt", device="cpu")
+    train_seeds("dmc", "run", str(encoder_file), config, seeds, distractors="images", store=store,
+                checkpoint_root=Path(root) / "ckpt", device="cpu")
     return agent_steps * len(seeds) / (time.perf_counter() - start)
 
 
@@ -47,7 +47,7 @@ def sb3_rate(encoder_file, updates) -> float:
     from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 
     from tarp_core.encoders import load_encoder
-    from tarp_core.rl.transfer import make_transfer_env
+    from tarp_core.envs.members import make_transfer_env
 
     class FrozenEncoder(BaseFeaturesExtractor):
         def __init__(self, observation_space: gym.spaces.Box):

@@ -37,15 +37,15 @@ def test_cuda_where_there_is_none_is_one_line_and_exit_2(tmp_path, command):
 
 @pytest.mark.skipif(NO_CUDA, reason="no CUDA device on this machine: the GPU path is checked where one exists")
 def test_a_seed_batch_trains_on_the_gpu(tmp_path):
-    from tarp_core.config import sac_config
-    from tarp_core.rl.transfer import transfer_seeds
+    from tarp_core.runs import transfer
     from tarp_core.store import Store
 
     store = Store(f"sqlite:///{tmp_path}/runs.db")
-    config = sac_config("dmc", "small", {"steps": 300, "sac.initial_steps": 100, "eval_every": 150, "eval_episodes": 1,
-                                         "sac.hidden": 32, "sac.batch_size": 16, "episode_steps": 30})
-    ids = transfer_seeds("dmc", "run", "scratch", config, [0, 1], distractors="none", store=store,
-                         checkpoint_root=tmp_path / "ckpt", device="cuda")
+    overrides = {"steps": 300, "sac.initial_steps": 100, "eval_every": 150, "eval_episodes": 1, "sac.hidden": 32,
+                 "sac.batch_size": 16, "episode_steps": 30}
+    spec = transfer.TransferSpec("dmc", "scratch", task="run", seeds=(0, 1), distractors="none",
+                                 overrides=overrides, device="cuda", workspace=tmp_path)
+    ids = [outcome.run_id for outcome in transfer.run(spec, store)]
     for run_id in ids:
         run = store.get_run(run_id)
         assert run.status == "completed" and run.config["device"].startswith("cuda")

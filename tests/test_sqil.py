@@ -7,15 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from tarp_core.config import sac_config, sqil_config
 from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import save_encoder
 from tarp_core.envs import make
 from tarp_core.errors import BadInput
 from tarp_core.nets import ConvEncoder
 from tarp_core.rl.sac import SAC
-from tarp_core.rl.sqil import SQILDemos, encode_frames, sqil_transfer
-from tarp_core.rl.transfer import checkpoint_folder, transfer
+from tarp_core.rl.sqil import SQILDemos, encode_frames
+from tarp_core.runs.transfer import TransferSpec, checkpoint_folder, run
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
@@ -40,6 +39,14 @@ def demo_store(tmp_path_factory):
     return root, store, str(path)
 
 
+def transfer(store, workspace, source, overrides, algo="sqil", demos=(), seed=0) -> int:
+    """One seed's transfer of dmc task run through the run layer (SQIL by default: the sqil preset at
+    size small with `overrides`; `demos` default to the store's newest expert dataset of the task)."""
+    [outcome] = run(TransferSpec("dmc", source, task="run", seeds=(seed,), algo=algo, distractors="none",
+                                 overrides=overrides, demos=demos, workspace=workspace), store)
+    return outcome.run_id
+
+
 def _q(sac, states, actions):
     with torch.no_grad():
         return float(sac._q(sac.critic, states[None], actions[None]).min(0).values.mean())
@@ -51,10 +58,8 @@ def test_sqil_values_demonstrated_steps_above_its_own(demo_store, tmp_path):
     at 0.26 of the demos' value when run alone, 0.72 after the rest of the suite (the outcome depends on
     process state not yet pinned down); with reward 1 on every step (the labels not applied) ~0.98."""
     root, store, path = demo_store
-    config = sqil_config("dmc", "small", TINY)
-    run_id = sqil_transfer("dmc", "run", "oracle", config, demos=path, seed=0, distractors="none", store=store,
-                           checkpoint_root=tmp_path / "ckpt")
-    saved = torch.load(checkpoint_folder(tmp_path / "ckpt", store, run_id) / "agent.pt", weights_only=False)
+    run_id = transfer(store, tmp_path, "oracle", TINY, demos=(path,))
+    saved = torch.load(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt", weights_only=False)
     data = OfflineData.load([path])
     frame = data.step_arrays["frame"].numpy()
     demo_states, demo_actions = torch.from_numpy(data.states[frame]), data.step_arrays["action"]
@@ -80,32 +85,29 @@ def test_frozen_encoder_run_records_algo_and_demo_dataset(demo_store, tmp_path):
     root, store, path = demo_store
     torch.manual_seed(0)
     encoder = save_encoder(tmp_path / "enc" / "encoder.pt", ConvEncoder(), method="tarp-bc", run_id=None)
-    config = sqil_config("dmc", "small", dict(TINY, steps=300, eval_every=300))  # frames: keep it short
-    run_id = sqil_transfer("dmc", "run", str(encoder), config, seed=0, distractors="none", store=store,
-                           checkpoint_root=tmp_path / "ckpt")  # demos: the store's newest expert dataset of run
-    run = store.get_run(run_id)
-    assert run.status == "completed" and run.method == "tarp-bc" and run.kind == "transfer"
-    assert run.config["algo"] == "sqil" and run.config["representation"] == "frozen"
-    assert run.config["demos"] == os.path.abspath(path) and run.config["sqil.demo_fraction"] == 0.5
+    overrides = dict(TINY, steps=300, eval_every=300)  # frames: keep it short
+    run_id = transfer(store, tmp_path, str(encoder), overrides)  # demos: the store's newest expert dataset of run
+    record = store.get_run(run_id)
+    assert record.status == "completed" and record.method == "tarp-bc" and record.kind == "transfer"
+    assert record.config["algo"] == "sqil" and record.config["representation"] == "frozen"
+    assert record.config["demos"] == os.path.abspath(path) and record.config["sqil.demo_fraction"] == 0.5
     assert [d.path for d in store.run_datasets(run_id)] == [os.path.abspath(path)]
-    agent = torch.load(checkpoint_folder(tmp_path / "ckpt", store, run_id) / "agent.pt", weights_only=False)
+    agent = torch.load(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt", weights_only=False)
     assert not any(k.startswith("encoder") for k in agent["sac"])  # demo and agent features replayed
 
-    sac_run = transfer("dmc", "run", "oracle", sac_config("dmc", "small", dict(TINY, steps=200, eval_every=200)),
-                       distractors="none", store=store, checkpoint_root=tmp_path / "ckpt")
+    sac_run = transfer(store, tmp_path, "oracle", dict(TINY, steps=200, eval_every=200), algo="sac")
     assert store.get_run(sac_run).config["algo"] == "sac" and store.run_datasets(sac_run) == []
 
 
 def test_scratch_encoder_trains_on_demo_and_agent_frame_stacks(demo_store, tmp_path):
     """A trained encoder (scratch) replays uint8 frame stacks from both the demos and its own steps."""
     _, store, path = demo_store
-    config = sqil_config("dmc", "small", dict(TINY, steps=300, eval_every=300, **{"sac.hidden": 32,
-                                                                                   "sac.batch_size": 16}))
-    run_id = sqil_transfer("dmc", "run", "scratch", config, demos=path, distractors="none", store=store,
-                           checkpoint_root=tmp_path / "ckpt")
-    run = store.get_run(run_id)
-    assert run.status == "completed" and run.config["representation"] == "trained" and run.method == "scratch"
-    agent = torch.load(checkpoint_folder(tmp_path / "ckpt", store, run_id) / "agent.pt", weights_only=False)
+    overrides = dict(TINY, steps=300, eval_every=300, **{"sac.hidden": 32, "sac.batch_size": 16})
+    run_id = transfer(store, tmp_path, "scratch", overrides, demos=(path,))
+    record = store.get_run(run_id)
+    assert record.status == "completed" and record.config["representation"] == "trained"
+    assert record.method == "scratch"
+    agent = torch.load(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt", weights_only=False)
     assert any(k.startswith("encoders.0.") for k in agent["sac"])  # the encoder trained with the critic
 
 
@@ -131,13 +133,13 @@ def test_batches_are_half_demos_with_reward_one(demo_store):
 
     _, store, path = demo_store
     with pytest.raises(BadInput, match="holds dmc task run, but SQIL's target is dmc task walk"):
-        SQILDemos(path).prepare(store, "dmc", "walk", DMC_ENV)
+        SQILDemos(path).prepare(store, "dmc", "walk", DMC_ENV, channels=3)
     with pytest.raises(BadInput, match="demo_fraction"):
         SQILDemos(path, {"sqil.demo_fraction": 1.0})
     demos = SQILDemos(path, {"sqil.demo_fraction": 0.5})
     with pytest.raises(BadInput, match="has 64x64x3 frames, the dmc env 32x32x3"):
-        demos.prepare(store, "dmc", "run", dict(DMC_ENV, image_size=32))
-    demos.prepare(store, "dmc", "run", DMC_ENV)
+        demos.prepare(store, "dmc", "run", dict(DMC_ENV, image_size=32), channels=3)
+    demos.prepare(store, "dmc", "run", DMC_ENV, channels=3)
 
     class Agent:  # the oracle agent's view: states, actions already in [-1, 1]
         rep = type("Rep", (), {"kind": "oracle"})()

@@ -3,11 +3,10 @@
 import pytest
 import torch
 
-from tarp_core.config import sac_config
 from tarp_core.encoders import save_encoder
 from tarp_core.errors import BadInput
 from tarp_core.nets import ConvEncoder
-from tarp_core.rl.transfer import checkpoint_folder, transfer
+from tarp_core.runs.transfer import TransferSpec, checkpoint_folder, run
 from tarp_core.store import Store
 
 from helpers import one_thread  # noqa: F401 - fixture
@@ -21,44 +20,46 @@ def store(tmp_path):
     return Store(f"sqlite:///{tmp_path}/runs.db")
 
 
+def transfer(store, workspace, source, task="run", seed=0, distractors="none", overrides=TINY) -> int:
+    """One seed's transfer through the run layer (the SAC preset at size small with `overrides`)."""
+    [outcome] = run(TransferSpec("dmc", source, task=task, seeds=(seed,), distractors=distractors,
+                                 overrides=overrides, workspace=workspace), store)
+    return outcome.run_id
+
+
 @pytest.mark.parametrize("source", ["oracle", "scratch"])
 def test_baseline_transfer_records_a_curve(store, tmp_path, source):
-    config = sac_config("dmc", "small", TINY)
-    run_id = transfer("dmc", "run", source, config, seed=0, distractors="none", store=store,
-                      checkpoint_root=tmp_path / "ckpt")
-    run = store.get_run(run_id)
-    assert run.status == "completed" and run.method == source and run.kind == "transfer"
+    run_id = transfer(store, tmp_path, source)
+    record = store.get_run(run_id)
+    assert record.status == "completed" and record.method == source and record.kind == "transfer"
     steps, values = store.metric_series([run_id], "eval/return")[run_id]
     assert list(steps) == [0, 150, 300]
-    assert run.config["representation"] == ("oracle" if source == "oracle" else "trained")
-    assert (checkpoint_folder(tmp_path / "ckpt", store, run_id) / "agent.pt").is_file()
+    assert record.config["representation"] == ("oracle" if source == "oracle" else "trained")
+    assert (checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt").is_file()
 
 
 def test_frozen_encoder_features_fill_the_replay(store, tmp_path):
     torch.manual_seed(0)
     path = save_encoder(tmp_path / "enc" / "encoder.pt", ConvEncoder(), method="atc", run_id=None)
-    config = sac_config("dmc", "small", TINY)
-    run_id = transfer("dmc", "run", str(path), config, seed=1, distractors="noise", store=store,
-                      checkpoint_root=tmp_path / "ckpt")
-    run = store.get_run(run_id)
-    assert run.method == "atc" and run.config["representation"] == "frozen" and run.status == "completed"
-    agent = torch.load(checkpoint_folder(tmp_path / "ckpt", store, run_id) / "agent.pt", weights_only=False)
+    run_id = transfer(store, tmp_path, str(path), seed=1, distractors="noise")
+    record = store.get_run(run_id)
+    assert record.method == "atc" and record.config["representation"] == "frozen" and record.status == "completed"
+    agent = torch.load(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt", weights_only=False)
     assert not any(k.startswith("encoder") for k in agent["sac"])  # features replayed; encoder not in the agent
 
 
 def test_mismatched_encoder_is_refused_with_its_spec(store, tmp_path):
     path = save_encoder(tmp_path / "enc128.pt", ConvEncoder(image_size=128), method="tarp-bc", run_id=None)
     with pytest.raises(BadInput, match="128x128"):
-        transfer("dmc", "run", str(path), sac_config("dmc", "small", TINY), store=store,
-                 checkpoint_root=tmp_path / "ckpt")
+        transfer(store, tmp_path, str(path), distractors="images")
     assert store.list_runs(kind="transfer") == []
 
 
 def test_unknown_task_and_missing_run_are_bad_input(store, tmp_path):
     with pytest.raises(BadInput, match="accepted: stand, walk, walk_back, run"):
-        transfer("dmc", "jump", "oracle", sac_config("dmc"), store=store, checkpoint_root=tmp_path)
+        transfer(store, tmp_path, "oracle", task="jump", overrides={})
     with pytest.raises(BadInput, match="no run with id 99"):
-        transfer("dmc", "run", "99", sac_config("dmc"), store=store, checkpoint_root=tmp_path)
+        transfer(store, tmp_path, "99", overrides={})
 
 
 def test_cli_runs_one_run_per_seed_and_prints_json(tmp_path):
@@ -88,7 +89,6 @@ def test_the_same_transfer_twice_gives_the_same_rows(tmp_path, source, one_threa
     rows = []
     for name in ("a", "b"):
         store = Store(f"sqlite:///{tmp_path}/{name}.db")
-        run_id = transfer("dmc", "run", source, sac_config("dmc", "small", TINY), seed=3, distractors="images",
-                          store=store, checkpoint_root=tmp_path / name)
+        run_id = transfer(store, tmp_path / name, source, seed=3, distractors="images")
         rows.append(sorted((m.step, m.key, m.value) for m in store.metrics(run_id)))
     assert rows[0] == rows[1] and len(rows[0]) >= 3

@@ -13,9 +13,9 @@ import pytest
 import torch
 
 from helpers import REPO, one_thread  # noqa: F401 - fixture
-from tarp_core.config import sac_config
 from tarp_core.errors import BadInput
-from tarp_core.rl.transfer import RESUME_FILE, checkpoint_folder, resume_transfer, transfer_seeds
+from tarp_core.rl.transfer import RESUME_FILE
+from tarp_core.runs.transfer import TransferSpec, checkpoint_folder, resume, run
 from tarp_core.store import Store
 
 TINY = {"steps": 400, "sac.initial_steps": 100, "eval_every": 200, "eval_episodes": 1, "sac.hidden": 32,
@@ -34,6 +34,13 @@ def rows(store, run_id):
     return sorted((m.step, m.key, m.value) for m in store.metrics(run_id))
 
 
+def transfer_seeds(store, workspace, source, seeds, overrides=TINY):
+    """The run ids of one transfer of `seeds` through the run layer (the SAC preset at size small)."""
+    spec = TransferSpec("dmc", source, task="run", seeds=tuple(seeds), distractors="none", overrides=overrides,
+                        workspace=workspace)
+    return [outcome.run_id for outcome in run(spec, store)]
+
+
 def first_rows(store, run_id, key_prefix, count):
     return [r for r in rows(store, run_id) if r[1].startswith(key_prefix)][:count]
 
@@ -41,11 +48,8 @@ def first_rows(store, run_id, key_prefix, count):
 @pytest.mark.parametrize("source", ["oracle", "scratch"])
 def test_a_seed_learns_the_same_alone_and_in_a_batch(tmp_path, source):
     store = Store(f"sqlite:///{tmp_path}/runs.db")
-    config = sac_config("dmc", "small", TINY)
-    batch = transfer_seeds("dmc", "run", source, config, [0, 1, 2], distractors="none", store=store,
-                           checkpoint_root=tmp_path / "ckpt")
-    alone = transfer_seeds("dmc", "run", source, config, [1], distractors="none", store=store,
-                           checkpoint_root=tmp_path / "ckpt")
+    batch = transfer_seeds(store, tmp_path, source, [0, 1, 2])
+    alone = transfer_seeds(store, tmp_path, source, [1])
     assert [store.get_run(i).seed for i in batch] == [0, 1, 2]
     # The same env seeds, warm-up actions and evaluation seeds: the first evaluation and the first
     # updates' losses agree within float tolerance (oracle and frozen features: exactly).
@@ -89,7 +93,7 @@ def test_a_transfer_killed_with_sigkill_resumes_to_the_rows_of_an_uninterrupted_
     store = Store(f"sqlite:///{killed}/runs.db", abandoned_after_s=0.0)
     runs = store.list_runs(kind="transfer")
     assert [r.status for r in runs] == ["abandoned", "abandoned"]
-    resumed = resume_transfer([r.id for r in runs], store, checkpoint_root=killed / "checkpoints")
+    resumed = resume([r.id for r in runs], store, str(killed))
     assert sorted(resumed) == [r.id for r in runs]
     reference = Store(f"sqlite:///{whole}/runs.db")
     for run, ref in zip(runs, reference.list_runs(kind="transfer")):
@@ -100,32 +104,28 @@ def test_a_transfer_killed_with_sigkill_resumes_to_the_rows_of_an_uninterrupted_
 
 def test_damaged_or_foreign_checkpoints_are_refused_and_the_run_is_untouched(tmp_path):
     store = Store(f"sqlite:///{tmp_path}/runs.db", abandoned_after_s=0.0)
-    config = sac_config("dmc", "small", dict(TINY, checkpoint_every=100))
-    run_id = transfer_seeds("dmc", "run", "oracle", config, [0], distractors="none", store=store,
-                            checkpoint_root=tmp_path / "ckpt")[0]
+    overrides = dict(TINY, checkpoint_every=100)
+    run_id = transfer_seeds(store, tmp_path, "oracle", [0], overrides)[0]
     with pytest.raises(BadInput, match="completed"):
-        resume_transfer([run_id], store, checkpoint_root=tmp_path / "ckpt")
+        resume([run_id], store, str(tmp_path))
 
     # A run of the same store that stopped, with a truncated checkpoint: refused, and not reopened.
     run = store.start_run("transfer", method="oracle", suite="dmc", task="run", seed=0,
                           config=store.get_run(run_id).config)
     run.finish("interrupted")
-    folder = checkpoint_folder(tmp_path / "ckpt", store, run.id)
+    folder = checkpoint_folder(tmp_path / "checkpoints", store, run.id)
     folder.mkdir(parents=True)
     (folder / RESUME_FILE).write_bytes(b"PK\x03\x04 not a whole file")
     before = store.get_run(run.id)
     with pytest.raises(BadInput, match="not a readable transfer checkpoint"):
-        resume_transfer([run.id], store, checkpoint_root=tmp_path / "ckpt")
+        resume([run.id], store, str(tmp_path))
     assert store.get_run(run.id).status == before.status == "interrupted"
 
     # Another store's checkpoint in this run's folder: refused by its identity.
     other = Store(f"sqlite:///{tmp_path}/other.db")
-    other_config = dict(config, checkpoint_every=100)
-    other_id = transfer_seeds("dmc", "run", "oracle", other_config, [0], distractors="none", store=other,
-                              checkpoint_root=tmp_path / "other")[0]
-    del other_id
-    saved = torch.load(next((tmp_path / "other").glob("*/agent.pt")), weights_only=False)
+    transfer_seeds(other, tmp_path / "other", "oracle", [0], overrides)
+    saved = torch.load(next((tmp_path / "other" / "checkpoints").glob("*/agent.pt")), weights_only=False)
     torch.save({"format": 1, "identity": saved["identity"], "sac": {}, "env_steps": 100}, folder / RESUME_FILE)
     with pytest.raises(BadInput, match="belongs to run"):
-        resume_transfer([run.id], store, checkpoint_root=tmp_path / "ckpt")
+        resume([run.id], store, str(tmp_path))
     assert store.get_run(run.id).status == "interrupted"

@@ -1,192 +1,22 @@
-"""The envs of lockstep members: one training and one evaluation env per member, each member's
-pair in a worker process of its own, so that the envs step while the learner updates.
+"""What a lockstep learner asks of its members' envs, and the evaluation loop over them.
 
-    envs = MemberEnvs([EnvSpec(...), ...], workers=True)
-    envs.step_async(actions)          # every member's train env starts its step
-    ...                               # the learner updates meanwhile
-    results = envs.step_wait()        # [(obs, reward, terminated, truncated, info), ...]
+The learner (tarp_core.rl.transfer) takes the envs already built: an object with one training and
+one evaluation env per member (MemberEnvs of envs/members.py, built by the run layer) offering
 
-Each env is built from its `EnvSpec` by the same function in the worker as in this process, so a
-member's transitions do not depend on where its env runs. Workers end with their parent.
+    spaces()                                   (observation space, action space)
+    reset({member: seed}, which)               {member: (obs, info)}
+    step_async({member: action}, which); step_wait()
+    step({member: action}, which)              {member: (obs, reward, terminated, truncated, info)}
+
+with `which` TRAIN or EVAL. Nothing here imports env code.
 """
 
-import multiprocessing as mp
-import os
-import signal
-import traceback
-from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Dict, List
 
-import numpy as np
-
-TRAIN, EVAL = "train", "eval"
+TRAIN, EVAL = "train", "eval"  # the two envs of a member (envs/members.py names them alike)
 
 
-@dataclass(frozen=True)
-class EnvSpec:
-    """What tarp_core.rl.transfer.make_transfer_env needs to build one member's env."""
-
-    suite: str
-    task: str
-    seed: int
-    distractors: str
-    observation: str
-    episode_steps: Optional[int] = None
-    options: Dict = field(default_factory=dict)  # make's observation settings (Representation.env_options)
-
-
-def build_env(spec: EnvSpec):
-    from tarp_core.rl.transfer import make_transfer_env
-
-    return make_transfer_env(spec.suite, spec.task, spec.seed, spec.distractors, spec.observation,
-                             spec.episode_steps, spec.options)
-
-
-class _LocalPair:
-    """A member's two envs in this process, with the worker's command interface."""
-
-    def __init__(self, train: EnvSpec, evaluation: EnvSpec):
-        self.envs = {TRAIN: build_env(train), EVAL: build_env(evaluation)}
-        self._pending = None
-
-    def send(self, command):
-        self._pending = _execute(self.envs, command)
-
-    def recv(self):
-        result, self._pending = self._pending, None
-        return result
-
-    def close(self):
-        for env in self.envs.values():
-            env.close()
-
-
-def _execute(envs: Dict[str, Any], command):
-    op, which, arg = command
-    env = envs[which]
-    if op == "reset":
-        return env.reset(seed=int(arg))
-    if op == "step":
-        return env.step(arg)
-    if op == "spaces":
-        return env.observation_space, env.action_space
-    raise ValueError(f"unknown env command {op!r}")
-
-
-def _worker(conn, train: EnvSpec, evaluation: EnvSpec) -> None:
-    from tarp_core.workers import exit_with_parent
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and closes us
-    exit_with_parent(interrupt=False)
-    try:
-        envs = {TRAIN: build_env(train), EVAL: build_env(evaluation)}
-        conn.send(("ok", None))
-    except Exception:  # noqa: BLE001 - reported to the parent, which raises it
-        conn.send(("error", traceback.format_exc()))
-        return
-    while True:
-        command = conn.recv()
-        if command is None:
-            break
-        try:
-            conn.send(("ok", _execute(envs, command)))
-        except Exception:  # noqa: BLE001
-            conn.send(("error", traceback.format_exc()))
-    for env in envs.values():
-        env.close()
-
-
-class _WorkerPair:
-    def __init__(self, context, train: EnvSpec, evaluation: EnvSpec):
-        self.conn, child = context.Pipe()
-        self.process = context.Process(target=_worker, args=(child, train, evaluation), daemon=True,
-                                       name=f"tarp-env-{train.seed}")
-        self.process.start()
-        child.close()
-
-    def send(self, command):
-        self.conn.send(command)
-
-    def recv(self):
-        try:
-            status, value = self.conn.recv()
-        except EOFError:
-            raise RuntimeError(f"env worker {self.process.name} died (exit code {self.process.exitcode})") from None
-        if status == "error":
-            raise RuntimeError(f"env worker {self.process.name} failed:\n{value}")
-        return value
-
-    def close(self):
-        try:
-            self.conn.send(None)
-        except (BrokenPipeError, OSError):
-            pass
-        self.process.join(timeout=10)
-        if self.process.is_alive():
-            self.process.kill()
-
-
-class MemberEnvs:
-    """M members' (train, eval) env pairs; `workers` puts each pair in its own process."""
-
-    def __init__(self, train: Sequence[EnvSpec], evaluation: Sequence[EnvSpec], workers: bool = True,
-                 gpu: Optional[int] = None):
-        if len(train) != len(evaluation):
-            raise ValueError("one evaluation env per training env")
-        self.members = len(train)
-        if workers:
-            # Software rendering in the calling thread (no llvmpipe thread pool per worker), set before
-            # the workers import mujoco; spawn, as torch and MuJoCo's GL contexts do not survive fork.
-            os.environ.setdefault("LP_NUM_THREADS", "0")
-            if gpu is not None:  # MuJoCo's EGL renders on the learner's GPU
-                os.environ.setdefault("MUJOCO_EGL_DEVICE_ID", str(gpu))
-            context = mp.get_context("spawn")
-            self._pairs = [_WorkerPair(context, t, e) for t, e in zip(train, evaluation)]
-            for pair in self._pairs:
-                pair.recv()  # raises if the env could not be built
-        else:
-            self._pairs = [_LocalPair(t, e) for t, e in zip(train, evaluation)]
-        self._closed = False
-
-    def spaces(self):
-        """(observation space, action space) of the envs (member 0's training env)."""
-        self._pairs[0].send(("spaces", TRAIN, None))
-        return self._pairs[0].recv()
-
-    def reset(self, seeds: Dict[int, int], which: str = TRAIN) -> Dict[int, tuple]:
-        """Reset the named members' envs with their seeds: {member: (obs, info)}."""
-        for m, seed in seeds.items():
-            self._pairs[m].send(("reset", which, seed))
-        return {m: self._pairs[m].recv() for m in seeds}
-
-    def step_async(self, actions: Dict[int, np.ndarray], which: str = TRAIN) -> None:
-        self._waiting = list(actions)
-        for m, action in actions.items():
-            self._pairs[m].send(("step", which, action))
-
-    def step_wait(self) -> Dict[int, tuple]:
-        """{member: (obs, reward, terminated, truncated, info)} of the step started by step_async."""
-        waiting, self._waiting = self._waiting, []
-        return {m: self._pairs[m].recv() for m in waiting}
-
-    def step(self, actions: Dict[int, np.ndarray], which: str = TRAIN) -> Dict[int, tuple]:
-        self.step_async(actions, which)
-        return self.step_wait()
-
-    def close(self) -> None:
-        if not self._closed:
-            self._closed = True
-            for pair in self._pairs:
-                pair.close()
-
-    def __enter__(self) -> "MemberEnvs":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-def lockstep_episodes(envs: MemberEnvs, act, members: List[int], episodes: int, seeds: Dict[int, int],
+def lockstep_episodes(envs, act, members: List[int], episodes: int, seeds: Dict[int, int],
                       which: str = EVAL) -> Dict[int, List[tuple]]:
     """`episodes` episodes of each member's `which` env, all members stepping together.
 

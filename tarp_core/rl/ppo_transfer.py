@@ -1,28 +1,30 @@
-"""Downstream transfer with PPO, for suites with discrete actions (ViZDoom): transfer.transfer()'s twin.
+"""Downstream transfer with PPO, for suites with discrete actions (ViZDoom): SACTransfer's twin
+(tarp_core.rl.transfer), one seed at a time.
 
-The representation is resolved the same way (tarp_core.rl.transfer.resolve_representation):
-a pretrained encoder, frozen (each observation encoded once, when it is collected; the
-rollout holds 256-d features) or finetuned by the PPO loss (`finetune=True`), `scratch`
-(the same encoder, randomly initialised and trained by the PPO loss), or `oracle` (the env's
-info["state"]; the paper has no Doom oracle, it is here because it costs nothing). Step
-counts are environment steps (agent steps x action repeat); the learning curve goes to the
-store as metric "eval/return" at env steps 0, eval_every, 2 eval_every, ..., steps, in a run
-of kind "transfer", and the agent is saved as checkpoints/transfer-<run id>/agent.pt.
+The representation is resolved by the run layer (tarp_core.runs.representation): a pretrained
+encoder, frozen (each observation encoded once, when it is collected; the rollout holds 256-d
+features) or finetuned by the PPO loss (`finetune=True`), `scratch` (the same encoder, randomly
+initialised and trained by the PPO loss), or `oracle` (the env's info["state"]; the paper has no
+Doom oracle, it is here because it costs nothing). Step counts are environment steps (agent steps
+x action repeat); the learning curve goes to the run as metric "eval/return" at env steps 0,
+eval_every, 2 eval_every, ..., steps, and the agent is saved as agent.pt in the run's folder.
+The run layer (tarp_core.runs.transfer) builds the envs and opens and ends the run:
+
+    learner = PPOTransfer(rep, env, eval_env, config, seed)    # before the run opens
+    agent_file = learner.train(run, folder, task=task, progress=progress)
 """
 
 import time
 from pathlib import Path
-from typing import Dict, Union
+from typing import Dict
 
 import numpy as np
 import torch
 
-from tarp_core.envs import get_suite
-from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.evaluate import evaluate_policy
 from tarp_core.rl.ppo import PPO, Rollout, train
-from tarp_core.rl.transfer import Representation, checkpoint_folder, make_transfer_env, resolve_representation
+from tarp_core.rl.transfer import Representation
 
 KINDS = ("oracle", "frozen", "trained")
 
@@ -61,89 +63,48 @@ class _Agent:
                                               generator=generator)[0]
 
 
-def ppo_transfer(suite: str, task: str, source: Union[str, Representation], config: Dict, seed: int = 0,
-                 finetune: bool = False, distractors: str = "none", store=None,
-                 progress: ProgressFn = no_progress, *, checkpoint_root: Path, device: str = "cpu"):
-    """Train PPO on `task` with the representation named by `source` (or already resolved); returns the run id.
+class PPOTransfer:
+    """PPO with representation `rep` on one seed's `env` (and `eval_env`, for the evaluations), both built
+    with `rep.env_options`; `config` is the run's whole config (tarp_core.config.ppo_config(...) and what
+    the run records beside it). Making it seeds torch with `seed`, resets the env and builds the agent."""
 
-    `config` is tarp_core.config.ppo_config(...). The learning curve goes to the store as
-    metric "eval/return" at step = env steps. PPO runs on the CPU (`device` auto means cpu here; an
-    explicit cuda is refused).
-    """
-    from tarp_core.devices import describe_device, resolve_device
+    def __init__(self, rep: Representation, env, eval_env, config: Dict, seed: int):
+        self.rep, self.env, self.eval_env, self.config, self.seed = rep, env, eval_env, config, int(seed)
+        torch.manual_seed(seed)
+        self.first_info = env.reset(seed=seed)[1]
+        state_dim = self.first_info["state"].shape[0]
+        self.agent = _Agent(rep, env, state_dim, config)
 
-    import gymnasium as gym
-
-    if store is None:  # the run layer passes its store; no default store in the working directory
-        raise TypeError("a transfer needs the experiment store")
-    s = get_suite(suite)
-    s.check_task(task)
-    from tarp_core.rl.policy_transfer import is_policy_transfer
-
-    if isinstance(source, str) and is_policy_transfer(source):
-        raise BadInput("policy-transfer finetunes a pretrained SAC actor (continuous actions); PPO transfer takes "
-                       "an encoder (frozen or --finetune), scratch or oracle")
-    if resolve_device(device).type != "cpu" and str(device) != "auto":
-        raise BadInput(f"PPO transfers (discrete actions) run on the CPU in this version; --device {device} "
-                       "is for SAC and SQIL transfers")
-    torch.manual_seed(seed)  # a scratch encoder is drawn when the representation is resolved
-    rep = source if isinstance(source, Representation) else resolve_representation(str(source), suite, finetune,
-                                                                                    store, config=config)
-    if getattr(rep, "actor", None) is not None:
-        raise BadInput("PPO transfer cannot start from a pretrained SAC actor (policy-transfer)")
-    if rep.kind not in KINDS:
-        raise BadInput(f"PPO transfer cannot use a {rep.kind!r} representation ({rep.label}); "
-                       f"accepted: an encoder (frozen or --finetune), scratch or oracle")
-    torch.manual_seed(seed)
-    observation = "state" if rep.kind == "oracle" else "pixels"
-    episode_steps = config.get("episode_steps")
-    env = make_transfer_env(suite, task, seed, distractors, observation, episode_steps, rep.env_options)
-    eval_env = make_transfer_env(suite, task, seed + 10_000, distractors, observation, episode_steps, rep.env_options)
-    try:
-        if not isinstance(env.action_space, gym.spaces.Discrete):
-            raise BadInput(f"PPO transfer needs discrete actions, but {suite} has {env.action_space}; "
-                           f"use SAC transfer (tarp_core.rl.transfer) for continuous actions")
+    def train(self, run, folder: Path, *, task: str, progress: ProgressFn = no_progress) -> Path:
+        """Train, logging to the opened `run` (tarp_core.store.ActiveRun); returns the agent file written
+        in `folder`. The run is the caller's to end."""
+        config, agent, seed, rep = self.config, self.agent, self.seed, self.rep
         repeat = rep.env_options["action_repeat"]
-        source_name = source if isinstance(source, str) else rep.label
-        config = dict(config, encoder=str(source_name), finetune=bool(finetune), distractors=distractors,
-                      representation=rep.kind, action_repeat=repeat, learner="ppo", algo="ppo",
-                      threads=torch.get_num_threads(), **describe_device(torch.device("cpu")))
-        first_info = env.reset(seed=seed)[1]
-        state_dim = first_info["state"].shape[0]
-        agent = _Agent(rep, env, state_dim, config)
         total, eval_every = int(config["steps"]), int(config["eval_every"])
         episodes = int(config["eval_episodes"])
+        last_eval = None
+        started = time.time()
 
-        with store.run(kind="transfer", method=rep.label, suite=suite, task=task, seed=seed, config=config,
-                       parent_id=rep.parent_run) as run:
-            last_eval = None
-            started = time.time()
+        def evaluate(env_steps):
+            nonlocal last_eval
+            eval_seed = seed * 1000 + env_steps
+            result = evaluate_policy(self.eval_env, agent.eval_policy(eval_seed), episodes, seed=eval_seed,
+                                     has_success="success" in self.first_info)
+            run.log(env_steps, {f"eval/{k}": v for k, v in result.items()})  # eval/return, eval/success
+            last_eval = result["return"]
 
-            def evaluate(env_steps):
-                nonlocal last_eval
-                eval_seed = seed * 1000 + env_steps
-                result = evaluate_policy(eval_env, agent.eval_policy(eval_seed), episodes, seed=eval_seed,
-                                         has_success="success" in first_info)
-                run.log(env_steps, {f"eval/{k}": v for k, v in result.items()})  # eval/return, eval/success
-                last_eval = result["return"]
-
-            def on_step(env_steps):
-                if env_steps % eval_every < repeat:
-                    evaluate(env_steps)
-                progress(f"transfer {rep.label} {task} seed {seed}", env_steps, total, ret=last_eval,
-                         sps=env_steps / max(time.time() - started, 1e-9))
-
-            evaluate(0)
-            env_steps = train(env, agent.ppo, agent.observe, total, agent.rollout, seed=seed, action_repeat=repeat,
-                              on_step=on_step, log=run.log)
-            if total % eval_every >= repeat:
+        def on_step(env_steps):
+            if env_steps % eval_every < repeat:
                 evaluate(env_steps)
-            out = checkpoint_folder(checkpoint_root, store, run.id)
-            out.mkdir(parents=True, exist_ok=True)
-            torch.save({"ppo": agent.ppo.state_dict(), "config": config}, out / "agent.pt")
-            run.set_checkpoint(str(out / "agent.pt"))
-            run.add_artifact("checkpoint", str(out / "agent.pt"))
-            return run.id
-    finally:
-        env.close()
-        eval_env.close()
+            progress(f"transfer {rep.label} {task} seed {seed}", env_steps, total, ret=last_eval,
+                     sps=env_steps / max(time.time() - started, 1e-9))
+
+        evaluate(0)
+        env_steps = train(self.env, agent.ppo, agent.observe, total, agent.rollout, seed=seed, action_repeat=repeat,
+                          on_step=on_step, log=run.log)
+        if total % eval_every >= repeat:
+            evaluate(env_steps)
+        out = Path(folder)
+        out.mkdir(parents=True, exist_ok=True)
+        torch.save({"ppo": agent.ppo.state_dict(), "config": config}, out / "agent.pt")
+        return out / "agent.pt"

@@ -14,16 +14,13 @@ own replay does.
 """
 
 import os
-from pathlib import Path
 from typing import Dict, Optional, Sequence, Union
 
 import numpy as np
 import torch
 
 from tarp_core.config import SQIL_COMMON
-from tarp_core.envs import get_suite
 from tarp_core.errors import BadInput
-from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.replay import FeatureReplay
 
 ENCODE_BATCH = 256  # frame stacks per encoder call when demos are encoded
@@ -77,11 +74,12 @@ def encode_frames(data, encoder, batch: int = ENCODE_BATCH) -> np.ndarray:
 
 
 class SQILDemos:
-    """The demonstrations of one SQIL run: what transfer() records and how it forms batches.
+    """The demonstrations of one SQIL run: what the run records and how it forms batches.
 
     `demos` is a dataset file (or a sequence of them) of the target task; `config` the run's
-    config ("sqil.demo_fraction"). transfer() calls prepare (before the run: read, check and
-    register the files), attach (the demo buffer in the agent's representation) and sample.
+    config ("sqil.demo_fraction"). The run layer (tarp_core.runs.transfer) calls prepare (before
+    the run: read, check and register the files); tarp_core.rl.transfer.SACTransfer calls attach
+    (the demo buffer in the agent's representation) and sample.
     """
 
     def __init__(self, demos: Union[str, os.PathLike, Sequence], config: Optional[Dict] = None):
@@ -94,12 +92,11 @@ class SQILDemos:
             raise BadInput(f"sqil.demo_fraction must be between 0 and 1 (exclusive), got {self.fraction}")
         self.data, self.buffer, self.dataset_ids, self.config = None, None, (), {}
 
-    def prepare(self, store, suite: str, task: str, env_options: Dict) -> None:
+    def prepare(self, store, suite: str, task: str, env_options: Dict, *, channels: int) -> None:
         """Read the files (refusing another suite or task, discrete actions, or frames unlike the env's:
-        `env_options`, Representation.env_options) and register them."""
+        `env_options`, Representation.env_options, and the suite's `channels`) and register them."""
         from tarp_core.data.offline import OfflineData, register_datasets
 
-        s = get_suite(suite)
         for path in self.paths:
             if not os.path.isfile(path):
                 raise BadInput(f"demonstration file not found: {path}")
@@ -112,9 +109,9 @@ class SQILDemos:
                                f"{task}; collect demonstrations with `{collect_hint(suite, task)}`")
         if info.discrete:
             raise BadInput(f"{self.paths[0]} has discrete actions; SQIL here builds on SAC (continuous actions)")
-        if (info.image_size, info.channels) != (size, s.channels):
+        if (info.image_size, info.channels) != (size, channels):
             raise BadInput(f"{self.paths[0]} has {info.image_size}x{info.image_size}x{info.channels} frames, "
-                           f"the {suite} env {size}x{size}x{s.channels}")
+                           f"the {suite} env {size}x{size}x{channels}")
         self.data = data
         self.dataset_ids = tuple(register_datasets(store, self.paths))
         one = len(self.paths) == 1
@@ -162,28 +159,3 @@ class SQILDemos:
 def sqil_demos(demos, config: Dict) -> SQILDemos:
     """The demonstrations of a SQIL transfer with this config (sqil.demo_fraction)."""
     return SQILDemos(demos, {**SQIL_COMMON, **config})
-
-
-def sqil_transfer(suite: str, task: str, source: str, config: Dict, demos: Optional[str] = None, seed: int = 0,
-                  finetune: bool = False, distractors: str = "images", store=None,
-                  progress: ProgressFn = no_progress, *, checkpoint_root: Path) -> int:
-    """SQIL on `task` with the representation named by `source`; returns the run id.
-
-    `config` is tarp_core.config.sqil_config(...); `demos` a dataset file or several (default: the
-    store's newest expert dataset of the task). The run records algo "sqil" and uses the demo dataset.
-    """
-    from tarp_core.rl.policy_transfer import is_policy_transfer
-    from tarp_core.rl.transfer import transfer
-
-    if store is None:  # the run layer passes its store; no default store in the working directory
-        raise TypeError("a transfer needs the experiment store")
-    s = get_suite(suite)
-    s.check_task(task)
-    if s.discrete:
-        raise BadInput(f"SQIL builds on SAC (continuous actions); suite {suite} has discrete actions")
-    if is_policy_transfer(source):
-        raise BadInput("SQIL learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")
-    config = {**SQIL_COMMON, **config}
-    imitation = SQILDemos(demos if demos is not None else default_demos(store, suite, task), config)
-    return transfer(suite, task, source, config, seed=seed, finetune=finetune, distractors=distractors, store=store,
-                    progress=progress, checkpoint_root=checkpoint_root, imitation=imitation)

@@ -10,19 +10,24 @@ own env and evaluation env (stepping in worker processes while the learner updat
 replay buffer, numpy generator (warm-up actions, batch draws) and noise generator, and its own
 run in the store. A seed's run does not depend on which seeds share its batch.
 
+This is a library of already-built things: the run layer (tarp_core.runs.transfer) resolves the
+representation and its env options, builds the members' envs, opens (or reopens) each seed's store
+run and records its end; here
+
+    batch = SACTransfer(rep, envs, config, seeds, device, imitation)   # before any run opens
+    agent_files = batch.train(runs, folders, resumed, task=task, progress=progress)
+
 A run is resumable: at every `checkpoint_every` env steps (default: each evaluation) each seed's
 whole state (its SAC member, replay, generators, counters, the actions of its unfinished
-episode) is written atomically to `<checkpoint root>/transfer-<run id>[-<store>]/resume.pt`,
-stamped with the run's identity. `resume_transfer` reopens the run, drops the metric rows
-logged after that checkpoint, rebuilds the env by replaying the episode's actions from its
-seeded reset and continues; on CPU with the same thread count its rows equal an uninterrupted
-run's. Every episode resets from a seed drawn from (seed, episode index), so an env's state is
-a function of what the checkpoint holds.
+episode) is written atomically to `<its folder>/resume.pt`, stamped with the run's identity. A
+resumed member (its run reopened) drops the metric rows logged after that checkpoint, rebuilds
+the env by replaying the episode's actions from its seeded reset and continues; on CPU with the
+same thread count its rows equal an uninterrupted run's. Every episode resets from a seed drawn
+from (seed, episode index), so an env's state is a function of what the checkpoint holds.
 """
 
 import copy
 import hashlib
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,13 +36,11 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 import torch
 
-from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity, store_uid
-from tarp_core.devices import RUNTIME_KEYS, describe_device, resolve_device
+from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity
 from tarp_core.encoders import atomic_save
-from tarp_core.envs import get_suite, make
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.rl.member_envs import EVAL, EnvSpec, MemberEnvs, lockstep_episodes
+from tarp_core.rl.member_envs import EVAL, lockstep_episodes
 from tarp_core.rl.replay import FeatureReplay, FrameReplay
 from tarp_core.rl.sac import SAC
 
@@ -58,84 +61,6 @@ class Representation:
     actor: Optional[Dict] = None   # policy-transfer: the pretrained SAC actor's weights
     scratch: bool = False          # the encoder is drawn at random per seed
     env_options: Dict = field(default_factory=dict)  # make's image_size, frame_stack, action_repeat for it
-
-
-def requested_env_options(config: Optional[Dict]) -> Dict[str, int]:
-    """The observation settings a transfer's config asks for (`--set env.image_size=N`, ...; the keys of
-    tarp_core.envs.ENV_OPTIONS), as make's options; the rest follow the encoder or the suite."""
-    from tarp_core.envs import env_options
-
-    return env_options({k: v for k, v in (config or {}).items() if k.startswith("env.")})[0]
-
-
-def resolve_representation(source: str, suite: str, finetune: bool, store=None,
-                           config: Optional[Dict] = None) -> Representation:
-    """`scratch`, `oracle`, `policy-transfer[:<run id>]`, a pretrain run id or an encoder checkpoint path.
-
-    policy-transfer needs the SAC `config` (its actor must fit the pretrained policy) and the
-    store; while the store holds no policy that fits, its representation has no encoder yet (a check,
-    not a result: tarp_core.runs.transfer pretrains the policy first).
-
-    The env the agent sees (`env_options`) is the suite's, with the config's `env.*` keys
-    (`--set env.image_size=32`, as the data was collected); an encoder is checked against it.
-    """
-    from tarp_core.encoders import load_encoder
-    from tarp_core.nets import ConvEncoder
-    from tarp_core.rl import policy_transfer
-
-    s = get_suite(suite)
-    asked = requested_env_options(config)
-    options = {"image_size": s.image_size, "frame_stack": s.frame_stack, "action_repeat": s.action_repeat, **asked}
-    expect = {"image_size": options["image_size"], "channels": s.channels, "frame_stack": options["frame_stack"]}
-    if policy_transfer.is_policy_transfer(source):
-        if store is None or config is None:
-            raise BadInput("policy-transfer needs the experiment store and the SAC config")
-        run_id = policy_transfer.policy_run(source, suite, config, store)
-        if run_id is None:
-            return Representation("trained", policy_transfer.NAME, env_options=options)
-        encoder, ckpt, actor = policy_transfer.load_policy(run_id, store, expect, suite)
-        return Representation("trained", policy_transfer.NAME, encoder, parent_run=run_id, checkpoint=ckpt,
-                              actor=actor, env_options=options)
-    if source == "oracle":
-        if finetune:
-            raise BadInput("--finetune needs an encoder; the oracle baseline learns from the true state")
-        return Representation("oracle", "oracle", env_options=options)
-    if source == "scratch":
-        encoder = ConvEncoder(image_size=options["image_size"], in_channels=s.channels * options["frame_stack"],
-                              frame_stack=options["frame_stack"])
-        return Representation("trained", "scratch", encoder, scratch=True, env_options=options)
-    try:
-        encoder, ckpt = load_encoder(source, store=store, expect=expect, env=suite)
-    except BadInput as err:
-        raise BadInput(f"{err}{_env_settings_hint(source, store, s.channels)}") from None
-    parent = ckpt.get("run_id")
-    if parent is not None and store is not None and not store.list_runs(ids=[parent]):
-        parent = None  # a checkpoint file from another store: its run id means nothing here
-    return Representation("trained" if finetune else "frozen", ckpt.get("method") or "pretrained", encoder,
-                          parent_run=parent, checkpoint=ckpt, env_options=options)
-
-
-def _env_settings_hint(source, store, channels: int) -> str:
-    """How to ask for the env an encoder of the suite's channels was trained on (its data was collected
-    with `--set env.*`); empty when the channels differ too (another suite's encoder)."""
-    from tarp_core.encoders import load_checkpoint
-
-    spec = load_checkpoint(source, store)[0]["spec"]
-    if spec.get("channels") != channels:
-        return ""
-    return (f"; to transfer to an env like its data, pass --set env.image_size={spec['image_size']} "
-            f"--set env.frame_stack={spec['frame_stack']}")
-
-
-def make_transfer_env(suite, task, seed, distractors, observation, episode_steps=None, options=None):
-    """The target task's env; `episode_steps` (config "episode_steps") caps an episode's agent steps;
-    `options` are make's observation settings (Representation.env_options)."""
-    env = make(suite, task, seed=seed, distractors=distractors, observation=observation, **(options or {}))
-    if episode_steps is not None:
-        from gymnasium.wrappers import TimeLimit
-
-        env = TimeLimit(env, max_episode_steps=int(episode_steps))
-    return env
 
 
 def episode_seed(seed: int, episode: int) -> int:
@@ -205,89 +130,42 @@ class _Progress:
     agent_steps: int = 0
 
 
-def checkpoint_folder(root: Path, store, run_id: int) -> Path:
-    """`transfer-<run id>-<store uid prefix>`: run ids restart in every store, folders must not."""
-    uid = store_uid(store)
-    return Path(root) / (f"transfer-{run_id}-{uid[:8]}" if uid else f"transfer-{run_id}")
+class SACTransfer:
+    """One batch of seeds: SAC (SQIL with `imitation`) with representation `rep` on the members' envs.
 
-
-def transfer(suite: str, task: str, source: str, config: Dict, seed: int = 0, finetune: bool = False,
-             distractors: str = "images", store=None, progress: ProgressFn = no_progress, *,
-             checkpoint_root: Path, imitation=None, device: str = "cpu",
-             env_workers: bool = False) -> int:
-    """One seed's transfer (see `transfer_seeds`); returns its run id."""
-    return transfer_seeds(suite, task, source, config, [seed], finetune=finetune, distractors=distractors,
-                          store=store, progress=progress, checkpoint_root=checkpoint_root, imitation=imitation,
-                          device=device, env_workers=env_workers)[0]
-
-
-def transfer_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequence[int], finetune: bool = False,
-                   distractors: str = "images", store=None, progress: ProgressFn = no_progress, *,
-                   checkpoint_root: Path, imitation=None, device: str = "cpu",
-                   env_workers: Optional[bool] = None, resume: Optional[Dict[int, int]] = None) -> List[int]:
-    """Train SAC on `task` with the representation named by `source`, one batch member per seed; returns
-    the run ids in the order of `seeds`.
-
-    The learning curves go to the store as metric "eval/return" at step = env steps. `imitation`
-    (tarp_core.rl.sqil.SQILDemos) turns SAC into SQIL. `env_workers` puts each seed's envs in a worker
-    process (default: when there are several seeds). `resume` maps seeds to the runs they continue
-    (see `resume_transfer`).
+    `envs` holds one (train, eval) env pair per seed (see tarp_core.rl.member_envs), already built
+    with `rep.env_options`; `config` is the run's whole config (the learner's hyperparameters and what
+    the run records beside them: "algo", ...). Making it resets the envs, builds the agents and
+    attaches `imitation`'s demos (tarp_core.rl.sqil.SQILDemos, prepared): what can be refused is
+    refused before any run opens.
     """
-    if store is None:  # the run layer passes its store; no default store in the working directory
-        raise TypeError("a transfer needs the experiment store")
-    seeds = [int(s) for s in seeds]
-    if len(set(seeds)) != len(seeds):
-        raise BadInput(f"seeds must differ, got {seeds}")
-    resume = dict(resume or {})
-    s = get_suite(suite)
-    s.check_task(task)
-    torch_device = resolve_device(device)
-    rep = resolve_representation(source, suite, finetune, store, config=config)
-    if rep.kind == "trained" and rep.encoder is None:  # policy-transfer before its policy was pretrained
-        raise BadInput(f"no completed policy-bc run in the store fits this SAC actor; pretrain one with `tarp pretrain "
-                       f"--method policy-bc --env {suite} --set policy.hidden={config['sac.hidden']} --set "
-                       f"policy.layers={config['sac.layers']}`")
-    if imitation is not None:
-        if rep.actor is not None:
-            raise BadInput("SQIL learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")
-        imitation.prepare(store, suite, task, rep.env_options)  # read, check, register them before any run starts
-    observation = "state" if rep.kind == "oracle" else "pixels"
-    episode_steps = config.get("episode_steps")
-    repeat = rep.env_options["action_repeat"]
-    config = dict(config, encoder=str(source), finetune=bool(finetune) or rep.actor is not None,
-                  distractors=distractors, representation=rep.kind, action_repeat=repeat, algo="sac")
-    config.update(imitation.config if imitation is not None else {})  # algo "sqil", its demos
-    config.update(describe_device(torch_device), threads=torch.get_num_threads(), seed_batch=len(seeds))
 
-    specs = [EnvSpec(suite, task, seed, distractors, observation, episode_steps, rep.env_options) for seed in seeds]
-    eval_steps = config.get("eval_episode_steps") or episode_steps
-    eval_specs = [EnvSpec(suite, task, seed + 10_000, distractors, observation, eval_steps, rep.env_options)
-                  for seed in seeds]
-    gpu = torch_device.index or 0 if torch_device.type == "cuda" else None
-    with MemberEnvs(specs, eval_specs, workers=len(seeds) > 1 if env_workers is None else env_workers,
-                    gpu=gpu) as envs:
-        first = envs.reset({m: episode_seed(seed, 0) for m, seed in enumerate(seeds)})
-        state_dim = first[0][1]["state"].shape[0]
-        has_success = "success" in first[0][1]
-        obs_space, action_space = envs.spaces()
-        agent = _Agent(rep, action_space, state_dim, torch_device)
+    def __init__(self, rep: Representation, envs, config: Dict, seeds: Sequence[int], device: torch.device,
+                 imitation=None):
+        self.rep, self.envs, self.config, self.imitation = rep, envs, config, imitation
+        self.seeds = [int(s) for s in seeds]
+        self.device = device
+        first = envs.reset({m: episode_seed(seed, 0) for m, seed in enumerate(self.seeds)})
+        self.state_dim = first[0][1]["state"].shape[0]
+        self.has_success = "success" in first[0][1]
+        self.obs_space, self.action_space = envs.spaces()
+        self.agent = _Agent(rep, self.action_space, self.state_dim, device)
         if imitation is not None:
-            imitation.attach(agent)  # demo transitions in the agent's representation (encoded once)
-        sac = _build_sac(rep, agent, config, seeds, obs_space, action_space, torch_device)
-        dataset_ids = imitation.dataset_ids if imitation is not None else ()
-        members = _open_members(store, rep, config, seeds, resume, dataset_ids, suite, task, checkpoint_root,
-                                obs_space, action_space, state_dim, rep.env_options["frame_stack"], torch_device)
-        try:
-            clock = _restore(members, sac, envs, agent, rep, config)
-            _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, imitation, progress, task)
-            for m, member in enumerate(members):
-                _finish(member, sac, m, config)
-        except BaseException as exc:
-            for member in members:
-                if member.run.status == "running":
-                    member.run.__exit__(type(exc), exc, exc.__traceback__)
-            raise
-    return [member.run.id for member in members]
+            imitation.attach(self.agent)  # demo transitions in the agent's representation (encoded once)
+        self.sac = _build_sac(rep, self.agent, config, self.seeds, self.obs_space, self.action_space, device)
+
+    def train(self, runs: Sequence, folders: Sequence[Path], resumed: Sequence[bool], *, task: str,
+              progress: ProgressFn = no_progress) -> List[Path]:
+        """Train the seeds, each logging to its opened run (tarp_core.store.ActiveRun), in the order of
+        `seeds`; returns each seed's agent file. `folders` hold each seed's checkpoints; a `resumed` seed
+        continues from its folder's resume state when there is one (else it starts again at step 0).
+        The runs are the caller's to finish (or end, when this raises)."""
+        members = _members(runs, folders, resumed, self.seeds, self.rep, self.config, self.obs_space,
+                           self.action_space, self.state_dim, self.device)
+        clock = _restore(members, self.sac, self.envs, self.agent, self.rep, self.config)
+        _train(members, self.sac, self.envs, self.agent, self.rep, self.config, clock,
+               self.rep.env_options["action_repeat"], self.has_success, self.imitation, progress, task)
+        return [_save_agent(member, self.sac, m) for m, member in enumerate(members)]
 
 
 def _build_sac(rep, agent, config, seeds, obs_space, action_space, device) -> SAC:
@@ -319,32 +197,19 @@ def _build_sac(rep, agent, config, seeds, obs_space, action_space, device) -> SA
     return sac
 
 
-def _open_members(store, rep, config, seeds, resume, dataset_ids, suite, task, root, obs_space, action_space, state_dim,
-                  frame_stack, device) -> List[_Member]:
-    """Each seed's run (new, or the run it resumes) and its empty replay buffer."""
+def _members(runs, folders, resumed, seeds, rep, config, obs_space, action_space, state_dim, device) -> List[_Member]:
+    """Each seed's (opened) run, its folder and an empty replay buffer."""
     capacity, action_dim = int(config["sac.buffer_size"]), action_space.shape[0]
+    frame_stack = rep.env_options["frame_stack"]
     members = []
-    try:
-        for seed in seeds:
-            if seed in resume:
-                run = store.resume_run(resume[seed], config={k: config[k] for k in RUNTIME_KEYS if k in config})
-            else:
-                run = store.start_run(kind="transfer", method=rep.label, suite=suite, task=task, seed=seed,
-                                      config=config, parent_id=rep.parent_run)
-                for dataset_id in dataset_ids:
-                    run.use_dataset(dataset_id)
-            if rep.kind == "trained":
-                c, h, w = obs_space.shape
-                replay = FrameReplay(capacity, (c // frame_stack, h, w), frame_stack, action_dim, device=device)
-            else:
-                dim = state_dim if rep.kind == "oracle" else rep.encoder.latent
-                replay = FeatureReplay(capacity, 1, dim, action_dim, device=device)
-            members.append(_Member(seed, run, np.random.default_rng(seed), replay,
-                                   checkpoint_folder(root, store, run.id), resumed=seed in resume))
-    except BaseException as exc:
-        for member in members:
-            member.run.__exit__(type(exc), exc, exc.__traceback__)
-        raise
+    for seed, run, folder, again in zip(seeds, runs, folders, resumed):
+        if rep.kind == "trained":
+            c, h, w = obs_space.shape
+            replay = FrameReplay(capacity, (c // frame_stack, h, w), frame_stack, action_dim, device=device)
+        else:
+            dim = state_dim if rep.kind == "oracle" else rep.encoder.latent
+            replay = FeatureReplay(capacity, 1, dim, action_dim, device=device)
+        members.append(_Member(seed, run, np.random.default_rng(seed), replay, Path(folder), resumed=bool(again)))
     return members
 
 
@@ -533,64 +398,8 @@ def _save_resume(member: _Member, sac: SAC, m: int, clock: _Progress) -> None:
                 member.folder / RESUME_FILE)
 
 
-def _finish(member: _Member, sac: SAC, m: int, config: Dict) -> None:
-    """The trained agent (a one-member SAC's weights) as the run's checkpoint; the resume state goes."""
-    path = atomic_save({"sac": sac.member_state(m)["weights"], "config": dict(member.run.config),
+def _save_agent(member: _Member, sac: SAC, m: int) -> Path:
+    """The trained agent (a one-member SAC's weights), the run's checkpoint file (the run layer records it
+    and removes the resume state)."""
+    return atomic_save({"sac": sac.member_state(m)["weights"], "config": dict(member.run.config),
                         IDENTITY_KEY: _identity(member)}, member.folder / AGENT_FILE)
-    member.run.set_checkpoint(str(path))
-    member.run.add_artifact("checkpoint", str(path))
-    (member.folder / RESUME_FILE).unlink(missing_ok=True)
-    member.run.finish("completed")
-
-
-def resume_transfer(run_ids: Sequence[int], store, progress: ProgressFn = no_progress, *,
-                    checkpoint_root: Path, device: str = "cpu",
-                    env_workers: Optional[bool] = None) -> List[int]:
-    """Continue killed or interrupted transfer runs from their last checkpoints, in the same runs.
-
-    Runs of one (suite, task, representation, config) that stopped at the same step continue
-    together as one batch; a run without a checkpoint starts again from step 0 (its rows are
-    dropped first). Everything is checked before any run is touched: unknown, completed or live
-    runs, PPO runs, and damaged or foreign checkpoints are refused in one line.
-    """
-    groups: Dict[tuple, Dict[int, int]] = {}
-    plans = {}
-    for run_id in run_ids:
-        run = store.get_run(int(run_id))
-        if run.kind != "transfer":
-            raise BadInput(f"run {run.id} is a {run.kind} run, not a transfer")
-        if run.status not in ("interrupted", "failed", "abandoned"):
-            raise BadInput(f"run {run.id} is {run.status}; only interrupted, failed or abandoned transfers resume")
-        config = dict(run.config)
-        if config.get("algo") not in ("sac", "sqil"):
-            raise BadInput(f"run {run.id} is a {config.get('algo')} transfer; only SAC and SQIL transfers resume")
-        path = checkpoint_folder(checkpoint_root, store, run.id) / RESUME_FILE
-        step = 0
-        if path.exists():
-            state = load_resume_state(path)
-            check_identity(state.get(IDENTITY_KEY), identity(store, run.id, config), path)
-            step = int(state["env_steps"])
-        source = str(config["encoder"])
-        if source.startswith("policy-transfer") and run.parent_id is not None:
-            source = f"policy-transfer:{run.parent_id}"
-        elif run.parent_id is not None and not Path(source).exists():
-            source = str(run.parent_id)
-        shared = {k: v for k, v in config.items() if k not in RUNTIME_KEYS}
-        key = (run.suite, run.task, source, json.dumps(shared, sort_keys=True, default=str), step)
-        groups.setdefault(key, {})[int(run.seed)] = run.id
-        plans[key] = (run.suite, run.task, source, config)
-    done = []
-    for key, seeds in groups.items():
-        suite, task, source, config = plans[key]
-        imitation = None
-        if config.get("algo") == "sqil":
-            from tarp_core.rl.sqil import SQILDemos
-
-            imitation = SQILDemos(config["demos"], config)
-        finetune = bool(config.get("finetune")) and not source.startswith("policy-transfer")
-        done += transfer_seeds(suite, task, source, config, sorted(seeds), finetune=finetune,
-                               distractors=config.get("distractors", "images"), store=store, progress=progress,
-                               checkpoint_root=checkpoint_root, imitation=imitation, device=device,
-                               env_workers=env_workers, resume=seeds)
-    return done
-
