@@ -3,7 +3,8 @@
 Each task has an MLP head (`hidden` units) on the shared latent, trained by the squared
 error to the return-to-go G_t = sum_t' gamma^(t'-t) r_t' of the data-collection policy
 (gamma = value.gamma, 0.4 in every suite). The returns are computed per episode when
-the dataset is loaded: `data_gamma(config)` tells `pretrain()` which gamma to load with.
+the dataset is loaded: `data_gamma(config)` tells the run layer (tarp_core.runs.pretrain) which gamma
+to load with.
 
 The trivial baseline, `value/return_var`, is the error of predicting each task's mean
 return: the within-task variance of the batch's targets.
