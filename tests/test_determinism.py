@@ -11,7 +11,9 @@ from tarp_core.config import pretrain_config
 from tarp_core.data.hdf5 import open_dataset
 from tarp_core.data.offline import OfflineData
 from tarp_core.objectives import OBJECTIVES, make_objective
-from tarp_core.objectives.trainer import pretrain, train
+from tarp_core.objectives.trainer import train
+from tarp_core.runs.pretrain import PretrainSpec
+from tarp_core.runs.pretrain import run as pretrain_run
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
@@ -90,7 +92,9 @@ def test_pretrain_runs_in_two_stores_write_the_same_encoder_and_the_same_metrics
     out = []
     for name in ("a", "b"):
         store = Store(f"sqlite:///{tmp_path / name}.db")
-        result = pretrain(store, "vae", files, overrides=overrides, checkpoint_dir=tmp_path / f"ckpt-{name}")
+        spec = PretrainSpec("vae", data=tuple(files), overrides=overrides, out=str(tmp_path / f"ckpt-{name}"),
+                            workspace=str(tmp_path))
+        result = pretrain_run(spec, store).result
         rows = [(m.step, m.key, m.value) for m in store.metrics(result["run_id"]) if m.key != "samples_per_s"]
         assert store.run_tags(result["run_id"])["determinism"] == ["exact (cpu, 1 thread)"]
         out.append((torch.load(result["checkpoint"], weights_only=True)["encoder"], rows))
@@ -101,13 +105,17 @@ def test_pretrain_runs_in_two_stores_write_the_same_encoder_and_the_same_metrics
 
 
 def test_probe_twice_gives_the_same_score(tmp_path):
-    from tarp_core.analysis import probe, probe_summary
+    from tarp_core.analysis import probe_summary
+    from tarp_core.runs.probe import ProbeSpec
+    from tarp_core.runs.probe import run as probe_run
 
     files = [write_squares(tmp_path / "walk-expert.h5", "walk", episodes=5, steps=10, seed=3, size=64)]
     store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
     scores = []
     for _ in range(2):
-        run_id = probe("scratch", "state", store, files=files, steps=30, overrides={"log_every": 10}, threads=1)
+        spec = ProbeSpec("scratch", "state", data=tuple(files), overrides={"log_every": 10, "steps": 30},
+                         workspace=str(tmp_path))
+        run_id = probe_run(spec, store).run_id
         scores.append(probe_summary(store, run_id)["metrics"])
         assert store.run_tags(run_id)["determinism"] == ["exact (cpu, 1 thread)"]
     assert scores[0] == scores[1] and "probe/state_mse" in scores[0]

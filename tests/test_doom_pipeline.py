@@ -13,11 +13,12 @@ from tarp_core.data.hdf5 import open_dataset
 from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import load_encoder
 from tarp_core.envs.doom import ACTION_NAMES
-from tarp_core.rl.transfer import checkpoint_folder
+from tarp_core.runs.transfer import checkpoint_folder
 from tarp_core.envs.doom_reward import PRETRAIN_TASKS
 from tarp_core.errors import BadInput
-from tarp_core.objectives.trainer import pretrain
-from tarp_core.rl.ppo_transfer import ppo_transfer
+from tarp_core.runs.pretrain import PretrainSpec
+from tarp_core.runs.pretrain import run as pretrain_run
+from tarp_core.runs.transfer import train_ppo as ppo_transfer
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
@@ -39,8 +40,8 @@ def chain(tmp_path_factory):
     store = Store(f"sqlite:///{root}/runs.db")
     files = [collect("doom", task, "expert", 2, out_dir=root / "datasets", seed=i, workers=2 if i == 0 else 1,
                      max_steps=STEPS, store=store) for i, task in enumerate(PRETRAIN_TASKS)]
-    summary = pretrain(store, "tarp-bc", [str(f) for f in files], overrides=TINY_PRETRAIN,
-                       checkpoint_dir=root / "ckpt")
+    summary = pretrain_run(PretrainSpec("tarp-bc", data=tuple(str(f) for f in files), overrides=TINY_PRETRAIN,
+                                        out=str(root / "ckpt"), workspace=str(root)), store).result
     return root, store, files, summary
 
 

@@ -11,8 +11,9 @@ import torch
 from tarp_core.config import pretrain_config, sac_config
 from tarp_core.data.hdf5 import open_dataset
 from tarp_core.encoders import load_encoder
-from tarp_core.objectives.trainer import pretrain
-from tarp_core.rl.transfer import transfer
+from tarp_core.runs.pretrain import PretrainSpec
+from tarp_core.runs.pretrain import run as pretrain_run
+from tarp_core.runs.transfer import train_seeds
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
@@ -52,15 +53,15 @@ def test_collect_pretrain_transfer_chain(tmp_path, monkeypatch):
         assert ds.num_episodes == 2 and ds.num_steps == 2 * STEPS
         assert ds.attrs["image_shape"] == (128, 128, 3) and ds.attrs["action_repeat"] == 1
 
-    summary = pretrain(store, "tarp-bc", [str(f) for f in files], overrides=TINY_PRETRAIN,
-                       checkpoint_dir=tmp_path / "ckpt")
+    summary = pretrain_run(PretrainSpec("tarp-bc", data=tuple(str(f) for f in files), overrides=TINY_PRETRAIN,
+                                        out=str(tmp_path / "ckpt"), workspace=str(tmp_path)), store).result
     assert summary["suite"] == "driving" and sorted(summary["tasks"]) == sorted(TASKS)
     encoder, checkpoint = load_encoder(summary["checkpoint"], expect={"image_size": 128, "channels": 3,
                                                                       "frame_stack": 3}, env="driving")
     assert checkpoint["method"] == "tarp-bc" and len(encoder.convs) == 10  # five conv layers at 128x128
 
-    run_id = transfer("driving", "curvy_road", summary["checkpoint"], sac_config("driving", "small", TINY_SAC),
-                      seed=0, distractors="noise", store=store, checkpoint_root=tmp_path / "transfer")
+    [run_id] = train_seeds("driving", "curvy_road", summary["checkpoint"], sac_config("driving", "small", TINY_SAC),
+                           [0], distractors="noise", store=store, checkpoint_root=tmp_path / "transfer")
     run = store.get_run(run_id)
     assert run.status == "completed" and run.config["representation"] == "frozen"
     steps, returns = store.metric_series([run_id], "eval/return")[run_id]

@@ -17,7 +17,14 @@ RULES = {
                        "tarp_core.store"),
     "tarp_core.data": ("tarp_core.envs", "tarp_core.policies", "tarp_core.rl", "tarp_core.objectives"),
     "tarp_core.store": ("torch",),
+    # The learners and analyses take what the run layer (tarp_core.runs) resolved: no env registry.
+    "tarp_core.rl": ("tarp_core.envs",),
+    "tarp_core.objectives": ("tarp_core.envs",),
+    "tarp_core.analysis": ("tarp_core.envs",),
 }
+# Layers that are handed their store runs by the run layer and never open one themselves.
+RUN_OPENERS = ("start_run", "resume_run")
+HANDED_RUNS = ("tarp_core.data", "tarp_core.objectives", "tarp_core.rl", "tarp_core.analysis")
 
 # Known breaks still to remove, each a (file, imported module): a new one fails, and so does a fixed
 # one left listed here. None today.
@@ -81,3 +88,28 @@ def test_the_checker_sees_imports_inside_functions_and_relative_ones(tmp_path):
                       "    from tarp_core import rl\n")
     found = set(imports(source, "tarp_core.envs.m"))
     assert {("torch", 1), ("tarp_core.policies.expert", 4), ("tarp_core.rl", 5)} <= found
+
+
+def opened_runs(path: Path):
+    """(call, line) of every store-run opening in the file: `x.start_run(...)`, `x.resume_run(...)`,
+    `store.run(...)`."""
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute):
+            attr, owner = node.func.attr, node.func.value
+            if attr in RUN_OPENERS or (attr == "run" and isinstance(owner, ast.Name) and owner.id == "store"):
+                yield attr, node.lineno
+
+
+@pytest.mark.parametrize("layer", HANDED_RUNS)
+def test_only_the_run_layer_opens_store_runs(layer):
+    found = [f"{path.relative_to(PACKAGE.parent)}:{line} calls {call}"
+             for path in sorted(PACKAGE.rglob("*.py")) if within(module_name(path), layer)
+             for call, line in opened_runs(path)]
+    assert not found, "\n".join(found)
+
+
+def test_the_run_checker_sees_each_way_of_opening_a_run(tmp_path):
+    source = tmp_path / "m.py"
+    source.write_text("def f(store, s):\n    s.start_run('x')\n    store.resume_run(3)\n"
+                      "    with store.run(kind='probe'):\n        pass\n    runs.run(spec, store)\n")
+    assert sorted(opened_runs(source)) == [("resume_run", 3), ("run", 4), ("start_run", 2)]

@@ -14,8 +14,10 @@ from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import load_encoder
 from tarp_core.errors import BadInput
 from tarp_core.objectives import make_objective, usable_methods
-from tarp_core.objectives.trainer import pretrain, train
-from tarp_core.rl.transfer import resolve_representation
+from tarp_core.objectives.trainer import train
+from tarp_core.runs.pretrain import PretrainSpec
+from tarp_core.runs.pretrain import run as pretrain_run
+from tarp_core.runs.representation import resolve_representation
 from tarp_core.store import Store
 
 from helpers import SMALL, Recorder, write_squares, one_thread  # noqa: F401
@@ -112,7 +114,8 @@ def test_checkpoint_loads_for_transfer(method, folder, tmp_path):
         write_squares(path, "walk", episodes=2, steps=8, seed=5)
     store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
     overrides = {"steps": 3, "batch_size": 8, "log_every": 1, "checkpoint_every": 0, "threads": 1}
-    result = pretrain(store, method, [str(path)], overrides=overrides, checkpoint_dir=tmp_path / "ckpt")
+    result = pretrain_run(PretrainSpec(method, data=(str(path),), overrides=overrides, out=str(tmp_path / "ckpt"),
+                                       workspace=str(tmp_path)), store).result
     assert result["steps"] == 3 and all(math.isfinite(v) for v in result["metrics"].values())
     config = store.get_run(result["run_id"]).config
     assert config["cql.alpha" if method == "tarp-cql" else "value.gamma"] == (3.0 if method == "tarp-cql" else 0.4)
@@ -135,5 +138,5 @@ def test_demonstration_only_data_is_refused_naming_the_file_and_the_usable_metho
                                   f"methods that can use it: {', '.join(usable)}")
     store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
     with pytest.raises(BadInput, match=f"tarp-v needs rewards but {path}"):
-        pretrain(store, "tarp-v", [path], checkpoint_dir=tmp_path / "ckpt")
+        pretrain_run(PretrainSpec("tarp-v", data=(path,), out=str(tmp_path / "ckpt"), workspace=str(tmp_path)), store)
     assert store.list_runs() == []  # refused before a run starts

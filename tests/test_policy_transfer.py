@@ -9,9 +9,12 @@ from tarp_core.envs import make
 from tarp_core.errors import BadInput
 from tarp_core.objectives import make_objective
 from tarp_core.objectives.policy_bc import PolicyBC
-from tarp_core.objectives.trainer import pretrain, train
-from tarp_core.rl.transfer import _Agent, _build_sac, resolve_representation, transfer
-from tarp_core.runs.transfer import TransferSpec, ensure_policy
+from tarp_core.objectives.trainer import train
+from tarp_core.runs.pretrain import PretrainSpec
+from tarp_core.runs.pretrain import run as pretrain_run
+from tarp_core.rl.transfer import _Agent, _build_sac
+from tarp_core.runs.representation import resolve_representation
+from tarp_core.runs.transfer import TransferSpec, ensure_policy, train_seeds
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 
@@ -49,7 +52,8 @@ def test_sac_starts_from_the_pretrained_policy(dmc_data, tmp_path, monkeypatch):
     monkeypatch.chdir(dmc_data)
     store = Store(f"sqlite:///{tmp_path}/runs.db")
     files = [str(dmc_data / "datasets" / "dmc" / f"{t}-expert.h5") for t in ("stand", "walk", "walk_back")]
-    policy_run = pretrain(store, "policy-bc", files, "dmc", POLICY, checkpoint_dir=tmp_path / "bc")["run_id"]
+    policy_run = pretrain_run(PretrainSpec("policy-bc", suite="dmc", data=tuple(files), overrides=POLICY,
+                                           out=str(tmp_path / "bc"), workspace=str(tmp_path)), store).run_id
     config = sac_config("dmc", "small", TINY)
 
     rep = resolve_representation("policy-transfer", "dmc", False, store, config=config)
@@ -63,8 +67,8 @@ def test_sac_starts_from_the_pretrained_policy(dmc_data, tmp_path, monkeypatch):
                                                         rep.encoder.state_dict().values()))
     assert sac.train_encoder
 
-    run_id = transfer("dmc", "run", f"policy-transfer:{policy_run}", config, distractors="none", store=store,
-                      checkpoint_root=tmp_path / "ckpt")
+    [run_id] = train_seeds("dmc", "run", f"policy-transfer:{policy_run}", config, [0], distractors="none",
+                           store=store, checkpoint_root=tmp_path / "ckpt")
     run = store.get_run(run_id)
     assert (run.status, run.method, run.parent_id) == ("completed", "policy-transfer", policy_run)
     assert run.config["finetune"] is True and run.config["representation"] == "trained"
@@ -80,8 +84,8 @@ def test_policy_transfer_pretrains_a_policy_when_the_store_has_none(dmc_data, tm
     unresolved = resolve_representation("policy-transfer", "dmc", False, store, config=config)
     assert unresolved.encoder is None and store.list_runs() == []
     with pytest.raises(BadInput, match="no completed policy-bc run in the store fits this SAC actor"):
-        transfer("dmc", "run", "policy-transfer", config, distractors="none", store=store,
-                 checkpoint_root=tmp_path / "ckpt")
+        train_seeds("dmc", "run", "policy-transfer", config, [0], distractors="none", store=store,
+                    checkpoint_root=tmp_path / "ckpt")
     spec = TransferSpec("dmc", "policy-transfer", overrides=TINY, workspace=dmc_data)
     made = ensure_policy(spec, config, store)  # the run layer pretrains it, on the workspace's datasets
     rep = resolve_representation("policy-transfer", "dmc", False, store, config=config)
@@ -99,8 +103,8 @@ def test_policy_transfer_pretrains_a_policy_when_the_store_has_none(dmc_data, tm
 def test_policy_transfer_refuses_a_run_that_is_not_a_policy(dmc_data, tmp_path):
     store = Store(f"sqlite:///{tmp_path}/runs.db")
     files = [str(dmc_data / "datasets" / "dmc" / "walk-expert.h5")]
-    bc = pretrain(store, "tarp-bc", files, "dmc", {"steps": 2, "batch_size": 8, "threads": 1},
-                  checkpoint_dir=tmp_path / "bc")["run_id"]
+    bc = pretrain_run(PretrainSpec("tarp-bc", suite="dmc", data=tuple(files), overrides={"steps": 2, "batch_size": 8,
+                                   "threads": 1}, out=str(tmp_path / "bc"), workspace=str(tmp_path)), store).run_id
     config = sac_config("dmc", "small", TINY)
     with pytest.raises(BadInput, match=f"run {bc} is a pretrain run of tarp-bc, not a policy-bc pretrain run"):
         resolve_representation(f"policy-transfer:{bc}", "dmc", False, store, config=config)
