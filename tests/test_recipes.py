@@ -1,6 +1,7 @@
 """Recipes: every file plans at every scale, bad files are refused, and a run resumes what it stopped."""
 
 from collections import Counter, defaultdict
+from pathlib import Path
 
 import pytest
 
@@ -96,6 +97,16 @@ def test_the_medium_scale_and_the_walker_study():
     assert len({j.key for j in probes}) == len(probes)
     pretrain = {j.params["method"]: j.params["steps"] for j in jobs if j.stage == "pretrain"}
     assert pretrain["tarp-bc"] == 20000 and pretrain["pred-o"] == 5000 and "policy-bc" in pretrain
+
+
+def test_the_recipe_files_beside_the_studies_plan_at_every_scale():
+    """docs/studies/*.toml reproduce results.md's figures; they must stay runnable as the code moves."""
+    files = sorted((Path(__file__).resolve().parents[1] / "docs" / "studies").glob("*.toml"))
+    assert len(files) >= 3
+    for path in files:
+        recipe = load_recipe(str(path))
+        for scale in SCALES:
+            assert any(j.stage == "transfer" for j in plan(recipe, scale)), (path.name, scale)
 
 
 def test_a_distractor_ladder_repeats_the_recipe_at_each_level():
