@@ -18,6 +18,10 @@ class TarpTyper(typer.Typer):
 
     def __call__(self, *args, **kwargs):
         signal.signal(signal.SIGTERM, _terminate)
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            # A command started in the background by a script (`nohup tarp ... &`) inherits SIGINT
+            # ignored; `kill -INT` must still stop it cleanly, its runs recorded as interrupted.
+            signal.signal(signal.SIGINT, signal.default_int_handler)
         try:
             return super().__call__(*args, standalone_mode=False, **kwargs)
         except SystemExit:

@@ -83,3 +83,30 @@ def test_a_worker_ends_when_its_parent_is_killed(tmp_path, kind):
             pid = int(pid_file.name.split(".")[1])
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
+
+
+def test_a_command_started_with_sigint_ignored_still_stops_on_sigint(tmp_path):
+    """`nohup tarp ... &` from a script starts tarp with SIGINT ignored; `kill -INT` must still end the
+    command cleanly, its run recorded as interrupted (not left running until the machine goes)."""
+    import json
+    import subprocess
+    import sys
+
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, TARP_DB=f"sqlite:///{tmp_path / 'runs.db'}", MUJOCO_GL="egl",
+               PYTHONPATH=str(repo) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    command = [sys.executable, "-m", "tarp_cli", "collect", "--tasks", "walk", "--policy", "random",
+               "--episodes", "200", "--distractors", "none"]
+    process = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        assert _wait_for(lambda: list(tmp_path.rglob("*.h5.partial")) or process.poll() is not None, 120)
+        assert process.poll() is None, process.stderr.read().decode()[-2000:]
+        process.send_signal(signal.SIGINT)
+        assert process.wait(timeout=60) == 130
+    finally:
+        if process.poll() is None:
+            process.kill()
+    listed = subprocess.run([sys.executable, "-m", "tarp_cli", "runs", "list", "--json"], cwd=tmp_path, env=env,
+                            capture_output=True, text=True, timeout=120)
+    assert [r["status"] for r in json.loads(listed.stdout)] == ["interrupted"]
