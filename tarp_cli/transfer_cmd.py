@@ -100,9 +100,9 @@ def transfer(
                                      finetune=finetune, distractors=distractors, overrides=overrides,
                                      demos=() if demos is None else (demos,), seed_batch=seed_batch, device=device)
     store = get_store()
-    transfer_run.check(spec, store)  # refused before any run starts and before the progress bars
+    checked = transfer_run.check(spec, store)  # refused before any run starts and before the progress bars
     with rich_progress("env steps") as progress:
-        outcomes = transfer_run.run(spec, store, progress)
+        outcomes = transfer_run.run(spec, store, progress, checked)
     _print_results(store, [o.run_id for o in outcomes], as_json)
 
 

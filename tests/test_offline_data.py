@@ -243,7 +243,7 @@ def test_a_folder_of_suite_folders_names_them(tmp_path):
 
 
 def test_the_recorded_frame_stack_is_the_files_and_must_agree(tmp_path):
-    from tarp_core.data.offline import recorded_frame_stack
+    from tarp_core.data.offline import dataset_attrs, recorded_frame_stack
 
     stack2 = tmp_path / "walk-stack2.h5"
     rng = np.random.default_rng(0)
@@ -253,8 +253,8 @@ def test_the_recorded_frame_stack_is_the_files_and_must_agree(tmp_path):
     with DatasetWriter(stack2, attrs) as writer:
         writer.add_episode(square_episode(rng, 5))
     unrecorded = write_squares(tmp_path / "stand-expert.h5", task="stand", episodes=1, steps=5)
-    assert recorded_frame_stack([str(stack2)], default=3) == 2
-    assert recorded_frame_stack([unrecorded], default=3) == 3  # a file without the attribute: the suite's
+    assert recorded_frame_stack(dataset_attrs([stack2]), default=3) == 2
+    assert recorded_frame_stack(dataset_attrs([unrecorded]), default=3) == 3  # no attribute: the suite's
     with pytest.raises(BadInput, match=r"different frame stacks: .*walk-stack2.h5 \(2\), .*stand-expert.h5 \(3\)"):
-        recorded_frame_stack([str(stack2), unrecorded], default=3)
+        recorded_frame_stack(dataset_attrs([stack2, unrecorded]), default=3)
     assert OfflineData.load([str(stack2)], frame_stack=2).info.frame_stack == 2

@@ -14,7 +14,8 @@ from tarp_core.errors import BadInput
 from tarp_core.nets import ConvEncoder
 from tarp_core.rl.sac import SAC
 from tarp_core.rl.sqil import SQILDemos, encode_frames
-from tarp_core.runs.transfer import TransferSpec, checkpoint_folder, run
+from tarp_core.runs.transfer import TransferSpec, run
+from tarp_core.runs.transfer_learners import checkpoint_folder
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 

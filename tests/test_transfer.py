@@ -6,7 +6,8 @@ import torch
 from tarp_core.encoders import save_encoder
 from tarp_core.errors import BadInput
 from tarp_core.nets import ConvEncoder
-from tarp_core.runs.transfer import TransferSpec, checkpoint_folder, run
+from tarp_core.runs.transfer import TransferSpec, run
+from tarp_core.runs.transfer_learners import checkpoint_folder
 from tarp_core.store import Store
 
 from helpers import one_thread  # noqa: F401 - fixture

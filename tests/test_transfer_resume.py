@@ -15,7 +15,8 @@ import torch
 from helpers import REPO, one_thread  # noqa: F401 - fixture
 from tarp_core.errors import BadInput
 from tarp_core.rl.transfer import RESUME_FILE
-from tarp_core.runs.transfer import TransferSpec, checkpoint_folder, resume, run
+from tarp_core.runs.transfer import TransferSpec, resume, run
+from tarp_core.runs.transfer_learners import checkpoint_folder
 from tarp_core.store import Store
 
 TINY = {"steps": 400, "sac.initial_steps": 100, "eval_every": 200, "eval_episodes": 1, "sac.hidden": 32,

@@ -103,17 +103,17 @@ def load_analysis_input(store, encoder, data: Optional[Sequence[str]] = None, se
     dataset, an encoder whose image size, channels or frame stack do not fit the datasets, or an
     encoder without recorded datasets when `data` is None.
     """
-    from tarp_core.data.hdf5 import validate_dataset
-    from tarp_core.data.offline import recorded_frame_stack
+    from tarp_core.data.offline import dataset_attrs, recorded_frame_stack
     from tarp_core.encoders import load_encoder
 
     source = str(encoder)
     files, ckpt, who, parent = analysis_files(store, encoder, data)
     if ckpt is None:
-        if default_frame_stack is None and any("frame_stack" not in validate_dataset(f) for f in files):
+        attrs = dataset_attrs(files)
+        if default_frame_stack is None and any("frame_stack" not in a for a in attrs.values()):
             raise TypeError("a scratch encoder on files that record no frame stack needs default_frame_stack "
                             "(the run layer passes the suite's)")
-        frame_stack = recorded_frame_stack(files, default_frame_stack)
+        frame_stack = recorded_frame_stack(attrs, default_frame_stack)
     else:
         frame_stack = int(ckpt["spec"]["frame_stack"])
     loaded = OfflineData.load(files, frame_stack=frame_stack, progress=progress)

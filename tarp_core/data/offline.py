@@ -341,24 +341,21 @@ def default_suite(root, fallback: str = "dmc") -> str:
     return found[0] if found else fallback
 
 
-def dataset_tasks(paths: Sequence[str]) -> Dict[str, Tuple[str, str, str]]:
-    """{path: (suite, task, policy)} read from each file's attributes (files validated, never judged by name)."""
+def dataset_attrs(paths: Sequence[str]) -> Dict[str, dict]:
+    """{path: attributes} of each file, validated (each file opened once; files are judged by their
+    attributes, never by name). Read them once and hand them to recorded_frame_stack and
+    refuse_target_data."""
     from tarp_core.data.hdf5 import validate_dataset
 
-    out = {}
-    for path in paths:
-        attrs = validate_dataset(path)
-        out[str(path)] = (str(attrs.get("suite", "")), str(attrs["task"]), str(attrs.get("policy", "")))
-    return out
+    return {str(path): validate_dataset(path) for path in paths}
 
 
-def recorded_frame_stack(paths: Sequence[str], default: int) -> int:
+def recorded_frame_stack(attrs: Dict[str, dict], default: int) -> int:
     """The frame stack the files were collected with (their `frame_stack` attribute, e.g. from `tarp
     collect --set env.frame_stack=K`; `default`, the suite's, for a file that does not record one).
-    BadInput when the files differ: an encoder sees one stack size."""
-    from tarp_core.data.hdf5 import validate_dataset
-
-    stacks = {str(path): int(validate_dataset(path).get("frame_stack", default)) for path in paths}
+    `attrs` is dataset_attrs' {path: attributes}. BadInput when the files differ: an encoder sees one
+    stack size."""
+    stacks = {path: int(a.get("frame_stack", default)) for path, a in attrs.items()}
     if len(set(stacks.values())) > 1:
         listed = ", ".join(f"{path} ({k})" for path, k in stacks.items())
         raise BadInput(f"the datasets were collected with different frame stacks: {listed}; pretrain on files "
@@ -378,9 +375,9 @@ def default_datasets(suite, root) -> List[str]:
     names = sorted(os.listdir(folder)) if os.path.isdir(folder) else []
     paths = [os.path.join(folder, n) for n in names if n.endswith((".h5", ".hdf5"))]
     by_task: Dict[str, List[Tuple[str, str]]] = {}
-    for path, (file_suite, task, policy) in dataset_tasks(paths).items():
-        if file_suite == suite.name:
-            by_task.setdefault(task, []).append((path, policy))
+    for path, a in dataset_attrs(paths).items():
+        if str(a.get("suite", "")) == suite.name:
+            by_task.setdefault(str(a["task"]), []).append((path, str(a.get("policy", ""))))
     files, missing = [], []
     for task in suite.pretrain_tasks:
         found = by_task.get(task, [])
@@ -397,16 +394,17 @@ def default_datasets(suite, root) -> List[str]:
     return files
 
 
-def refuse_target_data(suite, paths: Sequence[str], allow: bool = False) -> None:
+def refuse_target_data(suite, attrs: Dict[str, dict], allow: bool = False) -> None:
     """BadInput (one line) when a file holds data of one of the suite's target tasks, unless `allow`.
 
     The paper's comparison needs the target task outside the pretraining data; the task is read
-    from each file's `task` attribute.
+    from each file's `task` attribute (`attrs` is dataset_attrs' {path: attributes}).
     """
     if allow:
         return
     targets = set(suite.target_tasks)
-    for path, (_, task, _) in dataset_tasks(paths).items():
+    for path, a in attrs.items():
+        task = str(a["task"])
         if task in targets:
             raise BadInput(f"{path} holds data of {task}, a target task of {suite.name} "
                            f"(targets: {', '.join(suite.target_tasks)}); pretraining must not see the target "

@@ -8,12 +8,12 @@ one evaluation env per member (MemberEnvs of envs/members.py, built by the run l
     step_async({member: action}, which); step_wait()
     step({member: action}, which)              {member: (obs, reward, terminated, truncated, info)}
 
-with `which` TRAIN or EVAL. Nothing here imports env code.
+with `which` TRAIN or EVAL (tarp_core.env_roles). Nothing here imports env code.
 """
 
 from typing import Dict, List
 
-TRAIN, EVAL = "train", "eval"  # the two envs of a member (envs/members.py names them alike)
+from tarp_core.env_roles import EVAL
 
 
 def lockstep_episodes(envs, act, members: List[int], episodes: int, seeds: Dict[int, int],

@@ -8,7 +8,7 @@ initialised and trained by the PPO loss), or `oracle` (the env's info["state"]; 
 Doom oracle, it is here because it costs nothing). Step counts are environment steps (agent steps
 x action repeat); the learning curve goes to the run as metric "eval/return" at env steps 0,
 eval_every, 2 eval_every, ..., steps, and the agent is saved as agent.pt in the run's folder.
-The run layer (tarp_core.runs.transfer) builds the envs and opens and ends the run:
+The run layer (tarp_core.runs.transfer_learners) builds the envs and opens and ends the run:
 
     learner = PPOTransfer(rep, env, eval_env, config, seed)    # before the run opens
     agent_file = learner.train(run, folder, task=task, progress=progress)

@@ -77,7 +77,7 @@ class SQILDemos:
     """The demonstrations of one SQIL run: what the run records and how it forms batches.
 
     `demos` is a dataset file (or a sequence of them) of the target task; `config` the run's
-    config ("sqil.demo_fraction"). The run layer (tarp_core.runs.transfer) calls prepare (before
+    config ("sqil.demo_fraction"). The run layer (tarp_core.runs.transfer_learners) calls prepare (before
     the run: read, check and register the files); tarp_core.rl.transfer.SACTransfer calls attach
     (the demo buffer in the agent's representation) and sample.
     """

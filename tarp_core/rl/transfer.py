@@ -10,7 +10,7 @@ own env and evaluation env (stepping in worker processes while the learner updat
 replay buffer, numpy generator (warm-up actions, batch draws) and noise generator, and its own
 run in the store. A seed's run does not depend on which seeds share its batch.
 
-This is a library of already-built things: the run layer (tarp_core.runs.transfer) resolves the
+This is a library of already-built things: the run layer (tarp_core.runs.transfer_learners) resolves the
 representation and its env options, builds the members' envs, opens (or reopens) each seed's store
 run and records its end; here
 
@@ -40,7 +40,8 @@ from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity
 from tarp_core.encoders import atomic_save
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.rl.member_envs import EVAL, lockstep_episodes
+from tarp_core.env_roles import EVAL
+from tarp_core.rl.member_envs import lockstep_episodes
 from tarp_core.rl.replay import FeatureReplay, FrameReplay
 from tarp_core.rl.sac import SAC
 

@@ -47,7 +47,7 @@ def resolved(spec: PretrainSpec, files: List[str]) -> Tuple[str, Dict]:
     from tarp_core.data.hdf5 import validate_dataset
     from tarp_core.envs import get_suite
 
-    suite = get_suite(spec.suite or validate_dataset(files[0])["suite"]).name
+    suite = get_suite(spec.suite or validate_dataset(files[0])["suite"]).name  # the suite of the data, if not named
     return suite, pretrain_config(spec.method, suite, spec.overrides)
 
 
@@ -77,11 +77,12 @@ def run(spec: PretrainSpec, store, progress: ProgressFn = no_progress) -> Outcom
     root = spec.path("checkpoints")
     folder = spec.path(spec.out) if spec.out is not None else None
     if spec.reuse:
-        found = finished(spec, store, files)
+        this_key = key(spec, store, files)
+        found = finished_run(store, this_key, checkpoint_present)
         if found is not None:
             return Outcome(found, "reused", {"run_id": found, "checkpoint": store.get_run(found).checkpoint_path})
         if folder is None:
-            folder = _unfinished_folder(store, key(spec, store, files), root)
+            folder = _unfinished_folder(store, this_key, root)
     result = _pretrain(store, spec.method, files, spec.suite, spec.overrides, folder, root, progress)
     return Outcome(result["run_id"], "done", result)
 
@@ -101,9 +102,8 @@ def _pretrain(store, method: str, files, suite: Optional[str], overrides: Dict, 
     """
     from tarp_core import checkpoint_identity as ownership
     from tarp_core.config import pretrain_config
-    from tarp_core.data.hdf5 import validate_dataset
-    from tarp_core.data.offline import (SAMPLING, OfflineData, find_datasets, recorded_frame_stack, refuse_target_data,
-                                        register_datasets)
+    from tarp_core.data.offline import (SAMPLING, OfflineData, dataset_attrs, find_datasets, recorded_frame_stack,
+                                        refuse_target_data, register_datasets)
     from tarp_core.envs import get_suite
     from tarp_core.errors import BadInput, unknown
     from tarp_core.objectives import check_method, make_objective
@@ -113,16 +113,17 @@ def _pretrain(store, method: str, files, suite: Optional[str], overrides: Dict, 
     files = find_datasets(files)
     if not files:
         raise BadInput("no dataset files given")
-    suite_spec = get_suite(suite or validate_dataset(files[0])["suite"])
+    attrs = dataset_attrs(files)  # every file's attributes, read once, before its frames are
+    suite_spec = get_suite(suite or attrs[str(files[0])]["suite"])
     config = pretrain_config(method, suite_spec.name, overrides or {})
     if config["sampling"] not in SAMPLING:
         raise unknown("sampling", config["sampling"], SAMPLING)
-    refuse_target_data(suite_spec, files, allow=bool(config["allow_target_data"]))
+    refuse_target_data(suite_spec, attrs, allow=bool(config["allow_target_data"]))
     folder = Path(folder) if folder is not None else None
     resume_id = None
     if folder is not None:
         resume_id = ownership.owner_to_resume(store, saved_identity(folder), config, folder, "pretrain")
-    data = OfflineData.load(files, frame_stack=recorded_frame_stack(files, suite_spec.frame_stack),
+    data = OfflineData.load(files, frame_stack=recorded_frame_stack(attrs, suite_spec.frame_stack),
                             gamma=objective_class.data_gamma(config), progress=progress)
     info = data.info
     if info.suite != suite_spec.name:

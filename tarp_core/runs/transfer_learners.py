@@ -1,0 +1,256 @@
+"""The store runs of a transfer's learners, for a learner config already resolved (tarp_core.runs.transfer
+resolves it from a TransferSpec; benchmarks call these directly):
+
+    train_seeds(...)   SAC or SQIL, one batch member per seed, each seed's run opened (or reopened) here
+    train_ppo(...)     PPO, one seed
+    resume_runs(...)   interrupted SAC/SQIL runs, grouped into batches of one config and step
+
+Each resolves the representation and its env options (tarp_core.runs.representation) unless handed
+one, builds the envs (tarp_core.envs.members), opens the runs, hands both to the learner
+(tarp_core.rl.transfer.SACTransfer, tarp_core.rl.ppo_transfer.PPOTransfer) and records each run's
+end and agent file.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+from tarp_core.errors import BadInput
+from tarp_core.progress import ProgressFn, no_progress
+
+
+def checkpoint_folder(root: Path, store, run_id: int) -> Path:
+    """`transfer-<run id>-<store uid prefix>`: run ids restart in every store, folders must not."""
+    from tarp_core.checkpoint_identity import store_uid
+
+    uid = store_uid(store)
+    return Path(root) / (f"transfer-{run_id}-{uid[:8]}" if uid else f"transfer-{run_id}")
+
+
+def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequence[int], finetune: bool = False,
+                distractors: str = "images", store=None, progress: ProgressFn = no_progress, *,
+                checkpoint_root: Path, imitation=None, device: str = "cpu",
+                env_workers: Optional[bool] = None, resume: Optional[Dict[int, int]] = None,
+                representation=None) -> List[int]:
+    """Train SAC on `task` with the representation named by `source`, one batch member per seed; returns
+    the run ids in the order of `seeds`. `representation` is that of `source` when already resolved
+    (by `check`; members copy or redraw its encoder, a frozen one is shared), else it is resolved here.
+
+    `config` is the learner's (tarp_core.config.sac_config or sqil_config, with `env.*` keys); the
+    learning curves go to the store as metric "eval/return" at step = env steps. `imitation`
+    (tarp_core.rl.sqil.SQILDemos) turns SAC into SQIL. `env_workers` puts each seed's envs in a worker
+    process (default: when there are several seeds). `resume` maps seeds to the runs they continue
+    (see `resume_runs`).
+    """
+    import torch
+
+    from tarp_core.devices import describe_device, resolve_device
+    from tarp_core.envs import get_suite
+    from tarp_core.envs.members import EnvSpec, MemberEnvs
+    from tarp_core.rl.transfer import SACTransfer
+    from tarp_core.runs.representation import resolve_representation
+
+    if store is None:  # the run layer passes its store; no default store in the working directory
+        raise TypeError("a transfer needs the experiment store")
+    seeds = [int(s) for s in seeds]
+    if len(set(seeds)) != len(seeds):
+        raise BadInput(f"seeds must differ, got {seeds}")
+    resume = dict(resume or {})
+    s = get_suite(suite)
+    s.check_task(task)
+    torch_device = resolve_device(device)
+    rep = representation or resolve_representation(source, suite, finetune, store, config=config)
+    if rep.kind == "trained" and rep.encoder is None:  # policy-transfer before its policy was pretrained
+        raise BadInput(f"no completed policy-bc run in the store fits this SAC actor; pretrain one with `tarp pretrain "
+                       f"--method policy-bc --env {suite} --set policy.hidden={config['sac.hidden']} --set "
+                       f"policy.layers={config['sac.layers']}`")
+    if imitation is not None:
+        if rep.actor is not None:
+            raise BadInput("SQIL learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")
+        # read, check, register them before any run starts
+        imitation.prepare(store, suite, task, rep.env_options, channels=s.channels)
+    observation = "state" if rep.kind == "oracle" else "pixels"
+    episode_steps = config.get("episode_steps")
+    repeat = rep.env_options["action_repeat"]
+    config = dict(config, encoder=str(source), finetune=bool(finetune) or rep.actor is not None,
+                  distractors=distractors, representation=rep.kind, action_repeat=repeat, algo="sac")
+    config.update(imitation.config if imitation is not None else {})  # algo "sqil", its demos
+    config.update(describe_device(torch_device), threads=torch.get_num_threads(), seed_batch=len(seeds))
+
+    specs = [EnvSpec(suite, task, seed, distractors, observation, episode_steps, rep.env_options) for seed in seeds]
+    eval_steps = config.get("eval_episode_steps") or episode_steps
+    eval_specs = [EnvSpec(suite, task, seed + 10_000, distractors, observation, eval_steps, rep.env_options)
+                  for seed in seeds]
+    gpu = torch_device.index or 0 if torch_device.type == "cuda" else None
+    with MemberEnvs(specs, eval_specs, workers=len(seeds) > 1 if env_workers is None else env_workers,
+                    gpu=gpu) as envs:
+        batch = SACTransfer(rep, envs, config, seeds, torch_device, imitation)  # refuses before any run opens
+        dataset_ids = imitation.dataset_ids if imitation is not None else ()
+        runs = _open_runs(store, rep, config, seeds, resume, dataset_ids, suite, task)
+        try:
+            folders = [checkpoint_folder(checkpoint_root, store, run.id) for run in runs]
+            agents = batch.train(runs, folders, [seed in resume for seed in seeds], task=task, progress=progress)
+            for run, folder, agent in zip(runs, folders, agents):
+                _finish(run, folder, agent)
+        except BaseException as exc:
+            for run in runs:
+                if run.status == "running":
+                    run.__exit__(type(exc), exc, exc.__traceback__)
+            raise
+    return [run.id for run in runs]
+
+
+def _open_runs(store, rep, config, seeds, resume, dataset_ids, suite, task) -> List:
+    """Each seed's run: new, or the run it resumes (its runtime keys updated), in the order of `seeds`."""
+    from tarp_core.devices import RUNTIME_KEYS
+
+    runs = []
+    try:
+        for seed in seeds:
+            if seed in resume:
+                run = store.resume_run(resume[seed], config={k: config[k] for k in RUNTIME_KEYS if k in config})
+            else:
+                run = store.start_run(kind="transfer", method=rep.label, suite=suite, task=task, seed=seed,
+                                      config=config, parent_id=rep.parent_run)
+                for dataset_id in dataset_ids:
+                    run.use_dataset(dataset_id)
+            runs.append(run)
+    except BaseException as exc:
+        for run in runs:
+            run.__exit__(type(exc), exc, exc.__traceback__)
+        raise
+    return runs
+
+
+def _finish(run, folder: Path, agent: Path) -> None:
+    """The trained agent file as the run's checkpoint; the resume state goes; the run is completed."""
+    from tarp_core.rl.transfer import RESUME_FILE
+
+    run.set_checkpoint(str(agent))
+    run.add_artifact("checkpoint", str(agent))
+    (Path(folder) / RESUME_FILE).unlink(missing_ok=True)
+    run.finish("completed")
+
+
+def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetune: bool = False,
+              distractors: str = "none", store=None, progress: ProgressFn = no_progress, *,
+              checkpoint_root: Path, device: str = "cpu") -> int:
+    """Train PPO on `task` with the representation named by `source` (or already resolved, a
+    tarp_core.rl.transfer.Representation); returns the run id.
+
+    `config` is tarp_core.config.ppo_config(...). The learning curve goes to the store as
+    metric "eval/return" at step = env steps, in a run of kind "transfer", and the agent is saved as
+    <checkpoint_root>/transfer-<run id>.../agent.pt. PPO runs on the CPU (`device` auto means cpu here;
+    an explicit cuda is refused).
+    """
+    import gymnasium as gym
+    import torch
+
+    from tarp_core.devices import describe_device, resolve_device
+    from tarp_core.envs import get_suite
+    from tarp_core.envs.members import make_transfer_env
+    from tarp_core.rl.policy_transfer import is_policy_transfer
+    from tarp_core.rl.ppo_transfer import KINDS, PPOTransfer
+    from tarp_core.rl.transfer import Representation
+    from tarp_core.runs.representation import resolve_representation
+
+    if store is None:  # the run layer passes its store; no default store in the working directory
+        raise TypeError("a transfer needs the experiment store")
+    s = get_suite(suite)
+    s.check_task(task)
+    if isinstance(source, str) and is_policy_transfer(source):
+        raise BadInput("policy-transfer finetunes a pretrained SAC actor (continuous actions); PPO transfer takes "
+                       "an encoder (frozen or --finetune), scratch or oracle")
+    if resolve_device(device).type != "cpu" and str(device) != "auto":
+        raise BadInput(f"PPO transfers (discrete actions) run on the CPU in this version; --device {device} "
+                       "is for SAC and SQIL transfers")
+    torch.manual_seed(seed)  # a scratch encoder is drawn when the representation is resolved
+    rep = source if isinstance(source, Representation) else resolve_representation(str(source), suite, finetune,
+                                                                                    store, config=config)
+    if getattr(rep, "actor", None) is not None:
+        raise BadInput("PPO transfer cannot start from a pretrained SAC actor (policy-transfer)")
+    if rep.kind not in KINDS:
+        raise BadInput(f"PPO transfer cannot use a {rep.kind!r} representation ({rep.label}); "
+                       f"accepted: an encoder (frozen or --finetune), scratch or oracle")
+    observation = "state" if rep.kind == "oracle" else "pixels"
+    episode_steps = config.get("episode_steps")
+    env = make_transfer_env(suite, task, seed, distractors, observation, episode_steps, rep.env_options)
+    eval_env = make_transfer_env(suite, task, seed + 10_000, distractors, observation, episode_steps, rep.env_options)
+    try:
+        if not isinstance(env.action_space, gym.spaces.Discrete):
+            raise BadInput(f"PPO transfer needs discrete actions, but {suite} has {env.action_space}; "
+                           f"use SAC transfer (tarp_core.rl.transfer) for continuous actions")
+        repeat = rep.env_options["action_repeat"]
+        source_name = source if isinstance(source, str) else rep.label
+        config = dict(config, encoder=str(source_name), finetune=bool(finetune), distractors=distractors,
+                      representation=rep.kind, action_repeat=repeat, learner="ppo", algo="ppo",
+                      threads=torch.get_num_threads(), **describe_device(torch.device("cpu")))
+        learner = PPOTransfer(rep, env, eval_env, config, seed)  # torch seeded, the env reset, the agent built
+        with store.run(kind="transfer", method=rep.label, suite=suite, task=task, seed=seed, config=config,
+                       parent_id=rep.parent_run) as run:
+            agent = learner.train(run, checkpoint_folder(checkpoint_root, store, run.id), task=task,
+                                  progress=progress)
+            run.set_checkpoint(str(agent))
+            run.add_artifact("checkpoint", str(agent))
+            return run.id
+    finally:
+        env.close()
+        eval_env.close()
+
+
+def resume_runs(run_ids: Sequence[int], store, progress: ProgressFn = no_progress, *,
+                checkpoint_root: Path, device: str = "cpu", env_workers: Optional[bool] = None) -> List[int]:
+    """Continue killed or interrupted transfer runs from their last checkpoints, in the same runs.
+
+    Runs of one (suite, task, representation, config) that stopped at the same step continue
+    together as one batch; a run without a checkpoint starts again from step 0 (its rows are
+    dropped first). Everything is checked before any run is touched: unknown, completed or live
+    runs, PPO runs, and damaged or foreign checkpoints are refused in one line.
+    """
+    import json
+
+    from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity
+    from tarp_core.devices import RUNTIME_KEYS
+    from tarp_core.rl.transfer import RESUME_FILE, load_resume_state
+
+    groups: Dict[tuple, Dict[int, int]] = {}
+    plans = {}
+    for run_id in run_ids:
+        run = store.get_run(int(run_id))
+        if run.kind != "transfer":
+            raise BadInput(f"run {run.id} is a {run.kind} run, not a transfer")
+        if run.status not in ("interrupted", "failed", "abandoned"):
+            raise BadInput(f"run {run.id} is {run.status}; only interrupted, failed or abandoned transfers resume")
+        config = dict(run.config)
+        if config.get("algo") not in ("sac", "sqil"):
+            raise BadInput(f"run {run.id} is a {config.get('algo')} transfer; only SAC and SQIL transfers resume")
+        path = checkpoint_folder(checkpoint_root, store, run.id) / RESUME_FILE
+        step = 0
+        if path.exists():
+            state = load_resume_state(path)
+            check_identity(state.get(IDENTITY_KEY), identity(store, run.id, config), path)
+            step = int(state["env_steps"])
+        source = str(config["encoder"])
+        if source.startswith("policy-transfer") and run.parent_id is not None:
+            source = f"policy-transfer:{run.parent_id}"
+        elif run.parent_id is not None and not Path(source).exists():
+            source = str(run.parent_id)
+        shared = {k: v for k, v in config.items() if k not in RUNTIME_KEYS}
+        key = (run.suite, run.task, source, json.dumps(shared, sort_keys=True, default=str), step)
+        groups.setdefault(key, {})[int(run.seed)] = run.id
+        plans[key] = (run.suite, run.task, source, config)
+    done = []
+    for key, seeds in groups.items():
+        suite, task, source, config = plans[key]
+        imitation = None
+        if config.get("algo") == "sqil":
+            from tarp_core.rl.sqil import SQILDemos
+
+            imitation = SQILDemos(config["demos"], config)
+        finetune = bool(config.get("finetune")) and not source.startswith("policy-transfer")
+        done += train_seeds(suite, task, source, config, sorted(seeds), finetune=finetune,
+                            distractors=config.get("distractors", "images"), store=store, progress=progress,
+                            checkpoint_root=checkpoint_root, imitation=imitation, device=device,
+                            env_workers=env_workers, resume=seeds)
+    return done
