@@ -107,6 +107,37 @@ def test_resume_continues_from_the_saved_step_and_matches_an_uninterrupted_run(s
     assert again["steps"] == 6 and again["metrics"]["atc/accuracy"] == result["metrics"]["atc/accuracy"]
 
 
+def test_a_slow_run_also_checkpoints_by_wall_time_on_log_steps_and_resumes_exactly(squares, tmp_path):
+    # No step interval: only the wall-time bound (0 s: every log step) saves, and only on log steps.
+    cfg = config(steps=6, checkpoint_every=0, log_every=2)
+    straight_run = Recorder()
+    straight = make_objective("tarp-bc", cfg, squares.info)
+    train(straight, squares, cfg, run=straight_run, checkpoint_dir=tmp_path / "straight", checkpoint_seconds=0)
+
+    def stop_at_5(phase, done, total, **fields):
+        if done == 5:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train(make_objective("tarp-bc", cfg, squares.info), squares, cfg, run=Recorder(),
+              checkpoint_dir=tmp_path / "resumed", progress=stop_at_5, checkpoint_seconds=0)
+    assert latest_training_checkpoint(tmp_path / "resumed").name == "train-00000004.pt"  # not 5: a log step
+    with pytest.raises(KeyboardInterrupt):  # the default bound (ten minutes) saves nothing in a second
+        train(make_objective("tarp-bc", cfg, squares.info), squares, cfg, run=Recorder(),
+              checkpoint_dir=tmp_path / "default", progress=stop_at_5)
+    assert latest_training_checkpoint(tmp_path / "default") is None
+
+    run = Recorder()
+    resumed = make_objective("tarp-bc", cfg, squares.info)
+    train(resumed, squares, cfg, run=run, checkpoint_dir=tmp_path / "resumed", checkpoint_seconds=0)
+    def rows(recorder):  # what was learned, not how fast
+        return [(step, {k: v for k, v in m.items() if k != "samples_per_s"}) for step, m in recorder.logs]
+
+    assert rows(run) == rows(straight_run)[-1:]  # step 6, averaged over steps 5-6 as the uninterrupted run
+    for a, b in zip(straight.state_dict().values(), resumed.state_dict().values()):
+        torch.testing.assert_close(a, b)
+
+
 def test_random_shift_equals_replicate_pad_and_crop():
     x = torch.randint(0, 255, (16, 6, 12, 12), dtype=torch.uint8)
     gen = torch.Generator().manual_seed(3)

@@ -4,7 +4,9 @@ Each step: a uint8 batch from the sampler, random-shift augmentation of the
 objective's image entries, loss, backward, Adam step, `after_step()`. Metrics are
 averaged over `log_every` steps and logged to the run; a non-finite loss stops the
 run with an error naming the step (nothing non-finite is logged). Every
-`checkpoint_every` steps the full training state (objective, optimiser, step, RNG
+`checkpoint_every` steps, and at the first log step after `checkpoint_seconds` of wall time
+since the last one (a slow objective, pred-r+o at about one step/s, would otherwise lose
+most of a short run to a kill), the full training state (objective, optimiser, step, RNG
 states) is written to `checkpoint_dir/train-<step>.pt`, and training resumes from
 the latest such file found there. At the end the encoder checkpoint is written
 (`checkpoint_dir/encoder.pt`) and recorded on the run.
@@ -96,8 +98,12 @@ def _restore_training_state(path: Path, objective, optimizer, generator, identit
     return int(state["step"]), dict(state.get("metrics", {}))
 
 
+CHECKPOINT_SECONDS = 600.0  # wall time between checkpoints at the latest (they fall on log steps)
+
+
 def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=None,
-          progress: ProgressFn = no_progress, resume: bool = True) -> Dict:
+          progress: ProgressFn = no_progress, resume: bool = True,
+          checkpoint_seconds: float = CHECKPOINT_SECONDS) -> Dict:
     """Train `objective` on batches from `sampler`; returns {"metrics", "checkpoint", "steps", "samples_per_s",
     "determinism"}.
 
@@ -107,6 +113,9 @@ def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=No
     Checkpoints carry the identity of (run's store, run id, config); with `resume`, a training
     checkpoint in `checkpoint_dir` is continued only when its identity is that one (BadInput
     otherwise), and a store run drops the metric rows it logged after that checkpoint.
+    Checkpoints fall every `checkpoint_every` steps and, at a log step, once `checkpoint_seconds`
+    have passed since the last (a wall-time bound on what a kill loses; only log steps, so that a
+    resumed run averages its metrics over the same windows as an uninterrupted one).
     """
     threads = torch.get_num_threads()
     torch.set_num_threads(int(config.get("threads", 1)))
@@ -115,14 +124,14 @@ def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=No
         # in training checkpoints), so the same seed gives the same weights; the run records whether
         # torch ran anything without a deterministic implementation.
         with determinism.seeded_torch(int(config.get("seed", 0))), determinism.watch() as report:
-            result = _train(objective, sampler, config, run, checkpoint_dir, progress, resume)
+            result = _train(objective, sampler, config, run, checkpoint_dir, progress, resume, checkpoint_seconds)
         determinism.record(run, report)
         return {**result, "determinism": report.describe()}
     finally:
         torch.set_num_threads(threads)
 
 
-def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) -> Dict:
+def _train(objective, sampler, config, run, checkpoint_dir, progress, resume, checkpoint_seconds) -> Dict:
     steps = int(config["steps"])
     batch_size = int(config["batch_size"])
     log_every = max(1, int(config.get("log_every", 100)))
@@ -154,7 +163,7 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
     count = 0
     shown: Dict[str, float] = {}
     start, start_step = time.perf_counter(), step
-    window_start = start
+    window_start = saved_at = start
     progress(phase, step, steps)
     while step < steps:
         batch = sampler.sample(batch_size, generator, draw=draw, **sample_kwargs)
@@ -190,8 +199,11 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume) ->
             if objective.headline in logged:
                 shown[objective.headline] = logged[objective.headline]
         progress(phase, step, steps, **(shown or {"loss": value}))
-        if checkpoint_every and step % checkpoint_every == 0 and step < steps:
+        due = checkpoint_every and step % checkpoint_every == 0
+        late = step % log_every == 0 and time.perf_counter() - saved_at >= checkpoint_seconds
+        if (due or late) and step < steps:
             _save_training_state(folder, objective, optimizer, generator, step, config, logged, identity)
+            saved_at = time.perf_counter()
 
     _save_training_state(folder, objective, optimizer, generator, step, config, logged, identity)
     encoder_path = save_encoder(folder / ENCODER_FILE, objective.encoder, objective.name, run_id,
