@@ -2,8 +2,10 @@
 for 5 seeds in one process, and the GPU's utilisation while they run (nvidia-smi, sampled twice a second).
 
 Needs a CUDA device and the simulators (mujoco, dm-control; MuJoCo renders through EGL there).
-Runs in well under 5 minutes of wall time at the defaults. Prints one JSON line.
-Usage: python benchmarks/gpu_transfer.py [--steps 4000] [--initial 1000] [--device cuda]
+Runs in well under 5 minutes of wall time at the defaults. Prints one JSON line per seed count as it
+is measured (so a run cut short keeps what it measured), the last one holding them all.
+Usage: python benchmarks/gpu_transfer.py [--steps 4000] [--initial 1000] [--device cuda] [--batches 1,5]
+(`--device cpu` measures the same machine's CPUs as the baseline: scripts/device_check.sh runs both)
 """
 
 import argparse
@@ -53,6 +55,7 @@ def main():
     parser.add_argument("--steps", type=int, default=4000, help="Env steps per seed.")
     parser.add_argument("--initial", type=int, default=1000, help="Env steps of random warm-up.")
     parser.add_argument("--device", default="cuda")
+    parser.add_argument("--batches", default="1,5", help="Seeds per process to measure, comma-separated.")
     args = parser.parse_args()
     import torch
 
@@ -71,7 +74,8 @@ def main():
                                          "eval_every": 10 * args.steps, "eval_episodes": 1, "eval_episode_steps": 1})
     result = {**describe_device(device), "hidden": int(config["sac.hidden"]), "batch": int(config["sac.batch_size"]),
               "env_steps_per_seed": args.steps}
-    for seeds in ([0], [0, 1, 2, 3, 4]):
+    for count in (int(c) for c in args.batches.split(",")):
+        seeds = list(range(count))
         store = Store(f"sqlite:///{root}/runs-{len(seeds)}.db")
         with Utilisation(device.index or 0) as gpu:
             start = time.perf_counter()
@@ -80,7 +84,7 @@ def main():
             seconds = time.perf_counter() - start
         result[f"{len(seeds)}_seeds"] = {"env_steps_per_s": round(args.steps * len(seeds) / seconds, 1),
                                          "wall_s": round(seconds, 1), "gpu_utilisation_percent": gpu.mean}
-    print(json.dumps(result))
+        print(json.dumps(result), flush=True)
 
 
 if __name__ == "__main__":

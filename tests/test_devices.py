@@ -50,3 +50,45 @@ def test_a_seed_batch_trains_on_the_gpu(tmp_path):
         run = store.get_run(run_id)
         assert run.status == "completed" and run.config["device"].startswith("cuda")
         assert run.config["cuda_version"] != "none"
+
+
+def _squares(root):
+    from helpers import write_squares
+
+    for i, task in enumerate(("stand", "walk", "walk_back")):
+        write_squares(root / "datasets" / "dmc" / f"{task}-expert.h5", task, episodes=2, steps=6, seed=i)
+
+
+def _analysis_runs(tmp_path, device: str):
+    """A tiny pretraining, state probe and saliency run on `device`; their store records."""
+    from tarp_core.runs import pretrain, probe, saliency
+    from tarp_core.store import Store
+
+    _squares(tmp_path)
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    tiny = {"steps": 4, "batch_size": 8, "log_every": 1, "device": device}
+    made = pretrain.run(pretrain.PretrainSpec("tarp-bc", suite="dmc", overrides=tiny, workspace=tmp_path), store)
+    probed = probe.run(probe.ProbeSpec(str(made.run_id), "state", overrides={"steps": 2, "log_every": 1},
+                                       device=device, workspace=tmp_path), store)
+    drawn = saliency.run(saliency.SaliencySpec(str(made.run_id), frames=2, device=device, workspace=tmp_path), store)
+    return store, [store.get_run(o.run_id) for o in (made, probed, drawn)]
+
+
+def test_every_run_records_its_device_and_versions(tmp_path):
+    store, runs = _analysis_runs(tmp_path, "cpu")
+    for run in runs:
+        assert run.status == "completed"
+        assert run.config["device"] == "cpu" and run.config["torch_version"] == torch.__version__, run.kind
+
+
+@pytest.mark.skipif(NO_CUDA, reason="no CUDA device on this machine: the GPU path is checked where one exists")
+def test_pretraining_probes_and_saliency_run_on_the_gpu_with_the_cpus_losses(tmp_path):
+    import numpy as np
+
+    store, runs = _analysis_runs(tmp_path / "gpu", "cuda")
+    cpu_store, cpu_runs = _analysis_runs(tmp_path / "cpu", "cpu")
+    for run in runs:
+        assert run.status == "completed" and run.config["device"].startswith("cuda") and run.config["cuda_version"] != "none"
+    gpu_loss = [m.value for m in store.metrics(runs[0].id, "loss")]
+    cpu_loss = [m.value for m in cpu_store.metrics(cpu_runs[0].id, "loss")]
+    assert len(gpu_loss) == 4 and np.allclose(gpu_loss, cpu_loss, rtol=1e-3)  # batches are drawn on the host

@@ -146,7 +146,7 @@ def _train(objective, sampler, config, run, checkpoint_dir, progress, resume, ch
 
     device = resolve_device(config.get("device", "cpu"))
     objective.to(device)
-    if hasattr(run, "update_config") and device.type != "cpu":
+    if hasattr(run, "update_config"):  # runtime keys: they enter neither the run's key nor its identity
         run.update_config(describe_device(device))
     generator = torch.Generator().manual_seed(int(config.get("seed", 0)))  # batches are drawn on the host
     optimizer = torch.optim.Adam([p for p in objective.parameters() if p.requires_grad], lr=float(config["lr"]))

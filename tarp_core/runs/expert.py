@@ -68,11 +68,11 @@ def run(spec: ExpertSpec, store, progress: ProgressFn = no_progress) -> Outcome:
     """Train the experts (or, with `reuse`, find them); the outcome's result is
     {task: {"path", "eval_return", "agent_steps"}} ({task: {"path"}} when reused)."""
     from tarp_core.config import expert_config
-    from tarp_core.devices import resolve_device
+    from tarp_core.devices import describe_device, resolve_device
     from tarp_core.envs import get_suite
     from tarp_core.rl.expert_training import train_experts
 
-    resolve_device(spec.device)  # a missing GPU is refused before anything starts
+    device = resolve_device(spec.device)  # a missing GPU is refused before anything starts
     suite = get_suite(spec.suite)
     tasks = [suite.check_task(t) for t in spec.tasks]
     if not tasks:
@@ -88,6 +88,7 @@ def run(spec: ExpertSpec, store, progress: ProgressFn = no_progress) -> Outcome:
     active, state = open_expert_run(store, state, config, explicit=spec.state is not None, suite=spec.suite,
                                     tasks=tasks, seed=spec.seed, method=spec.method)
     with active as run_:
+        run_.update_config(describe_device(device))
         result = train_experts(spec.suite, tasks, config, out_dir(spec), seed=spec.seed, run=run_, progress=progress,
                                threads=spec.threads, overwrite=spec.overwrite, state_path=state, device=spec.device,
                                make_env=state_envs(suite))

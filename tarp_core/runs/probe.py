@@ -94,6 +94,7 @@ def _probe(spec: ProbeSpec, store, files: List[str], progress: ProgressFn) -> in
     refused before the run starts. Returns its id."""
     from tarp_core.analysis.probe import probe, probe_config, probe_run_config, probe_split
     from tarp_core.data.offline import register_datasets
+    from tarp_core.devices import describe_device, resolve_device
 
     config = probe_config(spec.target, spec.overrides)
     inp = analysis_input(spec, store, files, seed=config["seed"], progress=progress)
@@ -103,5 +104,6 @@ def _probe(spec: ProbeSpec, store, files: List[str], progress: ProgressFn) -> in
                    config=probe_run_config(inp, config), parent_id=inp.parent_run) as active:
         for dataset_id in dataset_ids:
             active.use_dataset(dataset_id)
+        active.update_config(describe_device(resolve_device(spec.device)))
         probe(inp, spec.target, config, active, split, threads=spec.threads, progress=progress, device=spec.device)
     return active.id

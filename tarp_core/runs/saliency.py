@@ -70,6 +70,7 @@ def _saliency(spec: SaliencySpec, store, files: List[str], progress: ProgressFn)
     refused before the run starts. Returns its id."""
     from tarp_core.analysis.saliency import saliency, saliency_config, saliency_frames
     from tarp_core.data.offline import register_datasets
+    from tarp_core.devices import describe_device, resolve_device
     from tarp_core.errors import BadInput
 
     if spec.frames < 1:
@@ -82,6 +83,7 @@ def _saliency(spec: SaliencySpec, store, files: List[str], progress: ProgressFn)
                    parent_id=inp.parent_run) as active:
         for dataset_id in dataset_ids:
             active.use_dataset(dataset_id)
+        active.update_config(describe_device(resolve_device(spec.device)))
         saliency(inp, active, chosen, reduce=spec.reduce, seed=spec.seed, out_dir=spec.path(spec.out),
                  threads=spec.threads, progress=progress, device=spec.device)
     return active.id
