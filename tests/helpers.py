@@ -10,9 +10,18 @@ import torch
 
 from test_offline_data import square_episode, write_squares
 
-__all__ = ["SMALL", "Recorder", "one_thread", "run_tarp", "square_episode", "walker_recipe", "write_squares"]
+__all__ = ["SMALL", "Recorder", "one_thread", "pretrain_squares", "run_tarp", "square_episode", "walker_recipe",
+           "write_squares"]
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def pretrain_squares(root: Path, seed: int = 0, rewards: bool = True) -> Path:
+    """<root>/datasets/dmc/<task>-expert.h5 of the three dmc pretrain tasks (tiny square episodes)."""
+    folder = Path(root) / "datasets" / "dmc"
+    for i, task in enumerate(("stand", "walk", "walk_back")):
+        write_squares(folder / f"{task}-expert.h5", task, episodes=2, steps=6, seed=seed + i, rewards=rewards)
+    return folder
 
 
 def run_tarp(cwd, *args, timeout=600):

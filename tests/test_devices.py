@@ -52,19 +52,13 @@ def test_a_seed_batch_trains_on_the_gpu(tmp_path):
         assert run.config["cuda_version"] != "none"
 
 
-def _squares(root):
-    from helpers import write_squares
-
-    for i, task in enumerate(("stand", "walk", "walk_back")):
-        write_squares(root / "datasets" / "dmc" / f"{task}-expert.h5", task, episodes=2, steps=6, seed=i)
-
-
 def _analysis_runs(tmp_path, device: str):
     """A tiny pretraining, state probe and saliency run on `device`; their store records."""
+    from helpers import pretrain_squares
     from tarp_core.runs import pretrain, probe, saliency
     from tarp_core.store import Store
 
-    _squares(tmp_path)
+    pretrain_squares(tmp_path)
     store = Store(f"sqlite:///{tmp_path}/runs.db")
     tiny = {"steps": 4, "batch_size": 8, "log_every": 1, "device": device}
     made = pretrain.run(pretrain.PretrainSpec("tarp-bc", suite="dmc", overrides=tiny, workspace=tmp_path), store)

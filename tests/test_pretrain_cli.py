@@ -9,16 +9,12 @@ from pathlib import Path
 import pytest
 from typer.testing import CliRunner
 
+from helpers import pretrain_squares, write_squares
 from tarp_cli.context import state
 from tarp_cli.main import app
 from tarp_core.encoders import load_encoder
 from tarp_core.errors import BadInput
 from tarp_core.store import Store
-
-try:
-    from test_offline_data import write_squares
-except ImportError:  # tests collected as a package
-    from tests.test_offline_data import write_squares
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = ["--set", "batch_size=8", "--set", "log_every=2", "--set", "checkpoint_every=2"]
@@ -34,9 +30,7 @@ def tarp(cwd, *args):
 
 def collected(root: Path, rewards=True):
     """datasets/dmc/<task>-expert.h5 for the three pretrain tasks, plus a random-policy walk file."""
-    folder = root / "datasets" / "dmc"
-    for i, task in enumerate(("stand", "walk", "walk_back")):
-        write_squares(folder / f"{task}-expert.h5", task, episodes=2, steps=6, seed=i, rewards=rewards)
+    folder = pretrain_squares(root, rewards=rewards)
     write_squares(folder / "walk-random.h5", "walk", episodes=1, steps=6, seed=9, policy="random")
     return folder
 

@@ -7,12 +7,12 @@ import os
 import subprocess
 import sys
 from dataclasses import replace
-from pathlib import Path
 
 import pytest
 from sqlalchemy import text
 
 from helpers import REPO, walker_recipe, write_squares
+from helpers import pretrain_squares as squares
 from postgres_fixtures import postgres_server, postgres_url  # noqa: F401 - fixtures
 from tarp_core.runs import collect, expert, pretrain, probe, saliency, transfer
 from tarp_core.store import Store
@@ -27,14 +27,6 @@ TINY_SAC = {"steps": 40, "sac.initial_steps": 10, "eval_every": 20, "eval_episod
 def url(request, tmp_path):
     """A fresh SQLite file, and a fresh PostgreSQL database."""
     return f"sqlite:///{tmp_path}/runs.db" if request.param == "sqlite" else request.getfixturevalue("postgres_url")
-
-
-def squares(root: Path, seed: int = 0) -> Path:
-    """<root>/datasets/dmc/<task>-expert.h5 of the three pretrain tasks (tiny square episodes)."""
-    folder = root / "datasets" / "dmc"
-    for i, task in enumerate(("stand", "walk", "walk_back")):
-        write_squares(folder / f"{task}-expert.h5", task, episodes=2, steps=6, seed=seed + i)
-    return folder
 
 
 def test_every_spec_round_trips_through_json(tmp_path):

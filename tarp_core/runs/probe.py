@@ -100,10 +100,10 @@ def _probe(spec: ProbeSpec, store, files: List[str], progress: ProgressFn) -> in
     inp = analysis_input(spec, store, files, seed=config["seed"], progress=progress)
     split = probe_split(inp, spec.target, config)
     dataset_ids = register_datasets(store, inp.files)
+    recorded = {**probe_run_config(inp, config), **describe_device(resolve_device(spec.device))}
     with store.run(kind="probe", method=inp.method, suite=inp.suite, seed=int(config["seed"]),
-                   config=probe_run_config(inp, config), parent_id=inp.parent_run) as active:
+                   config=recorded, parent_id=inp.parent_run) as active:
         for dataset_id in dataset_ids:
             active.use_dataset(dataset_id)
-        active.update_config(describe_device(resolve_device(spec.device)))
         probe(inp, spec.target, config, active, split, threads=spec.threads, progress=progress, device=spec.device)
     return active.id

@@ -77,13 +77,13 @@ def _saliency(spec: SaliencySpec, store, files: List[str], progress: ProgressFn)
         raise BadInput(f"--frames must be at least 1, got {spec.frames}")
     inp = analysis_input(spec, store, files, seed=spec.seed, progress=progress)
     chosen = saliency_frames(inp, spec.frames, spec.seed)
-    config = saliency_config(inp, spec.frames, spec.seed, spec.reduce)
+    config = {**saliency_config(inp, spec.frames, spec.seed, spec.reduce),
+              **describe_device(resolve_device(spec.device))}
     dataset_ids = register_datasets(store, inp.files)
     with store.run(kind="probe", method=inp.method, suite=inp.suite, seed=int(spec.seed), config=config,
                    parent_id=inp.parent_run) as active:
         for dataset_id in dataset_ids:
             active.use_dataset(dataset_id)
-        active.update_config(describe_device(resolve_device(spec.device)))
         saliency(inp, active, chosen, reduce=spec.reduce, seed=spec.seed, out_dir=spec.path(spec.out),
                  threads=spec.threads, progress=progress, device=spec.device)
     return active.id
