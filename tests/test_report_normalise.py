@@ -57,6 +57,18 @@ def test_each_task_is_divided_by_its_best_return_and_averaged_per_seed(store_url
     assert atc.seeds == 1 and atc.return_last_mean == pytest.approx((0.25 + 0.25) / 2)
 
 
+def test_the_markdown_table_keeps_three_decimals_of_normalised_scores_and_one_of_returns(store_url):
+    def cell(report, task, method):  # the "return @ last step" cell of one row
+        line = next(l for l in format_markdown(report.rows).splitlines() if f"| {task} | {method} |" in l)
+        return line.split("|")[5].strip()
+
+    normalised = transfer_report(Store(store_url), suite="metaworld", normalise=True)
+    assert cell(normalised, "door-unlock", "atc") == "0.500 [0.250, 0.750]"  # seeds 0.25, 0.75; not "0.5 [0.2, 0.8]"
+    assert cell(normalised, ALL_TASKS, "atc").startswith("0.250")
+    raw = transfer_report(Store(store_url), suite="metaworld")
+    assert cell(raw, "door-unlock", "atc") == "20.0 [10.0, 30.0]"
+
+
 def test_success_metric_and_cli_defaults_to_normalised_for_metaworld(store_url, tmp_path):
     rows = _rows(transfer_report(Store(store_url), suite="metaworld", metric="eval/success"))
     assert rows[("door-unlock", "tarp-bc")].return_last_mean == pytest.approx(0.5)

@@ -24,7 +24,7 @@ from tarp_core.report.curves import CurveGroup, align, check_reference, label_ke
 from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, best_references, reference_kind
 from tarp_core.report.normalise import normalise as normalise_curves
 from tarp_core.report.stats import DEFAULT_RESAMPLES, DEFAULT_RNG_SEED
-from tarp_core.report.tables import markdown_table, records_csv
+from tarp_core.report.tables import fmt_ci, markdown_table, records_csv
 
 DEFAULT_FRACTION = 0.8
 
@@ -166,14 +166,6 @@ def to_records(rows: Sequence[AggregateRow]) -> list:
     return [{k: asdict(r)[k] for k in FIELDS} for r in rows]
 
 
-def _fmt_ci(value, lo, hi, digits: int) -> str:
-    if value is None:
-        return "-"
-    if lo is None:
-        return f"{value:.{digits}f}"
-    return f"{value:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
-
-
 def _fmt_steps(step, measured: bool) -> str:
     if not measured:
         return "-"
@@ -204,9 +196,9 @@ def aggregate_cells(rows: Sequence[AggregateRow]) -> tuple:
     for r in rows:
         digits = 3 if r.normalised or abs(r.mean) <= 1.0 else 1
         body.append([r.suite or "-", r.method or "-", str(r.tasks), str(r.runs),
-                     _fmt_ci(r.iqm, r.iqm_ci_lo, r.iqm_ci_hi, digits),
-                     _fmt_ci(r.mean, r.mean_ci_lo, r.mean_ci_hi, digits),
-                     _fmt_ci(r.optimality_gap, r.optimality_gap_ci_lo, r.optimality_gap_ci_hi, 3),
+                     fmt_ci(r.iqm, r.iqm_ci_lo, r.iqm_ci_hi, digits),
+                     fmt_ci(r.mean, r.mean_ci_lo, r.mean_ci_hi, digits),
+                     fmt_ci(r.optimality_gap, r.optimality_gap_ci_lo, r.optimality_gap_ci_hi, 3),
                      _fmt_steps(r.steps_to_fraction, r.steps_measured)] + ([_fmt_reached(r)] if reference else []))
     return titles, body, set(range(2, len(titles)))
 

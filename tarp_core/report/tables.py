@@ -120,12 +120,19 @@ def _fmt(x: Optional[float]) -> str:
     return "-" if x is None else f"{x:.1f}"
 
 
-def _fmt_ci(mean, lo, hi) -> str:
+def fmt_ci(mean, lo, hi, digits: int = 1) -> str:
     if mean is None:
         return "-"
     if lo is None:
-        return f"{mean:.1f}"  # one seed: no interval
-    return f"{mean:.1f} [{lo:.1f}, {hi:.1f}]"
+        return f"{mean:.{digits}f}"  # one seed: no interval
+    return f"{mean:.{digits}f} [{lo:.{digits}f}, {hi:.{digits}f}]"
+
+
+def digits_for(values) -> int:
+    """Decimals for a column of means: 3 when all lie within [-1, 1] (normalised scores, success
+    rates: 0.059 must not print as 0.1), else 1 (returns)."""
+    finite = [abs(v) for v in values if v is not None and math.isfinite(v)]
+    return 3 if finite and max(finite) <= 1.0 else 1
 
 
 def _fmt_steps(x: Optional[float]) -> str:
@@ -172,10 +179,10 @@ def _fmt_reached(r: ReportRow) -> str:
     return f"not reached by {_fmt_steps(r.last_step)}"  # the end of the span all its seeds cover
 
 
-def study_cells(r: ReportRow, reference: bool) -> list:
+def study_cells(r: ReportRow, reference: bool, digits: int = 1) -> list:
     cells = []
     for a in r.at:
-        cells.append(f"{_fmt_ci(a.mean, a.ci_lo, a.ci_hi)} ({a.seeds}/{a.seeds_total})")
+        cells.append(f"{fmt_ci(a.mean, a.ci_lo, a.ci_hi, digits)} ({a.seeds}/{a.seeds_total})")
         if reference:
             cells.append(_fmt_ratio(a))
     return cells + ([_fmt_reached(r)] if reference else [])
@@ -187,12 +194,13 @@ def table_cells(rows: Sequence[ReportRow], metric: str = "eval/return") -> tuple
     extra = show_left_out(rows)
     reference = _has_reference(rows)
     titles = list(table_titles(metric)) + study_titles(rows, metric) + ([LEFT_OUT_TITLE] if extra else [])
+    digits = digits_for([v for r in rows for v in (r.return_last_mean, r.auc_mean_return, *(a.mean for a in r.at))])
     body = []
     for r in rows:
         cells = [r.suite or "-", r.task or "-", r.method or "-", str(r.seeds),
-                 _fmt_ci(r.return_last_mean, r.return_last_ci_lo, r.return_last_ci_hi),
-                 _fmt_ci(r.auc_mean_return, r.auc_mean_return_ci_lo, r.auc_mean_return_ci_hi),
-                 _fmt_steps(r.last_step)] + study_cells(r, reference)
+                 fmt_ci(r.return_last_mean, r.return_last_ci_lo, r.return_last_ci_hi, digits),
+                 fmt_ci(r.auc_mean_return, r.auc_mean_return_ci_lo, r.auc_mean_return_ci_hi, digits),
+                 _fmt_steps(r.last_step)] + study_cells(r, reference, digits)
         if extra:
             cells.append(_fmt_left_out(r.left_out))
         body.append(cells)
