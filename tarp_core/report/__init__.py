@@ -175,7 +175,7 @@ def default_ylabel(report: TransferReport) -> str:
     what = "success rate" if report.filters.get("metric") == SUCCESS_KEY else "return"
     if report.filters.get("normalised"):
         what += f" / {report.filters.get('normalised_by') or 'reference'} return on the task"
-    return f"{what} (mean over seeds, 95% bootstrap CI)"
+    return f"{what}\n(mean over seeds, 95% bootstrap CI)"  # two lines: one overflows a normalised plot's height
 
 
 def write_plots(report: TransferReport, kind: str = "transfer", out=None, **plot_kwargs) -> list:
