@@ -79,7 +79,8 @@ def register(app: typer.Typer) -> None:
                                                 "(run ids of any kind for --table cost)."),
         recipe: Optional[str] = typer.Option(
             None, "--recipe", metavar="NAME",
-            help="Only the runs recipe NAME made or reused (tarp experiment run tags them)."),
+            help="Only the runs recipe NAME (or recipe file NAME.toml) made or reused (tarp experiment run "
+                 "tags them)."),
         out: Optional[str] = typer.Option(
             None, "--out", metavar="PATH",
             help="Where the PNG goes: a .png file (one suite/task only) or a folder "
@@ -126,6 +127,10 @@ def register(app: typer.Typer) -> None:
             raise BadInput(f"--fraction must lie in (0, 1], got {fraction:g}")
         run_ids = parse_run_ids(runs)
         at_steps = parse_steps(at)
+        if recipe is not None:
+            from tarp_core.recipes.recipe import recipe_tag
+
+            recipe = recipe_tag(recipe)  # the file a user ran names the same runs as its name
         if table == "cost":
             if plot is not None or html_dir is not None or at_steps or reference is not None:
                 raise BadInput("--table cost takes no --plot, --html, --at or --reference")

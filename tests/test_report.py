@@ -294,6 +294,27 @@ def test_cli_plot_and_json(store_url, tmp_path):
     _assert_curve_png(out)
 
 
+def test_cli_recipe_filter_takes_the_recipe_file_a_user_ran(tmp_path):
+    """`tarp experiment run docs/studies/x.toml` tags its runs recipe=x; `report --recipe` takes either."""
+    from tarp_core.store import Store
+
+    url = f"sqlite:///{tmp_path / 'runs.db'}"
+    store = Store(url)
+    for seed, final in enumerate((30.0, 50.0)):
+        with store.run(kind="transfer", method="atc", suite="dmc", task="run", seed=seed, config={}) as run:
+            run.log(0, {EVAL_KEY: 0.0})
+            run.log(1000, {EVAL_KEY: final})
+        store.tag_run(run.id, {"recipe": "comparison-x"} if seed == 0 else {"recipe": "other"})
+    by_name = _tarp("--db", url, "report", "--recipe", "comparison-x", "--format", "json", cwd=tmp_path)
+    by_file = _tarp("--db", url, "report", "--recipe", "docs/studies/comparison-x.toml", "--format", "json",
+                    cwd=tmp_path)
+    assert by_name.returncode == by_file.returncode == 0, by_file.stderr
+    assert json.loads(by_file.stdout)["rows"] == json.loads(by_name.stdout)["rows"]
+    assert [r["run_ids"] for r in json.loads(by_file.stdout)["rows"]] == [[1]]  # not the other recipe's run
+    missing = _tarp("--db", url, "report", "--recipe", "nowhere/gone.toml", cwd=tmp_path)
+    assert missing.returncode == 2 and "no runs are tagged recipe=gone" in missing.stderr
+
+
 def test_cli_table_default_path_and_bad_input(store_url, tmp_path):
     done = _tarp("--db", store_url, "report", "--plot", "transfer", "--task", "run", cwd=tmp_path)
     assert done.returncode == 0, done.stderr

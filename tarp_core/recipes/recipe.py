@@ -67,6 +67,12 @@ def recipe_names() -> List[str]:
     return sorted(p.stem for p in RECIPES_DIR.glob("*.toml") if p.stem != "scales")
 
 
+def recipe_tag(name_or_path: str) -> str:
+    """The name a recipe's runs are tagged with: a file's stem (docs/studies/x.toml -> x), else the name."""
+    path = Path(name_or_path)
+    return path.stem if path.suffix == ".toml" else name_or_path
+
+
 def load_recipe(name_or_path: str) -> Recipe:
     """A recipe by name (one of recipe_names()) or by the path of a .toml file; checked."""
     path = Path(name_or_path)
@@ -77,7 +83,7 @@ def load_recipe(name_or_path: str) -> Recipe:
     elif not path.is_file():
         raise BadInput(f"no recipe file {path}")
     raw = _read_toml(path)
-    name = path.stem
+    name = recipe_tag(str(path))
     extra = set(raw) - TOP_KEYS
     if extra:
         raise BadInput(f"recipe {name}: unknown entries {', '.join(sorted(extra))}; known: {', '.join(sorted(TOP_KEYS))}")
