@@ -30,7 +30,7 @@ from tarp_core.report.curves import (EVAL_KEY, CurveGroup, align, collect_transf
 from tarp_core.report.milestones import add_study_columns, parse_steps
 from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, reference_kind, references
 from tarp_core.report.normalise import normalise as normalise_curves
-from tarp_core.report.plots import plot_finetune, plot_transfer
+from tarp_core.report.plots import CURVE_STATISTIC, plot_finetune, plot_transfer
 from tarp_core.report.stats import bootstrap_ci, normalised_auc
 from tarp_core.report.tables import (ReportRow, build_rows, describe_status_counts, format_csv,
                                      format_json, format_markdown, status_counts, table_cells)
@@ -175,7 +175,7 @@ def default_ylabel(report: TransferReport) -> str:
     what = "success rate" if report.filters.get("metric") == SUCCESS_KEY else "return"
     if report.filters.get("normalised"):
         what += f" / {report.filters.get('normalised_by') or 'reference'} return on the task"
-    return f"{what}\n(mean over seeds, 95% bootstrap CI)"  # two lines: one overflows a normalised plot's height
+    return f"{what}\n{CURVE_STATISTIC}"
 
 
 def write_plots(report: TransferReport, kind: str = "transfer", out=None, **plot_kwargs) -> list:

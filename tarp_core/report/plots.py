@@ -23,7 +23,8 @@ from tarp_core.report.style import (BAND_ALPHA, DEFAULT_DPI, DEFAULT_SIZE_PX, KN
                                     LINE_WIDTH, SPARE_COLOURS, assign_colours, label_key, legend_order,
                                     line_style, split_label, steps_formatter, style_axes, variant_label)
 
-DEFAULT_YLABEL = "return\n(mean over seeds, 95% bootstrap CI)"
+CURVE_STATISTIC = "(mean over seeds, 95% bootstrap CI)"  # the y label's second line (one overflows the height)
+DEFAULT_YLABEL = f"return\n{CURVE_STATISTIC}"
 
 
 @dataclass
