@@ -24,7 +24,7 @@ from tarp_core.report.curves import CurveGroup, align, check_reference, label_ke
 from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, best_references, reference_kind
 from tarp_core.report.normalise import normalise as normalise_curves
 from tarp_core.report.stats import DEFAULT_RESAMPLES, DEFAULT_RNG_SEED
-from tarp_core.report.tables import fmt_ci, markdown_table, records_csv
+from tarp_core.report.tables import digits_for, fmt_ci, markdown_table, records_csv
 
 DEFAULT_FRACTION = 0.8
 
@@ -194,7 +194,7 @@ def aggregate_cells(rows: Sequence[AggregateRow]) -> tuple:
         titles.append(f"env steps to {reference}'s final score")
     body = []
     for r in rows:
-        digits = 3 if r.normalised or abs(r.mean) <= 1.0 else 1
+        digits = 3 if r.normalised else digits_for([r.mean])
         body.append([r.suite or "-", r.method or "-", str(r.tasks), str(r.runs),
                      fmt_ci(r.iqm, r.iqm_ci_lo, r.iqm_ci_hi, digits),
                      fmt_ci(r.mean, r.mean_ci_lo, r.mean_ci_hi, digits),
