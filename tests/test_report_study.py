@@ -257,6 +257,15 @@ def test_cost_rows(store_url):
     assert kinds.index("collect") < kinds.index("pretrain") < kinds.index("transfer") < kinds.index("probe (state)")
 
 
+def test_cost_rows_name_a_checkpoint_policy_by_its_file(tmp_path):
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+    for policy, task in (("checkpoint:/a/deep/folder/dmc-stand.pt", "stand"), ("random", "stand")):
+        with store.run(kind="collect", method=policy, suite="dmc", task=task, seed=0, config={}) as run:
+            run.log(0, {"episode/steps": 500, "episode/return": 1.0})
+    assert sorted(r.method for r in cost_rows(store)) == ["checkpoint-dmc-stand", "random"]
+    store.close()
+
+
 def test_cost_rows_filters(store_url):
     store = Store(store_url)
     with_failed = {(r.kind, r.method): r for r in cost_rows(store, include_incomplete=True)}

@@ -3,7 +3,7 @@
 One row per (kind, method, size): the kind is the run's kind, probes split by target
 ("probe (state)", "probe (saliency)"); the method is the transfer table's label for transfers
 ("tarp-bc (finetuned)"), the encoder's method for pretraining and probes, the policy for
-collections; the size is the config's "size" where the run recorded one.
+collections (a checkpoint policy by its file's name, as the dataset file names it); the size is the config's "size" where the run recorded one.
 
 Per row: runs, the median and total of their wall seconds (end minus start), and the processes they
 ran in (a transfer trains its seeds as members of one process, so its runs overlap in time): the
@@ -24,6 +24,7 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from tarp_core.data.datasets import policy_name
 from tarp_core.errors import BadInput
 from tarp_core.report.curves import label_key, run_label
 from tarp_core.report.tables import markdown_table, records_csv
@@ -67,6 +68,8 @@ def row_kind(run) -> str:
 def row_method(run) -> str:
     if run.kind == "transfer":
         return run_label(run.method or "-", run.config)
+    if run.kind == "collect" and (run.method or "").startswith("checkpoint:"):
+        return policy_name(run.method)  # the checkpoint's file, not its absolute path, names the row
     return run.method or "-"
 
 
