@@ -3,7 +3,8 @@
 One row per (kind, method, size): the kind is the run's kind, probes split by target
 ("probe (state)", "probe (saliency)"); the method is the transfer table's label for transfers
 ("tarp-bc (finetuned)"), the encoder's method for pretraining and probes, the policy for
-collections (a checkpoint policy by its file's name, as the dataset file names it); the size is the config's "size" where the run recorded one.
+collections (a checkpoint policy by its file's name, as the dataset file names it); the size is the
+config's "size" where the run recorded one.
 
 Per row: runs, the median and total of their wall seconds (end minus start), and the processes they
 ran in (a transfer trains its seeds as members of one process, so its runs overlap in time): the
