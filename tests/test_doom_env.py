@@ -160,18 +160,57 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _engines_of(pid: int) -> list:
+    """Pids of the ViZDoom engines that process `pid` started (its children running the engine)."""
+    engines = []
+    for entry in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                parent = int(f.read().rsplit(")", 1)[1].split()[1])
+            with open(f"/proc/{entry}/cmdline", "rb") as f:
+                argv = f.read().split(b"\0")
+        except (OSError, IndexError, ValueError):
+            continue
+        if parent == pid and os.path.basename(argv[0]) == b"vizdoom":
+            engines.append(int(entry))
+    return engines
+
+
+def _kill_controller_and_watch_engine(kill_when_engine_appears: bool) -> None:
+    """Start a process that makes a doom env, SIGKILL it (as a timeout or a terminated collection worker
+    would: no close(), no atexit), and check that its engine ends within the guard's poll."""
+    code = "import time; from tarp_core.envs import make; env = make('doom', 'frags'); print('ready', flush=True); time.sleep(600)"
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
+                            cwd=Path(__file__).resolve().parents[1])
+    try:
+        deadline = time.monotonic() + 60
+        if kill_when_engine_appears:  # the engine has started, game.init() has not returned yet
+            while not (engines := _engines_of(proc.pid)) and proc.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.002)
+        else:
+            assert proc.stdout.readline().strip() == "ready"
+            engines = _engines_of(proc.pid)
+        assert len(engines) == 1 and _alive(engines[0])
+        proc.kill()
+        proc.wait()
+        deadline = time.monotonic() + 20
+        while _alive(engines[0]) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not _alive(engines[0])
+    finally:
+        proc.kill()
+        proc.wait()
+
+
 @needs_vizdoom
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="the engine guard reads /proc (Linux)")
 def test_engine_does_not_outlive_a_killed_controller():
-    code = ("import time; from tarp_core.envs import make; from tarp_core.envs.doom import _engine_pids; "
-            "env = make('doom', 'frags'); print(*_engine_pids(), flush=True); time.sleep(600)")
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
-                            cwd=Path(__file__).resolve().parents[1])
-    engine = int(proc.stdout.readline())
-    assert _alive(engine)
-    proc.kill()  # no close(), no atexit: what a timeout or a terminated collection worker does
-    proc.wait()
-    deadline = time.monotonic() + 20
-    while _alive(engine) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert not _alive(engine)
+    _kill_controller_and_watch_engine(kill_when_engine_appears=False)
+
+
+@needs_vizdoom
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="the engine guard reads /proc (Linux)")
+def test_engine_does_not_outlive_a_controller_killed_while_the_game_starts():
+    # A collection worker terminated while it builds its env (more workers than episodes) left engines
+    # running for good before the guard started ahead of game.init().
+    _kill_controller_and_watch_engine(kill_when_engine_appears=True)

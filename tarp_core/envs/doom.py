@@ -45,6 +45,7 @@ process (see `_guard`) ends it when the controlling process dies without closing
 import math
 import os
 import subprocess
+import uuid
 from typing import Dict, Optional, Tuple
 
 import gymnasium as gym
@@ -121,45 +122,54 @@ def _resolution(vzd, image_size: int):
     raise AssertionError("unreachable")
 
 
-def _engine_pids() -> set:
-    """Pids of the ViZDoom engine processes this process started (Linux /proc; empty elsewhere)."""
-    pids, me = set(), str(os.getpid())
-    try:
-        entries = os.listdir("/proc")
-    except OSError:
-        return pids
-    for entry in entries:
-        if not entry.isdigit():
-            continue
-        try:
-            with open(f"/proc/{entry}/stat") as f:
-                parent = f.read().rsplit(")", 1)[1].split()[1]
-            if parent == me:
-                with open(f"/proc/{entry}/cmdline", "rb") as f:
-                    argv = f.read().split(b"\0")
-                if os.path.basename(argv[0]) == b"vizdoom" and b"+viz_instance_id" in argv:
-                    pids.add(int(entry))
-        except (OSError, IndexError):
-            continue
-    return pids
+GUARD_VARIABLE = "TARP_DOOM_GUARD"  # in each engine's environment: the token its guard looks for
 
 
-def _guard(engine: int) -> Optional[subprocess.Popen]:
-    """A shell loop that kills the engine once this process is gone.
+def _guard(token: str) -> Optional[subprocess.Popen]:
+    """A shell loop that, once this process is gone, kills the ViZDoom engines it started.
 
-    ViZDoom runs the game as a separate process that waits for its controller forever: when
-    the controller dies without DoomGame.close() (killed by a signal, a timeout, or a
-    collection worker terminated), the engine is left behind. The guard polls, once a second,
-    whether the engine still has this process as its parent; when it is re-parented, it is
-    killed (only if it still is a ViZDoom engine, so a reused pid is left alone).
+    ViZDoom runs the game as a separate process that waits for its controller forever: when the
+    controller dies without DoomGame.close() (killed by a signal, a timeout, or a collection worker
+    terminated, even while game.init() is still starting the engine), the engine is left behind.
+    The guard starts before the engine, in a session of its own; it polls, once a second, whether it
+    still has this process as its parent. Once it is re-parented, it kills every ViZDoom engine whose
+    environment holds GUARD_VARIABLE=token (set around game.init(), so only this env's engine has it;
+    a reused pid is left alone).
     """
-    script = (f'while [ "$(cut -d" " -f4 /proc/{engine}/stat 2>/dev/null)" = "{os.getpid()}" ]; do sleep 1; done; '
-              f'grep -q viz_instance_id /proc/{engine}/cmdline 2>/dev/null && kill -9 {engine}')
+    script = (f'while [ "$(cut -d" " -f4 /proc/$$/stat)" = "{os.getpid()}" ]; do sleep 1; done; '
+              f'for p in /proc/[0-9]*; do '
+              f'grep -qz "^{GUARD_VARIABLE}={token}$" $p/environ 2>/dev/null && '
+              f'grep -q viz_instance_id $p/cmdline 2>/dev/null && kill -9 "${{p#/proc/}}"; done')
     try:
         return subprocess.Popen(["/bin/sh", "-c", script], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, start_new_session=True)
     except OSError:
         return None
+
+
+def _init_guarded(game) -> Optional[subprocess.Popen]:
+    """game.init() with a guard (see `_guard`) that outlives this process only to end the engine."""
+    token = uuid.uuid4().hex
+    guard = _guard(token) if os.path.isdir("/proc") else None
+    saved = os.environ.get(GUARD_VARIABLE)
+    os.environ[GUARD_VARIABLE] = token  # the engine inherits this process's environment
+    try:
+        game.init()
+    except BaseException:
+        _stop(guard)
+        raise
+    finally:
+        if saved is None:
+            os.environ.pop(GUARD_VARIABLE, None)
+        else:
+            os.environ[GUARD_VARIABLE] = saved
+    return guard
+
+
+def _stop(guard: Optional[subprocess.Popen]) -> None:
+    if guard is not None:
+        guard.kill()
+        guard.wait()
 
 
 class DoomEnv(gym.Env):
@@ -220,9 +230,7 @@ class DoomEnv(gym.Env):
         game.set_episode_timeout(EPISODE_TICS)
         game.set_mode(vzd.Mode.PLAYER)
         game.set_seed(int(seed) % 2**32)
-        before = _engine_pids()
-        game.init()
-        self._guards = [g for g in map(_guard, sorted(_engine_pids() - before)) if g is not None]
+        self._guard = _init_guarded(game)
         return game, shape
 
     # observations --------------------------------------------------------------
@@ -299,10 +307,8 @@ class DoomEnv(gym.Env):
         if game is not None:
             self._game = None
             game.close()
-        for guard in getattr(self, "_guards", ()):
-            guard.kill()
-            guard.wait()
-        self._guards = []
+        _stop(getattr(self, "_guard", None))
+        self._guard = None
 
 
 def make_env(task, seed=0, image_size=64, frame_stack=4, action_repeat=1, distractors="none",

@@ -43,6 +43,7 @@ from tarp_core.workers import exit_with_parent
 # Set for worker processes before they start: one render thread and one math thread per worker.
 WORKER_ENV = {"LP_NUM_THREADS": "0", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 WORKER_POLL_S = 1.0
+WORKER_FINISH_S = 30.0  # how long a finished collection waits for its workers to exit by themselves
 
 
 @dataclass
@@ -336,6 +337,10 @@ def _episodes_from_workers(plan: CollectPlan, indices, workers: int):
                     raise RuntimeError(f"collection worker {key} failed: {payload}\n{extra}")
             ep, ret = pending.pop(index)
             yield index, ep, ret
+        # Every episode is in: the workers take their stop sentinel, close their envs and exit; one
+        # still building its env (more workers than episodes) is let finish rather than cut off.
+        for p in procs:
+            p.join(timeout=WORKER_FINISH_S)
     finally:
         for p in procs:
             if p.is_alive():
