@@ -27,7 +27,8 @@ HELP = "\n\n".join((
     "evaluation missing for it); --reference METHOD compares every method with one (e.g. scratch): its "
     "return divided by the reference's at each --at step, and the env steps its mean curve needs to reach "
     "the reference's final return.",
-    "--table cost: wall time and throughput of the selected runs, one row per run kind, method and size.",
+    "--table cost: wall time and throughput of the selected runs, one row per run kind, method and size "
+    "(the time a resumed run lay stopped is not counted).",
     "--html DIR writes DIR/index.html: every figure and table of the selected runs on one "
     "self-contained page.",
 ))
@@ -345,7 +346,7 @@ def _print_cost(store, suite, task, run_ids, recipe, include_incomplete: bool, f
     if fmt in ("csv", "markdown"):
         _emit(format_cost_csv(rows) if fmt == "csv" else format_cost_markdown(rows), notes, fmt)
         return
-    _print_table("wall time per run kind (end - start of each run; a process may train several seeds)",
+    _print_table("wall time per run kind (end - start of each run, less any time it lay stopped before a resume; a process may train several seeds)",
                  *cost_cells(rows))
     for note in notes:
         typer.echo(note)

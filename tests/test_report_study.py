@@ -257,6 +257,36 @@ def test_cost_rows(store_url):
     assert kinds.index("collect") < kinds.index("pretrain") < kinds.index("transfer") < kinds.index("probe (state)")
 
 
+def test_cost_rows_leave_out_the_time_a_resumed_run_lay_stopped(tmp_path, monkeypatch):
+    # Two seeds of one process work 300 s (a log every 30 s), are interrupted, lie stopped for two
+    # hours, and are resumed for 300 s more: 600 s of work each, 600 s of the process's time.
+    clock = Clock()
+    monkeypatch.setattr("tarp_core.store.store._now", clock)
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+    seeds = [store.start_run(kind="transfer", method="vae", suite="dmc", task="run", seed=s, config={"size": "small"})
+             for s in range(2)]
+
+    def work(runs, first_step):
+        for i in range(11):
+            for run in runs:
+                run.log(first_step + 1000 * i, {"sac/critic_loss": 1.0})
+            clock.t += 30.0 if i < 10 else 0.0
+
+    work(seeds, 0)
+    for run in seeds:
+        run.finish("interrupted")
+    clock.t += 7200.0
+    resumed = [store.resume_run(run.id) for run in seeds]
+    work(resumed, 10_000)
+    for run in resumed:
+        run.finish()
+    (row,) = cost_rows(store)
+    assert store.get_run(seeds[0].id).duration_s == pytest.approx(7800.0)  # end minus first start
+    assert row.wall_median_s == pytest.approx(600.0) and row.process_wall_s == pytest.approx(600.0)
+    assert row.throughput_median == pytest.approx(20_000 / 600.0)
+    store.close()
+
+
 def test_cost_rows_name_a_checkpoint_policy_by_its_file(tmp_path):
     store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
     for policy, task in (("checkpoint:/a/deep/folder/dmc-stand.pt", "stand"), ("random", "stand")):

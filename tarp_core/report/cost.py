@@ -6,21 +6,24 @@ One row per (kind, method, size): the kind is the run's kind, probes split by ta
 collections (a checkpoint policy by its file's name, as the dataset file names it); the size is the
 config's "size" where the run recorded one.
 
-Per row: runs, the median and total of their wall seconds (end minus start), and the processes they
-ran in (a transfer trains its seeds as members of one process, so its runs overlap in time): the
-processes' wall seconds are the union of the intervals of their runs, the machine time the row took.
+Per row: runs, the median and total of their wall seconds, and the processes they ran in (a transfer
+trains its seeds as members of one process, so its runs overlap in time): the processes' wall seconds
+are the union of the intervals of their runs, the machine time the row took. A run's wall seconds are
+its working spans (`working_spans`): from start to end, less the time it lay stopped between an
+interruption and its resume (a resumed run keeps its first start time), found as a gap in its
+logging longer than STOP_GAP_S and than STOP_GAP_FACTOR times its usual gap.
 Throughput, where a run records its step count: env steps/s for transfers (the last step it logged)
 and collections (the steps of its episodes), steps/s for pretraining, probes and experts (the last
 step logged); the median over runs of steps / wall seconds, and steps / process seconds.
 
 Completed runs only, unless include_incomplete (failed and interrupted runs then count too). Runs
-without an end time (running, abandoned) are left out and counted. A run that was resumed keeps its
-first start time, so its wall time includes the time it lay stopped.
+without an end time (running, abandoned) are left out and counted.
 """
 
 import json
 from collections import Counter, defaultdict
 from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
 from typing import Optional, Sequence
 
 import numpy as np
@@ -38,6 +41,12 @@ KIND_ORDER = ("collect", "expert", "pretrain", "transfer", "probe")
 # kind -> the unit of its step count
 STEP_UNITS = {"transfer": "env steps", "collect": "env steps", "pretrain": "steps", "probe": "steps",
               "expert": "steps"}
+
+# A run that logs nothing for longer than both of these lay stopped (interrupted, then resumed later):
+# every run logs far more often while it works (transfers every log_every agent steps, pretraining
+# every log step), and a stop between sessions lasts from minutes to days.
+STOP_GAP_S = 600.0
+STOP_GAP_FACTOR = 10.0  # times the run's median gap between log times
 
 FIELDS = ("kind", "method", "size", "runs", "wall_median_s", "wall_total_s", "processes", "process_wall_s",
           "step_unit", "steps_median", "throughput_median", "throughput_per_process", "run_ids", "left_out")
@@ -84,6 +93,24 @@ def step_count(store, run) -> Optional[float]:
     last = store.last_metrics(run.id)
     top = max((m.step for m in last.values()), default=0)
     return float(top) if top > 0 else None  # saliency runs log everything at step 0
+
+
+def working_spans(run, log_times) -> list:
+    """The (start, end) datetimes a run worked: its start to its end, cut where its logging stops for
+    longer than STOP_GAP_S and than STOP_GAP_FACTOR times its median gap. `log_times` are its metrics'
+    wall times (seconds); those outside its start and end (another host's clock) are left out."""
+    start, end = run.started_at.timestamp(), run.ended_at.timestamp()
+    points = sorted({start, end, *(t for t in log_times if start <= t <= end)})
+    gaps = np.diff(points)
+    usual = float(np.median(gaps)) if gaps.size else 0.0
+    limit = max(STOP_GAP_S, STOP_GAP_FACTOR * usual)
+    spans, first = [], points[0]
+    for a, b in zip(points[:-1], points[1:]):
+        if b - a > limit:
+            spans.append((first, a))
+            first = b
+    spans.append((first, points[-1]))
+    return [(datetime.fromtimestamp(a, timezone.utc), datetime.fromtimestamp(b, timezone.utc)) for a, b in spans]
 
 
 def union_seconds(intervals) -> float:
@@ -146,10 +173,11 @@ def _process(run) -> tuple:
 
 def _row(store, key, runs, left_out) -> CostRow:
     kind, method, size = key
-    walls = [(r.ended_at - r.started_at).total_seconds() for r in runs]
+    spans = {r.id: working_spans(r, [m.wall_time for m in store.metrics(r.id)]) for r in runs}
+    walls = [sum((b - a).total_seconds() for a, b in spans[r.id]) for r in runs]
     by_process = defaultdict(list)
     for r in runs:
-        by_process[_process(r)].append((r.started_at, r.ended_at))
+        by_process[_process(r)].extend(spans[r.id])
     row = CostRow(kind, method, size, runs=len(runs),
                   wall_median_s=float(np.median(walls)) if walls else None, wall_total_s=float(np.sum(walls)),
                   processes=len(by_process), process_wall_s=sum(union_seconds(v) for v in by_process.values()),
@@ -162,7 +190,7 @@ def _row(store, key, runs, left_out) -> CostRow:
         row.throughput_median = float(np.median(rates)) if rates else None
         procs = defaultdict(list)
         for r, _, _ in counted:
-            procs[_process(r)].append((r.started_at, r.ended_at))
+            procs[_process(r)].extend(spans[r.id])
         seconds = sum(union_seconds(v) for v in procs.values())
         row.throughput_per_process = sum(s for _, s, _ in counted) / seconds if seconds > 0 else None
     return row

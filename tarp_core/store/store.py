@@ -482,7 +482,7 @@ class ActiveRun:
         """Buffer one step's metrics; ValueError for a non-finite or non-numeric value."""
         self._check_running()
         step = _as_step(step)
-        wall_time = time.time()
+        wall_time = _now().timestamp()  # the clock of the run's start and end times
         rows = [{"run_id": self.id, "step": step, "key": _as_key(key), "value": _as_value(key, value),
                  "wall_time": wall_time} for key, value in values.items()]
         with self._lock:
