@@ -249,7 +249,7 @@ def test_cost_rows(store_url):
     assert walk.wall_total_s == pytest.approx(3000.0) and walk.process_wall_s == pytest.approx(1000.0)
     assert walk.step_unit == "env steps"
     collect = rows[("collect", "expert", None)]
-    assert collect.throughput_median == pytest.approx(200.0) and collect.step_unit == "env steps"
+    assert collect.throughput_median == pytest.approx(200.0) and collect.step_unit == "agent steps"
     assert rows[("probe (state)", "tarp-bc", None)].throughput_median == pytest.approx(100.0)
     vae = rows[("pretrain", "vae", None)]
     assert vae.runs == 0 and vae.wall_median_s is None and vae.left_out == {"abandoned": 1}

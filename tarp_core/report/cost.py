@@ -12,9 +12,10 @@ are the union of the intervals of their runs, the machine time the row took. A r
 its working spans (`working_spans`): from start to end, less the time it lay stopped between an
 interruption and its resume (a resumed run keeps its first start time), found as a gap in its
 logging longer than STOP_GAP_S and than STOP_GAP_FACTOR times its usual gap.
-Throughput, where a run records its step count: env steps/s for transfers (the last step it logged)
-and collections (the steps of its episodes), steps/s for pretraining, probes and experts (the last
-step logged); the median over runs of steps / wall seconds, and steps / process seconds.
+Throughput, where a run records its step count: env steps/s for transfers (the last step it logged),
+agent steps/s for collections (the transitions of its episodes; an agent step is action_repeat env
+steps), steps/s for pretraining, probes and experts (the last step logged); the median over runs of
+steps / wall seconds, and steps / process seconds.
 
 Completed runs only, unless include_incomplete (failed and interrupted runs then count too). Runs
 without an end time (running, abandoned) are left out and counted.
@@ -39,7 +40,7 @@ EPISODE_STEPS_KEY = "episode/steps"  # what a collect run logs per episode
 EXPERT_EVAL_METHOD = "eval"          # expert evaluation runs log per episode, not per step
 KIND_ORDER = ("collect", "expert", "pretrain", "transfer", "probe")
 # kind -> the unit of its step count
-STEP_UNITS = {"transfer": "env steps", "collect": "env steps", "pretrain": "steps", "probe": "steps",
+STEP_UNITS = {"transfer": "env steps", "collect": "agent steps", "pretrain": "steps", "probe": "steps",
               "expert": "steps"}
 
 # A run that logs nothing for longer than both of these lay stopped (interrupted, then resumed later):
