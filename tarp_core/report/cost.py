@@ -84,15 +84,14 @@ def row_method(run) -> str:
     return run.method or "-"
 
 
-def step_count(store, run) -> Optional[float]:
-    """The steps the run did in its unit (STEP_UNITS), or None when it records none."""
+def step_count(run, metrics) -> Optional[float]:
+    """The steps the run did in its unit (STEP_UNITS), from its metric rows, or None when it records none."""
     if run.kind == "collect":
-        rows = store.metrics(run.id, EPISODE_STEPS_KEY)
-        return float(sum(r.value for r in rows)) if rows else None
+        episodes = [m.value for m in metrics if m.key == EPISODE_STEPS_KEY]
+        return float(sum(episodes)) if episodes else None
     if run.kind not in STEP_UNITS or (run.kind == "expert" and run.method == EXPERT_EVAL_METHOD):
         return None
-    last = store.last_metrics(run.id)
-    top = max((m.step for m in last.values()), default=0)
+    top = max((m.step for m in metrics), default=0)
     return float(top) if top > 0 else None  # saliency runs log everything at step 0
 
 
@@ -174,7 +173,8 @@ def _process(run) -> tuple:
 
 def _row(store, key, runs, left_out) -> CostRow:
     kind, method, size = key
-    spans = {r.id: working_spans(r, [m.wall_time for m in store.metrics(r.id)]) for r in runs}
+    metrics = {r.id: store.metrics(r.id) for r in runs}  # read once: for the spans and the step count
+    spans = {r.id: working_spans(r, [m.wall_time for m in metrics[r.id]]) for r in runs}
     walls = [sum((b - a).total_seconds() for a, b in spans[r.id]) for r in runs]
     by_process = defaultdict(list)
     for r in runs:
@@ -183,7 +183,7 @@ def _row(store, key, runs, left_out) -> CostRow:
                   wall_median_s=float(np.median(walls)) if walls else None, wall_total_s=float(np.sum(walls)),
                   processes=len(by_process), process_wall_s=sum(union_seconds(v) for v in by_process.values()),
                   run_ids=[r.id for r in runs], left_out=dict(left_out))
-    counted = [(r, s, w) for r, w in zip(runs, walls) if (s := step_count(store, r)) is not None]
+    counted = [(r, s, w) for r, w in zip(runs, walls) if (s := step_count(r, metrics[r.id])) is not None]
     if counted:
         row.step_unit = STEP_UNITS[runs[0].kind]
         row.steps_median = float(np.median([s for _, s, _ in counted]))
