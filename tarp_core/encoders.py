@@ -55,11 +55,23 @@ def _resolve(source, store) -> Tuple[Path, str]:
         if not run.checkpoint_path:
             raise BadInput(f"run {run_id} ({run.kind} {run.method or ''}, {run.status}) has no encoder checkpoint"
                            + ("; pretrain runs record one when they complete" if run.kind == "pretrain" else ""))
+        if not os.path.isfile(run.checkpoint_path):
+            return _made_again(run, store)
         return Path(run.checkpoint_path), f"run {run_id}"
     path = Path(source)
     if path.is_dir() and (path / ENCODER_FILE).exists():
         path = path / ENCODER_FILE
     return path, str(path)
+
+
+def _made_again(run, store) -> Tuple[Path, str]:
+    """The encoder of a run whose file is gone from this machine: that of the newest completed run with
+    the same key (the same pretraining made again, as a recipe does), else the missing path (the loader
+    names it)."""
+    again = store.find_by_key(run.key, ("completed",)) if run.key else None
+    if again is not None and again.checkpoint_path and os.path.isfile(again.checkpoint_path):
+        return Path(again.checkpoint_path), f"run {again.id} (run {run.id} made again)"
+    return Path(run.checkpoint_path), f"run {run.id}"
 
 
 def _describe(spec: Dict, with_channels: bool) -> str:

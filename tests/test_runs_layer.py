@@ -4,6 +4,7 @@ files are gone."""
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from dataclasses import replace
@@ -140,9 +141,9 @@ def test_collect_and_transfer_keys_are_their_runs_keys(tmp_path):
     keys = transfer.keys(run_spec)
     assert [store.get_run(o.run_id).key for o in outcomes] == [keys[0], keys[1]]
     assert all(store.get_run(o.run_id).checkpoint_path.startswith(str(tmp_path / "checkpoints")) for o in outcomes)
-    os.remove(store.get_run(outcomes[1].run_id).checkpoint_path)
-    redone = transfer.run(replace(run_spec, reuse=True), store)
-    assert [o.status for o in redone] == ["reused", "done"] and redone[0].run_id == outcomes[0].run_id
+    os.remove(store.get_run(outcomes[1].run_id).checkpoint_path)  # its curve is in the store: still done
+    again = transfer.run(replace(run_spec, reuse=True), store)
+    assert [(o.status, o.run_id) for o in again] == [("reused", o.run_id) for o in outcomes]
 
 
 def test_a_sqil_key_counts_its_demonstrations_by_checksum(tmp_path):
@@ -205,6 +206,64 @@ def test_migration_0005_fills_the_keys_of_runs_made_before_it(tmp_path, url):
         assert store.find_by_key("no such key") is None
 
 
+def _lay_out_again(path) -> None:
+    """Rewrite an HDF5 dataset with the same content in other bytes (its episodes written last to first),
+    as a collection made again by two workers that finish in another order does."""
+    import h5py
+
+    other = path.with_name(path.name + ".relaid")
+    with h5py.File(path, "r") as source, h5py.File(other, "w") as dest:
+        dest.attrs.update(source.attrs)
+        for name in sorted(source, reverse=True):
+            source.copy(source[name], dest, name=name)
+    os.replace(other, path)
+
+
+def test_keys_name_a_dataset_by_its_collection_and_an_encoder_by_its_runs_key(tmp_path, url):
+    """Migration 0006 and what it keys: a pretraining on data collected again in other bytes, and made again
+    under a new id, has the key of the first, so the first one's transfers are still found."""
+    from alembic import command
+
+    from tarp_core.data.hdf5 import dataset_checksum
+
+    collect_spec = collect.CollectSpec("dmc", ("stand",), episodes=2, max_steps=12, reuse=True, workspace=tmp_path)
+    with Store(url) as store:
+        [collected] = collect.run(collect_spec, store)
+        data = (str(collected.result.path),)
+        made = pretrain.run(pretrain.PretrainSpec("tarp-bc", suite="dmc", data=data, overrides=TINY_PRETRAIN,
+                                                  workspace=tmp_path), store)
+        spec = transfer.TransferSpec("dmc", str(made.run_id), task="run", seeds=(0,), overrides=TINY_SAC,
+                                     distractors="none", reuse=True, workspace=tmp_path)
+        [moved] = transfer.run(spec, store)
+        keys = {i: store.get_run(i).key for i in (made.run_id, moved.run_id)}
+        checkpoint = store.get_run(made.run_id).checkpoint_path
+    engine = store_engine.create_store_engine(url)
+    with engine.begin() as conn:
+        command.downgrade(store_engine._alembic_config(conn), "0005")  # 0005: the file's bytes, the run's id
+        old = dict(conn.execute(text("SELECT id, key FROM runs")).all())
+    engine.dispose()
+    assert all(old[i] != keys[i] for i in keys)
+    with Store(url) as store:  # upgraded to head on open
+        assert {i: store.get_run(i).key for i in keys} == keys
+        before = dataset_checksum(data[0])
+        os.remove(data[0])
+        os.remove(checkpoint)  # the workspace is lost
+        [again] = collect.run(collect_spec, store)
+        assert again.status == "done" and again.run_id != collected.run_id
+        _lay_out_again(collected.result.path)
+        record = store.get_dataset(data[0])
+        store.register_dataset(data[0], record.suite, record.task, record.policy, record.episodes, record.steps,
+                               os.path.getsize(data[0]), dataset_checksum(data[0]), collect_run_id=again.run_id)
+        assert store.get_dataset(data[0]).checksum != before
+        remade = pretrain.run(pretrain.PretrainSpec("tarp-bc", suite="dmc", data=data, overrides=TINY_PRETRAIN,
+                                                    reuse=True, workspace=tmp_path), store)
+        assert remade.status == "done" and remade.run_id != made.run_id
+        assert store.get_run(remade.run_id).key == keys[made.run_id]
+        [found] = transfer.run(replace(spec, encoder=str(remade.run_id)), store)
+        assert (found.status, found.run_id) == ("reused", moved.run_id)
+        assert store.get_run(found.run_id).key == keys[moved.run_id]
+
+
 def test_a_recipe_reuses_runs_by_key_and_makes_again_what_lost_its_files(tmp_path):
     from tarp_core.recipes import load_recipe, run_recipe
 
@@ -224,7 +283,57 @@ def test_a_recipe_reuses_runs_by_key_and_makes_again_what_lost_its_files(tmp_pat
     third = run_recipe(load_recipe(str(path)), "tiny", store, root=tmp_path)
     statuses = {j.key: j.status for j in third.jobs}
     assert not third.failed
-    assert statuses[data.key] == "done" and os.path.isfile(data.output)  # recollected
+    assert statuses[data.key] == "done" and os.path.isfile(data.output)  # recollected, byte for byte
     remade = next(j for j in third.jobs if j.stage == "pretrain")
     assert remade.status == "done" and remade.run_id != pretrained.run_id
-    assert all(j.status == "done" for j in third.jobs if j.stage == "transfer")  # on the new encoder
+    assert store.get_run(remade.run_id).key == store.get_run(pretrained.run_id).key  # the same encoder
+    transfers = [j for j in third.jobs if j.stage == "transfer"]  # its transfers are still done
+    assert transfers and {j.status for j in transfers} == {"reused"}
+    assert [j.run_id for j in transfers] == [j.run_id for j in first.jobs if j.stage == "transfer"]
+
+
+PROBED = """
+[probe]
+encoders = ["pretrained"]
+targets = ["state"]
+data = "expert"
+"""
+
+
+def test_a_study_store_continues_in_an_empty_workspace(tmp_path):
+    """A study's store copied to a machine without its files (docs/studies/), continued there in another
+    folder: the recipe makes the data and encoders again, keeps every finished transfer and probe, and
+    an unfinished transfer of a lost encoder continues on the one made again."""
+    from tarp_core.encoders import load_encoder
+    from tarp_core.recipes import load_recipe, run_recipe
+    from tarp_core.store.backup import backup_sqlite_store
+
+    path = tmp_path / "study.toml"
+    path.write_text(walker_recipe(["tarp-bc"], ["pretrained"], scales=PROBED))
+    root = tmp_path / "study"
+    with Store(f"sqlite:///{tmp_path}/runs.db") as store:
+        first = run_recipe(load_recipe(str(path)), "tiny", store, root=root)
+        assert not first.failed
+        done = {j.key: j.run_id for j in first.jobs if j.stage in ("transfer", "probe")}
+        assert {j.stage for j in first.jobs if j.key in done} == {"transfer", "probe"}
+        unfinished = next(j.run_id for j in first.jobs if j.stage == "transfer")
+    copy = backup_sqlite_store(f"sqlite:///{tmp_path}/runs.db", tmp_path / "copy.db")
+    shutil.rmtree(root)  # datasets and checkpoints stay behind; the store copy travels
+    root = tmp_path / "elsewhere"
+    with Store(f"sqlite:///{copy}") as store:
+        with store._writer.begin() as conn:  # one transfer was cut off: its process died mid-run
+            conn.execute(text("UPDATE runs SET status = 'interrupted' WHERE id = :id"), {"id": unfinished})
+            conn.execute(text("DELETE FROM metrics WHERE run_id = :id"), {"id": unfinished})
+        again = run_recipe(load_recipe(str(path)), "tiny", store, root=root)
+        assert not again.failed
+        status = {j.key: (j.status, j.run_id) for j in again.jobs}
+        assert {j.stage: j.status for j in again.jobs if j.stage in ("collect", "pretrain")} == {
+            "collect": "done", "pretrain": "done"}
+        assert {k: status[k] for k in done} == {
+            k: ("done" if v == unfinished else "reused", v) for k, v in done.items()}  # same runs
+        assert store.get_run(unfinished).status == "completed"
+        assert store.metrics(unfinished, "eval/return")  # its curve, made on the new encoder
+        old_encoder = store.get_run(unfinished).parent_id
+        remade = next(j.run_id for j in again.jobs if j.stage == "pretrain")
+        assert old_encoder != remade  # the old id still loads: the encoder made again
+        assert load_encoder(str(old_encoder), store)[1]["run_id"] == remade

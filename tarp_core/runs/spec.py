@@ -4,7 +4,7 @@ A spec is a frozen dataclass naming what to run (`to_dict()` / `from_dict()` rou
 JSON types). Its `workspace` is an absolute folder (default: the working directory when the spec is
 made, recorded in the spec): every file a run makes or finds by default is under it (datasets/,
 checkpoints/, reports/saliency/); nothing depends on the working directory of the process that runs it. Its key is `tarp_core.store.keys.run_key` of its resolved config,
-the checksums of its input data and its seed: the key the store gives the run it makes.
+the identities of its input data and its seed: the key the store gives the run it makes.
 """
 
 from __future__ import annotations
@@ -87,22 +87,41 @@ def workspace_path(workspace, *parts) -> Path:
 
 def spec_key(kind: str, method: Optional[str], suite: Optional[str], task: Optional[str], seed: Optional[int],
              config: Dict, files: Iterable[str], store=None) -> str:
-    """The key of a run that reads dataset `files`: their checksums as the store records them
-    (registering unknown files, so the run finds the same), or from their bytes without a store."""
+    """The key of a run that reads dataset `files`, as the store keys the run it makes (tarp_core.store.keys):
+    each file as the store knows it (registering unknown files, so the run finds the same), and the
+    encoder run `config` names as that run's key. Without a store, the files' bytes."""
     from tarp_core.store import normalize_config
 
-    return run_key(kind, method, suite, task, seed, normalize_config(config), data_checksums(files, store))
+    config = normalize_config(config)
+    return run_key(kind, method, suite, task, seed, config, data_identities(files, store),
+                   encoder_key=_encoder_key(kind, config, store))
 
 
-def data_checksums(files: Iterable[str], store=None) -> List[str]:
+def _encoder_key(kind: str, config: Dict, store) -> Optional[str]:
+    from tarp_core.errors import BadInput
+    from tarp_core.store.keys import encoder_run
+
+    named = encoder_run(kind, config)
+    if named is None or store is None:
+        return None
+    try:
+        return store.get_run(named).key
+    except BadInput:  # no such run: the key keeps the id; the run itself refuses it (tarp_core.encoders)
+        return None
+
+
+def data_identities(files: Iterable[str], store=None) -> List[str]:
+    """Each file's `data_identity`: the key of the collection the store says wrote it, else its checksum."""
     from tarp_core.data.hdf5 import dataset_checksum
+    from tarp_core.store.keys import data_identity
 
     if store is None:
         return [dataset_checksum(f) for f in files]
     from tarp_core.data.offline import register_datasets
 
-    ids = register_datasets(store, list(files))
-    return [store.get_dataset(i).checksum for i in ids]
+    records = [store.get_dataset(i) for i in register_datasets(store, list(files))]
+    return [data_identity(r.checksum, store.get_run(r.collect_run_id).key if r.collect_run_id else None)
+            for r in records]
 
 
 @dataclass

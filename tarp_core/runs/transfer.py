@@ -22,7 +22,7 @@ from typing import Any, Dict, List, Optional, Tuple
 
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.runs.spec import ComputeOptions, Outcome, checkpoint_present, finished_run, spec_key
+from tarp_core.runs.spec import ComputeOptions, Outcome, finished_run, spec_key
 from tarp_core.runs.transfer_learners import resume_runs, train_ppo, train_seeds
 
 ALGOS = ("sac", "sqil")  # chosen by name; PPO is what discrete suites get
@@ -169,7 +169,9 @@ def _run(spec, store, progress, checked: Checked) -> List[Outcome]:
     resume: Dict[int, int] = {}
     if spec.reuse:
         for seed, this in keys(spec, store).items():
-            found = finished_run(store, this, checkpoint_present)
+            # Its evaluation curve, in the store, is what a transfer gives: nothing reads a finished run's
+            # agent file, so a completed run whose file is gone (another machine) is still done.
+            found = finished_run(store, this, lambda record: True)
             if found is not None:
                 outcomes[seed] = Outcome(found, "reused")
             elif algo != "ppo" and (unfinished := store.find_by_key(this, RESUMABLE_STATUSES)) is not None:

@@ -3,7 +3,8 @@
     run_key(kind, method, suite, task, seed, config, checksums) -> 32 hex digits
 
 The key hashes the run's kind, suite, task and seed, its config (JSON, keys sorted) and the sorted
-checksums of the datasets it read. Left out are the config entries that do not change what the run
+identities of the datasets it read (`data_identity`: the key of the collection that wrote a file, else
+the file's checksum). Left out are the config entries that do not change what the run
 computes (RUNTIME_KEYS: torch threads, device, ...) and, per kind, the entries a run records that
 follow from the others or that name files the checksums already cover (DERIVED_KEYS), so that the run
 layer (tarp_core.runs) can compute the key of a spec before the run exists, and the store (and
@@ -11,8 +12,17 @@ migration 0005) the key of a recorded run from its row, and both agree. The meth
 the kinds that name it themselves; a transfer's or probe's method is its encoder's, named in its
 config. Imports nothing of torch, nor of the store's tables (the migration calls it).
 
+A run that reads another run's encoder names it by run id in its config (`"encoder": "5"`,
+`"policy-transfer:5"`). That id enters the key as the named run's own key (`encoder_key`), not as
+the id: a pretraining made again because its checkpoint was lost (a new id, the same key) is the same
+encoder, so the transfers and probes of the first one still count as done.
+
+A dataset a tarp collection wrote stands as that collection's key, not as its bytes: a collection
+made again (another machine, a lost file) writes the same episodes, but HDF5 lays them out in the
+order its workers finish them, so the file's checksum differs from one collection to the next.
+
 Changing what enters a key changes the key of every recorded run: it needs a migration that computes
-`runs.key` again (as 0005 does), or the runs made before it are never found.
+`runs.key` again (as 0005 and 0006 do), or the runs made before it are never found.
 """
 
 import hashlib
@@ -24,7 +34,8 @@ from tarp_core.devices import RUNTIME_KEYS
 KEY_LENGTH = 32
 # Entries recorded alongside the config that the other entries (or the checksums) determine.
 DERIVED_KEYS = {
-    "collect": ("workers", "resume", "episodes_in_file", "steps"),  # how it was collected; what it holds
+    # how it was collected; what it holds; where it was written (the same episodes wherever they land)
+    "collect": ("workers", "resume", "episodes_in_file", "steps", "path"),
     "expert": ("results",),  # what it trained, recorded at its end
     "pretrain": (),
     # from the encoder and finetune, the suite, the algo, and the demonstrations (their checksums)
@@ -33,6 +44,23 @@ DERIVED_KEYS = {
     "probe": ("encoder_checkpoint", "datasets"),  # the encoder run's file; the data (as checksums)
 }
 METHOD_IN_KEY = ("collect", "expert", "pretrain")  # the policy, the expert recipe, the objective
+READS_ENCODER = ("transfer", "probe")  # the kinds whose config["encoder"] may name a run (saliency is a probe)
+_POLICY_PREFIX = "policy-transfer:"
+
+
+def encoder_run(kind: str, config: Optional[Mapping]) -> Optional[int]:
+    """The id of the run a `kind` run's config["encoder"] names ("5", "policy-transfer:5"), else None."""
+    if kind not in READS_ENCODER:
+        return None
+    value = str(dict(config or {}).get("encoder", ""))
+    number = value[len(_POLICY_PREFIX):] if value.startswith(_POLICY_PREFIX) else value
+    return int(number) if number.isdigit() else None
+
+
+def data_identity(checksum: Optional[str], collect_key: Optional[str] = None) -> Optional[str]:
+    """What a dataset stands as in the key of a run that read it: the key of the collect run that wrote
+    it (see the module docstring), else its file's checksum."""
+    return f"collect:{collect_key}" if collect_key else checksum
 
 
 def _canonical(value):
@@ -46,18 +74,26 @@ def _canonical(value):
     return value
 
 
-def key_config(kind: str, config: Optional[Mapping]) -> dict:
-    """The entries of `config` that enter the key of a run of `kind`."""
+def key_config(kind: str, config: Optional[Mapping], encoder_key: Optional[str] = None) -> dict:
+    """The entries of `config` that enter the key of a run of `kind`; with `encoder_key`, the encoder
+    run it names stands as that key."""
     ignored = set(RUNTIME_KEYS) | set(DERIVED_KEYS.get(kind, ()))
-    return {str(k): _canonical(v) for k, v in dict(config or {}).items() if str(k) not in ignored}
+    kept = {str(k): _canonical(v) for k, v in dict(config or {}).items() if str(k) not in ignored}
+    if encoder_key is not None and encoder_run(kind, config) is not None:
+        prefix = _POLICY_PREFIX if str(kept["encoder"]).startswith(_POLICY_PREFIX) else ""
+        kept["encoder"] = f"{prefix}key:{encoder_key}"
+    return kept
 
 
 def run_key(kind: str, method: Optional[str], suite: Optional[str], task: Optional[str], seed: Optional[int],
-            config: Optional[Mapping], checksums: Iterable[str] = ()) -> str:
+            config: Optional[Mapping], checksums: Iterable[str] = (), encoder_key: Optional[str] = None) -> str:
     """The key of a run: a hash of what it computes (see the module docstring). `config` as the store
-    reads it back (tarp_core.store.normalize_config); `checksums` of the datasets it reads, any order."""
+    reads it back (tarp_core.store.normalize_config); `checksums` the `data_identity` of each dataset it
+    reads, any order;
+    `encoder_key` the key of the run `encoder_run(kind, config)` names (None: that run has no key, and
+    its id stands)."""
     described = {"kind": kind, "method": method if kind in METHOD_IN_KEY else None, "suite": suite,
                  "task": task, "seed": None if seed is None else int(seed),
-                 "config": key_config(kind, config), "data": sorted(str(c) for c in checksums)}
+                 "config": key_config(kind, config, encoder_key), "data": sorted(str(c) for c in checksums)}
     text = json.dumps(described, sort_keys=True, default=str, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:KEY_LENGTH]

@@ -32,7 +32,7 @@ from sqlalchemy import and_, delete, func, insert, or_, select, update
 
 from tarp_core.errors import BadInput, unknown
 from tarp_core.store.engine import create_store_engine, display_url, migrate, write_engine
-from tarp_core.store.keys import run_key
+from tarp_core.store.keys import data_identity, encoder_run, run_key
 from tarp_core.store.models import Artifact, Dataset, JobClaim, Metric, Run, RunDataset, RunTag, StoreInfo
 from tarp_core.store.records import (FINAL_STATUSES, RESUMABLE_STATUSES, RUN_KINDS, RUN_STATUSES,
                                      SUPERVISIONS, ArtifactRecord, DatasetRecord, MetricRow, RunRecord)
@@ -667,11 +667,18 @@ def _finish_abandoned_runs() -> None:
 # ---- value checks and helpers ------------------------------------------------------------------
 
 def _store_key(conn, run_id) -> None:
-    """Set a run's key from its row and the checksums of its datasets (whenever either changes)."""
+    """Set a run's key (tarp_core.store.keys) from its row, its datasets (whenever either changes) and
+    the key of the encoder run its config names."""
     row = conn.execute(select(RUNS).where(RUNS.c.id == int(run_id))).one()
-    checksums = conn.execute(select(DATASETS.c.checksum).join(RUN_DATASETS, RUN_DATASETS.c.dataset_id == DATASETS.c.id)
-                             .where(RUN_DATASETS.c.run_id == int(run_id))).scalars().all()
-    key = run_key(row.kind, row.method, row.suite, row.task, row.seed, row.config, checksums)
+    collection = RUNS.alias("collection")
+    data = conn.execute(select(DATASETS.c.checksum, collection.c.key)
+                        .select_from(RUN_DATASETS.join(DATASETS, RUN_DATASETS.c.dataset_id == DATASETS.c.id)
+                                     .outerjoin(collection, collection.c.id == DATASETS.c.collect_run_id))
+                        .where(RUN_DATASETS.c.run_id == int(run_id))).all()
+    named = encoder_run(row.kind, row.config)
+    encoder_key = None if named is None else conn.execute(select(RUNS.c.key).where(RUNS.c.id == named)).scalar()
+    key = run_key(row.kind, row.method, row.suite, row.task, row.seed, row.config,
+                  [data_identity(checksum, collect_key) for checksum, collect_key in data], encoder_key)
     conn.execute(update(RUNS).where(RUNS.c.id == int(run_id)).values(key=key))
 
 
