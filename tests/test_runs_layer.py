@@ -208,7 +208,7 @@ def test_migration_0005_fills_the_keys_of_runs_made_before_it(tmp_path, url):
 
 def _lay_out_again(path) -> None:
     """Rewrite an HDF5 dataset with the same content in other bytes (its episodes written last to first),
-    as a collection made again by two workers that finish in another order does."""
+    as a collection made again does (its LZF-compressed frames come out in other bytes)."""
     import h5py
 
     other = path.with_name(path.name + ".relaid")

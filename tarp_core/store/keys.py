@@ -18,8 +18,9 @@ the id: a pretraining made again because its checkpoint was lost (a new id, the 
 encoder, so the transfers and probes of the first one still count as done.
 
 A dataset a tarp collection wrote stands as that collection's key, not as its bytes: a collection
-made again (another machine, a lost file) writes the same episodes, but HDF5 lays them out in the
-order its workers finish them, so the file's checksum differs from one collection to the next.
+made again (another machine, a lost file) writes the same episodes, but h5py's LZF filter compresses
+the same frames to other bytes each time (liblzf leaves its hash table uninitialised), so the file's
+checksum differs from one collection to the next.
 
 Changing what enters a key changes the key of every recorded run: it needs a migration that computes
 `runs.key` again (as 0005 and 0006 do), or the runs made before it are never found.
