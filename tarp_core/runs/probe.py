@@ -82,7 +82,7 @@ def run(spec: ProbeSpec, store, progress: ProgressFn = no_progress) -> Outcome:
     files = input_files(spec, store)
     status, run_id = "reused", None
     if spec.reuse:
-        run_id = finished_run(store, key(spec, store, files), lambda record: True)  # its output is metrics
+        run_id = finished_run(store, key(spec, store, files))  # its output is metrics
     if run_id is None:
         status = "done"
         run_id = _probe(spec, store, files, progress)

@@ -93,35 +93,14 @@ def spec_key(kind: str, method: Optional[str], suite: Optional[str], task: Optio
     from tarp_core.store import normalize_config
 
     config = normalize_config(config)
-    return run_key(kind, method, suite, task, seed, config, data_identities(files, store),
-                   encoder_key=_encoder_key(kind, config, store))
-
-
-def _encoder_key(kind: str, config: Dict, store) -> Optional[str]:
-    from tarp_core.errors import BadInput
-    from tarp_core.store.keys import encoder_run
-
-    named = encoder_run(kind, config)
-    if named is None or store is None:
-        return None
-    try:
-        return store.get_run(named).key
-    except BadInput:  # no such run: the key keeps the id; the run itself refuses it (tarp_core.encoders)
-        return None
-
-
-def data_identities(files: Iterable[str], store=None) -> List[str]:
-    """Each file's `data_identity`: the key of the collection the store says wrote it, else its checksum."""
-    from tarp_core.data.hdf5 import dataset_checksum
-    from tarp_core.store.keys import data_identity
-
     if store is None:
-        return [dataset_checksum(f) for f in files]
+        from tarp_core.data.hdf5 import dataset_checksum
+
+        return run_key(kind, method, suite, task, seed, config, [dataset_checksum(f) for f in files])
     from tarp_core.data.offline import register_datasets
 
-    records = [store.get_dataset(i) for i in register_datasets(store, list(files))]
-    return [data_identity(r.checksum, store.get_run(r.collect_run_id).key if r.collect_run_id else None)
-            for r in records]
+    identities, encoder_key = store.key_inputs(kind, config, register_datasets(store, list(files)))
+    return run_key(kind, method, suite, task, seed, config, identities, encoder_key)
 
 
 @dataclass
@@ -134,11 +113,14 @@ class Outcome:
     result: Any = None
 
 
-def finished_run(store, key: str, outputs_present) -> Optional[int]:
+def finished_run(store, key: str, outputs_present=None) -> Optional[int]:
     """The newest completed run with `key` whose output files are still here (`outputs_present(record)`);
-    a completed run whose files are gone does not count as done."""
+    a completed run whose files are gone does not count as done. Without `outputs_present` the run's
+    output is what the store holds (its metrics), so a completed run is done."""
     record = store.find_by_key(key, ("completed",))
-    return record.id if record is not None and outputs_present(record) else None
+    if record is None or (outputs_present is not None and not outputs_present(record)):
+        return None
+    return record.id
 
 
 def checkpoint_present(record) -> bool:

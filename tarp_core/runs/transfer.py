@@ -171,7 +171,7 @@ def _run(spec, store, progress, checked: Checked) -> List[Outcome]:
         for seed, this in keys(spec, store).items():
             # Its evaluation curve, in the store, is what a transfer gives: nothing reads a finished run's
             # agent file, so a completed run whose file is gone (another machine) is still done.
-            found = finished_run(store, this, lambda record: True)
+            found = finished_run(store, this)
             if found is not None:
                 outcomes[seed] = Outcome(found, "reused")
             elif algo != "ppo" and (unfinished := store.find_by_key(this, RESUMABLE_STATUSES)) is not None:

@@ -214,6 +214,12 @@ class Store:
         with self._engine.connect() as conn:
             return [RunRecord.from_row(row, cutoff) for row in conn.execute(query)]
 
+    def key_inputs(self, kind: str, config: Mapping, dataset_ids: Iterable[int]) -> Tuple[List[str], Optional[str]]:
+        """(the data identities, the encoder run's key) that a `kind` run with `config` reading these
+        datasets gets in its key, as the store keys it: for tarp_core.store.keys.run_key before the run exists."""
+        with self._engine.connect() as conn:
+            return _key_inputs(conn, kind, normalize_config(config), list(dataset_ids))
+
     def find_by_key(self, key: str, statuses: Sequence[str] = ("completed",)) -> Optional[RunRecord]:
         """The newest run with this key (tarp_core.store.keys.run_key) in one of `statuses` ("abandoned"
         included: a running run whose heartbeat stopped), or None."""
@@ -670,16 +676,23 @@ def _store_key(conn, run_id) -> None:
     """Set a run's key (tarp_core.store.keys) from its row, its datasets (whenever either changes) and
     the key of the encoder run its config names."""
     row = conn.execute(select(RUNS).where(RUNS.c.id == int(run_id))).one()
+    dataset_ids = conn.execute(select(RUN_DATASETS.c.dataset_id)
+                               .where(RUN_DATASETS.c.run_id == int(run_id))).scalars().all()
+    identities, encoder_key = _key_inputs(conn, row.kind, row.config, dataset_ids)
+    key = run_key(row.kind, row.method, row.suite, row.task, row.seed, row.config, identities, encoder_key)
+    conn.execute(update(RUNS).where(RUNS.c.id == int(run_id)).values(key=key))
+
+
+def _key_inputs(conn, kind: str, config, dataset_ids) -> Tuple[List[str], Optional[str]]:
+    """What a run's datasets and its encoder run stand as in its key (tarp_core.store.keys): each dataset's
+    data_identity (its collect run's key, else its checksum), and the key of the run config names."""
     collection = RUNS.alias("collection")
     data = conn.execute(select(DATASETS.c.checksum, collection.c.key)
-                        .select_from(RUN_DATASETS.join(DATASETS, RUN_DATASETS.c.dataset_id == DATASETS.c.id)
-                                     .outerjoin(collection, collection.c.id == DATASETS.c.collect_run_id))
-                        .where(RUN_DATASETS.c.run_id == int(run_id))).all()
-    named = encoder_run(row.kind, row.config)
+                        .select_from(DATASETS.outerjoin(collection, collection.c.id == DATASETS.c.collect_run_id))
+                        .where(DATASETS.c.id.in_([int(i) for i in dataset_ids]))).all() if dataset_ids else []
+    named = encoder_run(kind, config)
     encoder_key = None if named is None else conn.execute(select(RUNS.c.key).where(RUNS.c.id == named)).scalar()
-    key = run_key(row.kind, row.method, row.suite, row.task, row.seed, row.config,
-                  [data_identity(checksum, collect_key) for checksum, collect_key in data], encoder_key)
-    conn.execute(update(RUNS).where(RUNS.c.id == int(run_id)).values(key=key))
+    return [data_identity(checksum, collect_key) for checksum, collect_key in data], encoder_key
 
 
 def _conflict_insert(conn, table):
