@@ -93,17 +93,27 @@ def test_a_command_started_with_sigint_ignored_still_stops_on_sigint(tmp_path):
     import sys
 
     repo = Path(__file__).resolve().parents[1]
-    env = dict(os.environ, TARP_DB=f"sqlite:///{tmp_path / 'runs.db'}", MUJOCO_GL="egl",
+    # PYTHONFAULTHANDLER: a command that does not stop is sent SIGABRT, which prints every thread's stack.
+    env = dict(os.environ, TARP_DB=f"sqlite:///{tmp_path / 'runs.db'}", MUJOCO_GL="egl", PYTHONFAULTHANDLER="1",
                PYTHONPATH=str(repo) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     command = [sys.executable, "-m", "tarp_cli", "collect", "--tasks", "walk", "--policy", "random",
                "--episodes", "200", "--distractors", "none"]
-    process = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    stderr_path = tmp_path / "stderr.txt"  # a file, not a pipe nobody reads while the command runs
+    with open(stderr_path, "w") as stderr:
+        process = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=stderr,
+                                   preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
     try:
         assert _wait_for(lambda: list(tmp_path.rglob("*.h5.partial")) or process.poll() is not None, 120)
-        assert process.poll() is None, process.stderr.read().decode()[-2000:]
+        assert process.poll() is None, stderr_path.read_text()[-2000:]
         process.send_signal(signal.SIGINT)
-        assert process.wait(timeout=60) == 130
+        try:
+            code = process.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            process.send_signal(signal.SIGABRT)
+            process.wait(timeout=30)
+            pytest.fail("the command did not stop within 60 s of SIGINT; its threads' stacks:\n"
+                        + stderr_path.read_text()[-6000:])
+        assert code == 130, stderr_path.read_text()[-2000:]
     finally:
         if process.poll() is None:
             process.kill()
