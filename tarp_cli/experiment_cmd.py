@@ -23,7 +23,8 @@ def register(app: typer.Typer) -> None:
     app.add_typer(experiment_app, name="experiment")
 
 
-SCALE_HELP = "tiny (minutes; what the tests run), small (a few hours on 2 CPU cores) or paper (the paper's budgets)."
+SCALE_HELP = ("tiny (minutes; what the tests run), small (a few hours on 2 CPU cores), medium (a budget at which "
+              "methods separate: days on 2 CPU cores, resumable; the walker study) or paper (the paper's budgets).")
 
 
 def list_recipes(as_json: bool = typer.Option(False, "--json", help="Print the recipes as JSON.")):
