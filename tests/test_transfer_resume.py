@@ -1,6 +1,7 @@
 """Seed-batched transfers: a seed's run does not depend on its batch, and a transfer killed with SIGKILL
 continues from its last checkpoint to exactly the rows of an uninterrupted run."""
 
+import json
 import os
 import random
 import signal
@@ -94,8 +95,13 @@ def test_a_transfer_killed_with_sigkill_resumes_to_the_rows_of_an_uninterrupted_
     store = Store(f"sqlite:///{killed}/runs.db", abandoned_after_s=0.0)
     runs = store.list_runs(kind="transfer")
     assert [r.status for r in runs] == ["abandoned", "abandoned"]
-    resumed = resume([r.id for r in runs], store, str(killed))
-    assert sorted(resumed) == [r.id for r in runs]
+    # Resumed as a user would, in a fresh process like the uninterrupted run's (this test process has
+    # run hundreds of tests by now; its numerics need not match a new process's to the last bit).
+    command, env = _cli(killed, "--resume", ",".join(str(r.id) for r in runs), "--threads", "1", "--json")
+    env["TARP_ABANDONED_AFTER_S"] = "0"
+    resumed = subprocess.run(command, cwd=killed, env=env, capture_output=True, text=True, timeout=600)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert sorted(r["run_id"] for r in json.loads(resumed.stdout)) == [r.id for r in runs]
     reference = Store(f"sqlite:///{whole}/runs.db")
     for run, ref in zip(runs, reference.list_runs(kind="transfer")):
         assert store.get_run(run.id).status == "completed"
