@@ -12,6 +12,7 @@ from tarp_cli.context import get_store
 from rich.markup import escape
 
 from tarp_cli.progress import console, rich_progress
+from tarp_core.recipes.recipe import scale_abouts
 
 
 def register(app: typer.Typer) -> None:
@@ -23,8 +24,7 @@ def register(app: typer.Typer) -> None:
     app.add_typer(experiment_app, name="experiment")
 
 
-SCALE_HELP = ("tiny (minutes; what the tests run), small (a few hours on 2 CPU cores), medium (a budget at which "
-              "methods separate: days on 2 CPU cores, resumable; the walker study) or paper (the paper's budgets).")
+SCALE_HELP = "The budgets: " + "; ".join(f"{name} ({about})" for name, about in scale_abouts().items()) + "."
 
 
 def list_recipes(as_json: bool = typer.Option(False, "--json", help="Print the recipes as JSON.")):

@@ -8,6 +8,7 @@ import pytest
 from tarp_core.errors import BadInput
 from tarp_core.objectives import OBJECTIVES
 from tarp_core.recipes import SCALES, load_recipe, plan, recipe_names, run_recipe
+from tarp_core.recipes.recipe import scale_abouts
 from tarp_core.store import Store
 
 from helpers import run_tarp
@@ -169,6 +170,12 @@ def test_cli_refuses_an_unknown_recipe_and_scale(tmp_path):
     assert scale.returncode == 2 and "unknown scale 'huge'" in scale.stderr
     listed = tarp("experiment", "list", "--json")
     assert listed.returncode == 0 and '"probing-dmc"' in listed.stdout
+    helped = tarp("experiment", "run", "--help")  # every scale of scales.toml, with what it is for
+    assert helped.returncode == 0
+    text = " ".join(helped.stdout.replace("│", " ").split())
+    assert SCALES == ("tiny", "small", "medium", "paper")
+    for name, about in scale_abouts().items():
+        assert about and f"{name} ({about})" in text, name
 
 
 class _StopAtFirstTransfer(Exception):

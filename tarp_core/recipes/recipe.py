@@ -15,7 +15,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, Tuple
 from tarp_core.errors import BadInput, unknown
 
 RECIPES_DIR = Path(__file__).resolve().parent
-SCALES = ("tiny", "small", "medium", "paper")
+SCALES_FILE = RECIPES_DIR / "scales.toml"
 STAGES = ("expert", "collect", "pretrain", "transfer", "probe", "saliency")  # the order jobs run in
 SCRATCH = "scratch"  # a randomly initialised encoder
 BASELINES = (SCRATCH, "oracle", "policy-transfer")
@@ -53,14 +53,19 @@ class Recipe:
         """The budgets of one scale: scales.toml's, then this recipe's own overrides."""
         if scale not in SCALES:
             raise unknown("scale", scale, SCALES)
-        base = _read_toml(RECIPES_DIR / "scales.toml")
-        values = dict(base[scale], name=scale)
+        values = {k: v for k, v in _read_toml(SCALES_FILE)[scale].items() if k != "about"}
+        values["name"] = scale
         for key, value in self.raw.get("scales", {}).get(scale, {}).items():
             if key not in values:
                 raise BadInput(f"recipe {self.name}: [scales.{scale}] sets unknown budget {key!r}; "
                                f"known: {', '.join(sorted(values))}")
             values[key] = {**values[key], **value} if isinstance(values[key], dict) else value
         return values
+
+
+def scale_abouts() -> Dict[str, str]:
+    """Each scale (in scales.toml's order, smallest first) and what it is for."""
+    return {name: str(budget.get("about", "")) for name, budget in _read_toml(SCALES_FILE).items()}
 
 
 def recipe_names() -> List[str]:
@@ -104,6 +109,9 @@ def _read_toml(path: Path) -> Dict:
         return tomllib.loads(path.read_text())
     except tomllib.TOMLDecodeError as err:
         raise BadInput(f"recipe file {path} is not valid TOML: {err}") from None
+
+
+SCALES = tuple(scale_abouts())
 
 
 # ---- planning ------------------------------------------------------------------------------------
