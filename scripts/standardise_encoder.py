@@ -39,14 +39,15 @@ def main() -> None:
     loaded = load_analysis_input(Store(args.db), args.encoder, args.data)
     frame, first = episode_frames(loaded.data, range(0, len(loaded.data.episode_frames), args.every))
     features = encode_frames(loaded.encoder, loaded.data, frame, first)
-    mean, std = features.mean(0), features.std(0).clamp_min(1e-6)
+    spread = features.std(0)
+    mean, std = features.mean(0), spread.clamp_min(1e-6)
     encoder = loaded.encoder
     with torch.no_grad():  # (W x + b - mean) / std = (W / std) x + (b - mean) / std
         encoder.linear.weight.div_(std[:, None])
         encoder.linear.bias.sub_(mean).div_(std)
     save_encoder(args.out, encoder, f"{loaded.method}+std")
     print(f"{args.out}: {loaded.method} standardised on {len(frame)} frames of {len(loaded.files)} files "
-          f"(feature std before: median {features.std(0).median():.3f})")
+          f"(feature std before: median {spread.median():.3f})")
 
 
 if __name__ == "__main__":

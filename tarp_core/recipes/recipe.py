@@ -16,6 +16,7 @@ from tarp_core.errors import BadInput, unknown
 
 RECIPES_DIR = Path(__file__).resolve().parent
 SCALES_FILE = RECIPES_DIR / "scales.toml"
+ABOUT = "about"  # a scale's line for --help in scales.toml, not a budget
 STAGES = ("expert", "collect", "pretrain", "transfer", "probe", "saliency")  # the order jobs run in
 SCRATCH = "scratch"  # a randomly initialised encoder
 BASELINES = (SCRATCH, "oracle", "policy-transfer")
@@ -53,7 +54,7 @@ class Recipe:
         """The budgets of one scale: scales.toml's, then this recipe's own overrides."""
         if scale not in SCALES:
             raise unknown("scale", scale, SCALES)
-        values = {k: v for k, v in _read_toml(SCALES_FILE)[scale].items() if k != "about"}
+        values = {k: v for k, v in _read_toml(SCALES_FILE)[scale].items() if k != ABOUT}
         values["name"] = scale
         for key, value in self.raw.get("scales", {}).get(scale, {}).items():
             if key not in values:
@@ -65,7 +66,7 @@ class Recipe:
 
 def scale_abouts() -> Dict[str, str]:
     """Each scale (in scales.toml's order, smallest first) and what it is for."""
-    return {name: str(budget.get("about", "")) for name, budget in _read_toml(SCALES_FILE).items()}
+    return {name: str(budget.get(ABOUT, "")) for name, budget in _read_toml(SCALES_FILE).items()}
 
 
 def recipe_names() -> List[str]:
