@@ -11,6 +11,7 @@ import typer
 
 from tarp_cli.context import db_url_from_env, state
 from tarp_core.errors import BadInput
+from tarp_core.memory import keep_freed_memory
 
 
 class TarpTyper(typer.Typer):
@@ -78,6 +79,7 @@ def main_options(
 ):
     state.db_url = db or db_url_from_env()
     state.verbose = verbose
+    keep_freed_memory()  # before any command allocates its tensors (tarp_core/memory.py)
 
 
 def _register():

@@ -4,18 +4,15 @@ It mirrors the shared encoder (nets/encoder.py): a linear map from the input vec
 the encoder's last conv map (64 x 4 x 4), then transposed convs with kernel 3, stride 2
 and the encoder's channels in reverse (64 -> 32 -> 16 -> 8 -> out for 64x64 images),
 LeakyReLU between layers. The output is linear, in the [-1, 1] pixel scale of the
-encoder's input (see `to_unit_range`), so it is trained with a squared error.
+encoder's input (see `to_unit_range`), so it is trained with a squared error. Like the encoder it
+runs channels-last: its transposed convolutions take about half the time there on the CPU (oneDNN;
+docs/results.md, "The heavy paths"), and its output comes back in that layout.
 """
 
 import torch
 from torch import nn
 
-from tarp_core.nets.encoder import FINAL_MAP, conv_channels
-
-
-def to_unit_range(frames: torch.Tensor) -> torch.Tensor:
-    """uint8 pixels 0..255 -> float in [-1, 1], the scale the encoder sees and the decoder outputs."""
-    return frames.float() / 127.5 - 1.0
+from tarp_core.nets.encoder import FINAL_MAP, conv_channels, to_unit_range  # noqa: F401 - objectives import it here
 
 
 class ConvDecoder(nn.Module):
@@ -32,8 +29,8 @@ class ConvDecoder(nn.Module):
             layers.append(nn.ConvTranspose2d(a, b, kernel_size=3, stride=2, padding=1, output_padding=1))
             if i < len(widths) - 2:
                 layers.append(nn.LeakyReLU())
-        self.deconvs = nn.Sequential(*layers)
+        self.deconvs = nn.Sequential(*layers).to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         h = nn.functional.leaky_relu(self.linear(x)).view(-1, self.top, FINAL_MAP, FINAL_MAP)
-        return self.deconvs(h)
+        return self.deconvs(h.contiguous(memory_format=torch.channels_last))

@@ -64,11 +64,22 @@ class ConvEncoder(nn.Module):
                    latent=spec["latent"], frame_stack=spec["frame_stack"])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        # Channels-last convolutions run about 2x faster on the CPU (oneDNN); the layout change
-        # happens on the uint8 batch, before the float copy.
-        obs = obs.contiguous(memory_format=torch.channels_last)
-        if obs.dtype == torch.uint8:
-            x = obs.float().mul_(1 / 127.5).sub_(1.0)  # in place on the fresh float copy
-        else:
-            x = obs / 127.5 - 1.0
-        return self.linear(self.convs(x).flatten(1))
+        """Pixels 0..255 (uint8, or float in that scale) -> latent."""
+        return self.encode_unit(to_unit_range(obs) if obs.dtype == torch.uint8 else obs / 127.5 - 1.0)
+
+    def encode_unit(self, x: torch.Tensor) -> torch.Tensor:
+        """Frames already in [-1, 1] (`to_unit_range`) -> latent: for objectives that also need those
+        frames as float (a reconstruction target), so that a batch is converted once."""
+        return self.linear(self.convs(x.contiguous(memory_format=torch.channels_last)).flatten(1))
+
+
+def to_unit_range(frames: torch.Tensor) -> torch.Tensor:
+    """uint8 pixels 0..255 -> float32 in [-1, 1], the scale the encoder sees and decoders output.
+
+    Image batches `(B, C, H, W)` come back channels-last, the layout the convolutions run fastest in
+    on the CPU (oneDNN, about 2x): the layout changes on the uint8 batch, a quarter of the bytes,
+    then one float copy is scaled in place (measured the fastest way: docs/results.md, "The heavy
+    paths")."""
+    if frames.dim() == 4:
+        frames = frames.contiguous(memory_format=torch.channels_last)
+    return frames.float().mul_(1 / 127.5).sub_(1.0)  # in place on the fresh float copy

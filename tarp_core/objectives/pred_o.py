@@ -30,6 +30,7 @@ from typing import Dict, NamedTuple, Tuple
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from tarp_core.nets.decoder import ConvDecoder, to_unit_range
 from tarp_core.objectives.base import Objective
@@ -62,6 +63,7 @@ class Rollout(NamedTuple):
 
     recon: torch.Tensor    # (B, h, C, H, W) predicted newest frames of x_1..x_h, [-1, 1] scale
     target: torch.Tensor   # (B, h, C, H, W) the true ones
+    previous: torch.Tensor # (B, h, C, H, W) the newest frames of x_0..x_{h-1} (the copy-last baseline)
     kl: torch.Tensor       # (B, h) KL(posterior || prior) per step
     state: torch.Tensor    # (B, h, hidden) predictor outputs g_1..g_h
     mask: torch.Tensor     # (B, h) 1 where frame i exists in the episode
@@ -103,30 +105,33 @@ class PredO(Objective):
     def rollout(self, batch: Dict[str, torch.Tensor]) -> Rollout:
         seq = batch["obs_seq"]                                    # (B, h+1, stack*C, H, W) uint8
         b, steps = seq.shape[:2]
-        e = self.encoder(seq.flatten(0, 1)).view(b, steps, -1)    # (B, h+1, latent)
+        x = to_unit_range(seq.flatten(0, 1))                      # converted once, channels-last float
+        e = self.encoder.encode_unit(x).view(b, steps, -1)        # (B, h+1, latent)
         mean_q, log_var_q = self.posterior(e[:, 1:])
         mean_p, log_var_p = self.prior(e[:, :-1])
         z = reparameterise(mean_q, log_var_q)
         g, _ = self.predictor(torch.cat([e[:, :-1], z], -1))      # (B, h, hidden)
         recon = self.decoder(torch.cat([g, e[:, :-1]], -1).flatten(0, 1))
         recon = recon.view(b, steps - 1, *recon.shape[1:])
-        channels = self.info.channels
-        target = to_unit_range(seq[:, 1:, -channels:])
+        newest = x.unflatten(0, (b, steps))[:, :, -self.info.channels:]  # views of the encoder's input
         kl = gaussian_kl_between(mean_q, log_var_q, mean_p, log_var_p)
-        return Rollout(recon, target, kl, g, batch["mask_seq"])
+        return Rollout(recon, newest[:, 1:], newest[:, :-1], kl, g, batch["mask_seq"])
 
     @staticmethod
     def masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         return (x * mask).sum() / mask.sum().clamp(min=1)
 
+    @staticmethod
+    def frame_mse(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+        """Per-pixel squared error of (B, h, C, H, W) frames, per step: (B, h)."""
+        return F.mse_loss(a, b, reduction="none").mean((2, 3, 4))
+
     def video_loss(self, out: Rollout, batch) -> Tuple[torch.Tensor, Dict[str, float]]:
-        mse = self.masked_mean((out.recon - out.target).pow(2).flatten(2).mean(-1), out.mask)  # per pixel
-        kl = self.masked_mean(out.kl, out.mask)                                               # per step
+        mse = self.masked_mean(self.frame_mse(out.recon, out.target), out.mask)  # per pixel
+        kl = self.masked_mean(out.kl, out.mask)                                 # per step
         loss = mse + self.kl_weight.weighted(kl, dims=self.z_dim, pixels=out.target[0, 0].numel())
         with torch.no_grad():
-            channels = self.info.channels
-            previous = to_unit_range(batch["obs_seq"][:, :-1, -channels:])
-            copy_last = self.masked_mean((previous - out.target).pow(2).flatten(2).mean(-1), out.mask)
+            copy_last = self.masked_mean(self.frame_mse(out.previous, out.target), out.mask)
         return loss, {"pred/recon_mse": mse.item(), "pred/kl": kl.item(),
                       "pred/recon_mse_copy_last": copy_last.item(), **self.kl_weight.metrics(kl.item(), self.z_dim)}
 

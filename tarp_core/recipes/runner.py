@@ -297,8 +297,10 @@ def run_jobs(jobs: List[Job], inputs: List[Dict], context: Dict, progress: Progr
     Errors become failed JobResults (the jobs that need them are blocked); interruptions propagate."""
     import torch
 
+    from tarp_core.memory import keep_freed_memory
     from tarp_core.store import Store
 
+    keep_freed_memory()  # a pool worker or Ray task is a process of its own (tarp_core/memory.py)
     previous_threads = torch.get_num_threads()  # restored: in-process jobs share the caller's torch
     torch.set_num_threads(context["threads"])
     started = time.monotonic()
