@@ -1,6 +1,7 @@
 """Replay buffers: stacking by index matches the env's stacking; features round-trip."""
 
 import numpy as np
+import torch
 
 from tarp_core.rl.replay import FeatureReplay, FrameReplay
 
@@ -50,3 +51,20 @@ def test_feature_replay_keeps_members_apart():
     assert obs.shape == (2, 16, 1)
     assert (obs[1] - obs[0] == 100).all() and (next_obs[0] - obs[0] == 1).all()
     assert (reward[0] == obs[0][:, 0]).all() and (not_done == 1).all()
+
+
+def test_frame_replay_state_round_trips_through_single_frames_after_wrapping():
+    replay = FrameReplay(capacity=8, frame_shape=(3, 2, 2), frame_stack=3, action_dim=1)
+    replay.start_episode(_frame(0))
+    for t in range(1, 20):
+        replay.add(np.full(1, t, np.float32), float(t), t == 12, _frame(t))
+        if t == 12:
+            replay.start_episode(_frame(100))
+    state = replay.state_dict()
+    assert state["frames"].shape == (8, 3, 2, 2)  # checkpoints keep single frames, each slot's newest
+    again = FrameReplay(capacity=8, frame_shape=(3, 2, 2), frame_stack=3, action_dim=1)
+    again.load_state_dict(state)
+    for a, b in zip(replay.sample(32, np.random.default_rng(1)), again.sample(32, np.random.default_rng(1))):
+        assert (a == b).all()
+    obs = again.sample(64, np.random.default_rng(2))[0][0]
+    assert obs.is_contiguous(memory_format=torch.channels_last)  # the layout the encoder's convolutions take

@@ -64,13 +64,22 @@ class FeatureReplay:
 
 
 class FrameReplay:
-    """Image transitions of one agent. Slot i holds the newest frame after step i; a
-    stacked observation gathers the `frame_stack` newest frames of its own episode
-    (the episode's first frame repeats at its start, as the env's reset stacking does)."""
+    """Image transitions of one agent. Slot i holds the stacked observation whose newest frame came
+    after step i, its own episode's `frame_stack` newest frames (the episode's first frame repeats at
+    its start, as the env's reset stacking does), stored channels-last: (capacity, H, W, stack*C).
+
+    Stored whole, a sampled stack is already in the layout the encoder's convolutions take, so a batch
+    is one row gather; building it from single frames meant a uint8 layout change of every batch, twice
+    per update (about 3 ms each at batch 128: docs/results.md, "The heavy paths"). That costs
+    `frame_stack` times the memory of single frames; checkpoints keep single frames (`state_dict`)."""
 
     def __init__(self, capacity: int, frame_shape, frame_stack: int, action_dim: int, device="cpu"):
         self.capacity, self.frame_stack, self.device = capacity, frame_stack, torch.device(device)
-        self.frames = torch.zeros((capacity, *frame_shape), dtype=torch.uint8, device=self.device)
+        self.frame_shape = tuple(frame_shape)
+        c, h, w = self.frame_shape
+        # Uninitialised: a slot is read only once written, and the pages of a large buffer are then
+        # committed as it fills rather than all at the start.
+        self.stacks = torch.empty((capacity, h, w, frame_stack * c), dtype=torch.uint8, device=self.device)
         # Host-side bookkeeping (indices are computed on the host): numpy arrays.
         self.episode_start = np.zeros(capacity, np.int64)  # absolute slot counter of the episode's first frame
         self.has_next = np.zeros(capacity, bool)  # slot i is the start of a stored transition i -> i+1
@@ -82,7 +91,14 @@ class FrameReplay:
 
     def _put_frame(self, frame) -> int:
         slot = self._count % self.capacity
-        self.frames[slot] = _tensor(frame, self.device)
+        frame = _tensor(frame, self.device).permute(1, 2, 0)  # (H, W, C)
+        c = self.frame_shape[0]
+        if self._count == self._start:  # an episode's first frame fills its whole stack
+            self.stacks[slot] = frame.repeat(1, 1, self.frame_stack)
+        else:  # the previous stack, shifted by one frame
+            previous = self.stacks[(self._count - 1) % self.capacity]
+            self.stacks[slot, :, :, :-c] = previous[:, :, c:]
+            self.stacks[slot, :, :, -c:] = frame
         self.episode_start[slot] = self._start
         self.has_next[slot] = False
         self._count += 1
@@ -106,35 +122,42 @@ class FrameReplay:
         return int(self.has_next.sum()) if self._count < self.capacity else self.capacity - 1
 
     def state_dict(self) -> Dict:
-        """The filled part of the buffer and its counters (frames stay uint8)."""
+        """The filled part of the buffer and its counters; single uint8 frames (C, H, W), each stack's newest."""
         n = min(self._count, self.capacity)
-        return {"frames": self.frames[:n].cpu().clone(), "episode_start": self.episode_start[:n].copy(),
+        c = self.frame_shape[0]
+        frames = self.stacks[:n, :, :, -c:].permute(0, 3, 1, 2).contiguous()
+        return {"frames": frames.cpu(), "episode_start": self.episode_start[:n].copy(),
                 "has_next": self.has_next[:n].copy(), "action": self.action[:n].cpu().clone(),
                 "reward": self.reward[:n].cpu().clone(), "not_done": self.not_done[:n].cpu().clone(),
                 "count": self._count, "start": self._start}
 
     def load_state_dict(self, state: Dict) -> None:
-        n = len(state["frames"])
-        if n > self.capacity or tuple(state["frames"].shape[1:]) != tuple(self.frames.shape[1:]):
-            raise ValueError(f"a replay state of {n} frames shaped {tuple(state['frames'].shape[1:])} does not fit "
-                             f"a buffer of {self.capacity} frames shaped {tuple(self.frames.shape[1:])}")
-        self.frames[:n] = state["frames"].to(self.device)
+        frames = state["frames"]
+        n = len(frames)
+        if n > self.capacity or tuple(frames.shape[1:]) != self.frame_shape:
+            raise ValueError(f"a replay state of {n} frames shaped {tuple(frames.shape[1:])} does not fit "
+                             f"a buffer of {self.capacity} frames shaped {self.frame_shape}")
         self.episode_start[:n], self.has_next[:n] = state["episode_start"], state["has_next"]
         for k in ("action", "reward", "not_done"):
             getattr(self, k)[:n] = state[k].to(self.device)
         self._count, self._start = int(state["count"]), int(state["start"])
+        # Rebuild each slot's stack from the frames, oldest first (a stack may reach back past the
+        # oldest frame kept; such slots are never sampled, see `sample`).
+        frames = frames.to(self.device)
+        for absolute in range(max(0, self._count - n), self._count):
+            slot = absolute % self.capacity
+            start = int(self.episode_start[slot])
+            steps = [max(absolute + o, start) % self.capacity for o in range(-self.frame_stack + 1, 1)]
+            self.stacks[slot] = frames[steps].permute(2, 3, 0, 1).reshape(*self.stacks.shape[1:])
 
     def _stack(self, absolute: np.ndarray) -> torch.Tensor:
-        """Stacked frames (B, stack*C, H, W) ending at absolute frame counters."""
-        offsets = np.arange(-self.frame_stack + 1, 1)
-        start = self.episode_start[absolute % self.capacity]
-        steps = np.maximum(absolute[:, None] + offsets[None, :], start[:, None]) % self.capacity
-        frames = self.frames.index_select(0, torch.from_numpy(steps.reshape(-1)).to(self.device))
-        return frames.view(len(absolute), -1, *frames.shape[2:])
+        """Stacked frames (B, stack*C, H, W), channels-last, ending at absolute frame counters."""
+        slots = torch.from_numpy(absolute % self.capacity).to(self.device)
+        return self.stacks.index_select(0, slots).permute(0, 3, 1, 2)
 
     def sample(self, batch_size: int, rng: np.random.Generator):
         """(obs, action, reward, not_done, next_obs) with a member axis of 1; frames stay uint8."""
-        low = max(0, self._count - self.capacity + self.frame_stack)  # older frames may be overwritten
+        low = max(0, self._count - self.capacity + self.frame_stack)  # as when stacks were built from frames
         valid = None
         while valid is None or len(valid) < batch_size:
             draw = rng.integers(low, self._count - 1, batch_size * 2)
