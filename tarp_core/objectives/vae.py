@@ -59,7 +59,10 @@ class VAE(Objective):
         mse = F.mse_loss(recon, target)  # one fused kernel each way (a pow, a mean and their backward: 2.3x slower)
         kl = gaussian_kl(mean, log_var).mean()
         loss = mse + self.kl_weight.weighted(kl, dims=self.latent, pixels=target[0].numel())
-        with torch.no_grad():  # the squared error of the batch's mean image: its per-pixel variance
-            baseline = target.var(0, correction=0).mean()
+        with torch.no_grad():  # the squared error of the batch's mean image
+            # as a (B, pixels) matrix (a view of the channels-last batch): a reduction over the batch
+            # axis of the 4-d channels-last tensor is 2.6x slower, `var` 6.5x (docs/results.md)
+            flat = target.permute(0, 2, 3, 1).reshape(len(target), -1)
+            baseline = F.mse_loss(flat, flat.mean(0, keepdim=True).expand_as(flat))
         return loss, {"vae/recon_mse": mse.item(), "vae/kl": kl.item(),
                       "vae/recon_mse_batch_mean": baseline.item(), **self.kl_weight.metrics(kl.item(), self.latent)}
