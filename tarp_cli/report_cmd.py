@@ -15,18 +15,18 @@ METRICS = {"return": "eval/return", "success": "eval/success"}
 HELP = "\n\n".join((
     "Compare transferred representations, one row per method and target task.",
     "Columns: the return at the last step and the area under the learning curve divided by its "
-    "step span (so it reads as a mean return), each the mean over seeds with a 95% percentile "
-    "bootstrap interval. Seeds evaluated at different steps are interpolated onto the union of "
+    "step span (so it reads as a mean return), each the mean over seeds with a 95% Student-t "
+    "interval. Seeds evaluated at different steps are interpolated onto the union of "
     "their steps, within the span every seed covers. Completed runs only, unless "
     "--include-incomplete.",
     "--table aggregate: one row per suite and method over all its seeds and tasks, as rliable defines "
     "them: interquartile mean, mean and optimality gap of the final scores (each task divided by its "
     "reference return, see --normalise-by), with 95% stratified-bootstrap intervals (runs resampled within "
     "each task), and the env steps the mean curve took to reach --fraction of the best method's final value.",
-    "--at STEPS adds the return at those env steps (seeds interpolated there, a step past a run's last "
-    "evaluation missing for it); --reference METHOD compares every method with one (e.g. scratch): its "
-    "return divided by the reference's at each --at step, and the env steps its mean curve needs to reach "
-    "the reference's final return.",
+    "--at STEPS adds the return at those env steps: each seed's mean of its evaluations within +-10% of "
+    "the step (a seed with none there is missing at it); --reference METHOD compares every method with one "
+    "(e.g. scratch): its return divided by the reference's at each --at step (a t interval on the "
+    "log-ratio), and the env steps its mean curve needs to reach the reference's final return.",
     "--table cost: wall time and throughput of the selected runs, one row per run kind, method and size "
     "(the time a resumed run lay stopped is not counted).",
     "--html DIR writes DIR/index.html: every figure and table of the selected runs on one "
@@ -40,7 +40,7 @@ def register(app: typer.Typer) -> None:
         plot: Optional[str] = typer.Option(
             None, "--plot", metavar="KIND",
             help="Also draw a figure: 'transfer' writes one PNG per (suite, task), one curve per method, "
-                 "mean over seeds with a 95% bootstrap band; 'finetune' one PNG per (suite, task) with "
+                 "mean over seeds with a 95% Student-t band; 'finetune' one PNG per (suite, task) with "
                  "finetuned runs, frozen vs finetuned encoder per method; 'probe' a bar chart of the probe "
                  "runs (tarp probe) with their table; 'saliency' the saliency maps of the latest saliency run "
                  "of each method (or of --runs) side by side on the same frames; 'num-tasks', 'data-quality', "
@@ -56,15 +56,17 @@ def register(app: typer.Typer) -> None:
         at: Optional[str] = typer.Option(
             None, "--at", metavar="STEPS",
             help="For --table transfer: add each method's mean return at these env steps (comma list, e.g. "
-                 "100000,200000 or 100k,200k) with its 95% bootstrap interval and how many seeds reached the "
-                 "step; seeds are interpolated between evaluations, never extrapolated past their last one."),
+                 "100000,200000 or 100k,200k), with its 95% Student-t interval over seeds and how many seeds "
+                 "have a value there. A seed's value at STEP is the mean of its evaluations within +-10% of "
+                 "STEP (at 100000: those at 90000-110000); a seed with no evaluation there is missing at it."),
         reference: Optional[str] = typer.Option(
             None, "--reference", metavar="METHOD",
             help="Compare every method with METHOD (a method of the table, e.g. scratch): the env steps its "
                  "mean curve needs to reach METHOD's final return ('not reached by N' if it does not within "
                  "the steps all its seeds cover) and, with --at, "
-                 "its return / METHOD's at each step (ratio of means, 95% bootstrap interval over both's "
-                 "seeds). With --table aggregate: the env steps to METHOD's final normalised score."),
+                 "its return / METHOD's at each step (ratio of means, 95% t interval on the log-ratio over "
+                 "both's seeds; none when a mean is <= 0). With --table aggregate: the env steps to METHOD's "
+                 "final normalised score."),
         fraction: float = typer.Option(
             0.8, "--fraction", metavar="X",
             help="For --table aggregate: learning efficiency is the first env step at which a method's "
@@ -256,11 +258,9 @@ def _notes(result, written, include_incomplete: bool) -> list:
                      + ", ".join(f"{n} {s}" for s, n in sorted(left_out.items())) + hint)
     if result.references:
         notes.append(_reference_note(result.references.values()))
-    from tarp_core.report.milestones import describe_reference
+    from tarp_core.report.milestones import describe_at, describe_reference
 
-    target = describe_reference(result.rows)
-    if target:
-        notes.append(target)
+    notes += [line for line in (describe_at(result.rows), describe_reference(result.rows)) if line]
     notes += [f"wrote {path}" for path in written]
     return notes
 

@@ -1,4 +1,4 @@
-"""`tarp report`: bootstrap CIs, normalised AUC, curve alignment, tables, PNGs and the CLI, on a real
+"""`tarp report`: t intervals, normalised AUC, curve alignment, tables, PNGs and the CLI, on a real
 SQLite store filled with transfer runs whose numbers are worked out by hand below."""
 
 import csv
@@ -12,13 +12,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 from PIL import Image
+from scipy.stats import t as t_dist
 
 from tarp_core.errors import BadInput
 from tarp_core.report import (EVAL_KEY, format_csv, format_json, format_markdown, parse_run_ids,
                               plot_path, run_label, transfer_report, write_transfer_plots)
 from tarp_core.report.curves import SeedCurve, align, clean_series, legend_order
 from tarp_core.report.plots import DEFAULT_SIZE_PX, KNOWN_COLOURS, assign_colours
-from tarp_core.report.stats import bootstrap_ci, normalised_auc
+from tarp_core.report.stats import mean_ci, normalised_auc
 
 REPO = Path(__file__).resolve().parents[1]
 PYTHON = sys.executable
@@ -26,33 +27,17 @@ PYTHON = sys.executable
 
 # ---- statistics on plain arrays -----------------------------------------------------------------
 
-def test_bootstrap_ci_contains_mean_and_narrows_with_more_seeds():
+def test_mean_ci_is_the_student_t_interval_and_narrows_with_more_seeds():
     rng = np.random.default_rng(123)
     few, many = rng.normal(500, 80, size=3), rng.normal(500, 80, size=30)
     for samples in (few, many):
-        mean, lo, hi = bootstrap_ci(samples)
+        mean, lo, hi = mean_ci(samples)
+        half = t_dist.ppf(0.975, samples.size - 1) * samples.std(ddof=1) / np.sqrt(samples.size)
         assert mean == pytest.approx(samples.mean())
-        assert samples.min() <= lo <= mean <= hi <= samples.max()
-    width_few = np.subtract(*bootstrap_ci(few)[2:0:-1])
-    width_many = np.subtract(*bootstrap_ci(many)[2:0:-1])
+        assert (lo, hi) == (pytest.approx(mean - half), pytest.approx(mean + half))
+    width_few = np.subtract(*mean_ci(few)[2:0:-1])
+    width_many = np.subtract(*mean_ci(many)[2:0:-1])
     assert width_many < 0.7 * width_few
-    # percentile interval of the resampled means: for many seeds close to mean +- 1.96 * s / sqrt(n)
-    normal_half = 1.96 * many.std(ddof=0) / np.sqrt(many.size)
-    assert width_many / 2 == pytest.approx(normal_half, rel=0.15)
-
-
-def test_bootstrap_ci_is_reproducible_per_step_and_undefined_for_one_seed():
-    curves = np.array([[0.0, 10.0, 20.0], [0.0, 14.0, 30.0], [0.0, 12.0, 40.0]])
-    a, b = bootstrap_ci(curves), bootstrap_ci(curves)
-    for x, y in zip(a, b):
-        np.testing.assert_array_equal(x, y)
-    assert a.mean.shape == a.lo.shape == (3,)
-    np.testing.assert_allclose(a.mean, [0.0, 12.0, 30.0])
-    assert a.lo[0] == a.hi[0] == 0.0  # no spread at step 0
-    assert np.all(a.lo <= a.mean) and np.all(a.mean <= a.hi)
-    one = bootstrap_ci(np.array([[1.0, 2.0]]))
-    np.testing.assert_array_equal(one.mean, [1.0, 2.0])
-    assert np.isnan(one.lo).all() and np.isnan(one.hi).all()
 
 
 def test_normalised_auc_of_known_curves():
@@ -197,9 +182,11 @@ def test_report_rows_match_hand_computed_numbers(store):
         assert (row.first_step, row.last_step) == (0, 4000)
         assert row.return_last_mean == pytest.approx(np.mean(want["finals"]))
         assert row.auc_mean_return == pytest.approx(np.mean(want["aucs"]))
-        assert min(want["finals"]) <= row.return_last_ci_lo <= row.return_last_mean
-        assert row.return_last_mean <= row.return_last_ci_hi <= max(want["finals"])
-        assert min(want["aucs"]) <= row.auc_mean_return_ci_lo <= row.auc_mean_return_ci_hi <= max(want["aucs"])
+        # 95% Student-t intervals over the 3 seeds (sd 40 of the finals: +- 4.303 * 40 / sqrt(3) for tarp-bc)
+        for values, lo, hi in ((want["finals"], row.return_last_ci_lo, row.return_last_ci_hi),
+                               (want["aucs"], row.auc_mean_return_ci_lo, row.auc_mean_return_ci_hi)):
+            half = t_dist.ppf(0.975, 2) * np.std(values, ddof=1) / np.sqrt(3)
+            assert (lo, hi) == (pytest.approx(np.mean(values) - half), pytest.approx(np.mean(values) + half))
     assert rows["tarp-bc"].left_out == {}
     assert rows["atc"].left_out == {"running": 1}
     assert rows["scratch"].left_out == {"failed": 1}

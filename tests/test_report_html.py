@@ -123,7 +123,7 @@ def test_page_holds_every_figure_and_table_self_contained(page, store_url):
     assert not [a for a in parsed.attrs if re.match(r"\s*(https?:|//|file:)", a)]
     assert "url(" not in text and "@import" not in text
     cells = parsed.cells
-    assert "90.0 [80.0, 100.0]" in cells  # tarp-bc on run, the transfer table
+    assert "90.0 [65.2, 114.8]" in cells  # tarp-bc on run, the transfer table: 90 +- t(2) * 10 / sqrt(3)
     assert "0.900 [0.825, 0.975]" in cells and "0.550 [0.475, 0.625]" in cells  # IQM, aggregate table
     assert "tarp-bc (finetuned)" in cells and "tarp-bc (sqil)" in cells
     assert "probe/state_mse" in cells and "0.350" in cells[cells.index("probe/state_mse") + 2]  # (0.3 + 0.4) / 2

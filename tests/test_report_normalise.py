@@ -63,10 +63,11 @@ def test_the_markdown_table_keeps_three_decimals_of_normalised_scores_and_one_of
         return line.split("|")[5].strip()
 
     normalised = transfer_report(Store(store_url), suite="metaworld", normalise=True)
-    assert cell(normalised, "door-unlock", "atc") == "0.500 [0.250, 0.750]"  # seeds 0.25, 0.75; not "0.5 [0.2, 0.8]"
+    # seeds 0.25, 0.75: 0.5 +- t(1) * 0.354 / sqrt(2), t(1) = 12.71 (two seeds know little); not "0.5 [-2.7, 3.7]"
+    assert cell(normalised, "door-unlock", "atc") == "0.500 [-2.677, 3.677]"
     assert cell(normalised, ALL_TASKS, "atc").startswith("0.250")
     raw = transfer_report(Store(store_url), suite="metaworld")
-    assert cell(raw, "door-unlock", "atc") == "20.0 [10.0, 30.0]"
+    assert cell(raw, "door-unlock", "atc") == "20.0 [-107.1, 147.1]"
 
 
 def test_success_metric_and_cli_defaults_to_normalised_for_metaworld(store_url, tmp_path):

@@ -15,7 +15,7 @@ import pytest
 from tarp_core.errors import BadInput
 from tarp_core.report import build_aggregate_rows, format_csv, format_json, parse_steps, transfer_report
 from tarp_core.report.cost import cost_rows, union_seconds
-from tarp_core.report.stats import bootstrap_ci, ratio_ci
+from tarp_core.report.stats import mean_ci, ratio_ci
 from tarp_core.report.tables import table_cells
 from tarp_core.store import Store
 
@@ -136,12 +136,29 @@ def test_value_at_a_step_is_the_mean_over_seeds_with_its_interval(report):
     tarp = _at(rows["tarp-bc"], 100_000)
     assert (tarp.seeds, tarp.seeds_total) == (3, 3)
     assert tarp.mean == pytest.approx(140.0)
-    want = bootstrap_ci(np.array(TARP_BC))
+    want = mean_ci(np.array(TARP_BC))  # 140 +- t(2) * 10 / sqrt(3) = [115.2, 164.8]
     assert (tarp.ci_lo, tarp.ci_hi) == (pytest.approx(want.lo), pytest.approx(want.hi))
-    assert 130.0 <= tarp.ci_lo < 140.0 < tarp.ci_hi <= 150.0
+    assert tarp.ci_lo == pytest.approx(115.16, abs=0.01) and tarp.ci_hi == pytest.approx(164.84, abs=0.01)
     assert _at(rows["scratch"], 100_000).mean == pytest.approx(30.0)
-    # between evaluations (100k and 125k) each seed is interpolated: still linear, 1.1 x the 100k value
-    assert _at(rows["tarp-bc"], 110_000).mean == pytest.approx(154.0)
+    # 110k's window, [99k, 121k], holds one evaluation of each seed, 100k's: its value, not one interpolated
+    assert _at(rows["tarp-bc"], 110_000).mean == pytest.approx(140.0)
+
+
+def test_a_step_reads_the_mean_of_the_evaluations_within_10_percent_of_it(tmp_path):
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+    steps = list(range(0, 220_001, 10_000))
+    for seed, offset in enumerate((0.0, 6.0)):
+        # a zigzag: 60 at even tens of thousands, 40 at odd, so one evaluation is no read-out
+        _transfer(store, "atc", seed, steps, [offset + (60.0 if (s // 10_000) % 2 == 0 else 40.0) for s in steps])
+    _transfer(store, "atc", 2, [0, 50_000, 150_000], [0.0, 10.0, 99.0])  # nothing within 100k +- 10k
+    rows = {r.method: r for r in transfer_report(store, task="run", at_steps=[100_000, 200_000, 0]).rows}
+    at_100k, at_200k, at_0 = (_at(rows["atc"], s) for s in (100_000, 200_000, 0))
+    # 100k: 90k, 100k, 110k -> (40 + 60 + 40) / 3; 200k: 180k..220k -> (60 + 40 + 60 + 40 + 60) / 5
+    assert (at_100k.seeds, at_100k.seeds_total) == (2, 3)
+    assert at_100k.mean == pytest.approx((140.0 / 3 + 140.0 / 3 + 6.0) / 2)
+    assert at_200k.mean == pytest.approx(52.0 + 3.0) and at_200k.seeds == 2
+    assert at_0.seeds == 3 and at_0.mean == pytest.approx((60.0 + 66.0 + 0.0) / 3)  # a window of one step
+    store.close()
 
 
 def test_a_step_past_a_runs_last_evaluation_is_missing_for_that_run(report):
@@ -162,8 +179,10 @@ def test_ratio_to_the_reference_and_its_interval(report):
     true = 140.0 / 30.0
     assert tarp.ratio == pytest.approx(true)
     assert tarp.ratio_ci_lo < true < tarp.ratio_ci_hi
-    # resampled means stay inside the seeds' range on each side
-    assert 130.0 / 35.0 <= tarp.ratio_ci_lo and tarp.ratio_ci_hi <= 150.0 / 25.0
+    want = ratio_ci(np.array(TARP_BC), np.array(SCRATCH) / 2)  # scratch at 100k: half its final
+    assert (tarp.ratio_ci_lo, tarp.ratio_ci_hi) == (pytest.approx(want.lo), pytest.approx(want.hi))
+    # the t interval on the log-ratio reaches past the seeds' extreme ratios (130 / 35, 150 / 25)
+    assert tarp.ratio_ci_lo < 130.0 / 35.0 and tarp.ratio_ci_hi > 150.0 / 25.0
     assert tarp.ratio >= 2.0  # "is TARP-BC's return at 100k at least twice scratch's": yes
     assert _at(rows["vae"], 100_000).ratio == pytest.approx(20.0 / 30.0)
     assert _at(rows["scratch"], 100_000).ratio == 1.0 and _at(rows["scratch"], 100_000).ratio_ci_lo is None
@@ -177,8 +196,8 @@ def test_ratio_ci_on_plain_arrays():
     ratio, lo, hi = ratio_ci(num, den)
     assert ratio == pytest.approx(num.mean() / den.mean())
     assert lo < 2.0 < hi and hi - lo < 0.3  # contains the true ratio, and is narrow for 20 seeds
-    assert ratio_ci(num, [0.0, 0.0]) == (None, None, None)  # a ratio to nothing means nothing
-    assert ratio_ci(num, [5.0])[1:] == (None, None)
+    assert all(np.isnan(ratio_ci(num, [0.0, 0.0])))  # a ratio to nothing means nothing
+    assert np.isnan(ratio_ci(num, [5.0]).lo)  # one seed of the reference: its spread is unknown
 
 
 def test_steps_to_reach_the_references_final_return(report):
@@ -321,6 +340,7 @@ def test_cli_transfer_at_and_reference_json_and_table(store_url, tmp_path):
     assert done.returncode == 0, done.stderr
     doc = json.loads(done.stdout)
     assert doc["filters"]["at"] == [100_000, 200_000] and doc["filters"]["reference"] == "scratch"
+    assert doc["filters"]["at_window_percent"] == 10
     tarp = next(r for r in doc["rows"] if r["method"] == "tarp-bc")
     assert tarp["return_at_200000_mean"] == pytest.approx(280.0) and tarp["ratio_at_200000"] == pytest.approx(280 / 60)
     text = _tarp("--db", store_url, "report", "--task", "run", "--at", "100000", "--reference", "scratch",
@@ -328,6 +348,9 @@ def test_cli_transfer_at_and_reference_json_and_table(store_url, tmp_path):
     assert text.returncode == 0, text.stderr
     assert "not reached" in text.stdout and "(3/3)" in text.stdout
     assert "scratch's final return (mean over seeds at its last common step): dmc/run 60.0 at 200,000" in text.stdout
+    assert ("--at columns: each seed's window mean of evaluations within ±10% of each step (100,000: "
+            "90,000-110,000), then the mean over those seeds with a 95% Student-t interval, ratios a t "
+            "interval on the log-ratio") in text.stdout
 
 
 def test_cli_aggregate_reference_and_html(store_url, tmp_path):
@@ -341,6 +364,7 @@ def test_cli_aggregate_reference_and_html(store_url, tmp_path):
     assert page.returncode == 0, page.stderr
     html = (tmp_path / "page" / "index.html").read_text()
     assert "return @ 100,000 / scratch&#x27;s [95% CI]" in html and "not reached" in html
+    assert "window mean of evaluations within ±10% of each step" in html
     assert "env steps to scratch&#x27;s final score" in html  # the aggregate table's column
 
 

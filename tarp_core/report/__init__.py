@@ -7,12 +7,13 @@
     rows = build_aggregate_rows(report.groups, fraction=0.8)      # IQM, mean, optimality gap
     write_html_report(store, "out/")                              # one self-contained page
 
-Modules: `curves` (read and align curves), `stats` (bootstrap CI, normalised AUC), `aggregate`
+Modules: `curves` (read and align curves), `stats` (t intervals of means and ratios over seeds,
+normalised AUC), `coverage` (how often those intervals cover the truth, simulated), `aggregate`
 (rliable's IQM, optimality gap, stratified bootstrap; steps to X%), `aggregate_table` (its rows),
 `style` (the paper's palette), `plots` (PNG), `tables` (rows and their csv/json/markdown forms),
 `normalise` (scores / a fixed reference per task: the expert's return, or the best run), `milestones`
-(the return at chosen env steps and the comparison with a reference method), `cost` (wall time and
-throughput per run kind), `html` (the one-page report).
+(the return at chosen env steps, window means, and the comparison with a reference method), `cost`
+(wall time and throughput per run kind), `html` (the one-page report).
 """
 
 import re
@@ -27,11 +28,11 @@ from tarp_core.report.aggregate_table import (AggregateRow, aggregate_cells, bui
                                               format_aggregate_markdown)
 from tarp_core.report.curves import (EVAL_KEY, CurveGroup, align, collect_transfer_curves,
                                      describe_filters, parse_run_ids, run_label)
-from tarp_core.report.milestones import add_study_columns, parse_steps
+from tarp_core.report.milestones import WINDOW_PERCENT, add_study_columns, parse_steps
 from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, reference_kind, references
 from tarp_core.report.normalise import normalise as normalise_curves
 from tarp_core.report.plots import CURVE_STATISTIC, plot_finetune, plot_transfer
-from tarp_core.report.stats import bootstrap_ci, normalised_auc
+from tarp_core.report.stats import mean_ci, normalised_auc, ratio_ci
 from tarp_core.report.tables import (ReportRow, build_rows, describe_status_counts, format_csv,
                                      format_json, format_markdown, status_counts, table_cells)
 
@@ -40,7 +41,7 @@ SUCCESS_KEY = "eval/success"  # logged by transfer runs on suites whose envs rep
 
 __all__ = [
     "TransferReport", "transfer_report", "write_transfer_plots", "plot_path", "EVAL_KEY",
-    "CurveGroup", "ReportRow", "align", "bootstrap_ci", "normalised_auc", "collect_transfer_curves",
+    "CurveGroup", "ReportRow", "align", "mean_ci", "ratio_ci", "normalised_auc", "collect_transfer_curves",
     "parse_run_ids", "run_label", "build_rows", "table_cells", "format_csv", "format_json",
     "format_markdown", "describe_status_counts", "AggregateRow", "build_aggregate_rows", "aggregate_cells",
     "format_aggregate_csv", "format_aggregate_json", "format_aggregate_markdown", "write_finetune_plots",
@@ -117,7 +118,8 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
                                    "include_incomplete": include_incomplete, "metric": metric,
                                    "normalised": bool(normalise),
                                    "normalised_by": reference_kind(refs.values()) if normalise else None,
-                                   "at": list(at_steps), "reference": reference},
+                                   "at": list(at_steps), "reference": reference,
+                                   "at_window_percent": WINDOW_PERCENT if at_steps else None},
                           best={f"{s}/{t}": r.value for (s, t), r in refs.items()},
                           references={f"{s}/{t}": r for (s, t), r in refs.items()})
 

@@ -18,8 +18,8 @@ from typing import Callable, List, NamedTuple, Optional, Sequence
 
 import numpy as np
 
-from tarp_core.report.stats import DEFAULT_RESAMPLES, DEFAULT_RNG_SEED
-
+DEFAULT_RESAMPLES = 2000
+DEFAULT_RNG_SEED = 0  # fixed, so the same runs always give the same interval
 IQM_CUT = 0.25
 GAMMA = 1.0
 

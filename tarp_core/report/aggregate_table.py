@@ -18,12 +18,11 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from tarp_core.report.aggregate import (iqm_of, mean_of, optimality_gap_of, steps_to_fraction, steps_to_value,
-                                        stratified_bootstrap)
+from tarp_core.report.aggregate import (DEFAULT_RESAMPLES, DEFAULT_RNG_SEED, iqm_of, mean_of, optimality_gap_of,
+                                        steps_to_fraction, steps_to_value, stratified_bootstrap)
 from tarp_core.report.curves import CurveGroup, align, check_reference, label_key
 from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, best_references, reference_kind
 from tarp_core.report.normalise import normalise as normalise_curves
-from tarp_core.report.stats import DEFAULT_RESAMPLES, DEFAULT_RNG_SEED
 from tarp_core.report.tables import digits_for, fmt_ci, markdown_table, records_csv
 
 DEFAULT_FRACTION = 0.8

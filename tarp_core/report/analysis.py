@@ -14,7 +14,7 @@ import numpy as np
 
 from tarp_core.errors import BadInput
 from tarp_core.report.plots import assign_colours, legend_order
-from tarp_core.report.stats import bootstrap_ci
+from tarp_core.report.stats import mean_ci
 
 PROBE_KIND = "probe"
 COMPLETED = "completed"
@@ -33,7 +33,7 @@ MAX_SALIENCY_FRAMES = 6
 
 @dataclass
 class ProbeRow:
-    """The probes of one method on one target: mean over runs (seeds) and its 95% bootstrap CI."""
+    """The probes of one method on one target: mean over runs (seeds) and its 95% Student-t interval."""
 
     suite: Optional[str]
     method: str
@@ -88,7 +88,7 @@ def probe_rows(store, run_ids: Optional[Sequence[int]] = None, suite: Optional[s
     rows = []
     for (row_suite, method, target), found in groups.items():
         ids, values, chances, seen = zip(*found)
-        band = bootstrap_ci(np.array(values))
+        band = mean_ci(np.array(values))
         rows.append(ProbeRow(row_suite, method, target, PROBE_METRICS[target][0], float(band.mean),
                              float(band.lo), float(band.hi), len(found), list(ids), list(values),
                              _mean_of_known(chances), _mean_of_known(seen)))

@@ -128,14 +128,6 @@ def interpolate(curve: SeedCurve, steps) -> np.ndarray:
     return np.interp(np.asarray(steps, dtype=np.float64), curve.steps, curve.values)
 
 
-def value_at(curve: SeedCurve, step: float) -> Optional[float]:
-    """The curve's value at `step`, interpolated between its evaluations; None outside its span
-    (before its first or after its last evaluation)."""
-    if step < curve.steps[0] or step > curve.steps[-1]:
-        return None
-    return float(interpolate(curve, [step])[0])
-
-
 def parse_run_ids(text: Optional[str]) -> Optional[list]:
     """`"1,2,3"` -> [1, 2, 3]; None or blank -> None. Anything else is BadInput."""
     if text is None or not text.strip():

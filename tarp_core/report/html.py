@@ -107,7 +107,7 @@ def render_page(title: str, meta: Sequence[str], sections: Sequence[Section]) ->
 def _transfer_sections(store, tmp: Path, filters: dict, fraction: float, at_steps: Sequence[int] = (),
                        reference: Optional[str] = None) -> List[Section]:
     from tarp_core.report import transfer_report, write_finetune_plots, write_transfer_plots
-    from tarp_core.report.milestones import add_study_columns, describe_reference
+    from tarp_core.report.milestones import add_study_columns, describe_at, describe_reference
 
     metric = filters.get("metric", EVAL_KEY)
     filters = {k: filters.get(k) for k in ("suite", "task", "run_ids", "include_incomplete", "metric", "variants")}
@@ -124,7 +124,7 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float, at_step
         s = Section(f"Transfer: {suite} / {task}",
                     f"Evaluation {what} of a policy trained on {task} with each method's frozen representation "
                     "(finetuned and other downstream algorithms as their own lines): mean over seeds with a 95% "
-                    "bootstrap band; the table gives the value at the last step every seed reached and the area "
+                    "Student-t band; the table gives the value at the last step every seed reached and the area "
                     "under the curve divided by its step span.")
         png = plots.get(f"transfer-{_slug(suite)}-{_slug(task)}.png")
         if png:
@@ -132,9 +132,9 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float, at_step
         pair_rows = [r for r in report.rows if (r.suite, r.task) == (suite, task)]
         titles, body = table_cells(pair_rows, metric)
         s.table(titles, body, numeric_columns(titles))
-        target = describe_reference(pair_rows)
-        if target:
-            s.note(target)
+        for line in (describe_at(pair_rows), describe_reference(pair_rows)):
+            if line:
+                s.note(line)
         sections.append(s)
 
     multi = sorted({g.suite for g in report.groups} - {None})
@@ -145,7 +145,7 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float, at_step
                                reference=reference)
         s = Section(f"Mean over tasks: {suite}",
                     "Each task's curves divided by its reference return, then averaged over the tasks per seed "
-                    "(seeds need a run on every task); mean over seeds with a 95% bootstrap band. References: "
+                    "(seeds need a run on every task); mean over seeds with a 95% Student-t band. References: "
                     + "; ".join(r.describe() for _, r in sorted(norm.references.items())) + ".")
         for png in write_transfer_plots(norm, out=tmp / f"mean-{_slug(suite)}"):
             if _slug(ALL_TASKS) in png.name:
@@ -175,7 +175,7 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float, at_step
     if any(g.finetune and g.curves for g in report.groups):
         s = Section("Frozen vs finetuned encoders",
                     "Per method with finetuned runs: the frozen encoder (solid) against the encoder finetuned "
-                    "with the downstream policy (dashed); mean over seeds with a 95% bootstrap band.")
+                    "with the downstream policy (dashed); mean over seeds with a 95% Student-t band.")
         for png in write_finetune_plots(report, out=tmp / "finetune"):
             s.figure(png, png.stem.replace("finetune-", "").replace("-", " / ", 1))
         sections.append(s)
@@ -197,7 +197,7 @@ def _analysis_sections(store, tmp: Path, filters: dict) -> List[Section]:
                     "A probe network trained on each encoder's frozen features over held-out episodes: the "
                     "normalised MSE of regressing the true state (1 = predicting the mean), and the accuracy of "
                     "classifying the background video against chance and the ceiling (the share of held-out "
-                    "frames whose video training showed); mean over seeds with a 95% bootstrap interval.")
+                    "frames whose video training showed); mean over seeds with a 95% Student-t interval.")
         try:
             rows = analysis.probe_rows(store, run_ids=filters.get("probe_ids"), suite=filters.get("suite"))
             s.figure(analysis.plot_probe(rows, tmp / "probe.png"), "probe results per method")

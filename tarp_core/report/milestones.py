@@ -1,16 +1,18 @@
 """The transfer table's study columns: each method's return at chosen env steps (--at), and how it
 compares with a reference method such as scratch (--reference).
 
-- At a step, a seed's value is its curve interpolated there (curves.value_at); a step before a seed's
-  first or after its last evaluation is missing for that seed, never extrapolated. The mean is over
-  the seeds that reached the step, with a 95% percentile-bootstrap interval (stats.bootstrap_ci), and
-  the row says how many of its seeds that is.
+- At a step, a seed's value is the mean of its evaluations within +-10% of the step (window_mean: at
+  100,000 those at 90,000-110,000), since one evaluation is a noisy read-out (issue 33: scratch returned
+  63, 52 and 69.6 at 180k, 190k and 200k). A seed with no evaluation in the window is missing there.
+  The mean is over the seeds that have one, with a 95% Student-t interval (stats.mean_ci), and the row
+  says how many of its seeds that is.
 - Against the reference: the ratio of the row's mean at each step to the reference's mean at the same
-  step on the same (suite, task), its interval resampling the seeds of both (stats.ratio_ci); and the
-  first evaluation step at which the row's mean-over-seeds curve (aggregate_table.mean_curve) reaches
-  the reference's final mean return (the transfer table's "return @ last step" of the reference). The
-  mean curve spans the steps all the row's seeds cover, so "not reached by N" names where that ends.
-  Like the aggregate table's steps to X%, that step is read off the mean curve and has no interval.
+  step on the same (suite, task), with a t interval on the log-ratio over both groups' seeds
+  (stats.ratio_ci; none when a mean is <= 0); and the first evaluation step at which the row's
+  mean-over-seeds curve (aggregate_table.mean_curve) reaches the reference's final mean return (the
+  transfer table's "return @ last step" of the reference). The mean curve spans the steps all the row's
+  seeds cover, so "not reached by N" names where that ends. Like the aggregate table's steps to X%,
+  that step is read off the mean curve and has no interval.
 """
 
 from dataclasses import dataclass
@@ -21,8 +23,11 @@ import numpy as np
 from tarp_core.errors import BadInput
 from tarp_core.report.aggregate import steps_to_value
 from tarp_core.report.aggregate_table import mean_curve
-from tarp_core.report.curves import CurveGroup, check_reference, value_at
-from tarp_core.report.stats import DEFAULT_RESAMPLES, DEFAULT_RNG_SEED, bootstrap_ci, ratio_ci
+from tarp_core.report.curves import CurveGroup, SeedCurve, check_reference
+from tarp_core.report.stats import mean_ci, ratio_ci
+from tarp_core.report.tables import fmt_steps
+
+WINDOW_PERCENT = 10  # --at STEP reads each seed's evaluations within +-10% of STEP
 
 
 @dataclass
@@ -30,12 +35,12 @@ class AtStep:
     """A row's value at one env step, and its ratio to the reference method's value there."""
 
     step: int
-    seeds: int                 # seeds whose curve spans the step
+    seeds: int                 # seeds with an evaluation in the step's window
     seeds_total: int           # seeds of the row
     mean: Optional[float] = None
     ci_lo: Optional[float] = None
     ci_hi: Optional[float] = None
-    ratio: Optional[float] = None  # mean / the reference's mean (None: no reference, or it is not positive)
+    ratio: Optional[float] = None  # mean / the reference's mean (None: no reference, or its mean is <= 0)
     ratio_ci_lo: Optional[float] = None
     ratio_ci_hi: Optional[float] = None
 
@@ -60,9 +65,22 @@ def parse_steps(text: Optional[str], option: str = "--at") -> list:
     return sorted(steps)
 
 
+def window(step: float, percent: float = WINDOW_PERCENT) -> tuple:
+    """(first, last) env step of the window around `step`, both included: 100000 -> (90000, 110000)."""
+    # Whole percentages keep the bounds exact for whole steps (100000 * 1.1 is 110000.00000000001).
+    return step * (100 - percent) / 100, step * (100 + percent) / 100
+
+
+def window_mean(curve: SeedCurve, step: float) -> Optional[float]:
+    """The mean of the curve's evaluations inside window(step); None when it has none there."""
+    first, last = window(step)
+    inside = (curve.steps >= first) & (curve.steps <= last)
+    return float(curve.values[inside].mean()) if inside.any() else None
+
+
 def seed_values(group: CurveGroup, step: float) -> np.ndarray:
-    """The values at `step` of the group's seeds that reached it."""
-    found = [value_at(c, step) for c in group.curves]
+    """The window means at `step` of the group's seeds that have an evaluation in its window."""
+    found = [window_mean(c, step) for c in group.curves]
     return np.array([v for v in found if v is not None], dtype=np.float64)
 
 
@@ -71,20 +89,18 @@ def _num(x) -> Optional[float]:
 
 
 def at_steps(group: CurveGroup, steps: Sequence[int], reference: Optional[CurveGroup] = None,
-             confidence: float = 0.95, n_resamples: int = DEFAULT_RESAMPLES,
-             seed: int = DEFAULT_RNG_SEED) -> list:
+             confidence: float = 0.95) -> list:
     """One AtStep per step; ratios only when `reference` (another group on the same task) is given."""
     out = []
     for step in steps:
         values = seed_values(group, step)
         at = AtStep(int(step), seeds=int(values.size), seeds_total=len(group.curves))
         if values.size:
-            mean, lo, hi = bootstrap_ci(values, confidence, n_resamples, seed)
-            at.mean, at.ci_lo, at.ci_hi = _num(mean), _num(lo), _num(hi)
+            at.mean, at.ci_lo, at.ci_hi = map(_num, mean_ci(values, confidence))
         if reference is not None and reference is not group and values.size:
             base = seed_values(reference, step)
             if base.size:
-                at.ratio, at.ratio_ci_lo, at.ratio_ci_hi = ratio_ci(values, base, confidence, n_resamples, seed)
+                at.ratio, at.ratio_ci_lo, at.ratio_ci_hi = map(_num, ratio_ci(values, base, confidence))
         elif reference is group and values.size:
             at.ratio = 1.0  # the reference against itself: exactly 1, no interval
         out.append(at)
@@ -99,8 +115,7 @@ def steps_to_reach(group: CurveGroup, target: Optional[float]) -> tuple:
 
 
 def add_study_columns(rows: Sequence, groups: Sequence[CurveGroup], steps: Sequence[int] = (),
-                      reference: Optional[str] = None, confidence: float = 0.95,
-                      n_resamples: int = DEFAULT_RESAMPLES, seed: int = DEFAULT_RNG_SEED) -> None:
+                      reference: Optional[str] = None, confidence: float = 0.95) -> None:
     """Fill the --at and --reference fields of the report rows (tables.ReportRow), which correspond
     one to one to `groups`. The reference is looked up per (suite, task); a task without it leaves
     the reference fields of its rows empty."""
@@ -109,7 +124,7 @@ def add_study_columns(rows: Sequence, groups: Sequence[CurveGroup], steps: Seque
     refs = {(g.suite, g.task): g for g in groups if reference is not None and g.label == reference and g.curves}
     for row, group in zip(rows, groups):
         ref = refs.get((group.suite, group.task))
-        row.at = at_steps(group, steps, ref, confidence, n_resamples, seed)
+        row.at = at_steps(group, steps, ref, confidence)
         if reference is None:
             continue
         row.reference_method = reference
@@ -132,3 +147,16 @@ def describe_reference(rows: Sequence) -> Optional[str]:
     method = next(r.reference_method for r in rows if r.reference_method)
     return f"{method}'s final return (mean over seeds at its last common step): " + "; ".join(
         f"{s}/{t} {value:.1f} at {step:,}" for s, t, value, step in targets)
+
+
+def describe_at(rows: Sequence) -> Optional[str]:
+    """The table's note on its --at columns (None without them): how a seed's value at a step is read,
+    each step's window, and which intervals the columns give."""
+    steps = [a.step for a in rows[0].at] if rows else []
+    if not steps:
+        return None
+    spans = "; ".join(f"{s:,}: " + "-".join(fmt_steps(b) for b in window(s)) for s in steps)
+    ratio = (", ratios a t interval on the log-ratio (Welch df; none where a mean is <= 0)"
+             if any(r.reference_method for r in rows) else "")
+    return (f"--at columns: each seed's window mean of evaluations within ±{WINDOW_PERCENT}% of each step "
+            f"({spans}), then the mean over those seeds with a 95% Student-t interval{ratio}")

@@ -2,7 +2,7 @@
 
 Colours, line styles and method order come from style.py (the paper's figure style): one colour per
 method, a finetuned variant dashed, another downstream algorithm dotted; mean over seeds with a 95%
-bootstrap band.
+Student-t band at each step (stats.mean_ci).
 """
 
 import math
@@ -17,13 +17,13 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import FuncFormatter
 
 from tarp_core.report.curves import CurveGroup, align
-from tarp_core.report.stats import DEFAULT_RESAMPLES, DEFAULT_RNG_SEED, bootstrap_ci
+from tarp_core.report.stats import mean_ci
 # Re-exported: the palette's old home was this module.
 from tarp_core.report.style import (BAND_ALPHA, DEFAULT_DPI, DEFAULT_SIZE_PX, KNOWN_COLOURS,  # noqa: F401
                                     LINE_WIDTH, SPARE_COLOURS, assign_colours, label_key, legend_order,
                                     line_style, split_label, steps_formatter, style_axes, variant_label)
 
-CURVE_STATISTIC = "(mean over seeds, 95% bootstrap CI)"  # the y label's second line (one overflows the height)
+CURVE_STATISTIC = "(mean over seeds, 95% t interval)"  # the y label's second line (one overflows the height)
 DEFAULT_YLABEL = f"return\n{CURVE_STATISTIC}"
 
 
@@ -39,13 +39,12 @@ class PlotCurve:
     seeds: int
 
 
-def plot_curve(group: CurveGroup, confidence: float = 0.95, n_resamples: int = DEFAULT_RESAMPLES,
-               seed: int = DEFAULT_RNG_SEED) -> Optional[PlotCurve]:
-    """The mean curve and bootstrap band of one group, or None if it has nothing to draw."""
+def plot_curve(group: CurveGroup, confidence: float = 0.95) -> Optional[PlotCurve]:
+    """The mean curve and t band of one group, or None if it has nothing to draw."""
     aligned = align(group.curves)
     if aligned.grid.size == 0:
         return None
-    band = bootstrap_ci(aligned.values, confidence, n_resamples, seed)
+    band = mean_ci(aligned.values, confidence)
     return PlotCurve(group.label, aligned.grid, band.mean, band.lo, band.hi, len(group.curves))
 
 

@@ -1,85 +1,101 @@
-"""Aggregate statistics over seeds: percentile-bootstrap confidence intervals (of a mean, and of a ratio
-of two groups' means) and normalised AUC."""
+"""Statistics over seeds: confidence intervals of a mean and of a ratio of two groups' means, and the
+normalised AUC.
+
+Studies here have 3-10 seeds, too few for a percentile bootstrap: the resampled means of 3 values never
+leave the values' own range, so its interval is far narrower than the truth allows (issue 33: scratch's
+3 seeds at 100k gave [35.1, 49.6], exactly their minimum and maximum). The intervals below are t-based
+instead and hold near their nominal coverage from n = 3 (tests/test_intervals.py simulates it;
+docs/results.md has the table):
+
+- a mean over seeds: Student-t, mean +- t(n-1) * s / sqrt(n);
+- a ratio of two independent groups' means: a t interval on the log-ratio, exponentiated. By the delta
+  method var(log mean) ~ s^2 / (n * mean^2) on each side; the degrees of freedom are Welch-Satterthwaite's.
+  The log keeps the interval positive and asymmetric, as a ratio's is.
+
+rliable's stratified bootstrap of IQM and optimality gap over many runs and tasks is aggregate.py's.
+"""
 
 from typing import NamedTuple
 
 import numpy as np
-
-DEFAULT_RESAMPLES = 2000
-DEFAULT_RNG_SEED = 0  # fixed, so the same runs always give the same band
+from scipy import stats as scipy_stats
 
 
 class MeanCI(NamedTuple):
-    """Mean over seeds and the bootstrap interval around it (NaN bounds when it is undefined)."""
+    """Mean over seeds and the interval around it (NaN bounds when it is undefined)."""
 
     mean: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
 
 
-def bootstrap_ci(samples, confidence: float = 0.95, n_resamples: int = DEFAULT_RESAMPLES,
-                 seed: int = DEFAULT_RNG_SEED) -> MeanCI:
-    """Mean over axis 0 (the seeds) with a percentile-bootstrap interval.
+class RatioCI(NamedTuple):
+    """mean(numerator) / mean(denominator) and its interval (NaN where undefined, see ratio_ci)."""
 
-    `samples` is `(n_seeds,)` or `(n_seeds, n_steps)`. Seeds are resampled with replacement
-    `n_resamples` times; the interval is the (1-c)/2 and (1+c)/2 percentiles of the resampled means.
-    With a single seed there is nothing to resample and the bounds are NaN.
-    """
-    samples = np.asarray(samples, dtype=np.float64)
-    if samples.ndim == 0 or samples.shape[0] == 0:
-        raise ValueError("bootstrap_ci needs at least one sample")
+    ratio: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+
+def _check_confidence(confidence: float) -> None:
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
+
+
+def _seeds_first(samples, name: str) -> np.ndarray:
+    samples = np.asarray(samples, dtype=np.float64)
+    if samples.ndim == 0 or samples.shape[0] == 0:
+        raise ValueError(f"{name} needs at least one sample")
+    return samples
+
+
+def mean_ci(samples, confidence: float = 0.95) -> MeanCI:
+    """Mean over axis 0 (the seeds) with a Student-t interval, mean +- t(n-1) * s / sqrt(n).
+
+    `samples` is `(n_seeds,)` or `(n_seeds, n_steps)` (each column on its own). With a single seed
+    there is no spread to measure and the bounds are NaN; seeds that agree exactly give lo = hi = mean.
+    """
+    samples = _seeds_first(samples, "mean_ci")
+    _check_confidence(confidence)
     mean = samples.mean(axis=0)
     n = samples.shape[0]
     if n == 1:
         nan = np.full_like(mean, np.nan)
         return MeanCI(mean, nan, nan.copy())
-    resampled = resampled_means(samples, n_resamples, seed)
-    tail = (1.0 - confidence) / 2.0 * 100.0
-    lo, hi = np.percentile(resampled, [tail, 100.0 - tail], axis=0)
-    return MeanCI(mean, lo, hi)
+    half = scipy_stats.t.ppf((1.0 + confidence) / 2.0, n - 1) * samples.std(axis=0, ddof=1) / np.sqrt(n)
+    return MeanCI(mean, mean - half, mean + half)
 
 
-def resampled_means(samples, n_resamples: int = DEFAULT_RESAMPLES, seed: int = DEFAULT_RNG_SEED) -> np.ndarray:
-    """`(n_resamples,) + samples.shape[1:]`: the means over axis 0 of `n_resamples` draws of the seeds
-    with replacement (the core of every percentile bootstrap here)."""
-    samples = np.asarray(samples, dtype=np.float64)
-    n = samples.shape[0]
-    rng = np.random.default_rng(seed)
-    idx = rng.integers(0, n, size=(n_resamples, n))
-    # How often each seed is drawn in each resample; the resampled means are then one matmul,
-    # without materialising an (n_resamples, n_seeds, n_steps) array.
-    counts = np.zeros((n_resamples, n))
-    np.add.at(counts, (np.arange(n_resamples)[:, None], idx), 1.0)
-    return (counts @ samples.reshape(n, -1) / n).reshape((n_resamples,) + samples.shape[1:])
+def ratio_ci(numerator, denominator, confidence: float = 0.95) -> RatioCI:
+    """mean(numerator) / mean(denominator) over two independent groups of seeds (axis 0 of each), with a
+    t interval on the log-ratio: exp(log r +- t(df) * se), se^2 = s_a^2/(n_a m_a^2) + s_b^2/(n_b m_b^2),
+    df by Welch-Satterthwaite.
 
-
-def ratio_ci(numerator, denominator, confidence: float = 0.95, n_resamples: int = DEFAULT_RESAMPLES,
-             seed: int = DEFAULT_RNG_SEED) -> tuple:
-    """(mean(numerator) / mean(denominator), lo, hi): a ratio of means over two independent groups of
-    seeds, with a percentile-bootstrap interval that resamples the seeds of each group on its own.
-
-    The ratio is None when the denominator's mean is not positive; the bounds are None when either
-    group has a single seed (nothing to resample) or some resampled denominator is not positive.
+    A mean <= 0 has no logarithm: the ratio is NaN when the denominator's mean is <= 0, and the bounds
+    are NaN when either mean is <= 0 (the table shows the ratio alone, or "-"). The bounds are also NaN
+    when a group has a single seed (its spread is unknown); both groups without spread give lo = hi.
     """
-    num, den = (np.asarray(x, dtype=np.float64).ravel() for x in (numerator, denominator))
-    if num.size == 0 or den.size == 0:
-        raise ValueError("ratio_ci needs at least one sample on each side")
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must lie in (0, 1), got {confidence}")
-    if den.mean() <= 0:
-        return None, None, None
-    ratio = float(num.mean() / den.mean())
-    if num.size == 1 or den.size == 1:
-        return ratio, None, None
-    # Different streams for the two groups, so their draws are independent.
-    tops, bottoms = resampled_means(num, n_resamples, seed), resampled_means(den, n_resamples, seed + 1)
-    if np.any(bottoms <= 0):
-        return ratio, None, None
-    tail = (1.0 - confidence) / 2.0 * 100.0
-    lo, hi = np.percentile(tops / bottoms, [tail, 100.0 - tail])
-    return ratio, float(lo), float(hi)
+    num, den = _seeds_first(numerator, "ratio_ci"), _seeds_first(denominator, "ratio_ci")
+    _check_confidence(confidence)
+    if num.shape[1:] != den.shape[1:]:
+        raise ValueError(f"ratio_ci needs groups of the same trailing shape, got {num.shape} and {den.shape}")
+    m_a, m_b = num.mean(axis=0), den.mean(axis=0)
+    n_a, n_b = num.shape[0], den.shape[0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.where(m_b > 0, m_a / m_b, np.nan)
+        if n_a == 1 or n_b == 1:
+            nan = np.full_like(ratio, np.nan)
+            return RatioCI(ratio[()], nan[()], nan.copy()[()])
+        v_a = num.var(axis=0, ddof=1) / (n_a * m_a ** 2)
+        v_b = den.var(axis=0, ddof=1) / (n_b * m_b ** 2)
+        v = v_a + v_b
+        df = v ** 2 / (v_a ** 2 / (n_a - 1) + v_b ** 2 / (n_b - 1))
+        half = np.where(v > 0, scipy_stats.t.ppf((1.0 + confidence) / 2.0, df) * np.sqrt(v), 0.0)
+        log_ratio = np.log(ratio)
+        positive = (m_a > 0) & (m_b > 0)
+        lo = np.where(positive, np.exp(log_ratio - half), np.nan)
+        hi = np.where(positive, np.exp(log_ratio + half), np.nan)
+    return RatioCI(ratio[()], lo[()], hi[()])  # [()]: scalars for 1-d groups, as mean_ci gives
 
 
 def normalised_auc(steps, values) -> float:

@@ -42,7 +42,7 @@ SPARE_COLOURS = {
     BASELINE: ("#404040", "#9E67AB", "#B0B0B0"),
     OTHER: ("#D62728", "#FF7F0E", "#E377C2", "#BCBD22", "#17BECF"),
 }
-BAND_ALPHA = 0.2    # the 95% bootstrap band under each mean curve
+BAND_ALPHA = 0.2    # the 95% t band under each mean curve
 LINE_WIDTH = 2.0
 DEFAULT_SIZE_PX = (960, 600)
 DEFAULT_DPI = 120

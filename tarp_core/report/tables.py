@@ -1,7 +1,7 @@
 """Report rows (one per method on a suite/task) and their csv, json, markdown and plain-cell forms.
 
-Per row: seeds, the return at the last step all seeds reached (mean over seeds and a 95% percentile
-bootstrap interval), the area under the curve divided by its step span (so it reads as the
+Per row: seeds, the return at the last step all seeds reached (mean over seeds and a 95% Student-t
+interval, stats.mean_ci), the area under the curve divided by its step span (so it reads as the
 step-weighted mean return over training; same interval), and the common step span. Rows filled by
 milestones.add_study_columns also carry the return at chosen env steps and the comparison with a
 reference method; their fields follow FIELDS (study_fields) and their columns follow "env steps".
@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Optional, Sequence
 
 from tarp_core.report.curves import COMPLETED, CurveGroup, align
-from tarp_core.report.stats import DEFAULT_RESAMPLES, DEFAULT_RNG_SEED, bootstrap_ci, normalised_auc
+from tarp_core.report.stats import mean_ci, normalised_auc
 
 # Machine-readable field names (csv header, json keys), in order.
 FIELDS = ("suite", "task", "method", "seeds", "first_step", "last_step",
@@ -76,8 +76,7 @@ def _step(x):
     return int(x) if x.is_integer() else x
 
 
-def summarise(group: CurveGroup, confidence: float = 0.95, n_resamples: int = DEFAULT_RESAMPLES,
-              seed: int = DEFAULT_RNG_SEED) -> ReportRow:
+def summarise(group: CurveGroup, confidence: float = 0.95) -> ReportRow:
     """One row for one method: statistics over the seeds' curves aligned on their common span."""
     left_out = dict(group.excluded)
     if group.no_data:
@@ -88,9 +87,9 @@ def summarise(group: CurveGroup, confidence: float = 0.95, n_resamples: int = DE
     if aligned.grid.size == 0:
         return row  # no curves, or seeds whose step ranges do not overlap
     row.first_step, row.last_step = _step(aligned.grid[0]), _step(aligned.grid[-1])
-    last = bootstrap_ci(aligned.values[:, -1], confidence, n_resamples, seed)
+    last = mean_ci(aligned.values[:, -1], confidence)
     aucs = [normalised_auc(aligned.grid, v) for v in aligned.values]
-    auc = bootstrap_ci(aucs, confidence, n_resamples, seed)
+    auc = mean_ci(aucs, confidence)
     row.return_last_mean, row.return_last_ci_lo, row.return_last_ci_hi = map(_num, last)
     row.auc_mean_return, row.auc_mean_return_ci_lo, row.auc_mean_return_ci_hi = map(_num, auc)
     return row
@@ -135,7 +134,7 @@ def digits_for(values) -> int:
     return 3 if finite and max(finite) <= 1.0 else 1
 
 
-def _fmt_steps(x: Optional[float]) -> str:
+def fmt_steps(x: Optional[float]) -> str:
     if x is None:
         return "-"
     return f"{int(x):,}" if float(x).is_integer() else f"{x:,.1f}"
@@ -175,8 +174,8 @@ def _fmt_reached(r: ReportRow) -> str:
     if r.reached_reference is None:
         return "-"
     if r.reached_reference:
-        return _fmt_steps(r.steps_to_reference)
-    return f"not reached by {_fmt_steps(r.last_step)}"  # the end of the span all its seeds cover
+        return fmt_steps(r.steps_to_reference)
+    return f"not reached by {fmt_steps(r.last_step)}"  # the end of the span all its seeds cover
 
 
 def study_cells(r: ReportRow, reference: bool, digits: int = 1) -> list:
@@ -200,7 +199,7 @@ def table_cells(rows: Sequence[ReportRow], metric: str = "eval/return") -> tuple
         cells = [r.suite or "-", r.task or "-", r.method or "-", str(r.seeds),
                  fmt_ci(r.return_last_mean, r.return_last_ci_lo, r.return_last_ci_hi, digits),
                  fmt_ci(r.auc_mean_return, r.auc_mean_return_ci_lo, r.auc_mean_return_ci_hi, digits),
-                 _fmt_steps(r.last_step)] + study_cells(r, reference, digits)
+                 fmt_steps(r.last_step)] + study_cells(r, reference, digits)
         if extra:
             cells.append(_fmt_left_out(r.left_out))
         body.append(cells)
