@@ -5,18 +5,21 @@ Each path is the work a study spends its hours on, one torch thread, as `tarp` r
     datasets collected here first, batch 128, the method's defaults; samples/s;
   * transfer (scratch, finetune, frozen): `walker run` behind the `images` distractors, SAC at the
     default `small` preset, one seed, as `tarp transfer` runs it; env steps/s after the warm-up.
-For every path and round, a fresh process runs the path on this checkout's code and one on the
-baseline's (a `git archive` of `--baseline`), in alternating order; the best round of each is kept.
+For every path and round, a fresh process runs the path on this checkout's code and another on the
+baseline's (a `git archive` of `--baseline`), side by side, one on each core, started together: the
+machine's speed drifts by up to 25% between minutes here (a virtual machine), and two processes that
+run at the same time see the same drift, as the two lanes of a study do. Each round gives a ratio;
+the table shows the median over rounds of each side's rate and of the ratio.
 Each process also profiles a few steps after the timed ones and reports the share of the step's
 wall time spent outside matmuls and convolutions (their kernels' self time, forward and backward).
 Both commits run the same steps from the same seed, so their logged metric rows are compared too:
-`rows` is the largest relative difference (0 when the rows are equal).
+`rows` is the largest relative difference over the rounds (0 when the rows are equal).
 
 A process applies the allocator policy of the code it runs: the same as that code's entry points
 (tarp_core/memory.py where it exists).
 
 Usage: python benchmarks/heavy_paths.py [--baseline 88c41ad] [--paths vae,pred-o,scratch,...]
-       [--rounds 2] [--scale 1.0] [--json]
+       [--rounds 3] [--scale 1.0] [--json]
 """
 
 import argparse
@@ -35,7 +38,7 @@ BATCH = 128
 PRETRAIN_STEPS = {"vae": (3, 60, 4), "pred-o": (2, 16, 2), "pred-r+o": (2, 16, 2), "tarp-bc": (3, 200, 10),
                   "tarp-v": (3, 200, 10), "tarp-cql": (3, 60, 4), "tarp-bisim": (3, 120, 6), "atc": (3, 120, 6)}
 TRANSFER = {"scratch": "scratch", "finetune": "encoder", "frozen": "encoder"}
-TRANSFER_STEPS = (1000, 600, 4000, 400)  # env steps: random warm-up, warm updates, timed, profiled
+TRANSFER_STEPS = (1000, 400, 3000, 200)  # env steps: random warm-up, warm updates, timed, profiled
 DEFAULT_PATHS = ("vae", "pred-o", "pred-r+o", "scratch", "finetune", "frozen", "tarp-bc", "tarp-v", "tarp-cql",
                  "tarp-bisim", "atc")
 MATMUL_CONV = ("mm", "addmm", "bmm", "baddbmm", "addbmm", "matmul", "mkldnn_convolution", "convolution_backward",
@@ -165,18 +168,29 @@ def worker_main(args) -> None:
 
 
 # --- the driver ------------------------------------------------------------------------------------
-def _run_worker(code: Path, path: str, data: Path, scale: float, folder: Path) -> dict:
+def _start_worker(code: Path, path: str, data: Path, scale: float, folder: Path) -> subprocess.Popen:
     env = dict(os.environ, PYTHONPATH=str(code), MUJOCO_GL="egl", OMP_NUM_THREADS="1")
     folder.mkdir(parents=True)
-    proc = subprocess.run([sys.executable, str(HERE), "--worker", path, "--data", str(data), "--scale", str(scale),
-                           "--out", str(folder)], cwd=folder, env=env, capture_output=True, text=True)
-    lines = [line for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+    return subprocess.Popen([sys.executable, str(HERE), "--worker", path, "--data", str(data), "--scale", str(scale),
+                             "--out", str(folder)], cwd=folder, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+
+
+def _result(proc: subprocess.Popen, code: Path, path: str) -> dict:
+    out, err = proc.communicate()
+    lines = [line for line in out.splitlines() if line.startswith("RESULT ")]
     if proc.returncode != 0 or not lines:
-        raise SystemExit(f"{path} on {code} failed (exit {proc.returncode}):\n{proc.stderr[-3000:]}")
+        raise SystemExit(f"{path} on {code} failed (exit {proc.returncode}):\n{err[-3000:]}")
     result = json.loads(lines[-1][len("RESULT "):])
     if Path(result["code"]).resolve() != code.resolve():
         raise SystemExit(f"the worker imported tarp_core from {result['code']}, not {code}")
     return result
+
+
+def _median(values):
+    values = sorted(values)
+    mid = len(values) // 2
+    return values[mid] if len(values) % 2 else 0.5 * (values[mid - 1] + values[mid])
 
 
 def _row_difference(a, b) -> float:
@@ -211,7 +225,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--baseline", default="88c41ad", help="The commit to compare against.")
     parser.add_argument("--paths", default=",".join(DEFAULT_PATHS), help="Comma-separated paths to time.")
-    parser.add_argument("--rounds", type=int, default=2, help="Alternating rounds per path; the best is kept.")
+    parser.add_argument("--rounds", type=int, default=3, help="Side-by-side rounds per path (median shown).")
     parser.add_argument("--scale", type=float, default=1.0, help="Multiplies the timed steps of every path.")
     parser.add_argument("--json", action="store_true", help="Print the rows as JSON.")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
@@ -231,31 +245,33 @@ def main():
         baseline, commit, data = _prepare(root, args.baseline, work)
         codes = {"this": root, "baseline": baseline}
         for path in paths:
-            best = {"this": None, "baseline": None}
+            rounds = []
             for r in range(args.rounds):
-                order = ("this", "baseline") if r % 2 == 0 else ("baseline", "this")
-                for which in order:
-                    result = _run_worker(codes[which], path, data, args.scale, work / f"{path}-{which}-{r}")
-                    if best[which] is None or result["rate"] > best[which]["rate"]:
-                        best[which] = result
-            this, base = best["this"], best["baseline"]
-            rows.append({"path": path, "unit": this["unit"], "baseline": round(base["rate"], 1),
-                         "this": round(this["rate"], 1), "ratio": round(this["rate"] / base["rate"], 3),
-                         "outside_share_baseline": round(base["outside_share"], 3),
-                         "outside_share_this": round(this["outside_share"], 3),
-                         "rows": _row_difference(this["rows"], base["rows"])})
+                started = {which: _start_worker(codes[which], path, data, args.scale, work / f"{path}-{which}-{r}")
+                           for which in (("this", "baseline") if r % 2 == 0 else ("baseline", "this"))}
+                rounds.append({which: _result(proc, codes[which], path) for which, proc in started.items()})
+            this, base = rounds[0]["this"], rounds[0]["baseline"]
+            rows.append({"path": path, "unit": this["unit"],
+                         "baseline": round(_median([r["baseline"]["rate"] for r in rounds]), 1),
+                         "this": round(_median([r["this"]["rate"] for r in rounds]), 1),
+                         "ratio": round(_median([r["this"]["rate"] / r["baseline"]["rate"] for r in rounds]), 3),
+                         "ratios": [round(r["this"]["rate"] / r["baseline"]["rate"], 3) for r in rounds],
+                         "outside_share_baseline": round(_median([r["baseline"]["outside_share"] for r in rounds]), 3),
+                         "outside_share_this": round(_median([r["this"]["outside_share"] for r in rounds]), 3),
+                         "rows": max(_row_difference(r["this"]["rows"], r["baseline"]["rows"]) for r in rounds)})
             if not args.json:
                 row = rows[-1]
                 print(f"{path:10s} {row['unit']:12s} {commit} {row['baseline']:8.1f}  this {row['this']:8.1f}  "
-                      f"ratio {row['ratio']:.2f}  outside matmul/conv {row['outside_share_baseline']:.0%} -> "
+                      f"ratio {row['ratio']:.2f} (rounds {row['ratios']})  outside matmul/conv {row['outside_share_baseline']:.0%} -> "
                       f"{row['outside_share_this']:.0%}  rows {row['rows']:.1e}", flush=True)
     if args.json:
         print(json.dumps({"baseline": commit, "rounds": args.rounds, "scale": args.scale, "rows": rows}, indent=2))
         return
-    print(f"\n| path | unit | {commit} | this | ratio | outside matmul/conv, {commit} -> this | metric rows, "
+    print(f"\n| path | unit | {commit} | this | ratio (rounds) | outside matmul/conv, {commit} -> this | metric rows, "
           f"largest relative difference |\n|---|---|---:|---:|---:|---|---:|")
     for r in rows:
-        print(f"| {r['path']} | {r['unit']} | {r['baseline']:.1f} | {r['this']:.1f} | {r['ratio']:.2f} | "
+        print(f"| {r['path']} | {r['unit']} | {r['baseline']:.1f} | {r['this']:.1f} | {r['ratio']:.2f} "
+              f"({', '.join(f'{x:.2f}' for x in r['ratios'])}) | "
               f"{r['outside_share_baseline']:.0%} -> {r['outside_share_this']:.0%} | {r['rows']:.1e} |")
 
 

@@ -59,7 +59,12 @@ def watch(device: str = "cpu"):
     report = Report(device=str(device), threads=torch.get_num_threads())
     enabled = torch.are_deterministic_algorithms_enabled()
     warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
+    fill = torch.utils.deterministic.fill_uninitialized_memory
     torch.use_deterministic_algorithms(True, warn_only=True)
+    # Deterministic mode also fills every new uninitialised tensor with NaN by default: a whole memory
+    # pass over each conv output and gradient (a fifth of a vae step, docs/results.md "The heavy
+    # paths") that changes no result, since every op overwrites what it allocates.
+    torch.utils.deterministic.fill_uninitialized_memory = False
     pending = []
     try:
         with warnings.catch_warnings(record=True) as caught:
@@ -70,6 +75,7 @@ def watch(device: str = "cpu"):
                 pending = list(caught)
     finally:
         torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
+        torch.utils.deterministic.fill_uninitialized_memory = fill
         for w in pending:
             text = str(w.message)
             if _NONDETERMINISTIC in text:

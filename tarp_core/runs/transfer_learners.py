@@ -28,20 +28,6 @@ def checkpoint_folder(root: Path, store, run_id: int) -> Path:
     return Path(root) / (f"transfer-{run_id}-{uid[:8]}" if uid else f"transfer-{run_id}")
 
 
-ENV_WORKER_MIN_STEPS = 5000  # a worker's start (about 2 s) pays back from about this many env steps
-
-
-def default_env_workers(seeds: int, env_steps: int) -> bool:
-    """Whether the seeds' envs step in worker processes by default: always for several seeds, and for
-    one seed in a run of at least ENV_WORKER_MIN_STEPS env steps where this process may use a second
-    core, which then steps the env while the learner updates (a transition does not depend on where
-    its env runs; docs/results.md, "The heavy paths")."""
-    import os
-
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return seeds > 1 or (cores > 1 and env_steps >= ENV_WORKER_MIN_STEPS)
-
-
 def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequence[int], finetune: bool = False,
                 distractors: str = "images", store=None, progress: ProgressFn = no_progress, *,
                 checkpoint_root: Path, imitation=None, device: str = "cpu",
@@ -54,8 +40,9 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     `config` is the learner's (tarp_core.config.sac_config or sqil_config, with `env.*` keys); the
     learning curves go to the store as metric "eval/return" at step = env steps. `imitation`
     (tarp_core.rl.sqil.SQILDemos) turns SAC into SQIL. `env_workers` puts each seed's envs in a worker
-    process (default: `default_env_workers`). `resume` maps seeds to the runs they continue (see
-    `resume_runs`).
+    process (default: when there are several seeds; for one seed a worker measured no faster, as
+    in-process rendering uses llvmpipe's threads: docs/results.md, "The heavy paths"). `resume` maps
+    seeds to the runs they continue (see `resume_runs`).
     """
     import torch
 
@@ -97,7 +84,7 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     eval_specs = [EnvSpec(suite, task, seed + 10_000, distractors, observation, eval_steps, rep.env_options)
                   for seed in seeds]
     gpu = torch_device.index or 0 if torch_device.type == "cuda" else None
-    workers = default_env_workers(len(seeds), int(config["steps"])) if env_workers is None else env_workers
+    workers = len(seeds) > 1 if env_workers is None else env_workers
     with MemberEnvs(specs, eval_specs, workers=workers, gpu=gpu) as envs:
         batch = SACTransfer(rep, envs, config, seeds, torch_device, imitation)  # refuses before any run opens
         dataset_ids = imitation.dataset_ids if imitation is not None else ()
