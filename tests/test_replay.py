@@ -68,3 +68,18 @@ def test_frame_replay_state_round_trips_through_single_frames_after_wrapping():
         assert (a == b).all()
     obs = again.sample(64, np.random.default_rng(2))[0][0]
     assert obs.is_contiguous(memory_format=torch.channels_last)  # the layout the encoder's convolutions take
+
+
+def test_member_batches_keep_the_channels_last_layout_of_image_stacks():
+    from tarp_core.rl.replay import cat_members
+
+    replays = [FrameReplay(capacity=8, frame_shape=(3, 2, 2), frame_stack=3, action_dim=1) for _ in range(2)]
+    for m, replay in enumerate(replays):
+        replay.start_episode(_frame(10 * m))
+        for t in range(1, 5):
+            replay.add(np.zeros(1), 0.0, False, _frame(10 * m + t))
+    parts = [r.sample(4, np.random.default_rng(0))[0] for r in replays]
+    joined = cat_members(parts)
+    assert joined.shape == (2, 4, 9, 2, 2)
+    assert all(joined[m].is_contiguous(memory_format=torch.channels_last) for m in range(2))
+    assert torch.equal(joined, torch.cat(parts)) and cat_members(parts[:1]) is parts[0]

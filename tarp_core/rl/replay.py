@@ -21,6 +21,17 @@ def _tensor(value, device, dtype=None) -> torch.Tensor:
                            dtype=dtype).to(device)
 
 
+def cat_members(parts) -> torch.Tensor:
+    """Member batches (1, B, ...) joined on the member axis. Image batches (1, B, C, H, W) keep the
+    channels-last layout FrameReplay gives them (a plain cat would copy them back to NCHW, and the
+    encoder would then pay the uint8 layout change the stored stacks avoid); one member is passed as is."""
+    if len(parts) == 1:
+        return parts[0]
+    if parts[0].dim() == 5:
+        return torch.cat([p.permute(0, 1, 3, 4, 2) for p in parts]).permute(0, 1, 4, 2, 3)
+    return torch.cat(parts, dim=0)
+
+
 class FeatureReplay:
     """Transitions of M lockstep members with vector observations: (N, M, D) tensors."""
 

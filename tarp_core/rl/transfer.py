@@ -42,7 +42,7 @@ from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.env_roles import EVAL
 from tarp_core.rl.member_envs import lockstep_episodes
-from tarp_core.rl.replay import FeatureReplay, FrameReplay
+from tarp_core.rl.replay import FeatureReplay, FrameReplay, cat_members
 from tarp_core.rl.sac import SAC
 
 BASELINES = ("scratch", "oracle", "policy-transfer")
@@ -325,7 +325,7 @@ def _sample(members, imitation, batch: int):
             parts.append(member.replay.sample(batch, member.rng))
         else:  # SQIL: demos (reward 1) and the agent's own steps (reward 0)
             parts.append(imitation.sample(member.replay, batch, member.rng))
-    return tuple(torch.cat(column, dim=0) for column in zip(*parts))
+    return tuple(cat_members(column) for column in zip(*parts))
 
 
 def _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, imitation, progress, task):
