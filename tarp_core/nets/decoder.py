@@ -12,7 +12,7 @@ docs/results.md, "The heavy paths"), and its output comes back in that layout.
 import torch
 from torch import nn
 
-from tarp_core.nets.encoder import FINAL_MAP, conv_channels, to_unit_range  # noqa: F401 - objectives import it here
+from tarp_core.nets.encoder import FINAL_MAP, conv_channels
 
 
 class ConvDecoder(nn.Module):

@@ -32,7 +32,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from tarp_core.nets.decoder import ConvDecoder, to_unit_range
+from tarp_core.nets.decoder import ConvDecoder
+from tarp_core.nets.encoder import to_unit_range
 from tarp_core.objectives.base import Objective
 from tarp_core.objectives.kl_constraint import KLWeight, kl_defaults
 from tarp_core.objectives.vae import LOG_VAR_RANGE, reparameterise
