@@ -1,7 +1,8 @@
 """Replay buffers, held as torch tensors on the learner's device (CPU or GPU).
 
-Features (or states) are stored as float32 rows; images as single uint8 frames, stacked by
-index when a batch is formed (so a frame is stored once and crosses to the device once).
+Features (or states) are stored as float32 rows; images as uint8 frame stacks, channels-last,
+one per step, built from each new frame as it arrives (a frame crosses to the device once; a batch
+is one row gather in the layout the encoder takes, see FrameReplay).
 Indices are drawn on the host from the caller's numpy Generator, so a buffer's batches
 depend only on its own contents and that generator. Buffers keep a leading member axis
 in what they return: FeatureReplay may hold M lockstep members that share one index draw
