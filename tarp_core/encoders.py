@@ -37,6 +37,24 @@ def atomic_save(obj, path) -> Path:
     return path
 
 
+def _numpy_globals() -> list:
+    """The numpy types a checkpoint of tarp's holds (replay bookkeeping, episode actions): arrays are
+    rebuilt from their dtype and bytes, nothing else is constructed."""
+    import numpy as np
+
+    dtypes = [type(np.dtype(t)) for t in ("float32", "float64", "int32", "int64", "uint8", "bool")]
+    core = getattr(np, "_core", None) or np.core  # numpy 2 renamed it
+    return [core.multiarray._reconstruct, np.ndarray, np.dtype, *dtypes]
+
+
+def load_weights(path):
+    """torch.load of a file tarp wrote, weights only: tensors, numbers, strings, containers and numpy
+    arrays; any other object in the file (a pickled class or function: code) is refused by torch
+    before it is built. Raises what torch raises; callers turn it into their one-line message."""
+    with torch.serialization.safe_globals(_numpy_globals()):
+        return torch.load(path, map_location="cpu", weights_only=True)
+
+
 def save_encoder(path, encoder: ConvEncoder, method: str, run_id: Optional[int] = None,
                  extras: Optional[Dict] = None) -> Path:
     """Write an encoder checkpoint (see the module docstring) plus `extras` entries; returns its path."""
@@ -100,7 +118,7 @@ def load_checkpoint(source: Union[str, int, Path], store=None) -> Tuple[Dict, st
     if path.is_dir():
         raise BadInput(f"{path} is a folder without {ENCODER_FILE}; give an encoder checkpoint file or a run id")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        ckpt = load_weights(path)
     except Exception as err:  # noqa: BLE001 - any unreadable file is the user's bad input
         raise BadInput(f"{path} is not an encoder checkpoint ({type(err).__name__})") from None
     if not isinstance(ckpt, dict) or "encoder" not in ckpt or "spec" not in ckpt:

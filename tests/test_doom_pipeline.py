@@ -21,6 +21,7 @@ from tarp_core.runs.pretrain import run as pretrain_run
 from tarp_core.runs.transfer_learners import train_ppo as ppo_transfer
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
+from tarp_core.encoders import load_weights
 
 from helpers import run_tarp as tarp
 
@@ -85,11 +86,11 @@ def test_ppo_transfer_with_the_pretrained_encoder(chain, finetune):
     assert list(steps) == [0, 128, 256] and np.isfinite(returns).all()
     _, losses = store.metric_series([run_id], "ppo/value_loss")[run_id]
     assert len(losses) == 256 // 64 and np.isfinite(losses).all()
-    agent = torch.load(checkpoint_folder(root / "transfer", store, run_id) / "agent.pt", weights_only=False)
+    agent = load_weights(checkpoint_folder(root / "transfer", store, run_id) / "agent.pt")
     encoder_keys = [k for k in agent["ppo"] if k.startswith("encoder.")]
     assert bool(encoder_keys) == finetune  # frozen: features were computed once, the encoder is not in the agent
     if finetune:
-        pretrained = torch.load(summary["checkpoint"], weights_only=False)["encoder"]
+        pretrained = load_weights(summary["checkpoint"])["encoder"]
         assert not torch.equal(agent["ppo"]["encoder.linear.weight"], pretrained["linear.weight"])
 
 

@@ -9,6 +9,7 @@ from tarp_core.policies.expert import load_expert_file
 from tarp_core.rl.expert_training import train_experts
 from tarp_core.runs.expert import open_expert_run, state_envs
 from tarp_core.store import Store
+from tarp_core.encoders import load_weights
 
 TINY = {"steps": 300, "sac.initial_steps": 200, "eval_every": 150, "eval_episodes": 1, "sac.hidden": 32,
         "sac.batch_size": 32}
@@ -35,7 +36,7 @@ def test_training_saves_weights_and_only_its_own_run_continues_its_state(tmp_pat
     with pytest.raises(KeyboardInterrupt), run:
         train_experts("dmc", ["stand"], config, tmp_path / "w", run=run, state_path=state, make_env=DMC)
     assert store.get_run(run.id).status == "interrupted"
-    assert torch.load(state, weights_only=False)["step"] == 150
+    assert load_weights(state)["step"] == 150
 
     # Other settings, or another store, never continue it.
     with pytest.raises(BadInput, match="with another config"):
@@ -58,7 +59,7 @@ def test_training_saves_weights_and_only_its_own_run_continues_its_state(tmp_pat
     with again:
         result = train_experts("dmc", ["stand"], config, tmp_path / "w", run=again, state_path=state, make_env=DMC)
     assert result["stand"]["agent_steps"] == 300 and load_expert_file(result["stand"]["path"]).eval_return > 0
-    saved = torch.load(state, weights_only=False)
+    saved = load_weights(state)
     assert saved["step"] == 300 and saved["replay"]["size"] == 300
     assert store.get_run(run.id).status == "completed" and len(store.list_runs(kind="expert")) == 1
     assert [m.step for m in store.metrics(run.id, "stand/eval_return")] == [150, 300]

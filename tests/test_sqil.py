@@ -18,6 +18,7 @@ from tarp_core.runs.transfer import TransferSpec, run
 from tarp_core.runs.transfer_learners import checkpoint_folder
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
+from tarp_core.encoders import load_weights
 
 from helpers import one_thread, run_tarp  # noqa: F401
 
@@ -60,7 +61,7 @@ def test_sqil_values_demonstrated_steps_above_its_own(demo_store, tmp_path):
     process state not yet pinned down); with reward 1 on every step (the labels not applied) ~0.98."""
     root, store, path = demo_store
     run_id = transfer(store, tmp_path, "oracle", TINY, demos=(path,))
-    saved = torch.load(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt", weights_only=False)
+    saved = load_weights(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt")
     data = OfflineData.load([path])
     frame = data.step_arrays["frame"].numpy()
     demo_states, demo_actions = torch.from_numpy(data.states[frame]), data.step_arrays["action"]
@@ -93,7 +94,7 @@ def test_frozen_encoder_run_records_algo_and_demo_dataset(demo_store, tmp_path):
     assert record.config["algo"] == "sqil" and record.config["representation"] == "frozen"
     assert record.config["demos"] == os.path.abspath(path) and record.config["sqil.demo_fraction"] == 0.5
     assert [d.path for d in store.run_datasets(run_id)] == [os.path.abspath(path)]
-    agent = torch.load(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt", weights_only=False)
+    agent = load_weights(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt")
     assert not any(k.startswith("encoder") for k in agent["sac"])  # demo and agent features replayed
 
     sac_run = transfer(store, tmp_path, "oracle", dict(TINY, steps=200, eval_every=200), algo="sac")
@@ -108,7 +109,7 @@ def test_scratch_encoder_trains_on_demo_and_agent_frame_stacks(demo_store, tmp_p
     record = store.get_run(run_id)
     assert record.status == "completed" and record.config["representation"] == "trained"
     assert record.method == "scratch"
-    agent = torch.load(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt", weights_only=False)
+    agent = load_weights(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt")
     assert any(k.startswith("encoders.0.") for k in agent["sac"])  # the encoder trained with the critic
 
 

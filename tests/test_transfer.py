@@ -9,6 +9,7 @@ from tarp_core.nets import ConvEncoder
 from tarp_core.runs.transfer import TransferSpec, run
 from tarp_core.runs.transfer_learners import checkpoint_folder
 from tarp_core.store import Store
+from tarp_core.encoders import load_weights
 
 from helpers import one_thread  # noqa: F401 - fixture
 
@@ -45,7 +46,7 @@ def test_frozen_encoder_features_fill_the_replay(store, tmp_path):
     run_id = transfer(store, tmp_path, str(path), seed=1, distractors="noise")
     record = store.get_run(run_id)
     assert record.method == "atc" and record.config["representation"] == "frozen" and record.status == "completed"
-    agent = torch.load(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt", weights_only=False)
+    agent = load_weights(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt")
     assert not any(k.startswith("encoder") for k in agent["sac"])  # features replayed; encoder not in the agent
 
 

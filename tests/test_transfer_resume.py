@@ -19,6 +19,7 @@ from tarp_core.rl.transfer import RESUME_FILE
 from tarp_core.runs.transfer import TransferSpec, resume, run
 from tarp_core.runs.transfer_learners import checkpoint_folder
 from tarp_core.store import Store
+from tarp_core.encoders import load_weights
 
 TINY = {"steps": 400, "sac.initial_steps": 100, "eval_every": 200, "eval_episodes": 1, "sac.hidden": 32,
         "sac.batch_size": 16, "episode_steps": 30, "log_every": 1}
@@ -131,7 +132,7 @@ def test_damaged_or_foreign_checkpoints_are_refused_and_the_run_is_untouched(tmp
     # Another store's checkpoint in this run's folder: refused by its identity.
     other = Store(f"sqlite:///{tmp_path}/other.db")
     transfer_seeds(other, tmp_path / "other", "oracle", [0], overrides)
-    saved = torch.load(next((tmp_path / "other" / "checkpoints").glob("*/agent.pt")), weights_only=False)
+    saved = load_weights(next((tmp_path / "other" / "checkpoints").glob("*/agent.pt")))
     torch.save({"format": 1, "identity": saved["identity"], "sac": {}, "env_steps": 100}, folder / RESUME_FILE)
     with pytest.raises(BadInput, match="belongs to run"):
         resume([run.id], store, str(tmp_path))

@@ -5,6 +5,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from tarp_core.encoders import load_weights
 from tarp_core.errors import BadInput
 from tarp_core.nets.batched import BatchedMLP
 
@@ -40,7 +41,7 @@ def load_expert_file(path) -> StateActorPolicy:
     if not path.is_file():
         raise BadInput(f"no expert weights at {path}")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=False)
+        payload = load_weights(path)
     except Exception as err:  # noqa: BLE001 - any unreadable file is the same user error
         raise BadInput(f"{path} is not an expert checkpoint ({err.__class__.__name__})") from None
     if not isinstance(payload, dict) or "actor" not in payload:

@@ -22,6 +22,7 @@ import torch
 
 from tarp_core import checkpoint_identity as ownership
 from tarp_core.devices import resolve_device
+from tarp_core.encoders import load_weights
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.evaluate import mean_return
@@ -49,7 +50,7 @@ def _existing(out_dir, suite, tasks) -> Dict[str, Dict]:
     for task in tasks:
         path = Path(out_dir) / f"{suite}-{task}.pt"
         if path.is_file():
-            payload = torch.load(path, map_location="cpu", weights_only=False)
+            payload = _read(path, "an expert checkpoint")
             found[task] = {"path": str(path), "eval_return": float(payload["eval_return"]),
                            "agent_steps": int(payload["agent_steps"])}
     return found
@@ -146,7 +147,7 @@ def saved_identity(state_path) -> Optional[Dict]:
     path = Path(state_path)
     if not path.is_file():
         return None
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = _read(path, "an expert training state")
     return dict(state.get(ownership.IDENTITY_KEY) or {})
 
 
@@ -161,8 +162,19 @@ def _save_state(path, sac: SAC, replay: FeatureReplay, rng, tasks, step: int, id
     tmp.replace(path)  # a crash mid-save keeps the previous state
 
 
+def _read(path, what: str) -> Dict:
+    """A file of tarp's, weights only; BadInput in one line for anything else (a crafted pickle included)."""
+    try:
+        state = load_weights(path)
+    except Exception as err:  # noqa: BLE001 - any unreadable or foreign file is the same bad input
+        raise BadInput(f"{path} is not {what} ({type(err).__name__})") from None
+    if not isinstance(state, dict):
+        raise BadInput(f"{path} is not {what}")
+    return state
+
+
 def _load_state(path, sac: SAC, replay: FeatureReplay, rng, tasks, identity: Dict) -> int:
-    state = torch.load(path, map_location="cpu", weights_only=False)
+    state = _read(path, "an expert training state")
     ownership.check_identity(state.get(ownership.IDENTITY_KEY), identity, path)
     if state["tasks"] != list(tasks):
         raise BadInput(f"{path} holds the training state of tasks {state['tasks']}, not {list(tasks)}")

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity
-from tarp_core.encoders import atomic_save
+from tarp_core.encoders import atomic_save, load_weights
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.env_roles import EVAL
@@ -221,7 +221,7 @@ def _identity(member: _Member) -> Dict:
 def load_resume_state(path: Path) -> Dict:
     """A transfer's resume checkpoint, or BadInput in one line when it is unreadable or truncated."""
     try:
-        state = torch.load(path, map_location="cpu", weights_only=False)
+        state = load_weights(path)
     except Exception as exc:  # noqa: BLE001 - torch raises several kinds for a damaged file
         raise BadInput(f"{path} is not a readable transfer checkpoint ({type(exc).__name__}: "
                        f"{str(exc).splitlines()[0] if str(exc) else 'truncated?'})") from None
