@@ -32,7 +32,7 @@ import torch
 from tarp_core import checkpoint_identity as ownership
 from tarp_core import determinism
 from tarp_core.devices import describe_device, resolve_device
-from tarp_core.encoders import ENCODER_FILE, atomic_save, save_encoder
+from tarp_core.encoders import ENCODER_FILE, atomic_save, load_weights, save_encoder
 from tarp_core.errors import BadInput, TarpError
 from tarp_core.objectives.augment import random_shift
 from tarp_core.objectives.base import Objective
@@ -62,7 +62,7 @@ def saved_identity(folder) -> Optional[Dict]:
     folder = Path(folder)
     for path in (latest_training_checkpoint(folder), folder / ENCODER_FILE):
         if path is not None and path.is_file():
-            state = torch.load(path, map_location="cpu", weights_only=True)
+            state = load_weights(path)
             return dict(state.get(ownership.IDENTITY_KEY) or {})
     return {}
 
@@ -86,7 +86,7 @@ def _restore_training_state(path: Path, objective, optimizer, generator, identit
 
     A checkpoint whose identity is not `identity` (another store's, another run's, another config's)
     is refused with BadInput before anything is loaded."""
-    state = torch.load(path, map_location="cpu", weights_only=True)
+    state = load_weights(path)
     ownership.check_identity(state.get(ownership.IDENTITY_KEY), identity, path)
     if state.get("method") != objective.name:
         raise BadInput(f"{path} is a training checkpoint of {state.get('method')}, not {objective.name}; "

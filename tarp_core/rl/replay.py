@@ -153,14 +153,18 @@ class FrameReplay:
         for k in ("action", "reward", "not_done"):
             getattr(self, k)[:n] = state[k].to(self.device)
         self._count, self._start = int(state["count"]), int(state["start"])
-        # Rebuild each slot's stack from the frames, oldest first (a stack may reach back past the
-        # oldest frame kept; such slots are never sampled, see `sample`).
+        # Rebuild each slot's stack from the frames, as the env stacks them (a stack may reach back past
+        # the oldest frame kept; such slots are never sampled, see `sample`), a chunk of slots at a time.
         frames = frames.to(self.device)
-        for absolute in range(max(0, self._count - n), self._count):
-            slot = absolute % self.capacity
-            start = int(self.episode_start[slot])
-            steps = [max(absolute + o, start) % self.capacity for o in range(-self.frame_stack + 1, 1)]
-            self.stacks[slot] = frames[steps].permute(2, 3, 0, 1).reshape(*self.stacks.shape[1:])
+        absolute = np.arange(max(0, self._count - n), self._count)
+        offsets = np.arange(-self.frame_stack + 1, 1)
+        start = self.episode_start[absolute % self.capacity]
+        steps = np.maximum(absolute[:, None] + offsets[None, :], start[:, None]) % self.capacity
+        for i in range(0, len(absolute), 4096):
+            rows = torch.from_numpy(steps[i:i + 4096]).to(self.device)
+            gathered = frames[rows]                                   # (k, stack, C, H, W)
+            slots = torch.from_numpy(absolute[i:i + 4096] % self.capacity).to(self.device)
+            self.stacks[slots] = gathered.permute(0, 3, 4, 1, 2).reshape(len(slots), *self.stacks.shape[1:])
 
     def _stack(self, absolute: np.ndarray) -> torch.Tensor:
         """Stacked frames (B, stack*C, H, W), channels-last, ending at absolute frame counters."""

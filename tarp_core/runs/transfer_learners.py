@@ -84,8 +84,8 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     eval_specs = [EnvSpec(suite, task, seed + 10_000, distractors, observation, eval_steps, rep.env_options)
                   for seed in seeds]
     gpu = torch_device.index or 0 if torch_device.type == "cuda" else None
-    workers = len(seeds) > 1 if env_workers is None else env_workers
-    with MemberEnvs(specs, eval_specs, workers=workers, gpu=gpu) as envs:
+    with MemberEnvs(specs, eval_specs, workers=len(seeds) > 1 if env_workers is None else env_workers,
+                    gpu=gpu) as envs:
         batch = SACTransfer(rep, envs, config, seeds, torch_device, imitation)  # refuses before any run opens
         dataset_ids = imitation.dataset_ids if imitation is not None else ()
         runs = _open_runs(store, rep, config, seeds, resume, dataset_ids, suite, task)
