@@ -51,7 +51,8 @@ def load_weights(path):
     """torch.load of a file tarp wrote, weights only: tensors, numbers, strings, containers and numpy
     arrays; any other object in the file (a pickled class or function: code) is refused by torch
     before it is built. Raises what torch raises; callers turn it into their one-line message."""
-    with torch.serialization.safe_globals(_numpy_globals()):
+    # TorchVersion: a str subclass that configs recording torch.__version__ carry (PPO agents' files).
+    with torch.serialization.safe_globals([*_numpy_globals(), torch.torch_version.TorchVersion]):
         return torch.load(path, map_location="cpu", weights_only=True)
 
 
