@@ -47,6 +47,15 @@ def transfer(
                                              help="At most this many seeds per process (default: all); 1 trains "
                                                   "them one after another, each env in this process."),
     finetune: bool = typer.Option(False, "--finetune", help="Train the pretrained encoder with the critic's gradient."),
+    features: Optional[str] = typer.Option(None, "--features",
+                                           help="How a frozen encoder's features reach the learner: standardised "
+                                                "(the default: each dimension's mean and std over a seeded sample "
+                                                "of 10,000 of the encoder's own pretraining frames) or raw (as the "
+                                                "encoder gives them, the paper's code)."),
+    features_data: List[str] = typer.Option([], "--features-data",
+                                            help="Dataset files or folders the standardised statistics are drawn "
+                                                 "from, for an encoder whose pretraining data this store does not "
+                                                 "hold (never a target task's; repeatable)."),
     size: str = typer.Option("small", "--size", help="Network size preset: small (256-wide MLPs, fits 2 CPU cores) "
                                                      "or paper (appendix D: 1024-wide, batch 256)."),
     distractors: str = typer.Option("images", "--distractors", help="images | davis:<dir> | noise | none"),
@@ -98,7 +107,8 @@ def transfer(
         overrides["steps"] = steps
     spec = transfer_run.TransferSpec(env, encoder, task=task, seeds=tuple(parse_seeds(seeds)), algo=algo, size=size,
                                      finetune=finetune, distractors=distractors, overrides=overrides,
-                                     demos=() if demos is None else (demos,), seed_batch=seed_batch, device=device)
+                                     demos=() if demos is None else (demos,), seed_batch=seed_batch, device=device,
+                                     features=features, features_data=tuple(features_data))
     store = get_store()
     checked = transfer_run.check(spec, store)  # refused before any run starts and before the progress bars
     with rich_progress("env steps") as progress:

@@ -41,11 +41,11 @@ def demo_store(tmp_path_factory):
     return root, store, str(path)
 
 
-def transfer(store, workspace, source, overrides, algo="sqil", demos=(), seed=0) -> int:
+def transfer(store, workspace, source, overrides, algo="sqil", demos=(), seed=0, features=None) -> int:
     """One seed's transfer of dmc task run through the run layer (SQIL by default: the sqil preset at
     size small with `overrides`; `demos` default to the store's newest expert dataset of the task)."""
     [outcome] = run(TransferSpec("dmc", source, task="run", seeds=(seed,), algo=algo, distractors="none",
-                                 overrides=overrides, demos=demos, workspace=workspace), store)
+                                 overrides=overrides, demos=demos, workspace=workspace, features=features), store)
     return outcome.run_id
 
 
@@ -88,7 +88,8 @@ def test_frozen_encoder_run_records_algo_and_demo_dataset(demo_store, tmp_path):
     torch.manual_seed(0)
     encoder = save_encoder(tmp_path / "enc" / "encoder.pt", ConvEncoder(), method="tarp-bc", run_id=None)
     overrides = dict(TINY, steps=300, eval_every=300)  # frames: keep it short
-    run_id = transfer(store, tmp_path, str(encoder), overrides)  # demos: the store's newest expert dataset of run
+    # demos: the store's newest expert dataset of run; raw features: the file has no pretraining data here
+    run_id = transfer(store, tmp_path, str(encoder), overrides, features="raw")
     record = store.get_run(run_id)
     assert record.status == "completed" and record.method == "tarp-bc" and record.kind == "transfer"
     assert record.config["algo"] == "sqil" and record.config["representation"] == "frozen"

@@ -11,7 +11,7 @@ from tarp_core.runs.transfer_learners import checkpoint_folder
 from tarp_core.store import Store
 from tarp_core.encoders import load_weights
 
-from helpers import one_thread  # noqa: F401 - fixture
+from helpers import one_thread, pretrain_squares  # noqa: F401 - fixture
 
 TINY = {"steps": 300, "sac.initial_steps": 100, "eval_every": 150, "eval_episodes": 1, "sac.hidden": 32,
         "sac.batch_size": 16, "eval_episode_steps": 20}
@@ -22,10 +22,10 @@ def store(tmp_path):
     return Store(f"sqlite:///{tmp_path}/runs.db")
 
 
-def transfer(store, workspace, source, task="run", seed=0, distractors="none", overrides=TINY) -> int:
+def transfer(store, workspace, source, task="run", seed=0, distractors="none", overrides=TINY, **spec) -> int:
     """One seed's transfer through the run layer (the SAC preset at size small with `overrides`)."""
     [outcome] = run(TransferSpec("dmc", source, task=task, seeds=(seed,), distractors=distractors,
-                                 overrides=overrides, workspace=workspace), store)
+                                 overrides=overrides, workspace=workspace, **spec), store)
     return outcome.run_id
 
 
@@ -43,9 +43,12 @@ def test_baseline_transfer_records_a_curve(store, tmp_path, source):
 def test_frozen_encoder_features_fill_the_replay(store, tmp_path):
     torch.manual_seed(0)
     path = save_encoder(tmp_path / "enc" / "encoder.pt", ConvEncoder(), method="atc", run_id=None)
-    run_id = transfer(store, tmp_path, str(path), seed=1, distractors="noise")
+    data = pretrain_squares(tmp_path)  # the frames its features are standardised on (it has no pretrain run here)
+    run_id = transfer(store, tmp_path, str(path), seed=1, distractors="noise", features_data=(str(data),))
     record = store.get_run(run_id)
     assert record.method == "atc" and record.config["representation"] == "frozen" and record.status == "completed"
+    assert record.config["features"] == "standardised"
+    assert sorted(d.path for d in store.run_datasets(run_id)) == sorted(str(p) for p in data.iterdir())
     agent = load_weights(checkpoint_folder(tmp_path / "checkpoints", store, run_id) / "agent.pt")
     assert not any(k.startswith("encoder") for k in agent["sac"])  # features replayed; encoder not in the agent
 

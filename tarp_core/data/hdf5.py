@@ -297,6 +297,11 @@ class Dataset:
             successes=g["infos/success"][()].astype(np.float32) if "infos/success" in g else None,
         )
 
+    def frames(self, index: int, rows: np.ndarray) -> np.ndarray:
+        """Frames `rows` (strictly increasing indices) of episode `index`, (len(rows), H, W, C) uint8: only
+        their chunks are read (one chunk per frame)."""
+        return self._file[episode_name(index)]["observations"][np.asarray(rows, np.int64)]
+
     def episode_returns(self) -> Optional[List[float]]:
         """Each episode's summed reward (reads only the rewards), or None without rewards."""
         if not self.has_rewards:

@@ -281,27 +281,49 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, jobs, distractors, lev
                           ("pretrained",) + BASELINES + tuple(dict.fromkeys(m for m, _ in pretrained)))
     set_key = "ppo_set" if suite.discrete else "transfer_set"
     overrides = {"steps": int(budget["transfer_steps"]), **budget.get(set_key, {})}
+    protocols = _feature_protocols(recipe, entry)
     for finetune in entry.get("finetune", [False]):
         for source, pretrain_job in sources:
             if finetune and source in ("oracle", "policy-transfer"):
                 continue  # nothing to finetune / always finetuned
             trains_encoder = finetune or source in (SCRATCH, "policy-transfer")
             seeds = budget["trained_encoder_seeds"] if trains_encoder else budget["seeds"]
-            for task in tasks:
-                for seed in (int(s) for s in seeds):
-                    tags = dict(pretrain_job.tags) if pretrain_job is not None else dict(level_tags)
-                    tags.update(finetune="finetuned" if finetune or source == "policy-transfer" else "frozen",
-                                algo=algo)
-                    key = " ".join(w for w in ("transfer", source, _variant(tags), "finetuned" if finetune else "",
-                                               "sqil" if algo == "sqil" else "", task, f"seed {seed}") if w)
-                    needs = {"encoder": (pretrain_job.key,)} if pretrain_job is not None else {}
-                    if demos is not None:
-                        needs["demos"] = tuple(demos["keys"])
-                    jobs.append(Job("transfer", key, {"suite": suite.name, "task": task, "source": source,
-                                                      "seed": seed, "finetune": bool(finetune), "algo": algo,
-                                                      "size": budget["size"], "overrides": overrides,
-                                                      "distractors": distractors},
-                                    needs=needs, tags=tags))
+            frozen = not trains_encoder and source != "oracle"
+            for features in protocols if frozen else [None]:
+                for task in tasks:
+                    for seed in (int(s) for s in seeds):
+                        tags = dict(pretrain_job.tags) if pretrain_job is not None else dict(level_tags)
+                        tags.update(finetune="finetuned" if finetune or source == "policy-transfer" else "frozen",
+                                    algo=algo)
+                        if features is not None:
+                            tags["features"] = features
+                        key = " ".join(w for w in ("transfer", source, _variant(tags),
+                                                   f"({features})" if len(protocols) > 1 and features else "",
+                                                   "finetuned" if finetune else "", "sqil" if algo == "sqil" else "",
+                                                   task, f"seed {seed}") if w)
+                        needs = {"encoder": (pretrain_job.key,)} if pretrain_job is not None else {}
+                        if demos is not None:
+                            needs["demos"] = tuple(demos["keys"])
+                        jobs.append(Job("transfer", key, {"suite": suite.name, "task": task, "source": source,
+                                                          "seed": seed, "finetune": bool(finetune), "algo": algo,
+                                                          "size": budget["size"], "overrides": overrides,
+                                                          "distractors": distractors, "features": features},
+                                        needs=needs, tags=tags))
+
+
+def _feature_protocols(recipe, entry) -> List[str]:
+    """The features protocols (tarp_core.runs.features) a recipe's frozen transfers run under: [transfer]
+    features, one name or a list (default the standardised protocol alone)."""
+    from tarp_core.runs.features import DEFAULT, PROTOCOLS
+
+    named = entry.get("features", DEFAULT)
+    protocols = [named] if isinstance(named, str) else list(named)
+    for protocol in protocols:
+        if protocol not in PROTOCOLS:
+            raise unknown(f"recipe {recipe.name}: [transfer] features", protocol, PROTOCOLS)
+    if not protocols or len(set(protocols)) != len(protocols):
+        raise BadInput(f"recipe {recipe.name}: [transfer] features must name each protocol once, got {named!r}")
+    return protocols
 
 
 def _analysis_jobs(recipe, budget, data, encoders, jobs, level_tags) -> None:

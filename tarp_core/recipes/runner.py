@@ -406,7 +406,7 @@ def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
                                  finetune=p["finetune"], distractors=p.get("distractors", DEFAULT_DISTRACTORS),
                                  overrides=p["overrides"],
                                  demos=tuple(str(f) for f in inputs.get("demos", ())), device=context["device"],
-                                 reuse=True, workspace=context["root"])
+                                 features=p.get("features"), reuse=True, workspace=context["root"])
     return [(o.status, o.run_id) for o in transfer.run(spec, store, progress)]
 
 

@@ -41,10 +41,12 @@ class TransferSpec(ComputeOptions):
     overrides: Dict = field(default_factory=dict)
     demos: Tuple[str, ...] = ()         # SQIL's demonstration files (default: the store's newest expert dataset)
     seed_batch: Optional[int] = None    # at most this many seeds per process (None: all)
+    features: Optional[str] = None      # a frozen encoder's protocol: standardised (None: the default) | raw
+    features_data: Tuple[str, ...] = ()  # a standardised encoder's frames (default: its pretraining datasets)
     threads: Optional[int] = field(default=None, kw_only=True)  # torch threads (None: the process's setting)
 
     kind = "transfer"
-    TUPLE_FIELDS = ("seeds", "demos")
+    TUPLE_FIELDS = ("seeds", "demos", "features_data")
 
 
 def learner(spec: TransferSpec) -> str:
@@ -70,14 +72,18 @@ def target_task(spec: TransferSpec) -> str:
 def learner_config(spec: TransferSpec) -> Dict:
     """The learner's hyperparameters: its preset at `size` with the overrides; `env.*` overrides (the
     env's image size, frame stack, action repeat: tarp_core.envs.ENV_OPTIONS) are kept beside them,
-    so that the run's key and a resumed run see them."""
+    and a frozen encoder's features protocol (tarp_core.runs.features), so that the run's key and a
+    resumed run see them."""
     from tarp_core.config import ppo_config, sac_config, sqil_config
     from tarp_core.envs import env_options
+    from tarp_core.runs.features import features_config, is_frozen
 
     make = {"ppo": ppo_config, "sac": sac_config, "sqil": sqil_config}[learner(spec)]
     _, hyperparameters = env_options(spec.overrides)  # refuses an unknown env.* key or a bad value
     env = {k: v for k, v in spec.overrides.items() if k not in hyperparameters}
-    return {**make(spec.suite, spec.size, hyperparameters), **env}
+    features = features_config(spec.features, [str(spec.path(d)) for d in spec.features_data],
+                               is_frozen(spec.encoder, spec.finetune))
+    return {**make(spec.suite, spec.size, hyperparameters), **env, **features}
 
 
 def recorded_config(spec: TransferSpec, config: Dict) -> Dict:
@@ -105,7 +111,7 @@ def keys(spec: TransferSpec, store=None) -> Dict[int, str]:
     """{seed: key}: the key of each seed's run (SQIL's default demonstrations need the store)."""
     config = recorded_config(spec, learner_config(spec))
     task = target_task(spec)
-    files = demo_files(spec, store, task)
+    files = demo_files(spec, store, task) + list(config.get("features.data", []))
     return {seed: spec_key("transfer", None, spec.suite, task, seed, config, files, store) for seed in spec.seeds}
 
 
@@ -123,8 +129,10 @@ def check(spec: TransferSpec, store) -> Checked:
     """What the runs need, after refusing, before any run starts, what cannot run: a bad algo, a
     baseline the learner cannot use, a missing encoder or demonstrations. Hand it to `run` to have it
     used rather than resolved again."""
+    from tarp_core.envs import get_suite
     from tarp_core.envs.distractors import DistractorSpec
     from tarp_core.rl.policy_transfer import is_policy_transfer
+    from tarp_core.runs.features import statistics_files
     from tarp_core.runs.representation import resolve_representation
 
     task = target_task(spec)
@@ -141,6 +149,8 @@ def check(spec: TransferSpec, store) -> Checked:
         raise BadInput(f"policy-transfer finetunes a SAC policy; suite {spec.suite} has discrete actions (PPO)")
     # A bad encoder is refused here (policy-transfer: its policy is pretrained later if the store has none).
     rep = resolve_representation(spec.encoder, spec.suite, spec.finetune, store, config=config)
+    if config.get("features") == "standardised":  # the frames its statistics need are there and fit
+        statistics_files(config, rep, store, get_suite(spec.suite))
     return Checked(task, config, demo_files(spec, store, task), rep)
 
 

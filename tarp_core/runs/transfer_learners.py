@@ -50,6 +50,7 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     from tarp_core.envs import get_suite
     from tarp_core.envs.members import EnvSpec, MemberEnvs
     from tarp_core.rl.transfer import SACTransfer
+    from tarp_core.runs.features import standardise
     from tarp_core.runs.representation import resolve_representation
 
     if store is None:  # the run layer passes its store; no default store in the working directory
@@ -62,6 +63,7 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     s.check_task(task)
     torch_device = resolve_device(device)
     rep = representation or resolve_representation(source, suite, finetune, store, config=config)
+    rep = standardise(rep, config, store, s, progress)  # a frozen encoder's features, as its protocol says
     if rep.kind == "trained" and rep.encoder is None:  # policy-transfer before its policy was pretrained
         raise BadInput(f"no completed policy-bc run in the store fits this SAC actor; pretrain one with `tarp pretrain "
                        f"--method policy-bc --env {suite} --set policy.hidden={config['sac.hidden']} --set "
@@ -87,7 +89,7 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     with MemberEnvs(specs, eval_specs, workers=len(seeds) > 1 if env_workers is None else env_workers,
                     gpu=gpu) as envs:
         batch = SACTransfer(rep, envs, config, seeds, torch_device, imitation)  # refuses before any run opens
-        dataset_ids = imitation.dataset_ids if imitation is not None else ()
+        dataset_ids = list(imitation.dataset_ids if imitation is not None else ()) + _features_data_ids(store, config)
         runs = _open_runs(store, rep, config, seeds, resume, dataset_ids, suite, task)
         try:
             folders = [checkpoint_folder(checkpoint_root, store, run.id) for run in runs]
@@ -100,6 +102,13 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
                     run.__exit__(type(exc), exc, exc.__traceback__)
             raise
     return [run.id for run in runs]
+
+
+def _features_data_ids(store, config: Dict) -> List[int]:
+    """The store ids of --features-data's files (a run records them: they are part of its key)."""
+    from tarp_core.data.offline import register_datasets
+
+    return register_datasets(store, config["features.data"]) if config.get("features.data") else []
 
 
 def _open_runs(store, rep, config, seeds, resume, dataset_ids, suite, task) -> List:
@@ -154,6 +163,7 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
     from tarp_core.rl.policy_transfer import is_policy_transfer
     from tarp_core.rl.ppo_transfer import KINDS, PPOTransfer
     from tarp_core.rl.transfer import Representation
+    from tarp_core.runs.features import standardise
     from tarp_core.runs.representation import resolve_representation
 
     if store is None:  # the run layer passes its store; no default store in the working directory
@@ -169,6 +179,7 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
     torch.manual_seed(seed)  # a scratch encoder is drawn when the representation is resolved
     rep = source if isinstance(source, Representation) else resolve_representation(str(source), suite, finetune,
                                                                                     store, config=config)
+    rep = standardise(rep, config, store, s, progress)  # a frozen encoder's features, as its protocol says
     if getattr(rep, "actor", None) is not None:
         raise BadInput("PPO transfer cannot start from a pretrained SAC actor (policy-transfer)")
     if rep.kind not in KINDS:
@@ -190,6 +201,8 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
         learner = PPOTransfer(rep, env, eval_env, config, seed)  # torch seeded, the env reset, the agent built
         with store.run(kind="transfer", method=rep.label, suite=suite, task=task, seed=seed, config=config,
                        parent_id=rep.parent_run) as run:
+            for dataset_id in _features_data_ids(store, config):
+                run.use_dataset(dataset_id)
             agent = learner.train(run, checkpoint_folder(checkpoint_root, store, run.id), task=task,
                                   progress=progress)
             run.set_checkpoint(str(agent))

@@ -5,8 +5,9 @@
 The key hashes the run's kind, suite, task and seed, its config (JSON, keys sorted) and the sorted
 identities of the datasets it read (`data_identity`: the key of the collection that wrote a file, else
 the file's checksum). Left out are the config entries that do not change what the run
-computes (RUNTIME_KEYS: torch threads, device, ...) and, per kind, the entries a run records that
-follow from the others or that name files the checksums already cover (DERIVED_KEYS), so that the run
+computes (RUNTIME_KEYS: torch threads, device, ...), per kind the entries a run records that
+follow from the others or that name files the checksums already cover (DERIVED_KEYS), and entries
+added later at the value every earlier run had (LEGACY_VALUES), so that the run
 layer (tarp_core.runs) can compute the key of a spec before the run exists, and the store (and
 migration 0005) the key of a recorded run from its row, and both agree. The method enters only for
 the kinds that name it themselves; a transfer's or probe's method is its encoder's, named in its
@@ -41,8 +42,14 @@ DERIVED_KEYS = {
     "pretrain": (),
     # from the encoder and finetune, the suite, the algo, and the demonstrations (their checksums)
     "transfer": ("representation", "action_repeat", "learner", "demos", "demo_dataset", "demo_episodes",
-                 "demo_steps"),
+                 "demo_steps", "features.data"),
     "probe": ("encoder_checkpoint", "datasets"),  # the encoder run's file; the data (as checksums)
+}
+# Entries added after runs were made without them, at the value those runs had: left out of the key at
+# that value, so the runs made before the entry existed keep their keys (and a recipe that pins the old
+# value finds them done). A run that records another value has a key of its own.
+LEGACY_VALUES = {
+    "transfer": {"features": "raw"},  # frozen features as the encoder gives them (before tarp_core.runs.features)
 }
 METHOD_IN_KEY = ("collect", "expert", "pretrain")  # the policy, the expert recipe, the objective
 READS_ENCODER = ("transfer", "probe")  # the kinds whose config["encoder"] may name a run (saliency is a probe)
@@ -79,7 +86,9 @@ def key_config(kind: str, config: Optional[Mapping], encoder_key: Optional[str] 
     """The entries of `config` that enter the key of a run of `kind`; with `encoder_key`, the encoder
     run it names stands as that key."""
     ignored = set(RUNTIME_KEYS) | set(DERIVED_KEYS.get(kind, ()))
-    kept = {str(k): _canonical(v) for k, v in dict(config or {}).items() if str(k) not in ignored}
+    legacy = LEGACY_VALUES.get(kind, {})
+    kept = {str(k): _canonical(v) for k, v in dict(config or {}).items()
+            if str(k) not in ignored and not (str(k) in legacy and v == legacy[str(k)])}
     if encoder_key is not None and encoder_run(kind, config) is not None:
         prefix = _POLICY_PREFIX if str(kept["encoder"]).startswith(_POLICY_PREFIX) else ""
         kept["encoder"] = f"{prefix}key:{encoder_key}"
