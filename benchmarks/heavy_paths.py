@@ -142,9 +142,11 @@ def worker_transfer(kind: str, encoder_file: Path, scale: float, out: Path) -> d
     initial, warm, timed, profiled = TRANSFER_STEPS
     timed = max(200, int(timed * scale) // 2 * 2)
     total = initial + warm + timed + profiled
-    config = sac_config("dmc", size="small", overrides={
-        "steps": total, "sac.initial_steps": initial, "eval_every": 10 * total, "eval_episodes": 1,
-        "eval_episode_steps": 2, "log_every": 50})
+    overrides = {"steps": total, "sac.initial_steps": initial, "eval_every": 10 * total, "eval_episodes": 1,
+                 "eval_episode_steps": 2, "log_every": 50}
+    if "sac.augment" in sac_config("dmc"):  # the same work as a baseline from before scratch's random shift
+        overrides["sac.augment"] = "none"
+    config = sac_config("dmc", size="small", overrides=overrides)
     store = Store(f"sqlite:///{out / 'runs.db'}")
     source = "scratch" if kind == "scratch" else str(encoder_file)
     clock = _Clock(initial + warm, initial + warm + timed, total)

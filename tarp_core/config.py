@@ -66,6 +66,12 @@ SAC_SIZE = {
               "sac.update_every": 2},
 }
 
+# What SAC transfers add to SAC_COMMON (state-based experts have no encoder to augment).
+SAC_TRANSFER = {
+    "sac.augment": "shift",   # an encoder trained by RL sees random shifts (DrQ, pad 4 px); none: off.
+                              # Frozen encoders and the oracle see none (tarp_core.runs.transfer).
+}
+
 TRANSFER_COMMON = {
     "steps": 100000,          # environment steps (agent steps x action repeat)
     "eval_every": 10000,      # environment steps between evaluations
@@ -141,8 +147,15 @@ def pretrain_config(method: str, suite: str, overrides: Optional[Mapping] = None
 def sac_config(suite: str, size: str = "small", overrides: Optional[Mapping] = None) -> Dict:
     if size not in SAC_SIZE:
         raise unknown("size preset", size, sorted(SAC_SIZE))
-    base = _merge(SAC_COMMON, SAC_SUITE.get(suite, {}), SAC_SIZE[size], TRANSFER_COMMON, {"size": size})
-    return apply_overrides(base, overrides or {})
+    base = _merge(SAC_COMMON, SAC_SUITE.get(suite, {}), SAC_SIZE[size], SAC_TRANSFER, TRANSFER_COMMON,
+                  {"size": size})
+    config = apply_overrides(base, overrides or {})
+    if config["sac.augment"] not in SAC_AUGMENTS:
+        raise unknown("sac.augment", config["sac.augment"], SAC_AUGMENTS)
+    return config
+
+
+SAC_AUGMENTS = ("shift", "none")
 
 
 # SQIL (Reddy et al. 2019) on the downstream SAC: the paper (figure 7c) lists no SQIL values of its own;

@@ -41,11 +41,13 @@ from tarp_core.encoders import atomic_save, load_weights
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.env_roles import EVAL
+from tarp_core.objectives.augment import shift_frames
 from tarp_core.rl.member_envs import lockstep_episodes
 from tarp_core.rl.replay import FeatureReplay, FrameReplay, cat_members
 from tarp_core.rl.sac import SAC
 
 BASELINES = ("scratch", "oracle", "policy-transfer")
+AUGMENT_PAD = 4  # config "sac.augment" = "shift": DrQ's 4 px (the paper's code crops 64 of 70 px, +-3)
 RESUME_FILE, AGENT_FILE = "resume.pt", "agent.pt"
 FORMAT = 1
 
@@ -317,14 +319,22 @@ def _evaluate(members, sac, envs, agent, config, env_steps, has_success) -> None
         member.last_eval = values["eval/return"]
 
 
-def _sample(members, imitation, batch: int):
-    """One update batch per member, stacked on the member axis: (obs, action, reward, not_done, next_obs)."""
+def _sample(members, imitation, batch: int, shift: int = 0):
+    """One update batch per member, stacked on the member axis: (obs, action, reward, not_done, next_obs);
+    with `shift`, each frame stack of obs and next_obs randomly shifted by up to that many pixels (DrQ),
+    the offsets drawn from the member's generator (so a resumed run draws what an uninterrupted one does)."""
     parts = []
     for member in members:
         if imitation is None:
-            parts.append(member.replay.sample(batch, member.rng))
+            part = member.replay.sample(batch, member.rng)
         else:  # SQIL: demos (reward 1) and the agent's own steps (reward 0)
-            parts.append(imitation.sample(member.replay, batch, member.rng))
+            part = imitation.sample(member.replay, batch, member.rng)
+        if shift:  # frames (1, B, C, H, W): the member axis of one
+            obs, action, reward, not_done, next_obs = part
+            offsets = torch.from_numpy(member.rng.integers(-shift, shift + 1, (2, obs.shape[1], 2)))
+            part = (shift_frames(obs[0], offsets[0]).unsqueeze(0), action, reward, not_done,
+                    shift_frames(next_obs[0], offsets[1]).unsqueeze(0))
+        parts.append(part)
     return tuple(cat_members(column) for column in zip(*parts))
 
 
@@ -335,6 +345,7 @@ def _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, i
     batch, update_every = int(config["sac.batch_size"]), int(config["sac.update_every"])
     gamma, algo = float(config["sac.gamma"]), config["algo"]
     log_every = int(config.get("log_every", 500))
+    shift = AUGMENT_PAD if rep.kind == "trained" and config.get("sac.augment", "none") == "shift" else 0
     device = agent.device
     label = f"transfer {rep.label}{'' if algo == 'sac' else ' ' + algo} {task} seed" + \
         ("s " + ",".join(str(m.seed) for m in members) if len(members) > 1 else f" {members[0].seed}")
@@ -352,7 +363,7 @@ def _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, i
         clock.agent_steps += 1
         clock.env_steps += repeat
         if clock.env_steps >= initial and clock.agent_steps % update_every == 0 and clock.agent_steps > 1:
-            o, a, r, not_done, o2 = _sample(members, imitation, batch)  # while the envs step
+            o, a, r, not_done, o2 = _sample(members, imitation, batch, shift)  # while the envs step
             metrics = sac.update(o, a, r, gamma * not_done, o2)
             if clock.agent_steps % log_every == 0:
                 for m, member in enumerate(members):

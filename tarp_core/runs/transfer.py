@@ -83,7 +83,20 @@ def learner_config(spec: TransferSpec) -> Dict:
     env = {k: v for k, v in spec.overrides.items() if k not in hyperparameters}
     features = features_config(spec.features, [str(spec.path(d)) for d in spec.features_data],
                                is_frozen(spec.encoder, spec.finetune))
-    return {**make(spec.suite, spec.size, hyperparameters), **env, **features}
+    config = make(spec.suite, spec.size, hyperparameters)
+    if "sac.augment" in config and not trains_encoder(spec):  # frozen features, the oracle's state: no frames
+        if hyperparameters.get("sac.augment", "none") != "none":
+            raise BadInput(f"sac.augment={hyperparameters['sac.augment']} shifts the frames of an encoder trained "
+                           f"by RL (scratch, --finetune, policy-transfer); {spec.encoder} trains none")
+        config["sac.augment"] = "none"
+    return {**config, **env, **features}
+
+
+def trains_encoder(spec: TransferSpec) -> bool:
+    """Whether the transfer trains an encoder by RL (scratch, --finetune, policy-transfer)."""
+    from tarp_core.runs.features import is_frozen
+
+    return str(spec.encoder) != "oracle" and not is_frozen(spec.encoder, spec.finetune)
 
 
 def recorded_config(spec: TransferSpec, config: Dict) -> Dict:

@@ -49,7 +49,8 @@ DERIVED_KEYS = {
 # that value, so the runs made before the entry existed keep their keys (and a recipe that pins the old
 # value finds them done). A run that records another value has a key of its own.
 LEGACY_VALUES = {
-    "transfer": {"features": "raw"},  # frozen features as the encoder gives them (before tarp_core.runs.features)
+    "transfer": {"features": "raw",      # frozen features as the encoder gives them (before tarp_core.runs.features)
+                 "sac.augment": "none"},  # no random shift (before trained encoders had one)
 }
 METHOD_IN_KEY = ("collect", "expert", "pretrain")  # the policy, the expert recipe, the objective
 READS_ENCODER = ("transfer", "probe")  # the kinds whose config["encoder"] may name a run (saliency is a probe)
