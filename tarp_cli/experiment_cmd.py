@@ -11,6 +11,8 @@ import typer
 from tarp_cli.context import get_store
 from rich.markup import escape
 
+from rich.console import Console
+
 from tarp_cli.progress import console, rich_progress
 from tarp_core.recipes.recipe import scale_abouts
 
@@ -24,6 +26,7 @@ def register(app: typer.Typer) -> None:
     app.add_typer(experiment_app, name="experiment")
 
 
+output = Console()  # what list and show print goes to stdout; run's log lines and progress to stderr
 SCALE_HELP = "The budgets: " + "; ".join(f"{name} ({about})" for name, about in scale_abouts().items()) + "."
 
 
@@ -41,29 +44,54 @@ def list_recipes(as_json: bool = typer.Option(False, "--json", help="Print the r
     table = Table("recipe", "the paper's", "suite")
     for r in recipes:
         table.add_row(r.name, r.figure, r.suite)
-    console.print(table)
-    console.print("what one runs: tarp experiment show <recipe> --scale tiny|small|paper; "
+    output.print(table)
+    output.print("what one runs: tarp experiment show <recipe> --scale tiny|small|paper; "
                   "run it: tarp experiment run <recipe> --scale ...")
 
 
 def show(
     name: str = typer.Argument(..., help="Recipe name (see tarp experiment list) or path of a recipe .toml file."),
     scale: str = typer.Option("small", "--scale", help=SCALE_HELP),
+    root: Path = typer.Option(Path("."), "--root", help="The folder `experiment run --root` was given (where "
+                                                       "the recipe's partial experts would be)."),
     as_json: bool = typer.Option(False, "--json", help="Print the plan as JSON."),
 ):
-    """The runs a recipe makes at a scale, in the order they run (nothing is run)."""
+    """The runs a recipe makes at a scale, in the order they run, and which of them the store (--db) already
+    holds: done (reused by `experiment run`), unfinished (continued), todo, or waiting on a run not done yet.
+    Nothing is run; without a store only the plan is shown."""
     from tarp_core.recipes import load_recipe, plan
+    from tarp_core.recipes.status import STATES, recipe_status
 
     recipe = load_recipe(name)
     jobs = plan(recipe, scale)
+    store = _existing_store()
+    states = recipe_status(recipe, scale, store, root) if store is not None else None
     if as_json:
-        typer.echo(json.dumps([{"stage": j.stage, "key": j.key, "params": dict(j.params), "tags": dict(j.tags)}
-                               for j in jobs], indent=2))
+        typer.echo(json.dumps([{"stage": j.stage, "key": j.key, "params": dict(j.params), "tags": dict(j.tags),
+                                **({"state": s.state, "run_id": s.run_id} if states else {})}
+                               for j, s in zip(jobs, states or [None] * len(jobs))], indent=2))
         return
-    console.print(escape(f"{recipe.name} ({recipe.figure}): {recipe.description}"), highlight=False)
-    console.print(f"at scale {scale}: {len(jobs)} runs")
+    output.print(escape(f"{recipe.name} ({recipe.figure}): {recipe.description}"), highlight=False)
+    if states is None:
+        output.print(f"at scale {scale}: {len(jobs)} runs (no store here to say which are done: name one with --db)")
+    else:
+        counts = {state: sum(s.state == state for s in states) for state in STATES}
+        output.print(f"at scale {scale}: {len(jobs)} runs; in the store: "
+                      + ", ".join(f"{n} {state}" for state, n in counts.items() if n))
     for i, job in enumerate(jobs, 1):
-        console.print(f"{i:4d}. {escape(job.key)}", highlight=False)
+        mark = "" if states is None else f"{states[i - 1].state:<10} " + (
+            f"run {states[i - 1].run_id:<6}" if states[i - 1].run_id is not None else " " * 10)
+        output.print(f"{i:4d}. {mark}{escape(job.key)}", highlight=False)
+
+
+def _existing_store():
+    """The store --db names, or None when it is an SQLite file that does not exist (showing makes no file)."""
+    from tarp_cli.context import state
+
+    url = state.db_url
+    if url.startswith("sqlite:///") and not Path(url[len("sqlite:///"):]).expanduser().exists():
+        return None
+    return get_store()
 
 
 def run(

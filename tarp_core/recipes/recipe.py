@@ -243,8 +243,12 @@ def _pretrain_jobs(recipe: Recipe, suite, budget: Dict, data: Dict, jobs: List[J
         for method in methods:
             steps = budget["pred_steps"] if method in ("pred-o", "pred-r+o") else budget["pretrain_steps"]
             key = " ".join(w for w in ("pretrain", method, _variant(tags)) if w)
+            settings = _settings(recipe, entry, "[[pretrain]]")
+            pinned = {k: v for k, v in settings.get(method, {}).items()} if isinstance(settings.get(method), dict) \
+                else {}
+            shared = {k: v for k, v in settings.items() if not isinstance(v, dict)}
             job = Job("pretrain", key, {"method": method, "suite": suite.name, "steps": int(steps),
-                                        "overrides": dict(budget.get("pretrain_set", {}))},
+                                        "overrides": {**budget.get("pretrain_set", {}), **shared, **pinned}},
                       needs={"files": collect_keys}, tags=tags)
             jobs.append(job)
             encoders[(method, label)] = job
@@ -280,7 +284,8 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, jobs, distractors, lev
             raise unknown(f"recipe {recipe.name}: [transfer] encoder", name,
                           ("pretrained",) + BASELINES + tuple(dict.fromkeys(m for m, _ in pretrained)))
     set_key = "ppo_set" if suite.discrete else "transfer_set"
-    overrides = {"steps": int(budget["transfer_steps"]), **budget.get(set_key, {})}
+    overrides = {"steps": int(budget["transfer_steps"]), **budget.get(set_key, {}),
+                 **_settings(recipe, entry, "[transfer]")}
     protocols = _feature_protocols(recipe, entry)
     for finetune in entry.get("finetune", [False]):
         for source, pretrain_job in sources:
@@ -309,6 +314,15 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, jobs, distractors, lev
                                                           "size": budget["size"], "overrides": overrides,
                                                           "distractors": distractors, "features": features},
                                         needs=needs, tags=tags))
+
+
+def _settings(recipe, entry, where: str) -> Dict:
+    """An entry's `set`: hyperparameters over the scale's for every run of the entry (a [[pretrain]] entry's may
+    also hold one table per method: `set.tarp-cql = {...}`), e.g. the variants an old study ran."""
+    settings = entry.get("set", {})
+    if not isinstance(settings, dict):
+        raise BadInput(f"recipe {recipe.name}: {where} set must be a table of hyperparameters, got {settings!r}")
+    return settings
 
 
 def _feature_protocols(recipe, entry) -> List[str]:

@@ -329,19 +329,25 @@ def run_jobs(jobs: List[Job], inputs: List[Dict], context: Dict, progress: Progr
 # Each builds its kind's spec (tarp_core.runs) with reuse: a completed run of the spec's key whose files
 # are still here is reused, an unfinished one continues from its checkpoint where its kind keeps one.
 
-def _expert(job, inputs, store, context, progress):
+def expert_spec(job, inputs, context):
     from tarp_core.runs import expert
 
     p = job.params
     out = Path(context["root"]) / "checkpoints" / "recipes" / f"partial-experts-{p['scale']}"
-    spec = expert.ExpertSpec(p["suite"], tuple(p["tasks"]), seed=0, overrides={"steps": p["steps"]}, out=str(out),
+    return expert.ExpertSpec(p["suite"], tuple(p["tasks"]), seed=0, overrides={"steps": p["steps"]}, out=str(out),
                              method="partial", threads=context["threads"], device=context["device"], reuse=True,
                              workspace=context["root"])
+
+
+def _expert(job, inputs, store, context, progress):
+    from tarp_core.runs import expert
+
+    spec = expert_spec(job, inputs, context)
     outcome = expert.run(spec, store, progress)
     return outcome.status, {t: str(path) for t, path in expert.weight_paths(spec).items()}, outcome.run_id
 
 
-def _collect(job, inputs, store, context, progress):
+def collect_spec(job, inputs, context):
     from tarp_core.runs import collect
 
     p = job.params
@@ -352,16 +358,21 @@ def _collect(job, inputs, store, context, progress):
     folder = (f"{p['scale']}-{p['episodes']}ep" + (f"-{p['max_steps']}steps" if p["max_steps"] else "")
               + ("-demos" if p["supervision"] == "demonstrations" else "")
               + (f"-{_path_safe(distractors)}" if distractors != DEFAULT_DISTRACTORS else ""))  # one per setting
-    spec = collect.CollectSpec(p["suite"], (p["task"],), policy=policy, episodes=p["episodes"], seed=0,
+    return collect.CollectSpec(p["suite"], (p["task"],), policy=policy, episodes=p["episodes"], seed=0,
                                workers=context["workers"], supervision=p["supervision"], max_steps=p["max_steps"],
                                distractors=distractors,
                                out=str(Path("datasets") / "recipes" / folder), reuse=True,
                                workspace=context["root"])
-    [outcome] = collect.run(spec, store, progress)
+
+
+def _collect(job, inputs, store, context, progress):
+    from tarp_core.runs import collect
+
+    [outcome] = collect.run(collect_spec(job, inputs, context), store, progress)
     return outcome.status, str(outcome.result.path), outcome.run_id  # tagged with the recipe like every run
 
 
-def _pretrain_spec(job, inputs, context):
+def pretrain_spec(job, inputs, context):
     from tarp_core.runs import pretrain
 
     p = job.params
@@ -374,7 +385,7 @@ def _pretrain_spec(job, inputs, context):
 def _pretrain(job, inputs, store, context, progress):
     from tarp_core.runs import pretrain
 
-    outcome = pretrain.run(_pretrain_spec(job, inputs, context), store, progress)
+    outcome = pretrain.run(pretrain_spec(job, inputs, context), store, progress)
     return outcome.status, outcome.run_id, outcome.run_id
 
 
@@ -384,7 +395,7 @@ def _finished_pretraining(job, inputs, store, context) -> Optional[int]:
     for a slot behind hours of transfers."""
     from tarp_core.runs import pretrain
 
-    return pretrain.finished(_pretrain_spec(job, inputs, context), store)
+    return pretrain.finished(pretrain_spec(job, inputs, context), store)
 
 
 def _path_safe(text: str) -> str:
@@ -392,8 +403,8 @@ def _path_safe(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9@.]+", "-", text).strip("-")
 
 
-def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
-    """(status, run id) of each job of a batch that differs only in the seed: one spec of all their seeds."""
+def transfer_spec(jobs, inputs, context):
+    """One spec of all the seeds of transfer jobs that differ only in the seed."""
     from tarp_core.runs import transfer
 
     p = jobs[0].params
@@ -401,13 +412,19 @@ def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
     if "encoder" in jobs[0].needs:
         run_id = inputs["encoder"][0]
         source = f"policy-transfer:{run_id}" if source == "policy-transfer" else str(run_id)
-    spec = transfer.TransferSpec(p["suite"], source, task=p["task"], seeds=tuple(j.params["seed"] for j in jobs),
+    return transfer.TransferSpec(p["suite"], source, task=p["task"], seeds=tuple(j.params["seed"] for j in jobs),
                                  algo=None if p["algo"] == "sac" else p["algo"], size=p["size"],
                                  finetune=p["finetune"], distractors=p.get("distractors", DEFAULT_DISTRACTORS),
                                  overrides=p["overrides"],
                                  demos=tuple(str(f) for f in inputs.get("demos", ())), device=context["device"],
                                  features=p.get("features"), reuse=True, workspace=context["root"])
-    return [(o.status, o.run_id) for o in transfer.run(spec, store, progress)]
+
+
+def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
+    """(status, run id) of each job of a batch that differs only in the seed: one spec of all their seeds."""
+    from tarp_core.runs import transfer
+
+    return [(o.status, o.run_id) for o in transfer.run(transfer_spec(jobs, inputs, context), store, progress)]
 
 
 def _transfer(job, inputs, store, context, progress):
@@ -420,27 +437,35 @@ def _analysed_encoder(job, inputs) -> str:
     return str(inputs["encoder"][0]) if "encoder" in job.needs else job.params["encoder"]
 
 
-def _probe(job, inputs, store, context, progress):
+def probe_spec(job, inputs, context):
     from tarp_core.runs import probe
 
     p = job.params
     overrides = {k: p[k] for k in ("steps", "seed") if p.get(k) is not None}
-    spec = probe.ProbeSpec(_analysed_encoder(job, inputs), p["target"], data=tuple(str(f) for f in inputs["files"]),
+    return probe.ProbeSpec(_analysed_encoder(job, inputs), p["target"], data=tuple(str(f) for f in inputs["files"]),
                            overrides=overrides, threads=context["threads"], device=context["device"], reuse=True,
                            workspace=context["root"])
-    outcome = probe.run(spec, store, progress)
+
+
+def _probe(job, inputs, store, context, progress):
+    from tarp_core.runs import probe
+
+    outcome = probe.run(probe_spec(job, inputs, context), store, progress)
     return outcome.status, outcome.run_id, outcome.run_id
+
+
+def saliency_spec(job, inputs, context):
+    from tarp_core.runs import saliency
+
+    return saliency.SaliencySpec(_analysed_encoder(job, inputs), data=tuple(str(f) for f in inputs["files"]),
+                                 frames=job.params["frames"], out="saliency", threads=context["threads"],
+                                 device=context["device"], reuse=True, workspace=context["root"])
 
 
 def _saliency(job, inputs, store, context, progress):
     from tarp_core.runs import saliency
 
-    p = job.params
-    spec = saliency.SaliencySpec(_analysed_encoder(job, inputs), data=tuple(str(f) for f in inputs["files"]),
-                                 frames=p["frames"], out="saliency", threads=context["threads"],
-                                 device=context["device"], reuse=True,
-                                 workspace=context["root"])
-    outcome = saliency.run(spec, store, progress)
+    outcome = saliency.run(saliency_spec(job, inputs, context), store, progress)
     return outcome.status, outcome.run_id, outcome.run_id
 
 

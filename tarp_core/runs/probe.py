@@ -57,10 +57,12 @@ def analysis_input(spec, store, files: List[str], seed: int, progress: ProgressF
                                default_frame_stack=frame_stack)
 
 
-def data_suite(files: List[str]) -> str:
+def data_suite(files: List[str], store=None) -> str:
+    """The suite of the data: as the store registered the first file, else as the file says."""
     from tarp_core.data.hdf5 import validate_dataset
 
-    return validate_dataset(files[0])["suite"]
+    record = store.get_dataset(str(files[0])) if store is not None else None
+    return record.suite if record is not None else validate_dataset(files[0])["suite"]
 
 
 def key(spec: ProbeSpec, store, files: Optional[List[str]] = None) -> str:
@@ -68,7 +70,7 @@ def key(spec: ProbeSpec, store, files: Optional[List[str]] = None) -> str:
 
     files = input_files(spec, store) if files is None else files
     config = {**probe_config(spec.target, spec.overrides), "encoder": str(spec.encoder)}
-    return spec_key("probe", None, data_suite(files), None, int(config["seed"]), config, files, store)
+    return spec_key("probe", None, data_suite(files, store), None, int(config["seed"]), config, files, store)
 
 
 def run(spec: ProbeSpec, store, progress: ProgressFn = no_progress) -> Outcome:

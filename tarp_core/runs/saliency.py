@@ -38,7 +38,7 @@ def key(spec: SaliencySpec, store, files: Optional[List[str]] = None) -> str:
     files = input_files(spec, store) if files is None else files
     config = {"target": SALIENCY_TARGET, "frames": int(spec.frames), "seed": int(spec.seed), "reduce": spec.reduce,
               "encoder": str(spec.encoder)}
-    return spec_key("probe", None, data_suite(files), None, int(spec.seed), config, files, store)
+    return spec_key("probe", None, data_suite(files, store), None, int(spec.seed), config, files, store)
 
 
 def _files_present(store, record) -> bool:

@@ -1,0 +1,76 @@
+"""Which of a recipe's runs a store already holds, found by key as the runner would find them; nothing runs.
+
+    for state in recipe_status(recipe, "medium", store, root="study"):
+        print(state.job.key, state.state, state.run_id)
+
+Each job's spec is built by the runner's own builders (tarp_core.recipes.runner), from what the jobs
+before it gave (a collection's file, a pretraining's run id), and its key looked up:
+
+    done        the store holds a completed run of the key (the runner reuses it)
+    unfinished  a run of the key stopped (interrupted, failed, abandoned, or still running): the runner
+                continues it where its kind resumes, else makes it again
+    todo        no run of the key: the runner makes it
+    waiting     a job it needs is not done, so its key is not known yet
+
+Works on a copy of a study's store without its files (the datasets are known to the store by path).
+"""
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Optional
+
+from tarp_core.recipes.recipe import Job, Recipe, plan
+
+STATES = ("done", "unfinished", "todo", "waiting")
+
+
+@dataclass(frozen=True)
+class JobState:
+    job: Job
+    state: str
+    run_id: Optional[int] = None
+
+
+def _key_and_output(job: Job, inputs: Dict, store, context):
+    """(the key of the job's run, a function of its completed run giving what later jobs take from it)."""
+    from tarp_core.recipes import runner
+    from tarp_core.runs import collect, expert, pretrain, probe, saliency, transfer
+
+    if job.stage == "expert":
+        spec = runner.expert_spec(job, inputs, context)
+        return expert.key(spec), lambda record: {t: str(p) for t, p in expert.weight_paths(spec).items()}
+    if job.stage == "collect":
+        spec = runner.collect_spec(job, inputs, context)
+        return collect.key(spec, job.params["task"]), lambda record: record.config.get("path")
+    files = [str(f) for f in inputs.get("files", ())]
+    if job.stage == "pretrain":
+        return pretrain.key(runner.pretrain_spec(job, inputs, context), store, files), None
+    if job.stage == "transfer":
+        return transfer.keys(runner.transfer_spec([job], inputs, context), store)[int(job.params["seed"])], None
+    if job.stage == "probe":
+        return probe.key(runner.probe_spec(job, inputs, context), store, files), None
+    return saliency.key(runner.saliency_spec(job, inputs, context), store, files), None
+
+
+def recipe_status(recipe: Recipe, scale: str, store, root=".") -> List[JobState]:
+    """The state of every job of `recipe` at `scale` in `store` (see the module docstring), in plan order."""
+    from tarp_core.store import RESUMABLE_STATUSES
+
+    context = {"root": str(Path(root).resolve()), "threads": 1, "device": "cpu", "workers": 1}
+    outputs: Dict[str, object] = {}
+    states: List[JobState] = []
+    for job in plan(recipe, scale):
+        needed = [k for keys in job.needs.values() for k in keys]
+        if any(k not in outputs for k in needed):
+            states.append(JobState(job, "waiting"))
+            continue
+        inputs = {name: [outputs[k] for k in keys] for name, keys in job.needs.items()}
+        key, output = _key_and_output(job, inputs, store, context)
+        record = store.find_by_key(key, ("completed",))
+        if record is not None:
+            outputs[job.key] = output(record) if output is not None else record.id
+            states.append(JobState(job, "done", record.id))
+            continue
+        unfinished = store.find_by_key(key, (*RESUMABLE_STATUSES, "running"))
+        states.append(JobState(job, "unfinished" if unfinished else "todo", unfinished.id if unfinished else None))
+    return states

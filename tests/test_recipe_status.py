@@ -1,0 +1,42 @@
+"""`tarp experiment show` says which of a recipe's runs the store holds, found by key as the runner finds them:
+the first walker study's store still reads as done under the recipe that pins its protocol (issue 33)."""
+
+import collections
+import shutil
+from pathlib import Path
+
+from tarp_core.recipes import load_recipe
+from tarp_core.recipes.status import recipe_status
+from tarp_core.store import Store
+
+from helpers import run_tarp
+
+STUDY = Path(__file__).resolve().parents[1] / "docs" / "studies" / "walker-study.db"
+
+
+def test_a_copy_of_the_first_walker_study_reads_as_done(tmp_path):
+    shutil.copy(STUDY, tmp_path / "walker-study.db")  # no dataset or checkpoint file of it is here
+    states = recipe_status(load_recipe("walker-study"), "medium", Store(f"sqlite:///{tmp_path}/walker-study.db"),
+                           root=tmp_path)
+    assert collections.Counter(s.state for s in states) == {"done": 118}
+    by_stage = collections.Counter(s.job.stage for s in states)
+    assert by_stage == {"collect": 4, "pretrain": 9, "transfer": 51, "probe": 54}
+
+
+def test_an_empty_store_has_its_collections_to_do_and_the_rest_waiting(tmp_path):
+    states = recipe_status(load_recipe("walker-study"), "tiny", Store(f"sqlite:///{tmp_path}/runs.db"), root=tmp_path)
+    assert {s.state for s in states if not s.job.needs} == {"todo"}  # collections, the oracle and scratch
+    assert {s.state for s in states if s.job.needs} == {"waiting"}
+    assert {s.job.stage for s in states if not s.job.needs} == {"collect", "transfer"}
+
+
+def test_show_prints_the_states_and_makes_no_store(tmp_path):
+    shutil.copy(STUDY, tmp_path / "study.db")
+    shown = run_tarp(tmp_path, "--db", f"sqlite:///{tmp_path}/study.db", "experiment", "show", "walker-study",
+                     "--scale", "medium", timeout=300)
+    assert shown.returncode == 0, shown.stderr
+    assert "118 runs; in the store: 118 done" in shown.stdout and "done       run" in shown.stdout, shown.stdout[:600]
+    plan_only = run_tarp(tmp_path / "..", "--db", f"sqlite:///{tmp_path}/none.db", "experiment", "show",
+                         "walker-study", "--scale", "tiny", timeout=300)
+    assert plan_only.returncode == 0 and "no store here" in plan_only.stdout
+    assert not (tmp_path / "none.db").exists()
