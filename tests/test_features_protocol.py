@@ -85,6 +85,11 @@ def test_scaling_the_encoder_leaves_a_standardised_transfer_unchanged_and_a_raw_
     recorded = store.get_run(runs["plain"][0]).config
     assert recorded["features"] == "standardised" and recorded["features.frames"] == 10_000
     assert store.get_run(runs["plain"][1]).config["features"] == "raw"
+    from tarp_core.report.curves import collect_transfer_curves
+
+    groups = collect_transfer_curves(store)  # both protocols: the raw runs say so
+    assert {g.label: len(g.curves) for g in groups} == {"atc": 2, "atc (raw)": 2}
+    assert {g.label for g in collect_transfer_curves(store, run_ids=[runs["plain"][1]])} == {"atc"}
 
 
 def test_a_shifted_and_scaled_encoder_gives_the_same_standardised_features(tmp_path):

@@ -75,10 +75,21 @@ class AlignedCurves:
     values: np.ndarray
 
 
-def run_label(method: str, config: Optional[dict]) -> str:
-    """The label a transfer run is grouped and plotted under."""
+def run_label(method: str, config: Optional[dict], mark_raw: bool = False) -> str:
+    """The label a transfer run is grouped and plotted under; with `mark_raw` (a report that holds both
+    features protocols), a frozen encoder's raw-features run says so: "atc (raw)"."""
     config = config if isinstance(config, dict) else {}
-    return variant_label(method, config.get("algo"), bool(config.get("finetune")))
+    return variant_label(method, config.get("algo"), bool(config.get("finetune")),
+                         raw=mark_raw and features_protocol(config) == "raw")
+
+
+def features_protocol(config: Optional[dict]) -> Optional[str]:
+    """A frozen transfer's features protocol (runs made before protocols existed had raw features); None for
+    the transfers that train their encoder and the oracle's."""
+    config = config if isinstance(config, dict) else {}
+    if config.get("representation") != "frozen":
+        return None
+    return str(config.get("features", "raw"))
 
 
 def difficulty_label(config: Optional[dict]) -> str:
@@ -177,10 +188,12 @@ def group_runs(records: Iterable, series: dict, include_incomplete: bool = False
     records = sorted(records, key=lambda r: (r.suite or "", r.task or "", r.method or "", r.seed or 0, r.id))
     levels = {rec.id: difficulty_label(rec.config) for rec in records}
     by_difficulty = len(set(levels.values())) > 1  # the difficulty joins the labels only when runs differ in it
+    protocols = {features_protocol(rec.config) for rec in records} - {None}
+    mark_raw = len(protocols) > 1  # "(raw)" joins the labels only when the runs hold both protocols
     for rec in records:
         config = rec.config if isinstance(rec.config, dict) else {}
         variant = ", ".join(v for v in ((variants or {}).get(rec.id), levels[rec.id] if by_difficulty else None) if v)
-        label = with_data_variant(run_label(rec.method, config), variant)
+        label = with_data_variant(run_label(rec.method, config, mark_raw), variant)
         key = (rec.suite, rec.task, label)
         group = groups.get(key)
         if group is None:

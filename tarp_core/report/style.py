@@ -55,13 +55,19 @@ FINETUNE_SUFFIX = f" ({FINETUNED})"
 DEFAULT_ALGOS = {"sac", "ppo"}
 
 
-def variant_label(method: str, algo=None, finetune: bool = False) -> str:
+# A frozen encoder's features protocol (tarp_core.runs.features) when it is not the default one.
+RAW = "raw"
+
+
+def variant_label(method: str, algo=None, finetune: bool = False, raw: bool = False) -> str:
     """The label a run is grouped and drawn under: the method, plus what differs from the default."""
     parts = []
     if algo and str(algo) not in DEFAULT_ALGOS:
         parts.append(str(algo))
     if finetune:
         parts.append(FINETUNED)
+    if raw:
+        parts.append(RAW)
     return f"{method} ({', '.join(parts)})" if parts else method
 
 
@@ -87,7 +93,7 @@ def split_label(label: str) -> tuple:
     method, inside = label[:-1].rsplit(" (", 1)
     parts = [p.strip() for p in inside.split(",")]
     finetune = FINETUNED in parts
-    others = [p for p in parts if p != FINETUNED]
+    others = [p for p in parts if p not in (FINETUNED, RAW)]
     return method, (", ".join(others) or None), finetune
 
 
