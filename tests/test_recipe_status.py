@@ -40,3 +40,32 @@ def test_show_prints_the_states_and_makes_no_store(tmp_path):
                          "walker-study", "--scale", "tiny", timeout=300)
     assert plan_only.returncode == 0 and "no store here" in plan_only.stdout
     assert not (tmp_path / "none.db").exists()
+
+
+def test_a_recipe_runs_each_features_protocol_and_pins_its_settings(tmp_path):
+    from helpers import walker_recipe
+
+    text = walker_recipe(["tarp-bc", "tarp-cql"], ["pretrained", "scratch"]).replace(
+        'tasks = "target"', 'tasks = "target"\nfeatures = ["standardised", "raw"]\nset = {"sac.augment" = "none"}', 1)
+    text = text.replace('data = "expert"\n', 'data = "expert"\nset = {"lr" = 0.0005, "tarp-cql" = {"cql.alpha" = 2.0}}\n', 1)
+    (tmp_path / "both.toml").write_text(text)
+    from tarp_core.recipes import plan
+
+    jobs = plan(load_recipe(str(tmp_path / "both.toml")), "tiny")
+    transfers = {j.key: j for j in jobs if j.stage == "transfer"}
+    assert {"transfer tarp-bc (standardised) run seed 0", "transfer tarp-bc (raw) run seed 0",
+            "transfer scratch run seed 0"} <= set(transfers)
+    assert transfers["transfer tarp-bc (raw) run seed 0"].params["features"] == "raw"
+    assert transfers["transfer tarp-bc (raw) run seed 0"].tags["features"] == "raw"
+    assert transfers["transfer scratch run seed 0"].params["features"] is None
+    assert all(j.params["overrides"]["sac.augment"] == "none" for j in transfers.values())
+    pretrain = {j.params["method"]: j.params["overrides"] for j in jobs if j.stage == "pretrain"}
+    assert pretrain["tarp-cql"]["cql.alpha"] == 2.0 and pretrain["tarp-cql"]["lr"] == 0.0005
+    assert "cql.alpha" not in pretrain["tarp-bc"] and pretrain["tarp-bc"]["lr"] == 0.0005
+    (tmp_path / "bad.toml").write_text(text.replace('["standardised", "raw"]', '["whitened"]'))
+    import pytest
+
+    from tarp_core.errors import BadInput
+
+    with pytest.raises(BadInput, match="unknown recipe bad: \\[transfer\\] features 'whitened'"):
+        load_recipe(str(tmp_path / "bad.toml"))
