@@ -7,6 +7,10 @@ LeakyReLU between layers. The output is linear, in the [-1, 1] pixel scale of th
 encoder's input (see `to_unit_range`), so it is trained with a squared error. Like the encoder it
 runs channels-last: its transposed convolutions take about half the time there on the CPU (oneDNN;
 docs/results.md, "The heavy paths"), and its output comes back in that layout.
+
+With `skips=True` each transposed conv also takes the encoder's conv map of its input's resolution,
+concatenated to its input (a U-Net; the skips of SVG's and the paper code's video predictors, from a
+context frame: `ConvEncoder.encode_unit_with_maps`).
 """
 
 import torch
@@ -18,19 +22,32 @@ from tarp_core.nets.encoder import FINAL_MAP, conv_channels
 class ConvDecoder(nn.Module):
     """A vector `(B, in_dim)` -> images `(B, out_channels, image_size, image_size)` in [-1, 1] scale."""
 
-    def __init__(self, in_dim: int, out_channels: int, image_size: int = 64):
+    def __init__(self, in_dim: int, out_channels: int, image_size: int = 64, skips: bool = False):
         super().__init__()
         channels = conv_channels(image_size)             # encoder order, e.g. (8, 16, 32, 64)
         self.top = channels[-1]
+        self.skips = skips
         self.linear = nn.Linear(in_dim, self.top * FINAL_MAP * FINAL_MAP)
         widths = list(reversed(channels)) + [out_channels]  # e.g. 64, 32, 16, 8, out
         layers = []
         for i, (a, b) in enumerate(zip(widths[:-1], widths[1:])):
-            layers.append(nn.ConvTranspose2d(a, b, kernel_size=3, stride=2, padding=1, output_padding=1))
+            # a skip map at this resolution has as many channels as the input (the encoder's layer)
+            layers.append(nn.ConvTranspose2d(2 * a if skips else a, b, kernel_size=3, stride=2, padding=1,
+                                             output_padding=1))
             if i < len(widths) - 2:
                 layers.append(nn.LeakyReLU())
         self.deconvs = nn.Sequential(*layers).to(memory_format=torch.channels_last)
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, skips=None) -> torch.Tensor:
+        """`skips`: with `skips=True`, the encoder's conv maps (`encode_unit_with_maps`, first layer first),
+        each `(B, ...)` for the B vectors of `x`."""
         h = nn.functional.leaky_relu(self.linear(x)).view(-1, self.top, FINAL_MAP, FINAL_MAP)
-        return self.deconvs(h.contiguous(memory_format=torch.channels_last))
+        h = h.contiguous(memory_format=torch.channels_last)
+        if not self.skips:
+            return self.deconvs(h)
+        maps = iter(reversed(skips))                     # the last conv map (FINAL_MAP) first
+        for layer in self.deconvs:
+            if isinstance(layer, nn.ConvTranspose2d):
+                h = torch.cat([h, next(maps)], 1)
+            h = layer(h)
+        return h

@@ -72,6 +72,16 @@ class ConvEncoder(nn.Module):
         frames as float (a reconstruction target), so that a batch is converted once."""
         return self.linear(self.convs(x.contiguous(memory_format=torch.channels_last)).flatten(1))
 
+    def encode_unit_with_maps(self, x: torch.Tensor):
+        """As `encode_unit`, also returning each conv layer's output map (first layer first): the skips a
+        decoder built with `skips=True` takes (the prediction objectives' U-Net-style decoder)."""
+        h, maps = x.contiguous(memory_format=torch.channels_last), []
+        for layer in self.convs:
+            h = layer(h)
+            if isinstance(layer, nn.LeakyReLU):
+                maps.append(h)
+        return self.linear(h.flatten(1)), maps
+
 
 def to_unit_range(frames: torch.Tensor) -> torch.Tensor:
     """uint8 pixels 0..255 -> float32 in [-1, 1], the scale the encoder sees and decoders output.

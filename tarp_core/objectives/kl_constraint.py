@@ -12,8 +12,19 @@ lr 3e-4, log_beta starting at 0), one step per training batch on
     beta_loss = beta * (target_kl - kl.detach())
 
 so beta grows while the KL is above the target and shrinks while it is below. `mode="learned"`
-does exactly this (the default, `<prefix>.beta_mode`). `mode="fixed"` keeps tarp's earlier reading
-of the same number as a fixed divisor of the KL summed over dimensions and the squared error
+does this (the default, `<prefix>.beta_mode`), with the dual step's gradient as `<prefix>.beta_update` says:
+
+  "beta" (the paper's code; vae's default): d/d(log_beta) = beta * (target_kl - kl). Adam divides it by
+        the root of its running mean square, which remembers the larger gradients of larger betas, so
+        while beta falls the steps shrink: measured from log_beta 0 with the KL held at 0 below a target
+        50, log_beta is -1.1 after 5,000 steps and -4.4 after 20,000 at lr 3e-4, and even at lr 3e-2 only
+        -9.7 and -17.4 (about log(t), whatever the lr). The paper's code trained far longer than tarp's
+        20,000-step budget; within it a prediction model's latent stays at its prior (KL 0 per dim).
+  "log" (pred-o and pred-r+o's default): d/d(log_beta) = target_kl - kl, whose size does not fall with
+        beta, so log_beta moves about beta_lr a step in either direction: at lr 1e-3 it can go from 0
+        to -20 (beta 2e-9) within 20,000 steps, and steps shrink again as the KL nears its target.
+
+`mode="fixed"` keeps tarp's earlier reading of the same number as a fixed divisor of the KL summed over dimensions and the squared error
 summed over pixels: per-pixel `recon_mse + kl_sum / (beta * D)`.
 
 log_beta is a parameter of the objective (saved in its state_dict with the beta optimiser's
@@ -30,14 +41,19 @@ from torch import nn
 BETA_MODES = ("learned", "fixed")
 
 
-def kl_defaults(prefix: str, target_kl: float) -> Dict:
+BETA_UPDATES = ("beta", "log")
+
+
+def kl_defaults(prefix: str, target_kl: float, beta_update: str = "beta", beta_lr: float = 3e-4) -> Dict:
     """The KL weight's hyperparameters under `prefix`, for an objective's `defaults`: `target_kl` is the
-    appendix's beta constraint (also the fixed mode's beta)."""
+    appendix's beta constraint (also the fixed mode's beta); `beta_update` and `beta_lr` the dual step's
+    (see the module docstring; the paper's code: "beta", 3e-4)."""
     return {
         f"{prefix}.beta_mode": "learned",   # learned: beta by dual gradient descent toward target_kl (the paper's code)
         f"{prefix}.target_kl": target_kl,   # beta constraint: target per-dimension mean KL (learned mode)
         f"{prefix}.beta": target_kl,        # fixed mode only: KL summed over z weighted 1/beta vs summed pixel error
-        f"{prefix}.beta_lr": 3e-4,          # learned mode: RAdam step of log beta
+        f"{prefix}.beta_update": beta_update,  # learned mode: d/d(log beta) beta*(target-kl) ("beta") | target-kl ("log")
+        f"{prefix}.beta_lr": beta_lr,       # learned mode: RAdam step of log beta
         f"{prefix}.initial_beta": 1.0,
     }
 
@@ -46,7 +62,7 @@ class KLWeight(nn.Module):
     """The KL term of a loss: `weighted(kl_sum, dims, pixels)` -> (loss term, metrics)."""
 
     def __init__(self, config: Dict, prefix: str):
-        """`config` holds the five `<prefix>.` keys of `kl_defaults` (the objective's completed config)."""
+        """`config` holds the six `<prefix>.` keys of `kl_defaults` (the objective's completed config)."""
         super().__init__()
         from tarp_core.errors import unknown
 
@@ -54,6 +70,9 @@ class KLWeight(nn.Module):
         self.mode = str(config[f"{prefix}.beta_mode"])
         if self.mode not in BETA_MODES:
             raise unknown(f"{prefix}.beta_mode", self.mode, BETA_MODES)
+        self.update = str(config[f"{prefix}.beta_update"])
+        if self.update not in BETA_UPDATES:
+            raise unknown(f"{prefix}.beta_update", self.update, BETA_UPDATES)
         self.target_kl = float(config[f"{prefix}.target_kl"])
         self.fixed_beta = float(config[f"{prefix}.beta"])
         initial = float(config[f"{prefix}.initial_beta"])
@@ -78,8 +97,9 @@ class KLWeight(nn.Module):
         return beta * kl
 
     def _dual_step(self, kl: float) -> None:
-        # d/d(log_beta) of beta * (target_kl - kl) is beta * (target_kl - kl).
-        self.log_beta.grad = (self.log_beta.detach().exp() * (self.target_kl - kl)).reshape(self.log_beta.shape)
+        # "beta": d/d(log_beta) of beta * (target_kl - kl), the paper code's; "log": of log_beta * (target_kl - kl).
+        scale = self.log_beta.detach().exp() if self.update == "beta" else torch.ones(())
+        self.log_beta.grad = (scale * (self.target_kl - kl)).reshape(self.log_beta.shape)
         self.beta_optimizer.step()
         self.log_beta.grad = None
 

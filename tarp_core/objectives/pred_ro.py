@@ -1,8 +1,9 @@
 """Pred-R+O: pred-o's video prediction plus per-task reward prediction (like PlaNet's reward head).
 
-The predictor output g_i, which has seen frames x_0..x_{i-1} and the latent z_i of x_i,
-feeds one MLP head per task that predicts the reward of step t+i-1 (the transition from
-x_{i-1} to x_i). The reward error, averaged over the valid steps and weighted by
+Each predicted step's state (teacher-forced: the predictor output g_i, which has seen frames
+x_0..x_{i-1} and the latent z_i of x_i; open-loop: the predicted embedding e_hat_i, as the paper
+code's reward decoders read) feeds one MLP head per task that predicts the reward of the
+transition into that step's frame stack. The reward error, averaged over the valid steps and weighted by
 pred.reward_weight, is added to pred-o's per-pixel loss. Metrics: pred-o's, plus
 pred/reward_mse and pred/reward_mse_mean (the error of predicting the batch's mean
 reward, the trivial baseline).
@@ -26,7 +27,7 @@ class PredRO(PredO):
         super().__init__(config, info, encoder)
         self.reward_weight = float(self.config["pred.reward_weight"])
         hidden = int(self.config["hidden"])
-        self.reward_heads = nn.ModuleList(mlp(self.rnn_hidden, hidden, 1, layers=1) for _ in info.tasks)
+        self.reward_heads = nn.ModuleList(mlp(self.state_dim, hidden, 1, layers=1) for _ in info.tasks)
 
     def predict_rewards(self, state: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
         """Each sample's own task head on the predictor outputs: (B, h)."""
@@ -36,7 +37,7 @@ class PredRO(PredO):
     def loss(self, batch):
         out = self.rollout(batch)
         loss, metrics = self.video_loss(out, batch)
-        reward = batch["reward_seq"]
+        reward = self.predicted_steps(batch["reward_seq"])
         error = (self.predict_rewards(out.state, batch["task"]) - reward).pow(2)
         reward_mse = self.masked_mean(error, out.mask)
         with torch.no_grad():

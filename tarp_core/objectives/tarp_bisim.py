@@ -1,6 +1,9 @@
 """TARP-Bisim: multi-task deep bisimulation (DBC, Zhang et al. 2021; paper section 4).
 
-Per task i an embedding head z^i = h^i(phi(x)) (MLP + LayerNorm, as DBC's encoder output),
+Per task i an embedding head z^i = h^i(phi(x)), an MLP as in the paper's equation and code (whose
+heads have no normalisation), so the bisimulation loss sees the encoder's scale;
+`bisim.head_norm` True ends each head in a LayerNorm (DBC's encoder output; tarp's earlier heads),
+which divides out any scale of phi(x) and leaves the encoder free to shrink it,
 a Gaussian latent transition model P^i(z' | z, a) (mean and sigma, sigma squashed into
 [bisim.min_sigma, bisim.max_sigma]) and a reward head r^i(.) on the predicted next mean.
 Momentum copies (tau = bisim.target_tau) of the encoder and the embedding heads give z_bar.
@@ -71,6 +74,7 @@ class TarpBisim(Objective):
         "bisim.target_tau": 0.05,       # momentum target encoder and heads
         "bisim.min_sigma": 1e-4,        # transition model sigma range (DBC)
         "bisim.max_sigma": 10.0,
+        "bisim.head_norm": False,       # True: heads end in a LayerNorm (tarp's earlier heads; hides phi's scale)
         "augment.shift": 0,
     }
     suite_defaults = {"driving": {"bisim.weight": 0.01}, "doom": {"bisim.weight": 10.0}}
@@ -87,7 +91,9 @@ class TarpBisim(Objective):
         sigmas = float(config["bisim.min_sigma"]), float(config["bisim.max_sigma"])
         self.action_in = info.num_actions if info.discrete else info.action_dim
         tasks = range(info.num_tasks)
-        self.heads = nn.ModuleList(nn.Sequential(mlp(self.latent, hidden, embedding), nn.LayerNorm(embedding))
+        norm = bool(config["bisim.head_norm"])
+        self.heads = nn.ModuleList(nn.Sequential(mlp(self.latent, hidden, embedding),
+                                                 *([nn.LayerNorm(embedding)] if norm else []))
                                    for _ in tasks)
         self.transitions = nn.ModuleList(GaussianTransition(embedding, self.action_in, hidden, *sigmas)
                                          for _ in tasks)

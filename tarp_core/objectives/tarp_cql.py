@@ -13,14 +13,22 @@ and each sample reads its own task's output. One optimiser step minimises the su
                their input latent held fixed;
   temperature: -log temperature * (log pi(a|s) + target entropy).
 
-The encoder is trained by the critic and the actor losses; it is the encoder of the
-policy, and the one transferred. next_obs is encoded without gradient by the same encoder.
+Which encoder each loss trains, `cql.critic_encoder`:
+  "own" (the default; the paper's L_TARP-CQL trains phi through the policy objective, and its code
+        gives the critics networks of their own): the policy's encoder, the one transferred, is
+        trained by the actor loss alone; the critics read frames through an encoder of their own
+        (the same architecture, trained by the critic loss) and the target critics through its
+        Polyak-averaged copy (cql.tau), as SAC's target networks; the actor's Q values reach neither
+        that encoder nor the Q heads.
+  "shared" (tarp's earlier reading): one encoder, the transferred one, trained by the critic and the
+        actor losses; next_obs is encoded without gradient by that same encoder for the target critics.
+In both, the policy at s' (the Bellman target's a') reads next_obs through the policy's encoder.
 Logs cql/critic_loss (Bellman error, mean of the two Qs), cql/cql_term, cql/actor_loss,
 cql/alpha (the mean entropy temperature, not the CQL weight), cql/q_data and cql/entropy.
 
 Discrete actions (the doom suite) use discrete SAC (Christodoulou 2019) with the discrete
 CQL(H) regulariser, rather than a double-DQN target, because it keeps the continuous version's
-structure and what trains the encoder (the critic and the actor losses): the same heads (a
+structure and what trains each encoder (as `cql.critic_encoder` says): the same heads (a
 categorical policy, two Q heads with targets, a tuned temperature) and losses, each Q head outputting one value per action, so the expectations
 over pi and the logsumexp over actions are exact sums instead of samples:
 
@@ -38,7 +46,7 @@ import torch
 from torch import nn
 from torch.func import functional_call
 
-from tarp_core.errors import BadInput
+from tarp_core.errors import BadInput, unknown
 from tarp_core.nets.batched import BatchedLinear, BatchedMLP
 from tarp_core.nets.distributions import tanh_gaussian
 from tarp_core.objectives.base import Objective
@@ -49,6 +57,7 @@ LOG_STD_RANGE = (-5.0, 2.0)
 # values (and the soft values, the Bellman targets, grow with it); half leaves room for a
 # peaked policy. Not tuned: chosen by that argument, not by a long-run comparison.
 DISCRETE_ENTROPY_FRACTION = 0.5
+CRITIC_ENCODERS = ("own", "shared")
 
 
 class TaskCritics(nn.Module):
@@ -128,6 +137,7 @@ class TarpCQL(Objective):
         "cql.initial_temperature": 1.0, # entropy temperature, tuned towards -scale * dim(A)
         "cql.target_entropy_scale": 1.0,
         "cql.layers": 1,                # hidden layers of the policy and Q heads (width "hidden")
+        "cql.critic_encoder": "own",    # own: critics have their own encoder; shared: the policy's (tarp's earlier)
         "augment.shift": 4,             # obs and next_obs shifted independently (DrQ)
     }
     suite_defaults = {"doom": {"cql.alpha": 1.0}}
@@ -158,6 +168,29 @@ class TarpCQL(Objective):
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.log_temperature = nn.Parameter(
             torch.full((tasks,), math.log(float(config["cql.initial_temperature"]))))
+        self.own_critic_encoder = self._critic_encoder_mode(config) == "own"
+        if self.own_critic_encoder:  # built last: "shared" draws the same initial weights as before
+            self.critic_encoder = type(self.encoder).from_spec(self.encoder.spec)
+            self.target_critic_encoder = copy.deepcopy(self.critic_encoder).requires_grad_(False)
+
+    @staticmethod
+    def _critic_encoder_mode(config) -> str:
+        mode = str(config["cql.critic_encoder"])
+        if mode not in CRITIC_ENCODERS:
+            raise unknown("cql.critic_encoder", mode, CRITIC_ENCODERS)
+        return mode
+
+    def _encode(self, batch):
+        """(policy latent of obs, critic latent of obs, policy latent of next_obs, target critic latent of
+        next_obs); the last two without gradient. With a shared encoder the critic's are the policy's."""
+        z = self.encoder(batch["obs"])
+        with torch.no_grad():
+            z_next = self.encoder(batch["next_obs"])
+        if not self.own_critic_encoder:
+            return z, z, z_next, z_next
+        with torch.no_grad():
+            zc_next = self.target_critic_encoder(batch["next_obs"])
+        return z, self.critic_encoder(batch["obs"]), z_next, zc_next
 
     @property
     def sample_kwargs(self):
@@ -173,11 +206,10 @@ class TarpCQL(Objective):
             return self._discrete_loss(batch)
         task, action, n = batch["task"], batch["action"], self.samples
         temperature = self.log_temperature.exp()[task]
-        z = self.encoder(batch["obs"])
+        z, zc, z_next, zc_next = self._encode(batch)
         with torch.no_grad():
-            z_next = self.encoder(batch["next_obs"])
             next_actions, next_log_prob = self.policy(z_next, task, n)
-            target_q = self.target_critics(z_next, next_actions[:, :1], task).min(0).values[:, 0]
+            target_q = self.target_critics(zc_next, next_actions[:, :1], task).min(0).values[:, 0]
             not_done = 1.0 - batch["terminal"].float()
             y = batch["reward"] + self.gamma * not_done * (target_q - temperature * next_log_prob[:, 0])
             random_actions = torch.rand(len(task), n, action.shape[-1]) * 2 - 1
@@ -186,7 +218,7 @@ class TarpCQL(Objective):
 
         # Q at s of: the data action, n uniform, n pi(.|s) and n pi(.|s') actions.
         candidates = torch.cat([action.unsqueeze(1), random_actions, actions.detach(), next_actions], 1)
-        q = self.critics(z, candidates, task)                                  # (2, B, 1 + 3n)
+        q = self.critics(zc, candidates, task)                                 # (2, B, 1 + 3n)
         q_data = q[:, :, 0]
         densities = torch.cat([torch.full_like(log_prob, self.uniform_log_density), log_prob.detach(),
                                next_log_prob], 1)
@@ -194,7 +226,7 @@ class TarpCQL(Objective):
         bellman = ((q_data - y) ** 2).mean(1)                                   # (2,)
         critic_loss = (bellman + self.alpha * cql_term).sum()
 
-        q_policy = self._fixed_critics(z.detach(), actions, task).min(0).values  # (B, n)
+        q_policy = self._fixed_critics(zc.detach(), actions, task).min(0).values  # (B, n)
         actor_loss = (temperature.detach().unsqueeze(1) * log_prob - q_policy).mean()
         temperature_loss = -(self.log_temperature[task].unsqueeze(1)
                              * (log_prob.detach() + self.target_entropy)).mean()
@@ -208,22 +240,21 @@ class TarpCQL(Objective):
         """Discrete SAC + CQL(H), exact over the actions (see the module docstring)."""
         task, action = batch["task"], batch["action"]
         temperature = self.log_temperature.exp()[task]
-        z = self.encoder(batch["obs"])
+        z, zc, z_next, zc_next = self._encode(batch)
         with torch.no_grad():
-            z_next = self.encoder(batch["next_obs"])
             next_log_pi = torch.log_softmax(self.policy(z_next, task)[0], -1)      # (B, A)
-            target_q = self.target_critics(z_next, task).min(0).values               # (B, A)
+            target_q = self.target_critics(zc_next, task).min(0).values              # (B, A)
             next_v = (next_log_pi.exp() * (target_q - temperature.unsqueeze(1) * next_log_pi)).sum(-1)
             y = batch["reward"] + self.gamma * (1.0 - batch["terminal"].float()) * next_v
 
-        q = self.critics(z, task)                                                    # (2, B, A)
+        q = self.critics(zc, task)                                                   # (2, B, A)
         q_data = q.gather(2, action.view(1, -1, 1).expand(2, -1, 1))[..., 0]        # (2, B)
         cql_term = (torch.logsumexp(q, -1) - q_data).mean(1)                        # (2,)
         bellman = ((q_data - y) ** 2).mean(1)                                        # (2,)
         critic_loss = (bellman + self.alpha * cql_term).sum()
 
         # The actor reads the Q values without gradient (as _fixed_critics does for continuous
-        # actions); its gradient reaches the encoder through the policy logits.
+        # actions); its gradient reaches the policy's encoder through the policy logits.
         log_pi = torch.log_softmax(self.policy(z, task)[0], -1)
         pi = log_pi.exp()
         q_policy = q.detach().min(0).values
@@ -238,5 +269,9 @@ class TarpCQL(Objective):
 
     @torch.no_grad()
     def after_step(self):
-        for p, tp in zip(self.critics.parameters(), self.target_critics.parameters()):
-            tp.lerp_(p, self.tau)
+        pairs = [(self.critics, self.target_critics)]
+        if self.own_critic_encoder:
+            pairs.append((self.critic_encoder, self.target_critic_encoder))
+        for online, target in pairs:
+            for p, tp in zip(online.parameters(), target.parameters()):
+                tp.lerp_(p, self.tau)
