@@ -18,14 +18,15 @@ does this (the default, `<prefix>.beta_mode`), with the dual step's gradient as 
         the root of its running mean square, which remembers the larger gradients of larger betas, so
         while beta falls the steps shrink: measured from log_beta 0 with the KL held at 0 below a target
         50, log_beta is -1.1 after 5,000 steps and -4.4 after 20,000 at lr 3e-4, and even at lr 3e-2 only
-        -9.7 and -17.4 (about log(t), whatever the lr). The paper's code trained far longer than tarp's
-        20,000-step budget; within it a prediction model's latent stays at its prior (KL 0 per dim).
+        -9.7 and -17.4 (about log(t), whatever the lr). The paper's code trains 100 epochs of 3 cycles
+        over its data (its configs), not tarp's 20,000 steps; within these a prediction model's latent
+        stays at its prior (KL 0 per dim).
   "log" (pred-o and pred-r+o's default): d/d(log_beta) = target_kl - kl, whose size does not fall with
         beta, so log_beta moves about beta_lr a step in either direction: at lr 1e-3 it can go from 0
         to -20 (beta 2e-9) within 20,000 steps, and steps shrink again as the KL nears its target.
 
-`mode="fixed"` keeps tarp's earlier reading of the same number as a fixed divisor of the KL summed over dimensions and the squared error
-summed over pixels: per-pixel `recon_mse + kl_sum / (beta * D)`.
+`mode="fixed"` keeps tarp's earlier reading of the same number as a fixed divisor of the KL summed
+over dimensions and the squared error summed over pixels: per-pixel `recon_mse + kl_sum / (beta * D)`.
 
 log_beta is a parameter of the objective (saved in its state_dict with the beta optimiser's
 state, so a resumed run continues exactly) that the trainer's optimiser never sees: its

@@ -202,8 +202,17 @@ class TarpCQL(Objective):
         return functional_call(self.critics, params, (z, actions, task))
 
     def loss(self, batch):
+        critic_loss, actor_loss, temperature_loss, metrics = self.losses(batch)
+        return critic_loss + actor_loss + temperature_loss, metrics
+
+    def losses(self, batch):
+        """(critic loss, actor loss, temperature loss, metrics): what `loss` sums, apart to say which
+        parameters each one trains."""
         if self.discrete:
-            return self._discrete_loss(batch)
+            return self._discrete_losses(batch)
+        return self._continuous_losses(batch)
+
+    def _continuous_losses(self, batch):
         task, action, n = batch["task"], batch["action"], self.samples
         temperature = self.log_temperature.exp()[task]
         z, zc, z_next, zc_next = self._encode(batch)
@@ -231,12 +240,12 @@ class TarpCQL(Objective):
         temperature_loss = -(self.log_temperature[task].unsqueeze(1)
                              * (log_prob.detach() + self.target_entropy)).mean()
 
-        loss = critic_loss + actor_loss + temperature_loss
-        return loss, {"cql/critic_loss": bellman.mean().item(), "cql/cql_term": cql_term.mean().item(),
-                      "cql/actor_loss": actor_loss.item(), "cql/alpha": self.log_temperature.exp().mean().item(),
-                      "cql/q_data": q_data.mean().item(), "cql/entropy": -log_prob.mean().item()}
+        return critic_loss, actor_loss, temperature_loss, {
+            "cql/critic_loss": bellman.mean().item(), "cql/cql_term": cql_term.mean().item(),
+            "cql/actor_loss": actor_loss.item(), "cql/alpha": self.log_temperature.exp().mean().item(),
+            "cql/q_data": q_data.mean().item(), "cql/entropy": -log_prob.mean().item()}
 
-    def _discrete_loss(self, batch):
+    def _discrete_losses(self, batch):
         """Discrete SAC + CQL(H), exact over the actions (see the module docstring)."""
         task, action = batch["task"], batch["action"]
         temperature = self.log_temperature.exp()[task]
@@ -262,10 +271,10 @@ class TarpCQL(Objective):
         entropy = -(pi * log_pi).sum(-1)
         temperature_loss = -(self.log_temperature[task] * (self.target_entropy - entropy.detach())).mean()
 
-        loss = critic_loss + actor_loss + temperature_loss
-        return loss, {"cql/critic_loss": bellman.mean().item(), "cql/cql_term": cql_term.mean().item(),
-                      "cql/actor_loss": actor_loss.item(), "cql/alpha": self.log_temperature.exp().mean().item(),
-                      "cql/q_data": q_data.mean().item(), "cql/entropy": entropy.mean().item()}
+        return critic_loss, actor_loss, temperature_loss, {
+            "cql/critic_loss": bellman.mean().item(), "cql/cql_term": cql_term.mean().item(),
+            "cql/actor_loss": actor_loss.item(), "cql/alpha": self.log_temperature.exp().mean().item(),
+            "cql/q_data": q_data.mean().item(), "cql/entropy": entropy.mean().item()}
 
     @torch.no_grad()
     def after_step(self):

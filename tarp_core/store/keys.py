@@ -50,6 +50,11 @@ DERIVED_KEYS = {
 # value finds them done). A run that records another value has a key of its own.
 LEGACY_VALUES = {
     "transfer": {"features": "raw"},  # frozen features as the encoder gives them (before tarp_core.runs.features)
+    # the objectives before they followed the paper (issue 33): one encoder for tarp-cql's policy and
+    # critics, LayerNorm-ended bisim heads, the paper code's dual step on beta, teacher-forced prediction
+    "pretrain": {"cql.critic_encoder": "shared", "bisim.head_norm": True, "pred.beta_update": "beta",
+                 "vae.beta_update": "beta", "pred.rollout": "teacher-forced", "pred.context": 1,
+                 "pred.skips": "latent"},
 }
 METHOD_IN_KEY = ("collect", "expert", "pretrain")  # the policy, the expert recipe, the objective
 READS_ENCODER = ("transfer", "probe")  # the kinds whose config["encoder"] may name a run (saliency is a probe)
