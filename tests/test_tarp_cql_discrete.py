@@ -90,6 +90,22 @@ def test_loss_falls_and_the_cql_gap_shrinks(doom, tmp_path):
     assert not torch.equal(online, target)
 
 
+def test_the_transferred_encoder_is_the_policys_trained_by_the_actor_loss_alone(doom):
+    """As for continuous actions: the critics read frames through an encoder of their own."""
+    _, data = doom
+    touched = lambda module: any(p.grad is not None and bool(p.grad.abs().sum() > 0)  # noqa: E731
+                                 for p in module.parameters())
+    objective = make_objective("tarp-cql", pretrain_config("tarp-cql", "doom", TINY), data.info)
+    batch = data.sample(8, torch.Generator().manual_seed(0), **objective.sample_kwargs)
+    critic_loss, actor_loss, _, _ = objective.losses(batch)
+    critic_loss.backward(retain_graph=True)
+    assert touched(objective.critic_encoder) and touched(objective.critics) and not touched(objective.encoder)
+    objective.zero_grad(set_to_none=True)
+    actor_loss.backward()
+    assert touched(objective.encoder) and touched(objective.policy)
+    assert not touched(objective.critic_encoder) and not touched(objective.critics)
+
+
 @pytest.mark.slow
 def test_cli_pretrains_on_doom_and_the_encoder_transfers_with_ppo(doom):
     root, _ = doom
