@@ -93,8 +93,10 @@ def test_loss_falls_and_the_cql_gap_shrinks(doom, tmp_path):
 def test_the_transferred_encoder_is_the_policys_trained_by_the_actor_loss_alone(doom):
     """As for continuous actions: the critics read frames through an encoder of their own."""
     _, data = doom
-    touched = lambda module: any(p.grad is not None and bool(p.grad.abs().sum() > 0)  # noqa: E731
-                                 for p in module.parameters())
+
+    def touched(module):
+        return any(p.grad is not None and bool(p.grad.abs().sum() > 0) for p in module.parameters())
+
     objective = make_objective("tarp-cql", pretrain_config("tarp-cql", "doom", TINY), data.info)
     batch = data.sample(8, torch.Generator().manual_seed(0), **objective.sample_kwargs)
     critic_loss, actor_loss, _, _ = objective.losses(batch)
