@@ -81,7 +81,9 @@ def _grads(obj, loss):
 
 @pytest.mark.parametrize("method", sorted(PLAIN))
 def test_fast_objective_equals_its_plain_formula(method, squares):
-    config = pretrain_config(method, "dmc", {"batch_size": 16, **({} if method == "vae" else {"pred.horizon": 3})})
+    # pred's plain formula is the teacher-forced rollout with a latent skip (pred.rollout's earlier default)
+    pred = {"pred.horizon": 3, "pred.rollout": "teacher-forced", "pred.skips": "latent"}
+    config = pretrain_config(method, "dmc", {"batch_size": 16, **({} if method == "vae" else pred)})
     torch.manual_seed(0)
     obj = make_objective(method, config, squares.info)
     obj.kl_weight.eval()  # no dual step of beta between the two evaluations
