@@ -152,3 +152,31 @@ def test_cli_refuses_a_bad_protocol_with_exit_2(tmp_path):
                       timeout=120)
     assert result.returncode == 2 and "unknown --features 'whitened'" in result.stderr
     assert "Traceback" not in result.stderr
+
+
+def test_a_standardised_transfer_resumes_to_the_rows_of_an_uninterrupted_one(store, tmp_path,
+                                                                             one_thread):  # noqa: F811
+    from tarp_core.runs.transfer import resume
+
+    data = str(pretrain_squares(tmp_path))
+    path = encoder_file(tmp_path / "e.pt")
+    overrides = dict(TINY, checkpoint_every=120)
+    whole_spec = TransferSpec("dmc", path, task="run", seeds=(0,), distractors="none", overrides=overrides,
+                              workspace=str(tmp_path / "whole"), features_data=(data,))
+    [whole] = run(whole_spec, Store(f"sqlite:///{tmp_path}/whole.db"))
+
+    def stop_after_the_checkpoint(label, done, total, **_):
+        if done >= 160:
+            raise KeyboardInterrupt
+
+    interrupted = TransferSpec("dmc", path, task="run", seeds=(0,), distractors="none", overrides=overrides,
+                               workspace=str(tmp_path / "cut"), features_data=(data,))
+    with pytest.raises(KeyboardInterrupt):
+        run(interrupted, store, stop_after_the_checkpoint)
+    [cut] = store.list_runs(kind="transfer")
+    assert cut.status == "interrupted" and list((tmp_path / "cut" / "checkpoints").glob("*/resume.pt"))
+    resume([cut.id], store, str(tmp_path / "cut"))
+    reference = Store(f"sqlite:///{tmp_path}/whole.db")
+    rows = lambda s, i: sorted((m.step, m.key, m.value) for m in s.metrics(i))  # noqa: E731
+    assert store.get_run(cut.id).status == "completed"
+    assert rows(store, cut.id) == rows(reference, whole.run_id)
