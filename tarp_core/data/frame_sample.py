@@ -4,9 +4,9 @@
 
 Each stack ends at a frame drawn uniformly (without replacement) from every frame of every episode of
 the files, and is built as the env and OfflineData build theirs: oldest frame first, the episode's first
-frame repeated before its start. Only the frames the stacks need are read (the files are chunked per
-frame), so a sample of 10,000 stacks of a 1 GB pretraining set reads about 30,000 frames. The same
-files, count and seed give the same stacks, in the same order (file, episode, frame).
+frame repeated before its start. Nothing is held but the sample: each episode is read once, from the
+first to the last frame its stacks need (about 4 s for 10,000 stacks of 90 episodes of 501 frames, one
+core). The same files, count and seed give the same stacks, in the same order (file, episode, frame).
 """
 
 from typing import Sequence
