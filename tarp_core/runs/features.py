@@ -81,20 +81,20 @@ def check_data(paths: Sequence[str], suite) -> List[str]:
 
 
 def statistics_files(config: Dict, rep, store, suite) -> List[str]:
-    """The files a standardised transfer's sample is drawn from: --features-data's, else the datasets the
-    encoder's pretrain run read (without the suite's target tasks, if it was let see them)."""
+    """The files a standardised transfer's sample is drawn from: --features-data's (refused if one holds a
+    target task), else the datasets the encoder's pretrain run read: its own frames, whatever they hold
+    (pretraining refuses target-task data unless told, and a one-task suite such as gym: has no other)."""
     if config.get("features.data"):
         return check_data(config["features.data"], suite)
     records = store.run_datasets(rep.parent_run) if rep.parent_run is not None else []
     if not records:
         raise BadInput(f"the {rep.label} encoder has no pretraining data in this store to standardise its features "
                        f"on: {WAYS_OUT}")
-    kept = [r for r in records if r.task not in suite.target_tasks]
-    missing = [r.path for r in kept if not Path(r.path).is_file()]
-    if missing or not kept:
-        what = f"are gone ({', '.join(missing)})" if missing else "all hold target tasks"
-        raise BadInput(f"the pretraining datasets of encoder run {rep.parent_run} {what}: {WAYS_OUT}")
-    return [r.path for r in kept]
+    missing = [r.path for r in records if not Path(r.path).is_file()]
+    if missing:
+        raise BadInput(f"the pretraining datasets of encoder run {rep.parent_run} are gone ({', '.join(missing)}): "
+                       f"{WAYS_OUT}")
+    return [r.path for r in records]
 
 
 def standardise(rep, config: Dict, store, suite, progress: ProgressFn = no_progress):
