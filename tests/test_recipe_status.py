@@ -69,3 +69,20 @@ def test_a_recipe_runs_each_features_protocol_and_pins_its_settings(tmp_path):
 
     with pytest.raises(BadInput, match="unknown recipe bad: \\[transfer\\] features 'whitened'"):
         load_recipe(str(tmp_path / "bad.toml"))
+
+
+def test_transfers_that_replay_frames_batch_only_the_seeds_memory_holds(monkeypatch):
+    import os
+
+    from tarp_core.recipes import plan
+    from tarp_core.recipes.runner import _units
+
+    jobs = [j for j in plan(load_recipe("walker-study-v2"), "medium") if j.stage == "transfer"]
+    sizes = lambda units, source: [len(u) for u in units if u[0].params["source"] == source]  # noqa: E731
+    pages = {"SC_PAGE_SIZE": 4096, "SC_PHYS_PAGES": 24 * 2 ** 30 // 4096}  # 24 GiB
+    monkeypatch.setattr(os, "sysconf", lambda name: pages[name])
+    assert sizes(_units(jobs, 1), "scratch") == [2, 2, 1]  # 4.9 GB of replay a seed: 2 in half of 24 GiB
+    assert sizes(_units(jobs, 2), "scratch") == [1] * 5
+    assert sizes(_units(jobs, 1), "tarp-bc") == [5, 5]  # features: every seed in one batch (each protocol)
+    small = [j for j in plan(load_recipe("walker-study-v2"), "tiny") if j.stage == "transfer"]
+    assert sizes(_units(small, 1), "scratch") == [1]  # one seed at tiny scale

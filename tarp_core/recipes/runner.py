@@ -275,8 +275,32 @@ def _units(jobs: List[Job], workers: int = 1) -> List[List[Job]]:
     units = []
     for group in groups.values():
         size = -(-len(group) // max(1, min(workers, len(group))))  # ceil: `workers` batches at most
+        size = min(size, _seeds_that_fit(group[0], workers))
         units += [group[i:i + size] for i in range(0, len(group), size)]
     return units
+
+
+def _seeds_that_fit(job: Job, workers: int) -> int:
+    """How many seeds of a transfer job one process holds in memory beside `workers` - 1 others: an encoder
+    trained by RL replays whole frame stacks (tarp_core.rl.replay.FrameReplay: 3.7 GB per seed at the
+    default 100,000 transitions of 64x64x9), so five scratch seeds in one process would not fit in 24 GiB.
+    Frozen encoders and the oracle replay small vectors: no limit."""
+    p = job.params
+    if job.stage != "transfer" or not (p.get("finetune") or p.get("source") in ("scratch", "policy-transfer")):
+        return 1 << 30
+    from tarp_core.config import SAC_COMMON
+    from tarp_core.envs import get_suite
+
+    suite = get_suite(p["suite"])
+    size = int(p.get("overrides", {}).get("env.image_size", suite.image_size))
+    stack = int(p.get("overrides", {}).get("env.frame_stack", suite.frame_stack))
+    buffer = int(p.get("overrides", {}).get("sac.buffer_size", SAC_COMMON["sac.buffer_size"]))
+    per_seed = buffer * size * size * suite.channels * (stack + 1)  # the stacks, and a checkpoint's single frames
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):  # no sysconf: no limit
+        return 1 << 30
+    return max(1, int(0.5 * total / max(workers, 1) // per_seed))
 
 
 def _check_inputs_visible(inputs: List[Dict]) -> None:
