@@ -13,33 +13,22 @@ The update only: env stepping and rendering (about 4.5 ms per agent step here) c
 
 import argparse
 import json
-import time
 
 import numpy as np
 import torch
 
 from tarp_core.config import sac_config
 from tarp_core.nets import ConvEncoder
-from tarp_core.rl.replay import FeatureReplay, FrameReplay
 from tarp_core.rl.sac import SAC
+from transfer_speed import ACTION_DIM, LATENT, synthetic_replays, timed  # run from benchmarks/ (sys.path[0])
 
-ACTION_DIM, LATENT, FILL, ACTION_REPEAT = 6, 256, 5000, 2
+FILL, ACTION_REPEAT = 5000, 2
 # (name, hidden, batch, agent steps per update)
 PRESETS = (("paper: 1024x2, batch 256, every step", 1024, 256, 1),
            ("1024x2, batch 256, every 2 steps", 1024, 256, 2),
            ("256x2, batch 256, every step", 256, 256, 1),
            ("256x2, batch 128, every step", 256, 128, 1),
            ("small: 256x2, batch 128, every 2 steps", 256, 128, 2))
-
-
-def rate(fn, seconds: float) -> float:
-    for _ in range(2):
-        fn()
-    calls, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        fn()
-        calls += 1
-    return calls / (time.perf_counter() - start)
 
 
 def main():
@@ -51,14 +40,7 @@ def main():
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
     rng = np.random.default_rng(0)
-    features = FeatureReplay(FILL, 1, LATENT, ACTION_DIM)
-    frames = FrameReplay(FILL, (3, 64, 64), 3, ACTION_DIM)
-    frames.start_episode(rng.integers(0, 256, (3, 64, 64), dtype=np.uint8))
-    for _ in range(FILL - 1):
-        action = rng.uniform(-1, 1, ACTION_DIM).astype(np.float32)
-        features.add(rng.standard_normal((1, LATENT)), action[None], rng.standard_normal(1), np.zeros(1),
-                     rng.standard_normal((1, LATENT)))
-        frames.add(action, float(rng.standard_normal()), False, rng.integers(0, 256, (3, 64, 64), dtype=np.uint8))
+    features, frames = synthetic_replays(FILL, rng)
 
     updates = {}
     for name, hidden, batch, _ in PRESETS:
@@ -79,7 +61,7 @@ def main():
     for _ in range(args.rounds):
         for name in updates:
             for kind, fn in updates[name].items():
-                rates[(name, kind)].append(rate(fn, args.seconds))
+                rates[(name, kind)].append(timed(fn, args.seconds))
     rows = []
     for name, hidden, batch, every in PRESETS:
         row = {"preset": name, "hidden": hidden, "batch": batch, "agent_steps_per_update": every}

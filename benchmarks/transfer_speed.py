@@ -35,6 +35,19 @@ def timed(fn, seconds: float) -> float:
     return calls / (time.perf_counter() - start)
 
 
+def synthetic_replays(fill: int, rng: np.random.Generator):
+    """A feature replay and an image replay of `fill` random transitions (walker sizes)."""
+    features = FeatureReplay(fill, 1, LATENT, ACTION_DIM)
+    frames = FrameReplay(fill, (3, 64, 64), 3, ACTION_DIM)
+    frames.start_episode(rng.integers(0, 256, (3, 64, 64), dtype=np.uint8))
+    for i in range(fill - 1):
+        action = rng.uniform(-1, 1, ACTION_DIM).astype(np.float32)
+        features.add(rng.standard_normal((1, LATENT)), action[None], rng.standard_normal(1), np.zeros(1),
+                     rng.standard_normal((1, LATENT)))
+        frames.add(action, float(rng.standard_normal()), False, rng.integers(0, 256, (3, 64, 64), dtype=np.uint8))
+    return features, frames
+
+
 def matmul_flop_rate(seconds: float, n: int = 2048) -> float:
     a, b = torch.randn(n, n), torch.randn(n, n)
     return timed(lambda: torch.mm(a, b), seconds) * 2 * n ** 3
@@ -55,14 +68,7 @@ def main():
     config = sac_config("dmc", size=args.size, overrides={"sac.batch_size": 256})
     batch = int(config["sac.batch_size"])
 
-    features = FeatureReplay(FILL, 1, LATENT, ACTION_DIM)
-    frames = FrameReplay(FILL, (3, 64, 64), 3, ACTION_DIM)
-    frames.start_episode(rng.integers(0, 256, (3, 64, 64), dtype=np.uint8))
-    for i in range(FILL - 1):
-        action = rng.uniform(-1, 1, ACTION_DIM).astype(np.float32)
-        features.add(rng.standard_normal((1, LATENT)), action[None], rng.standard_normal(1), np.zeros(1),
-                     rng.standard_normal((1, LATENT)))
-        frames.add(action, float(rng.standard_normal()), False, rng.integers(0, 256, (3, 64, 64), dtype=np.uint8))
+    features, frames = synthetic_replays(FILL, rng)
 
     encoder = ConvEncoder().requires_grad_(False).eval()
     gamma = float(config["sac.gamma"])
