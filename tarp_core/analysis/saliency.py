@@ -24,6 +24,7 @@ import numpy as np
 import torch
 
 from tarp_core.analysis.inputs import AnalysisInput, frame_starts
+from tarp_core.paths import safe_name
 from tarp_core.data.offline import OfflineData
 from tarp_core.devices import resolve_device
 from tarp_core.errors import BadInput, unknown
@@ -173,7 +174,7 @@ def saliency(inp: AnalysisInput, run, chosen: Tuple[np.ndarray, np.ndarray], *, 
         channels = loaded.info.channels
         shown = stacks[:, -channels:].permute(0, 2, 3, 1).numpy()   # newest frame of each stack, HWC
         episode = np.searchsorted(loaded.episode_frames[:, 0], index, side="right") - 1
-        stem = f"saliency-{run.id}-{inp.method}"
+        stem = f"saliency-{run.id}-{safe_name(inp.method)}"  # the method comes from the checkpoint file
         maps_path = out / f"{stem}.npz"
         out.mkdir(parents=True, exist_ok=True)
         tmp = out / f"{stem}.partial.npz"

@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tarp_core.paths import inside, safe_name
+
 DEFAULT_OUT_DIR = "datasets"
 
 
@@ -20,11 +22,13 @@ def episode_seed(seed: int, index: int) -> int:
 
 def policy_name(spec: str) -> str:
     """A file-name-safe label of a policy spec (noisy:0.3 -> noisy0.3, checkpoint:x/y.pt -> checkpoint-y)."""
+    spec = str(spec)
     if spec.startswith("checkpoint:"):
-        return "checkpoint-" + Path(spec.split(":", 1)[1]).stem
-    return spec.replace(":", "")
+        return safe_name("checkpoint-" + Path(spec.split(":", 1)[1]).stem)
+    return safe_name(spec.replace(":", ""))
 
 
 def dataset_path(out_dir, suite: str, task: str, policy_spec: str) -> Path:
-    """`<out_dir>/<suite>/<task>-<policy>.h5`, with the policy spec made file-name safe."""
-    return Path(out_dir) / suite / f"{task}-{policy_name(policy_spec)}.h5"
+    """`<out_dir>/<suite>/<task>-<policy>.h5`, every part made file-name safe (they may come from a file:
+    a Minari import's metadata), refused if it would land outside `out_dir`."""
+    return inside(out_dir, Path(out_dir) / safe_name(suite) / f"{safe_name(task)}-{policy_name(policy_spec)}.h5")

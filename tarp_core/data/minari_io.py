@@ -41,6 +41,7 @@ import numpy as np
 
 from tarp_core.data.hdf5 import DatasetWriter, Episode, open_dataset
 from tarp_core.errors import BadInput
+from tarp_core.paths import inside, safe_name
 from tarp_core.progress import ProgressFn, no_progress
 
 INSTALL_HINT = "Minari datasets need the minari package, which is not installed: pip install 'tarp[minari]'"
@@ -367,7 +368,8 @@ def write_import(src: MinariSource, spec, task: str, out_dir="datasets", out_pat
     elif own:
         path = dataset_path(out_dir, spec.name, task, attrs["policy"])
     else:
-        path = Path(out_dir) / spec.name / f"{task}-minari-{_safe(dataset_id)}.h5"
+        name = f"{safe_name(task)}-minari-{_safe(dataset_id)}.h5"
+        path = inside(out_dir, Path(out_dir) / safe_name(spec.name) / name)
     if path.exists() and not force:
         raise BadInput(f"{path} already exists; pass --force to overwrite it (or --out another file)")
 
