@@ -119,8 +119,43 @@ def parse_overrides(pairs: Iterable[str]) -> Dict:
     return out
 
 
+# The ranges of the hyperparameters, by the last part of their name (sac.batch_size and batch_size alike):
+# a value outside is refused before any run is recorded, not deep in torch or as a division by zero.
+# (lowest, highest, whether the lowest is allowed); None where a key may be None (no cap, "at each eval").
+_AT_LEAST_ONE = (1, None, True)
+_POSITIVE = (0, None, False)
+_NON_NEGATIVE = (0, None, True)
+_UNIT = (0, 1, False)  # in (0, 1]
+RANGES = {
+    **dict.fromkeys(("steps", "batch_size", "buffer_size", "eval_every", "eval_episodes", "hidden", "layers",
+                     "latent", "log_every", "update_every", "target_update_interval", "actor_update_interval",
+                     "epochs", "horizon", "context", "threads", "episode_steps", "eval_episode_steps", "z",
+                     "rnn_hidden", "lstm_hidden", "embedding", "projection", "action_samples", "sequence"),
+                    _AT_LEAST_ONE),
+    **dict.fromkeys(("lr", "encoder_lr", "beta_lr", "initial_temperature", "target_kl", "beta", "initial_beta",
+                     "max_grad_norm", "clip", "min_sigma", "max_sigma", "target_entropy_scale"), _POSITIVE),
+    **dict.fromkeys(("initial_steps", "seed", "checkpoint_every", "shift", "temporal_shift", "alpha",
+                     "entropy_coef", "value_coef", "reward_weight", "weight"), _NON_NEGATIVE),
+    **dict.fromkeys(("gamma", "tau", "target_tau", "gae_lambda", "demo_fraction"), _UNIT),
+    "shift_probability": (0, 1, True),
+}
+
+
+def check_range(key: str, value) -> None:
+    """BadInput (one line) when `value` lies outside the range of hyperparameter `key` (RANGES)."""
+    bounds = RANGES.get(key.rsplit(".", 1)[-1])
+    if bounds is None or value is None or isinstance(value, bool) or not isinstance(value, (int, float)):
+        return
+    low, high, closed = bounds
+    if (value < low or (value == low and not closed)) or (high is not None and value > high) or value != value:
+        lowest = f">= {low}" if closed else f"> {low}"
+        raise BadInput(f"hyperparameter {key} must be {lowest}" + (f" and <= {high}" if high is not None else "")
+                       + f", got {value!r}")
+
+
 def apply_overrides(config: Dict, overrides: Mapping) -> Dict:
-    """Return config with overrides applied; an unknown key is a BadInput naming the known ones."""
+    """Return config with overrides applied; an unknown key, a value of the wrong type or one outside the
+    key's range (RANGES) is a BadInput naming what it expects."""
     config = dict(config)
     for key, value in overrides.items():
         if key not in config:
@@ -130,8 +165,13 @@ def apply_overrides(config: Dict, overrides: Mapping) -> Dict:
             raise BadInput(f"hyperparameter {key} expects true/false (True or False), got {value!r}")
         if isinstance(old, (int, float)) and not isinstance(old, bool) and not isinstance(value, (int, float)):
             raise BadInput(f"hyperparameter {key} expects a number, got {value!r}")
+        if isinstance(old, int) and not isinstance(old, bool) and isinstance(value, float):
+            if not value.is_integer():
+                raise BadInput(f"hyperparameter {key} expects a whole number, got {value!r}")
+            value = int(value)
         if isinstance(old, float) and isinstance(value, int):
             value = float(value)
+        check_range(key, value)
         config[key] = value
     return config
 
