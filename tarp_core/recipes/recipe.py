@@ -100,9 +100,52 @@ def load_recipe(name_or_path: str) -> Recipe:
         raise unknown(f"recipe {name}: plot", raw["plot"], PLOTS)
     if raw.get("compare") not in (None,) + COMPARED:
         raise unknown(f"recipe {name}: compare", raw.get("compare"), COMPARED)
+    _check_shape(name, raw)
     recipe = Recipe(name, raw["description"], raw["figure"], raw["suite"], raw["plot"], raw.get("compare"), raw)
     plan(recipe, "tiny")  # every reference resolves, every method and task exists
     return recipe
+
+
+# The entries of each table of a recipe and the TOML types they take (see README.md here).
+_TEXT, _LIST, _TABLE, _NUMBER, _FLAG = (str,), (list,), (dict,), (int,), (bool,)
+_ENTRIES = {
+    "data": {"name": _TEXT, "label": _TEXT, "tasks": _TEXT + _LIST, "policy": _TEXT, "supervision": _TEXT + _TABLE,
+             "episodes": _NUMBER, "total_episodes": _FLAG},
+    "pretrain": {"methods": _TEXT + _LIST, "data": _TEXT + _LIST, "label": _TEXT, "set": _TABLE},
+    "transfer": {"encoders": _LIST, "tasks": _TEXT + _LIST, "finetune": _LIST, "algo": _TEXT, "demos": _TEXT,
+                 "features": _TEXT + _LIST, "set": _TABLE},
+    "probe": {"encoders": _LIST, "targets": _LIST, "data": _TEXT},
+    "saliency": {"encoders": _LIST, "data": _TEXT},
+}
+_LISTS_OF_TABLES = ("data", "pretrain")  # [[data]], [[pretrain]]
+_TYPE_NAMES = {str: "text", list: "a list", dict: "a table", int: "a whole number", bool: "true or false"}
+
+
+def _check_shape(name: str, raw: Dict) -> None:
+    """Every table of the recipe has only known entries, each of its type: a misspelt key (`polcy`) or a
+    `[data]` table where `[[data]]` belongs is refused in one line, naming the closest known key."""
+    import difflib
+
+    for section, entries in _ENTRIES.items():
+        if section not in raw:
+            continue
+        value = raw[section]
+        many = section in _LISTS_OF_TABLES
+        if many and not (isinstance(value, list) and all(isinstance(v, dict) for v in value)):
+            raise BadInput(f"recipe {name}: {section} must be a list of tables, written [[{section}]]")
+        if not many and not isinstance(value, dict):
+            raise BadInput(f"recipe {name}: {section} must be a table, written [{section}]")
+        where = f"[[{section}]]" if many else f"[{section}]"
+        for table in value if many else [value]:
+            for key, item in table.items():
+                if key not in entries:
+                    close = difflib.get_close_matches(key, list(entries), n=1)
+                    hint = f"; did you mean {close[0]!r}?" if close else ""
+                    raise BadInput(f"recipe {name}: {where} has no entry {key!r}{hint} (known: {', '.join(entries)})")
+                types = entries[key]
+                if not isinstance(item, types) or (isinstance(item, bool) and bool not in types):
+                    expected = " or ".join(_TYPE_NAMES[t] for t in types)
+                    raise BadInput(f"recipe {name}: {where} {key} must be {expected}, got {item!r}")
 
 
 def _read_toml(path: Path) -> Dict:
