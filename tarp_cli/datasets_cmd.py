@@ -113,7 +113,9 @@ def verify_command(
     store = _existing_store()
     if not files:
         if store is None:
-            raise BadInput(f"no files given and no store at {state.db_url}; name the files to verify")
+            from tarp_core.store.engine import display_url
+
+            raise BadInput(f"no files given and no store at {display_url(state.db_url)}; name the files to verify")
         files = [Path(_short_path(r.path)) for r in store.list_datasets()]
         if not files:
             raise BadInput(f"no files given and no datasets registered in {store.display_url}")

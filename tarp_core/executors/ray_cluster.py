@@ -5,7 +5,7 @@ Each task is one unit of `tarp_core.recipes.runner.run_jobs` (one job, or one se
 asks for the CPUs its torch threads use and, with `--device cuda`, a GPU share (`--gpus-per-job`), reaches the store through its URL and the workspace through a
 path every node must see (a shared filesystem). A task whose worker dies is retried by Ray; the retry
 waits for the dead worker's claim to expire, then continues the run from its checkpoint where its kind
-keeps one (transfers, pretraining). The driver's MUJOCO_GL and TARP_* variables travel to the workers.
+keeps one (transfers, pretraining). The driver's MUJOCO_GL and TARP_* variables (but TARP_DB) travel to the workers.
 """
 
 import os
@@ -17,7 +17,10 @@ RETRIES = 3  # a task is retried this often when its worker process dies
 
 
 def _env_vars() -> Dict[str, str]:
-    return {k: v for k, v in os.environ.items() if k.startswith("TARP_") or k in ("MUJOCO_GL", "LP_NUM_THREADS")}
+    """What the tasks' runtime environment carries (Ray shows it on its dashboard): never TARP_DB, whose URL
+    may hold a password (the tasks get the store URL without one), nor PGPASSWORD."""
+    return {k: v for k, v in os.environ.items()
+            if (k.startswith("TARP_") and k != "TARP_DB") or k in ("MUJOCO_GL", "LP_NUM_THREADS")}
 
 
 def connect(address: Optional[str]) -> bool:

@@ -92,7 +92,7 @@ def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, threads: Opt
     if gpus_per_job is None:
         gpus_per_job = 1.0 if device.strip().lower().startswith("cuda") else 0.0
     jobs = plan(recipe, scale)
-    context = {"store_url": absolute_url(store.url), "root": str(Path(root).resolve()), "workers": workers,
+    context = {"store_url": worker_store_url(store.url), "root": str(Path(root).resolve()), "workers": workers,
                "threads": threads or 1, "executor": executor, "device": device, "gpus_per_job": gpus_per_job}
     started_ray = False
     if executor == "ray":
@@ -106,6 +106,19 @@ def run_recipe(recipe: Recipe, scale: str, store, workers: int = 1, threads: Opt
             import ray
 
             ray.shutdown()
+
+
+def worker_store_url(url) -> str:
+    """The store URL the jobs get, in their arguments: absolute, and without a password, which would show in
+    Ray's task arguments and dashboard. A PostgreSQL password reaches the workers as libpq's PGPASSWORD:
+    set here for the processes this command starts (a pool, a local Ray instance); on a cluster's worker
+    nodes it comes from their environment or ~/.pgpass (README, "Scaling out")."""
+    from tarp_core.store.engine import password_of, without_password
+
+    password = password_of(url)
+    if password is not None:
+        os.environ["PGPASSWORD"] = password
+    return without_password(absolute_url(url))
 
 
 def _run_stages(recipe, scale, jobs, store, context, progress, log) -> RecipeResult:

@@ -16,8 +16,10 @@ The schema is created and upgraded only by the Alembic migrations in
 
 import ast
 import os
+import re
 import time
 from pathlib import Path
+from typing import Optional
 
 from sqlalchemy import create_engine, event, inspect, text
 from sqlalchemy.engine import URL, Engine, make_url
@@ -37,17 +39,45 @@ def schema_dir() -> Path:
     return Path(tarp_core.__file__).resolve().parents[1] / "runs.db-schema"
 
 
-def display_url(url: URL) -> str:
-    return url.render_as_string(hide_password=True)
+_SECRET_QUERY = re.compile(r"pass|secret|token", re.IGNORECASE)  # query keys that carry credentials
+_SECRET_TEXT = re.compile(r"(://[^/@:]*:)[^/@]*(@)|((?:pass|secret|token)\w*=)[^&]*", re.IGNORECASE)
+
+
+def display_url(url) -> str:
+    """A store URL as it may be shown: the password of its user part and of any credential in its query
+    string (`?password=...`) as ***; a URL that does not parse has those parts masked the same way."""
+    try:
+        text = (url if isinstance(url, URL) else make_url(str(url))).render_as_string(hide_password=True)
+    except (ArgumentError, ValueError):  # ValueError: a port that is not a number
+        text = str(url)
+    return _SECRET_TEXT.sub(lambda m: f"{m.group(1)}***{m.group(2)}" if m.group(1) else f"{m.group(3)}***", text)
+
+
+def without_password(url) -> str:
+    """`url` with no password at all (neither the user part's nor the query string's): what goes to
+    workers and tasks, which take the password from the environment (libpq's PGPASSWORD or ~/.pgpass)."""
+    parsed = parse_url(url)
+    query = {k: v for k, v in parsed.query.items() if not _SECRET_QUERY.search(k)}
+    return parsed._replace(password=None, query=query).render_as_string(hide_password=False)  # set() keeps a None
+
+
+def password_of(url) -> Optional[str]:
+    """The password a store URL carries (its user part's, else a `password` query entry), or None."""
+    parsed = parse_url(url)
+    if parsed.password is not None:
+        return str(parsed.password)
+    value = parsed.query.get("password")
+    return value if isinstance(value, str) else None
 
 
 def parse_url(url) -> URL:
     """An SQLAlchemy URL, or BadInput saying what a store URL looks like."""
     try:
         parsed = make_url(str(url))
-    except ArgumentError:
-        raise BadInput(f"bad store URL {str(url)!r}; expected an SQLAlchemy URL such as "
-                       "sqlite:///runs.db or postgresql://user@host/dbname") from None
+    except (ArgumentError, ValueError) as err:  # ValueError: a port that is not a number
+        what = "its port is not a number" if isinstance(err, ValueError) else "expected an SQLAlchemy URL such as " \
+            "sqlite:///runs.db or postgresql://user@host/dbname"
+        raise BadInput(f"bad store URL {display_url(url)!r}; {what}") from None
     if parsed.get_backend_name() == "sqlite" and parsed.database and parsed.database.startswith("~"):
         parsed = parsed.set(database=os.path.expanduser(parsed.database))
     if parsed.drivername in ("postgresql", "postgres"):  # the driver tarp ships for: psycopg 3
