@@ -42,13 +42,28 @@ class TarpTyper(typer.Typer):
             if isinstance(err, click.exceptions.ClickException):  # usage errors: click's own message, exit 2
                 err.show()
                 sys.exit(err.exit_code)
-            _fail(err, code=1)
+            damaged = _damaged_store(err)
+            _fail(damaged or err, code=2 if damaged else 1)
 
 
 def _terminate(signum, frame):
     """SIGTERM (e.g. from `timeout` or a scheduler) ends the command like Ctrl-C: runs are recorded as
     interrupted and partial files are kept for --resume."""
     raise KeyboardInterrupt
+
+
+def _damaged_store(err: Exception):
+    """A BadInput for a store file whose pages are damaged (SQLite: "database disk image is malformed", "file
+    is not a database"), which SQLAlchemy reports with the whole statement; None for any other failure."""
+    from sqlalchemy.exc import DatabaseError
+
+    if not isinstance(err, DatabaseError) or type(err.orig).__name__ != "DatabaseError":
+        return None
+    from tarp_core.store.engine import display_url
+
+    reason = str(err.orig).splitlines()[0]
+    return BadInput(f"store {display_url(state.db_url)} is damaged ({reason}); restore it from a copy (`tarp runs "
+                    "backup` makes one) or start another")
 
 
 def _fail(err: Exception, code: int):

@@ -108,6 +108,13 @@ def env_options(overrides: Mapping) -> Tuple[dict, dict]:
             raise unknown("env setting", key, tuple(ENV_OPTIONS))
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise BadInput(f"{key} expects a positive integer, got {value!r}")
+        if ENV_OPTIONS[key] == "image_size":  # data no encoder can take is refused before it is collected
+            from tarp_core.nets.encoder import conv_channels
+
+            try:
+                conv_channels(value)
+            except ValueError as err:
+                raise BadInput(f"{key}={value}: the encoder's {err}") from None
         options[ENV_OPTIONS[key]] = value
     return options, rest
 

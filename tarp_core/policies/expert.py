@@ -46,7 +46,17 @@ def load_expert_file(path) -> StateActorPolicy:
         raise BadInput(f"{path} is not an expert checkpoint ({err.__class__.__name__})") from None
     if not isinstance(payload, dict) or "actor" not in payload:
         raise BadInput(f"{path} is not an expert checkpoint (no 'actor' weights)")
-    return StateActorPolicy(payload, name=f"expert:{path.name}")
+    missing = [k for k in EXPERT_ENTRIES if k not in payload]
+    if missing:
+        raise BadInput(f"{path} is not an expert checkpoint: it has no {', '.join(map(repr, missing))}")
+    try:
+        return StateActorPolicy(payload, name=f"expert:{path.name}")
+    except (RuntimeError, TypeError, ValueError) as err:  # weights of other shapes than its sizes say
+        raise BadInput(f"{path} is not an expert checkpoint: its actor does not fit its sizes "
+                       f"({str(err).splitlines()[0][:160]})") from None
+
+
+EXPERT_ENTRIES = ("state_dim", "action_dim", "hidden", "layers")  # the actor's sizes, beside its weights
 
 
 def load_expert(suite: str, task: str) -> StateActorPolicy:
