@@ -80,6 +80,9 @@ def verify_file(path: Path, store) -> dict:
         with open_dataset(path) as ds:
             result.update(episodes=ds.num_episodes, steps=ds.num_steps, suite=ds.attrs["suite"],
                           task=ds.attrs["task"], policy=ds.attrs["policy"])
+            problem = ds.value_problem()
+            if problem:
+                raise BadInput(problem)
     except BadInput as err:
         result["problem"] = str(err)
         return result

@@ -229,6 +229,22 @@ def _episode_problem(name: str, shapes: dict, attrs: dict, state_dim: Optional[i
     return None
 
 
+def _unstored_frames(name: str, group: h5py.Group) -> Optional[str]:
+    """What is wrong when an episode declares more frames than it stores (HDF5 lets a dataset's shape
+    promise frames that were never written: a 228 KB file declaring 1,000,000 frames); None if nothing."""
+    obs = group["observations"]
+    declared = int(obs.shape[0])
+    if obs.chunks is None:
+        stored = obs.id.get_storage_size() // max(1, obs.dtype.itemsize * int(np.prod(obs.shape[1:])))
+    else:
+        per_chunk = int(obs.chunks[0])
+        stored = obs.id.get_num_chunks() * per_chunk if all(c == s for c, s in zip(obs.chunks[1:], obs.shape[1:])) \
+            else declared  # frames split across chunks (not a layout tarp writes): counting chunks says nothing
+    if stored < declared:
+        return f"{name}/observations declares {declared} frames but stores {stored} (its data was never written)"
+    return None
+
+
 def _group_shapes(group: h5py.Group) -> dict:
     shapes = {}
 
@@ -306,6 +322,17 @@ class Dataset:
             return self._file[episode_name(index)]["observations"][0:0]
         span = self._file[episode_name(index)]["observations"][int(rows[0]):int(rows[-1]) + 1]
         return span[rows - rows[0]]
+
+    def value_problem(self) -> Optional[str]:
+        """The first episode whose actions, rewards or states hold a NaN or an infinity (which pretraining would
+        meet as a loss that diverged at step 1), as one line; None when every value is finite. Reads those
+        arrays, not the frames."""
+        for i in range(self.num_episodes):
+            group = self._file[episode_name(i)]
+            for key in ("actions", "rewards", "infos/state"):
+                if key in group and group[key].dtype.kind == "f" and not np.isfinite(group[key][()]).all():
+                    return f"{self.path}: {episode_name(i)}/{key} holds NaN or infinite values"
+        return None
 
     def episode_returns(self) -> Optional[List[float]]:
         """Each episode's summed reward (reads only the rewards), or None without rewards."""
@@ -406,7 +433,7 @@ def _validate_file(path: Path, f: h5py.File, partial: bool = False):
     for i in indices:
         name = episode_name(i)
         shapes = _group_shapes(f[name])
-        problem = _episode_problem(name, shapes, attrs, state_dim, has_success)
+        problem = _episode_problem(name, shapes, attrs, state_dim, has_success) or _unstored_frames(name, f[name])
         if problem:
             raise BadInput(f"{path}: {problem}")
         state_dim = shapes["infos/state"][0][1]

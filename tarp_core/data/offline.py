@@ -168,6 +168,11 @@ class OfflineData:
         num_episodes = sum(len(ls) for ls in lengths)
         if num_steps == 0:
             raise BadInput(f"the datasets hold no steps: {', '.join(files)}")
+        _check_memory(num_frames * channels * height * width, files)
+        for ds in datasets:
+            problem = ds.value_problem()
+            if problem:
+                raise BadInput(problem)
         frames = np.empty((num_frames, channels, height, width), dtype=np.uint8)
         states = np.empty((num_frames, datasets[0].state_dim), np.float32)
         background = np.empty(num_frames, np.int32)
@@ -293,6 +298,18 @@ class OfflineData:
             if "reward" in s:
                 batch["reward_seq"] = s["reward"][step_idx]
         return batch
+
+
+def _check_memory(frame_bytes: int, files) -> None:
+    """BadInput before allocating when the frames alone would not fit in the memory available now."""
+    try:
+        with open("/proc/meminfo") as meminfo:
+            available = next(int(line.split()[1]) * 1024 for line in meminfo if line.startswith("MemAvailable:"))
+    except (OSError, StopIteration, ValueError):  # not Linux: no check
+        return
+    if frame_bytes > available:
+        raise BadInput(f"the datasets' frames take {frame_bytes / 2 ** 30:.1f} GiB, more than the "
+                       f"{available / 2 ** 30:.1f} GiB of memory available: {', '.join(map(str, files))}")
 
 
 def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
