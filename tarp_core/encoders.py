@@ -28,13 +28,45 @@ def default_checkpoint_dir(run_id, root) -> Path:
 
 
 def atomic_save(obj, path) -> Path:
-    """torch.save to a temporary name, then rename, so a crash never leaves half a file."""
+    """torch.save to a temporary name, fsync, then rename and fsync the folder, so a crash or a full disk
+    never leaves half a file: the file before it stays, and no `.tmp` is left behind. A full disk is a
+    DiskFull (tarp_core.diskspace), one line."""
+    import io
+
+    from tarp_core.diskspace import DiskFull, ensure_space, free_bytes
+
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)  # in memory first: its size is known before a byte reaches the disk
+    data = buffer.getbuffer()
+    ensure_space(tmp, len(data))
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+        _fsync_folder(path.parent)
+    except BaseException as err:
+        tmp.unlink(missing_ok=True)
+        if isinstance(err, OSError) and err.errno == 28:  # ENOSPC after all (another writer took the room)
+            raise DiskFull(path, len(data), free_bytes(path)) from None
+        raise
     return path
+
+
+def _fsync_folder(folder: Path) -> None:
+    """Make a rename in `folder` durable (a no-op where folders cannot be opened, e.g. Windows)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 def _numpy_globals() -> list:

@@ -35,6 +35,7 @@ from typing import Iterator, List, Optional
 import h5py
 import numpy as np
 
+from tarp_core.diskspace import ensure_space
 from tarp_core.errors import BadInput
 
 FORMAT_VERSION = 1
@@ -256,12 +257,16 @@ def _group_shapes(group: h5py.Group) -> dict:
     return shapes
 
 
-def _episode_shapes(ep: Episode) -> dict:
+def _episode_arrays(ep: Episode) -> dict:
     arrays = {"observations": ep.observations, "actions": ep.actions, "rewards": ep.rewards,
               "terminations": ep.terminations, "truncations": ep.truncations,
               "infos/state": ep.states, "infos/background_id": ep.background_ids,
               "infos/success": ep.successes}
-    return {k: (tuple(np.shape(v)), np.asarray(v).dtype) for k, v in arrays.items() if v is not None}
+    return {k: v for k, v in arrays.items() if v is not None}
+
+
+def _episode_shapes(ep: Episode) -> dict:
+    return {k: (tuple(np.shape(v)), np.asarray(v).dtype) for k, v in _episode_arrays(ep).items()}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -555,6 +560,8 @@ class DatasetWriter:
         if self._file is None:
             raise ValueError(f"{self.partial_path}: writer is closed")
         self.check_episode(ep)
+        # Room for the episode first: HDF5 dies on a write that runs out of space (tarp_core/diskspace.py).
+        ensure_space(self.partial_path, int(sum(np.asarray(a).nbytes for a in _episode_arrays(ep).values()) * 1.1))
         index = self.num_episodes
         g = self._file.create_group(episode_name(index))
         h, w, c = self.attrs["image_shape"]
