@@ -82,7 +82,8 @@ class LocalPostgres:
 
     # ---- life cycle ----------------------------------------------------------------------------
 
-    def start(self) -> None:
+    def start(self, port: Optional[int] = None) -> None:
+        """Start the server, on `port` (a restart keeps its clients' URLs) or a free one."""
         self.bin = server_bin_dir()
         if self.bin is None:
             raise PostgresUnavailable("PostgreSQL is not installed: no initdb/pg_ctl under "
@@ -97,7 +98,7 @@ class LocalPostgres:
         self._initdb()
         last_error = ""
         for _attempt in range(3):  # a free port can be taken between choosing it and binding it
-            self.port = free_port()
+            self.port = port or free_port()
             result = self._pg_ctl("start", "-w", "-t", "60", "-l", str(self.log), "-o", self._server_options())
             if result.returncode == 0:
                 self._wait_ready()

@@ -54,6 +54,31 @@ ABANDONED_AFTER_S = float(os.environ.get("TARP_ABANDONED_AFTER_S", 3 * HEARTBEAT
 # heartbeat is at most HEARTBEAT_EVERY_S old), so the runner that takes the claim over resumes them.
 CLAIM_LEASE_S = float(os.environ.get("TARP_CLAIM_LEASE_S", 1.5 * ABANDONED_AFTER_S + HEARTBEAT_EVERY_S))
 MAX_KEY_LENGTH = 128
+# A store the run cannot reach (a database server restarting, a network blip) is waited for this long,
+# retried with backoff, before the run fails; its metric rows stay buffered meanwhile (TARP_STORE_OUTAGE_S).
+STORE_OUTAGE_S = float(os.environ.get("TARP_STORE_OUTAGE_S", 300.0))
+RETRY_FIRST_S, RETRY_MAX_S = 0.5, 16.0
+
+
+def _transient(err: BaseException) -> bool:
+    """Whether a store error is the database being away for a while (worth retrying), not a bad request."""
+    from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
+
+    return isinstance(err, (OperationalError, InterfaceError)) or (
+        isinstance(err, DBAPIError) and bool(getattr(err, "connection_invalidated", False)))
+
+
+def _retrying(action):
+    """action(), retried with doubling waits while the store is away, for up to STORE_OUTAGE_S."""
+    delay, deadline = RETRY_FIRST_S, time.monotonic() + STORE_OUTAGE_S
+    while True:
+        try:
+            return action()
+        except Exception as err:  # noqa: BLE001 - only transient ones are retried
+            if not _transient(err) or time.monotonic() + delay > deadline:
+                raise
+            time.sleep(delay)
+            delay = min(2 * delay, RETRY_MAX_S)
 
 
 def _now() -> datetime:
@@ -462,6 +487,7 @@ class ActiveRun:
         self._lock = threading.Lock()
         self._last_flush = time.monotonic()
         self._last_heartbeat = time.monotonic()
+        self._away_since, self._backoff, self._next_try = None, 0.0, 0.0  # the store's outage, if it is away
         self._pid = os.getpid()
         self.status = "running"
         _UNFINISHED[id(self)] = self
@@ -496,8 +522,8 @@ class ActiveRun:
             due = (len(self._buffer) >= self.store.flush_rows
                    or time.monotonic() - self._last_flush >= self.store.flush_seconds)
         beat = time.monotonic() - self._last_heartbeat >= HEARTBEAT_EVERY_S
-        if due or beat:
-            self._flush(heartbeat=beat)
+        if (due or beat) and time.monotonic() >= self._next_try:
+            self._flush(heartbeat=beat, wait=False)
 
     def flush(self) -> None:
         """Write buffered metrics now."""
@@ -508,22 +534,38 @@ class ActiveRun:
         self._check_running()
         self._flush(heartbeat=True)
 
-    def _flush(self, heartbeat: bool, then=None) -> None:
-        """Write buffered rows (and a heartbeat, and `then(conn)`) in one transaction."""
+    def _flush(self, heartbeat: bool, then=None, wait: bool = True) -> None:
+        """Write buffered rows (and a heartbeat, and `then(conn)`) in one transaction. While the store is
+        away the rows stay buffered: with `wait` (an explicit flush, the run's end) the write is retried
+        with backoff for up to STORE_OUTAGE_S; without (a `log`), it is tried again at the next log after
+        a backoff, and the run fails only once the store has been away for STORE_OUTAGE_S."""
         with self._lock:
             rows, self._buffer = self._buffer, []
         if not rows and not heartbeat and then is None:
             return
-        try:
+
+        def write():
             with self.store._write() as conn:
                 self._write_rows(conn, rows, heartbeat)
                 if then is not None:
                     then(conn)
-        except BaseException:
+
+        try:
+            _retrying(write) if wait else write()
+        except BaseException as err:
             with self._lock:  # keep them for the next try (e.g. the final flush)
                 self._buffer[:0] = rows
-            raise
+            if wait or not isinstance(err, Exception) or not _transient(err):
+                raise
+            now = time.monotonic()
+            self._away_since = self._away_since or now
+            if now - self._away_since >= STORE_OUTAGE_S:
+                raise
+            self._backoff = min(2 * self._backoff, RETRY_MAX_S) if self._backoff else RETRY_FIRST_S
+            self._next_try = now + self._backoff
+            return
         self._last_flush = time.monotonic()
+        self._away_since, self._backoff, self._next_try = None, 0.0, 0.0
 
     def _write_rows(self, conn, rows, heartbeat):
         if rows:
@@ -565,17 +607,23 @@ class ActiveRun:
     # ---- what the run produced and used ---------------------------------------------------
 
     def set_checkpoint(self, path) -> None:
-        with self.store._write() as conn:
-            conn.execute(update(RUNS).where(RUNS.c.id == self.id)
-                         .values(checkpoint_path=str(Path(path).expanduser().resolve())))
+        def write():
+            with self.store._write() as conn:
+                conn.execute(update(RUNS).where(RUNS.c.id == self.id)
+                             .values(checkpoint_path=str(Path(path).expanduser().resolve())))
+
+        _retrying(write)
 
     def add_artifact(self, kind: str, path) -> int:
         if not kind or not isinstance(kind, str):
             raise ValueError(f"artifact kind must be a non-empty string, got {kind!r}")
-        with self.store._write() as conn:
-            return int(conn.execute(insert(ARTIFACTS).values(
-                run_id=self.id, kind=kind, path=str(Path(path).expanduser().resolve()),
-                created_at=_now())).inserted_primary_key[0])
+        def write():
+            with self.store._write() as conn:
+                return int(conn.execute(insert(ARTIFACTS).values(
+                    run_id=self.id, kind=kind, path=str(Path(path).expanduser().resolve()),
+                    created_at=_now())).inserted_primary_key[0])
+
+        return _retrying(write)
 
     def use_dataset(self, dataset_id: int) -> None:
         """Record that this run reads the dataset (once, however often it is called)."""
