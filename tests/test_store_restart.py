@@ -49,8 +49,10 @@ def test_a_server_restart_under_a_transfer_loses_nothing(postgres_server, tmp_pa
         time.sleep(0.5)
     port = postgres_server.port
     postgres_server.stop()
-    time.sleep(8)  # the transfer logs on while the server is away
-    postgres_server.start(port=port)
+    try:
+        time.sleep(8)  # the transfer logs on while the server is away
+    finally:  # the session's other tests use the server too
+        postgres_server.start(port=port)
     assert running.wait(timeout=600) == 0, running.stderr.read().decode()[-2000:]
     run, got = rows(restarted_url)
     reference, expected = rows(whole_url)
