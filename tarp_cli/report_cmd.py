@@ -8,7 +8,7 @@ import typer
 
 FORMATS = ("table", "csv", "json", "markdown")
 PLOTS = ("transfer", "finetune", "probe", "saliency", "num-tasks", "data-quality", "multi-source")
-TABLES = ("transfer", "aggregate", "cost")
+TABLES = ("transfer", "aggregate", "cost", "protocols")
 METRICS = {"return": "eval/return", "success": "eval/success"}
 
 # One string per paragraph: typer keeps the line breaks of later docstring paragraphs.
@@ -29,6 +29,8 @@ HELP = "\n\n".join((
     "log-ratio), and the env steps its mean curve needs to reach the reference's final return.",
     "--table cost: wall time and throughput of the selected runs, one row per run kind, method and size "
     "(the time a resumed run lay stopped is not counted).",
+    "--table protocols (with --at): per frozen encoder run under both features protocols, the paired per-seed "
+    "difference standardised minus raw of the window means at each step, mean with a 95% t interval.",
     "--html DIR writes DIR/index.html: every figure and table of the selected runs on one "
     "self-contained page.",
 ))
@@ -139,7 +141,10 @@ def register(app: typer.Typer) -> None:
                 raise BadInput("--table cost takes no --plot, --html, --at or --reference")
             _print_cost(get_store(), suite, task, run_ids, recipe, include_incomplete, fmt)
             return
-        if at_steps and table != "transfer":
+        if table == "protocols" and not at_steps:
+            raise BadInput("--table protocols compares the protocols at env steps: name them with --at, e.g. "
+                           "--at 100000,200000")
+        if at_steps and table not in ("transfer", "protocols"):
             raise BadInput("--at adds columns to --table transfer; leave it out of --table aggregate")
         if (at_steps or reference is not None) and plot in ("probe", "saliency"):
             raise BadInput(f"--at and --reference compare transfer curves; --plot {plot} has none")
@@ -188,6 +193,9 @@ def register(app: typer.Typer) -> None:
             _analysis_plot(get_store(), plot, out, suite, run_ids, fmt)
             return
 
+        if table == "protocols":
+            _print_protocols(get_store(), suite, task, run_ids, include_incomplete, METRICS[metric], at_steps, fmt)
+            return
         # The aggregate normalises by default (its optimality gap needs 1 = best); curves and the
         # transfer table only for Meta-World, unless told.
         curves_normalised = normalise if normalise is not None else suite == "metaworld" and metric == "return"
@@ -350,6 +358,31 @@ def _print_cost(store, suite, task, run_ids, recipe, include_incomplete: bool, f
                  *cost_cells(rows))
     for note in notes:
         typer.echo(note)
+
+
+def _print_protocols(store, suite, task, run_ids, include_incomplete, metric, steps, fmt) -> None:
+    """--table protocols: standardised minus raw, paired by seed (report/protocols.py)."""
+    from tarp_core.errors import BadInput
+    from tarp_core.report.curves import collect_transfer_curves
+    from tarp_core.report.protocols import protocol_cells, protocol_records, protocol_rows
+    from tarp_core.report.tables import markdown_table, records_csv
+
+    groups = collect_transfer_curves(store, suite=suite, task=task, run_ids=run_ids,
+                                     include_incomplete=include_incomplete, key=metric)
+    rows = protocol_rows(groups, steps)
+    if not rows:
+        raise BadInput("no frozen encoder among the selected runs has runs under both features protocols "
+                       "(standardised and raw)")
+    titles, body = protocol_cells(rows)
+    if fmt == "json":
+        typer.echo(json.dumps(protocol_records(rows), indent=2))
+    elif fmt == "markdown":
+        typer.echo(markdown_table(titles, body, numeric=set(range(3, len(titles)))))
+    elif fmt == "csv":
+        typer.echo(records_csv([dict(zip(titles, cells)) for cells in body], titles), nl=False)
+    else:
+        _print_table("standardised minus raw features, paired by seed (window means of +-10% around each step)",
+                     titles, body, set(range(3, len(titles))))
 
 
 def _print_table(title: str, titles, body, numeric) -> None:
