@@ -56,3 +56,15 @@ def test_the_cli_table_and_its_bad_input(store, tmp_path):
     assert "| atc | 3 | 11.0 [" in shown.stdout
     missing = run_tarp(tmp_path, "report", "--table", "protocols", timeout=120)
     assert missing.returncode == 2 and "--at" in missing.stderr
+
+
+def test_scratch_with_and_without_the_shift_are_rows_of_their_own(tmp_path):
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    for seed, augment in ((0, "shift"), (1, "shift"), (0, None)):  # None: a run from before sac.augment
+        config = {"representation": "trained", "algo": "sac", **({"sac.augment": augment} if augment else {})}
+        with store.run(kind="transfer", method="scratch", suite="dmc", task="run", seed=seed, config=config) as run:
+            run.log(0, {"eval/return": 1.0})
+    labels = {g.label: len(g.curves) for g in collect_transfer_curves(store)}
+    assert labels == {"scratch": 2, "scratch (no shift)": 1}
+    only_old = [r.id for r in store.list_runs(kind="transfer") if "sac.augment" not in r.config]
+    assert {g.label for g in collect_transfer_curves(store, run_ids=only_old)} == {"scratch"}

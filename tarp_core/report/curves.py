@@ -75,12 +75,23 @@ class AlignedCurves:
     values: np.ndarray
 
 
-def run_label(method: str, config: Optional[dict], mark_raw: bool = False) -> str:
+def run_label(method: str, config: Optional[dict], mark_raw: bool = False, mark_no_shift: bool = False) -> str:
     """The label a transfer run is grouped and plotted under; with `mark_raw` (a report that holds both
-    features protocols), a frozen encoder's raw-features run says so: "atc (raw)"."""
+    features protocols), a frozen encoder's raw-features run says so: "atc (raw)"; with `mark_no_shift`
+    (one that holds RL-trained encoders with and without the random shift) an unshifted one does:
+    "scratch (no shift)"."""
     config = config if isinstance(config, dict) else {}
     return variant_label(method, config.get("algo"), bool(config.get("finetune")),
-                         raw=mark_raw and features_protocol(config) == "raw")
+                         raw=mark_raw and features_protocol(config) == "raw",
+                         no_shift=mark_no_shift and shift_protocol(config) == "none")
+
+
+def shift_protocol(config: Optional[dict]) -> Optional[str]:
+    """An RL-trained encoder's augmentation (runs made before it existed had none); None for the others."""
+    config = config if isinstance(config, dict) else {}
+    if config.get("representation") != "trained":
+        return None
+    return str(config.get("sac.augment", "none"))
 
 
 def features_protocol(config: Optional[dict]) -> Optional[str]:
@@ -190,10 +201,11 @@ def group_runs(records: Iterable, series: dict, include_incomplete: bool = False
     by_difficulty = len(set(levels.values())) > 1  # the difficulty joins the labels only when runs differ in it
     protocols = {features_protocol(rec.config) for rec in records} - {None}
     mark_raw = len(protocols) > 1  # "(raw)" joins the labels only when the runs hold both protocols
+    mark_no_shift = len({shift_protocol(rec.config) for rec in records} - {None}) > 1  # and "(no shift)"
     for rec in records:
         config = rec.config if isinstance(rec.config, dict) else {}
         variant = ", ".join(v for v in ((variants or {}).get(rec.id), levels[rec.id] if by_difficulty else None) if v)
-        label = with_data_variant(run_label(rec.method, config, mark_raw), variant)
+        label = with_data_variant(run_label(rec.method, config, mark_raw, mark_no_shift), variant)
         key = (rec.suite, rec.task, label)
         group = groups.get(key)
         if group is None:

@@ -55,11 +55,13 @@ FINETUNE_SUFFIX = f" ({FINETUNED})"
 DEFAULT_ALGOS = {"sac", "ppo"}
 
 
-# A frozen encoder's features protocol (tarp_core.runs.features) when it is not the default one.
+# The protocol variants that are not the default (issue 33): a frozen encoder's raw features
+# (tarp_core.runs.features), an encoder trained by RL without the random shift (sac.augment = none).
 RAW = "raw"
+NO_SHIFT = "no shift"
 
 
-def variant_label(method: str, algo=None, finetune: bool = False, raw: bool = False) -> str:
+def variant_label(method: str, algo=None, finetune: bool = False, raw: bool = False, no_shift: bool = False) -> str:
     """The label a run is grouped and drawn under: the method, plus what differs from the default."""
     parts = []
     if algo and str(algo) not in DEFAULT_ALGOS:
@@ -68,6 +70,8 @@ def variant_label(method: str, algo=None, finetune: bool = False, raw: bool = Fa
         parts.append(FINETUNED)
     if raw:
         parts.append(RAW)
+    if no_shift:
+        parts.append(NO_SHIFT)
     return f"{method} ({', '.join(parts)})" if parts else method
 
 
@@ -93,7 +97,7 @@ def split_label(label: str) -> tuple:
     method, inside = label[:-1].rsplit(" (", 1)
     parts = [p.strip() for p in inside.split(",")]
     finetune = FINETUNED in parts
-    others = [p for p in parts if p not in (FINETUNED, RAW)]
+    others = [p for p in parts if p not in (FINETUNED, RAW, NO_SHIFT)]
     return method, (", ".join(others) or None), finetune
 
 
