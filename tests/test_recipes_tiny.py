@@ -13,7 +13,8 @@ from tarp_core.recipes import load_recipe, plan, recipe_names, run_recipe
 from tarp_core.store import Store
 
 # Order: recipes that share runs follow the one that makes them.
-ORDER = ["transfer-dmc", "distractors-dmc", "finetune-dmc", "probing-dmc", "walker-study", "imitation-dmc", "data-quality-dmc",
+ORDER = ["transfer-dmc", "distractors-dmc", "finetune-dmc", "probing-dmc", "walker-study", "walker-study-v2",
+         "imitation-dmc", "data-quality-dmc",
          "multi-source-dmc",
          "transfer-driving", "finetune-driving", "multi-source-driving", "transfer-doom", "finetune-doom",
          "transfer-metaworld", "finetune-metaworld", "num-tasks-metaworld"]
@@ -68,6 +69,8 @@ def test_recipe_runs_at_tiny_scale_and_the_report_reads_it(study, name, monkeypa
     if recipe.compare == "data":  # the figure splits methods by their pretraining data
         variants = {t for j in jobs if j.stage == "transfer" for t in [j.tags.get("data")] if t}
         assert all(any(label.endswith(f"[{v}]") for label in labels) for v in variants), labels
+    if name == "walker-study-v2":  # both features protocols, the raw runs labelled as such
+        assert {"tarp-bc", "tarp-bc (raw)", "pred-o", "pred-o (raw)", "scratch"} <= labels, labels
     if name == "distractors-dmc":  # each method once per level, the level in its label
         assert {f"{m} [{level}]" for m in ("tarp-bc", "atc", "scratch") for level in ("easy", "hard")} <= labels, labels
     if recipe.compare == "finetune":
