@@ -272,6 +272,18 @@ def _episode_shapes(ep: Episode) -> dict:
 # ---------------------------------------------------------------------------------------------
 # reader
 
+FINITE_KEYS = ("actions", "rewards", "infos/state")  # the float arrays whose values must be finite
+
+
+def nonfinite_values(path, index: int, arrays: dict) -> Optional[str]:
+    """The one-line problem of episode `index` when one of its `arrays` ({key: array}) holds NaN or inf."""
+    for key, values in arrays.items():
+        values = None if values is None else np.asarray(values)
+        if values is not None and values.dtype.kind == "f" and not np.isfinite(values).all():
+            return f"{path}: {episode_name(index)}/{key} holds NaN or infinite values"
+    return None
+
+
 class Dataset:
     """An open, validated dataset file. Use `open_dataset(path)`; a context manager."""
 
@@ -334,9 +346,9 @@ class Dataset:
         arrays, not the frames."""
         for i in range(self.num_episodes):
             group = self._file[episode_name(i)]
-            for key in ("actions", "rewards", "infos/state"):
-                if key in group and group[key].dtype.kind == "f" and not np.isfinite(group[key][()]).all():
-                    return f"{self.path}: {episode_name(i)}/{key} holds NaN or infinite values"
+            problem = nonfinite_values(self.path, i, {k: group[k][()] for k in FINITE_KEYS if k in group})
+            if problem:
+                return problem
         return None
 
     def episode_returns(self) -> Optional[List[float]]:

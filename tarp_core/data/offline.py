@@ -143,6 +143,8 @@ class OfflineData:
 
     @classmethod
     def _from_datasets(cls, files, datasets, frame_stack, gamma, progress):
+        from tarp_core.data.hdf5 import nonfinite_values
+
         tasks = tuple(sorted({str(ds.attrs["task"]) for ds in datasets}))
         task_id = {t: i for i, t in enumerate(tasks)}
         shape = tuple(int(x) for x in datasets[0].attrs["image_shape"])
@@ -169,10 +171,6 @@ class OfflineData:
         if num_steps == 0:
             raise BadInput(f"the datasets hold no steps: {', '.join(files)}")
         _check_memory(num_frames * channels * height * width, files)
-        for ds in datasets:
-            problem = ds.value_problem()
-            if problem:
-                raise BadInput(problem)
         frames = np.empty((num_frames, channels, height, width), dtype=np.uint8)
         states = np.empty((num_frames, datasets[0].state_dim), np.float32)
         background = np.empty(num_frames, np.int32)
@@ -197,6 +195,10 @@ class OfflineData:
             task = task_id[str(ds.attrs["task"])]
             for i in range(ds.num_episodes):
                 ep = ds.episode(i)
+                problem = nonfinite_values(path, i, {"actions": ep.actions, "rewards": ep.rewards,
+                                                     "infos/state": ep.states})
+                if problem:  # checked on the arrays as read, before they are copied in
+                    raise BadInput(problem)
                 n, t = len(ep.observations), len(ep.actions)
                 frames[fr:fr + n] = ep.observations.transpose(0, 3, 1, 2)
                 states[fr:fr + n] = ep.states

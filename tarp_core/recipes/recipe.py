@@ -287,8 +287,7 @@ def _pretrain_jobs(recipe: Recipe, suite, budget: Dict, data: Dict, jobs: List[J
             steps = budget["pred_steps"] if method in ("pred-o", "pred-r+o") else budget["pretrain_steps"]
             key = " ".join(w for w in ("pretrain", method, _variant(tags)) if w)
             settings = _settings(recipe, entry, "[[pretrain]]")
-            pinned = {k: v for k, v in settings.get(method, {}).items()} if isinstance(settings.get(method), dict) \
-                else {}
+            pinned = settings.get(method) if isinstance(settings.get(method), dict) else {}
             shared = {k: v for k, v in settings.items() if not isinstance(v, dict)}
             job = Job("pretrain", key, {"method": method, "suite": suite.name, "steps": int(steps),
                                         "overrides": {**budget.get("pretrain_set", {}), **shared, **pinned}},

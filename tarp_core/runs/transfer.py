@@ -208,6 +208,11 @@ def _run(spec, store, progress, checked: Checked) -> List[Outcome]:
     if fresh and is_policy_transfer(spec.encoder) and rep.encoder is None:  # pretrain the policy once, first
         ensure_policy(spec, config, store, progress)
         rep = None  # resolved again by the learner, with the policy now in the store
+    if fresh and rep is not None:  # a frozen encoder's statistics once, for every batch of its seeds
+        from tarp_core.envs import get_suite
+        from tarp_core.runs.features import standardise
+
+        rep = standardise(rep, config, store, get_suite(spec.suite), progress)
     batch = len(fresh) if spec.seed_batch is None else int(spec.seed_batch)
     for first in range(0, len(fresh), max(batch, 1)):
         seeds = fresh[first:first + batch]
