@@ -208,7 +208,8 @@ def _run(spec, store, progress, checked: Checked) -> List[Outcome]:
     if fresh and is_policy_transfer(spec.encoder) and rep.encoder is None:  # pretrain the policy once, first
         ensure_policy(spec, config, store, progress)
         rep = None  # resolved again by the learner, with the policy now in the store
-    if fresh and rep is not None:  # a frozen encoder's statistics once, for every batch of its seeds
+    if fresh and rep is not None and algo != "ppo":  # a frozen encoder's statistics once, for every batch
+        # of its seeds (PPO resolves its representation per seed, in train_ppo)
         from tarp_core.envs import get_suite
         from tarp_core.runs.features import standardise
 
