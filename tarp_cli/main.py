@@ -102,7 +102,8 @@ def _register():
     import importlib
 
     for name in ("expert_cmd", "collect_cmd", "datasets_cmd", "pretrain_cmd", "transfer_cmd",
-                 "runs_cmd", "report_cmd", "demo_cmd", "probe_cmd", "saliency_cmd", "experiment_cmd"):
+                 "runs_cmd", "report_cmd", "demo_cmd", "probe_cmd", "saliency_cmd", "experiment_cmd",
+                 "encoders_cmd"):
         try:
             module = importlib.import_module(f"tarp_cli.{name}")
         except ModuleNotFoundError as err:

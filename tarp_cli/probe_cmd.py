@@ -20,8 +20,9 @@ def register(app: typer.Typer) -> None:
 
 def probe_command(
     encoder: str = typer.Option(..., "--encoder",
-                                help="A pretrain run id, an encoder checkpoint file, or 'scratch' (a randomly "
-                                     "initialised encoder, the lower reference)."),
+                                help="A pretrain run id, an encoder checkpoint file, 'scratch' (a randomly "
+                                     "initialised encoder, the lower reference), or your own encoder: a "
+                                     "TorchScript file (file:PATH) or plug-in (plugin:NAME), with --data."),
     target: str = typer.Option(..., "--target",
                                help="state (regress infos/state; MSE normalised per dimension, 1.0 = predicting "
                                     "the mean) or background (classify infos/background_id; accuracy and chance)."),

@@ -20,7 +20,8 @@ def register(app: typer.Typer) -> None:
 
 def saliency_command(
     encoder: str = typer.Option(..., "--encoder",
-                                help="A pretrain run id, an encoder checkpoint file, or 'scratch' (random init)."),
+                                help="A pretrain run id, an encoder checkpoint file, 'scratch' (random init), or "
+                                     "your own: a TorchScript file (file:PATH) or plug-in (plugin:NAME), with --data."),
     data: Optional[List[str]] = typer.Option(
         None, "--data", help="Dataset files or folders to draw frames from (repeatable; default: the datasets "
                              "the encoder's pretrain run read). Give every encoder the same data and seed to "

@@ -39,7 +39,9 @@ def transfer(
                                      "trained end to end), 'oracle' (the true low-dimensional state) or "
                                      "'policy-transfer[:<run id>]' (SAC finetunes a BC policy pretrained on all "
                                      "pretraining tasks: the latest policy-bc run in the store that fits, or the "
-                                     "one named; pretrained first when there is none)."),
+                                     "one named; pretrained first when there is none), or your own encoder: "
+                                     "a TorchScript file (file:PATH) or an installed plug-in (plugin:NAME), "
+                                     "see README, 'Evaluate your own encoder'."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Environment steps (agent steps x action repeat)."),
     seeds: str = typer.Option("0", "--seeds", help="Comma-separated seeds; one run per seed. The seeds train together "
                                                    "as members of one batched SAC, each env in its own worker process."),

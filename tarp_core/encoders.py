@@ -27,10 +27,10 @@ def default_checkpoint_dir(run_id, root) -> Path:
     return Path(root) / f"pretrain-{run_id}"
 
 
-def atomic_save(obj, path) -> Path:
-    """torch.save to a temporary name, fsync, then rename and fsync the folder, so a crash or a full disk
-    never leaves half a file: the file before it stays, and no `.tmp` is left behind. A full disk is a
-    DiskFull (tarp_core.diskspace), one line."""
+def atomic_save(obj, path, save=torch.save) -> Path:
+    """torch.save (or `save`, e.g. torch.jit.save) to a temporary name, fsync, then rename and fsync the
+    folder, so a crash or a full disk never leaves half a file: the file before it stays, and no `.tmp` is
+    left behind. A full disk is a DiskFull (tarp_core.diskspace), one line."""
     import io
 
     from tarp_core.diskspace import DiskFull, ensure_space, free_bytes
@@ -39,7 +39,7 @@ def atomic_save(obj, path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     buffer = io.BytesIO()
-    torch.save(obj, buffer)  # in memory first: its size is known before a byte reaches the disk
+    save(obj, buffer)  # in memory first: its size is known before a byte reaches the disk
     data = buffer.getbuffer()
     ensure_space(tmp, len(data))
     try:

@@ -1,7 +1,8 @@
 """The encoder under analysis, the episodes it is analysed on, and its features of them.
 
 An encoder is a pretrain run id or an encoder checkpoint path (through tarp_core.encoders, the
-one loader), or `scratch`: a randomly initialised encoder (seeded), the paper's lower reference.
+one loader), an encoder from outside tarp (a TorchScript file or a plug-in: tarp_core.external_encoders;
+its data are always named), or `scratch`: a randomly initialised encoder (seeded), the paper's lower reference.
 Its data are explicit dataset files or folders, or by default the datasets its pretrain run
 read (the store's run_datasets). Frames stay uint8 in one array (tarp_core.data.offline) and are
 stacked by index per batch, exactly as pretraining and the env stack them.
@@ -11,9 +12,9 @@ frame stack) is resolved by the run layer (tarp_core.runs.probe) and passed in.
 """
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, List, Optional, Sequence, Tuple
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -31,13 +32,14 @@ ENCODE_BATCH = 256
 class AnalysisInput:
     """An encoder (eval mode, CPU) and the data it is analysed on."""
 
-    encoder: ConvEncoder
+    encoder: torch.nn.Module        # a ConvEncoder, or an ExternalEncoder
     method: str                    # the encoder's method ("scratch" for a random encoder)
     source: str                    # the encoder as the user named it
     parent_run: Optional[int]      # the pretrain run it came from, when this store holds it
     checkpoint: Optional[str]      # absolute path of its checkpoint (None for scratch)
     files: List[str]
     data: OfflineData
+    identity: Dict = field(default_factory=dict)  # an external encoder's (external_encoders.identity)
 
     @property
     def suite(self) -> str:
@@ -74,9 +76,15 @@ def analysis_files(store, encoder, data: Optional[Sequence[str]] = None,
     (the run layer's: the suite's default datasets under <workspace>/datasets/)."""
     from tarp_core.data.offline import find_datasets
     from tarp_core.encoders import load_checkpoint
+    from tarp_core.external_encoders import is_external, label
 
     source = str(encoder)
-    if source == SCRATCH:
+    if is_external(source):
+        if not data:
+            raise BadInput(f"encoder {label(source)} comes from outside tarp, with no pretraining data in the store: "
+                           "name the dataset files to analyse it on with --data")
+        files, ckpt, who, parent = find_datasets(data), None, label(source), None
+    elif source == SCRATCH:
         if not data and scratch_files is None:
             raise BadInput("a scratch encoder has no pretraining data: name the dataset files")
         files = find_datasets(data) if data else scratch_files()
@@ -105,9 +113,12 @@ def load_analysis_input(store, encoder, data: Optional[Sequence[str]] = None, se
     """
     from tarp_core.data.offline import dataset_attrs, recorded_frame_stack
     from tarp_core.encoders import load_encoder
+    from tarp_core.external_encoders import is_external
 
     source = str(encoder)
     files, ckpt, who, parent = analysis_files(store, encoder, data)
+    if is_external(source):
+        return _external_input(source, files, progress)
     if ckpt is None:
         attrs = dataset_attrs(files)
         if default_frame_stack is None and any("frame_stack" not in a for a in attrs.values()):
@@ -134,6 +145,25 @@ def load_analysis_input(store, encoder, data: Optional[Sequence[str]] = None, se
     net.requires_grad_(False)
     return AnalysisInput(net, method, source, parent, _checkpoint_path(source, store, parent)
                          if ckpt is not None else None, [str(f) for f in files], loaded)
+
+
+def _external_input(source: str, files: List[str], progress: ProgressFn) -> AnalysisInput:
+    """An external encoder on the named files, checked against the frames they hold."""
+    from tarp_core.encoders import check_spec
+    from tarp_core.external_encoders import file_path, identity, label, load_external
+
+    net = load_external(source)
+    loaded = OfflineData.load(files, frame_stack=net.frame_stack, progress=progress)
+    info = loaded.info
+    expect = {"image_size": info.image_size, "channels": info.channels, "frame_stack": net.frame_stack}
+    try:
+        check_spec(net.spec, expect, label(source))
+    except BadInput as err:
+        raise BadInput(str(err).replace("the environment gives", "the datasets hold")) from None
+    path = file_path(source)
+    net.requires_grad_(False)
+    return AnalysisInput(net, label(source), source, None, str(path.resolve()) if path is not None else None,
+                         [str(f) for f in files], loaded, identity(source))
 
 
 def split_episodes(num_episodes: int, held_out: float = 0.2, seed: int = 0) -> Tuple[np.ndarray, np.ndarray]:

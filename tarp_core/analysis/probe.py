@@ -162,7 +162,8 @@ def probe_split(inp: AnalysisInput, target: str, config: Mapping) -> ProbeSplit:
 
 def probe_run_config(inp: AnalysisInput, config: Mapping) -> Dict:
     """The config a probe run records: the probe's hyperparameters, the encoder and the datasets."""
-    return {**config, "encoder": inp.source, "encoder_checkpoint": inp.checkpoint, "datasets": resolved(inp.files)}
+    return {**config, "encoder": inp.source, **inp.identity, "encoder_checkpoint": inp.checkpoint,
+            "datasets": resolved(inp.files)}
 
 
 def probe(inp: AnalysisInput, target: str, config: Mapping, run=None, split: Optional[ProbeSplit] = None, *,

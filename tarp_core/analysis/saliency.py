@@ -75,13 +75,19 @@ def _jacobian_maps(encoder: torch.nn.Module, x: torch.Tensor) -> np.ndarray:
     (latent x C x H x W floats: 38 MB for the paper's encoder at 64x64)."""
     from torch.func import functional_call, jacrev
 
+    from tarp_core.external_encoders import ExternalEncoder
+
     weights = {**{k: v.detach() for k, v in encoder.named_parameters()},
                **{k: v.detach() for k, v in encoder.named_buffers()}}
 
     def latent(frame: torch.Tensor) -> torch.Tensor:           # (C, H, W) -> (latent,)
         return functional_call(encoder, weights, (frame.unsqueeze(0),)).squeeze(0)
 
-    jacobian = jacrev(latent)
+    def one_pass_per_dimension(frame: torch.Tensor) -> torch.Tensor:
+        return torch.autograd.functional.jacobian(lambda f: encoder(f.unsqueeze(0)).squeeze(0), frame)
+
+    # TorchScript (or foreign) modules take no functorch transform: a backward pass per latent dimension
+    jacobian = one_pass_per_dimension if isinstance(encoder, ExternalEncoder) else jacrev(latent)
     maps = [jacobian(frame).abs().mean(dim=(0, 1)) for frame in x]  # each (H, W)
     return (torch.stack(maps) if maps else x.new_zeros((0, *x.shape[2:]))).cpu().numpy().astype(np.float32)
 
@@ -146,7 +152,7 @@ def saliency_frames(inp: AnalysisInput, frames: int = DEFAULT_FRAMES, seed: int 
 
 def saliency_config(inp: AnalysisInput, frames: int, seed: int, reduce: str) -> Dict:
     """The config a saliency run records (a probe run with target "saliency")."""
-    return {**_config(inp.source, inp.files, frames, seed, reduce), "encoder_checkpoint": inp.checkpoint}
+    return {**_config(inp.source, inp.files, frames, seed, reduce), **inp.identity, "encoder_checkpoint": inp.checkpoint}
 
 
 def saliency(inp: AnalysisInput, run, chosen: Tuple[np.ndarray, np.ndarray], *, reduce: str = "jacobian",

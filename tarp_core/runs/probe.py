@@ -17,7 +17,7 @@ from tarp_core.runs.spec import ComputeOptions, Outcome, finished_run, spec_key
 
 @dataclass(frozen=True)
 class ProbeSpec(ComputeOptions):
-    encoder: str                       # pretrain run id, encoder checkpoint file or scratch
+    encoder: str                       # pretrain run id, encoder checkpoint file, scratch, file:PATH, plugin:NAME
     target: str                        # state | background
     data: Tuple[str, ...] = ()         # dataset files or folders (default: the encoder's pretraining data)
     overrides: Dict = field(default_factory=dict)  # steps, seed, batch_size, lr, ...
@@ -67,9 +67,10 @@ def data_suite(files: List[str], store=None) -> str:
 
 def key(spec: ProbeSpec, store, files: Optional[List[str]] = None) -> str:
     from tarp_core.analysis.probe import probe_config
+    from tarp_core.external_encoders import identity
 
     files = input_files(spec, store) if files is None else files
-    config = {**probe_config(spec.target, spec.overrides), "encoder": str(spec.encoder)}
+    config = {**probe_config(spec.target, spec.overrides), "encoder": str(spec.encoder), **identity(spec.encoder)}
     return spec_key("probe", None, data_suite(files, store), None, int(config["seed"]), config, files, store)
 
 

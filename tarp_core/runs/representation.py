@@ -1,6 +1,7 @@
 """What a transfer's agent sees, resolved for the learner: the Representation (tarp_core.rl.transfer)
-of a source (`scratch`, `oracle`, `policy-transfer[:<run id>]`, a pretrain run id or an encoder
-checkpoint file) with the env options it is seen through (the suite's image size, frame stack and
+of a source (`scratch`, `oracle`, `policy-transfer[:<run id>]`, a pretrain run id, an encoder
+checkpoint file, or an encoder from outside tarp: a TorchScript file or a plug-in,
+tarp_core.external_encoders) with the env options it is seen through (the suite's image size, frame stack and
 action repeat, and the config's `env.*` keys). The run layer reads the env registry here so that the
 learners never do.
 """
@@ -19,7 +20,8 @@ def requested_env_options(config: Optional[Dict]) -> Dict[str, int]:
 
 
 def resolve_representation(source: str, suite: str, finetune: bool, store=None, config: Optional[Dict] = None):
-    """`scratch`, `oracle`, `policy-transfer[:<run id>]`, a pretrain run id or an encoder checkpoint path.
+    """`scratch`, `oracle`, `policy-transfer[:<run id>]`, a pretrain run id, an encoder checkpoint path,
+    or an external encoder (`file:PATH` or a TorchScript file, `plugin:NAME`).
 
     policy-transfer needs the SAC `config` (its actor must fit the pretrained policy) and the
     store; while the store holds no policy that fits, its representation has no encoder yet (a check,
@@ -30,6 +32,7 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
     """
     from tarp_core.encoders import load_encoder
     from tarp_core.envs import get_suite
+    from tarp_core.external_encoders import is_external
     from tarp_core.nets import ConvEncoder
     from tarp_core.rl import policy_transfer
     from tarp_core.rl.transfer import Representation
@@ -55,6 +58,8 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
         encoder = ConvEncoder(image_size=options["image_size"], in_channels=s.channels * options["frame_stack"],
                               frame_stack=options["frame_stack"])
         return Representation("trained", "scratch", encoder, scratch=True, env_options=options)
+    if is_external(source):
+        return _external(source, finetune, expect, suite, config, options)
     try:
         encoder, ckpt = load_encoder(source, store=store, expect=expect, env=suite)
     except BadInput as err:
@@ -64,6 +69,25 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
         parent = None  # a checkpoint file from another store: its run id means nothing here
     return Representation("trained" if finetune else "frozen", ckpt.get("method") or "pretrained", encoder,
                           parent_run=parent, checkpoint=ckpt, env_options=options)
+
+
+def _external(source: str, finetune: bool, expect: Dict, suite: str, config: Optional[Dict], options: Dict):
+    """An external encoder, checked against the env; a run that recorded the file's checksum (one
+    resuming) refuses a file that has changed since."""
+    from tarp_core.encoders import check_spec
+    from tarp_core.external_encoders import identity, label, load_external
+    from tarp_core.rl.transfer import Representation
+
+    recorded = {k: v for k, v in (config or {}).items() if k in ("encoder.sha256", "encoder.version")}
+    now = identity(source)
+    changed = [k for k, v in recorded.items() if now.get(k) != v]
+    if changed:
+        raise BadInput(f"encoder {source} has changed since this run started ({changed[0]} {now.get(changed[0])}, "
+                       f"recorded {recorded[changed[0]]}); restore the file, or start a new run")
+    encoder = load_external(source)
+    check_spec(encoder.spec, expect, label(source), suite)
+    return Representation("trained" if finetune else "frozen", label(source), encoder,
+                          checkpoint={"spec": encoder.spec, "method": label(source), **now}, env_options=options)
 
 
 def _env_settings_hint(source, store, channels: int) -> str:

@@ -21,7 +21,7 @@ DEFAULT_OUT = os.path.join("reports", "saliency")
 
 @dataclass(frozen=True)
 class SaliencySpec(ComputeOptions):
-    encoder: str                       # pretrain run id, encoder checkpoint file or scratch
+    encoder: str                       # pretrain run id, encoder checkpoint file, scratch, file:PATH, plugin:NAME
     data: Tuple[str, ...] = ()         # dataset files or folders (default: the encoder's pretraining data)
     frames: int = 8
     seed: int = 0
@@ -34,10 +34,11 @@ class SaliencySpec(ComputeOptions):
 
 def key(spec: SaliencySpec, store, files: Optional[List[str]] = None) -> str:
     from tarp_core.analysis.saliency import SALIENCY_TARGET
+    from tarp_core.external_encoders import identity
 
     files = input_files(spec, store) if files is None else files
     config = {"target": SALIENCY_TARGET, "frames": int(spec.frames), "seed": int(spec.seed), "reduce": spec.reduce,
-              "encoder": str(spec.encoder)}
+              "encoder": str(spec.encoder), **identity(spec.encoder)}
     return spec_key("probe", None, data_suite(files, store), None, int(spec.seed), config, files, store)
 
 

@@ -31,7 +31,8 @@ ALGOS = ("sac", "sqil")  # chosen by name; PPO is what discrete suites get
 @dataclass(frozen=True)
 class TransferSpec(ComputeOptions):
     suite: str
-    encoder: str                        # pretrain run id, checkpoint file, scratch, oracle, policy-transfer[:<id>]
+    encoder: str                        # pretrain run id, checkpoint file, scratch, oracle, policy-transfer[:<id>],
+                                        # file:PATH (TorchScript), plugin:NAME
     task: Optional[str] = None          # default: the suite's first target task
     seeds: Tuple[int, ...] = (0,)
     algo: Optional[str] = None          # sac | sqil; None: sac, or PPO on discrete suites
@@ -76,6 +77,7 @@ def learner_config(spec: TransferSpec) -> Dict:
     resumed run see them."""
     from tarp_core.config import ppo_config, sac_config, sqil_config
     from tarp_core.envs import env_options
+    from tarp_core.external_encoders import identity
     from tarp_core.runs.features import features_config, is_frozen
 
     make = {"ppo": ppo_config, "sac": sac_config, "sqil": sqil_config}[learner(spec)]
@@ -84,6 +86,7 @@ def learner_config(spec: TransferSpec) -> Dict:
     features = features_config(spec.features, [str(spec.path(d)) for d in spec.features_data],
                                is_frozen(spec.encoder, spec.finetune))
     config = make(spec.suite, spec.size, hyperparameters)
+    config.update(identity(spec.encoder))  # an external encoder's checksum (a plug-in's version): in the key
     if "sac.augment" in config and not trains_encoder(spec):  # frozen features, the oracle's state: no frames
         if hyperparameters.get("sac.augment", "none") != "none":
             raise BadInput(f"sac.augment={hyperparameters['sac.augment']} shifts the frames of an encoder trained "
