@@ -193,7 +193,8 @@ def load_external(source) -> ExternalEncoder:
     missing = [a for a in CONTRACT if not isinstance(getattr(module, a, None), int)]
     if missing:
         raise BadInput(f"encoder {who} lacks the integer attribute{'s' if len(missing) > 1 else ''} "
-                       f"{', '.join(missing)} (the contract: image_size, channels, frame_stack)")
+                       f"{', '.join(missing)}; set them in __init__ (self.image_size = 64): torch.jit.script keeps "
+                       "the module's own attributes, not its class's")
     sizes = {a: int(getattr(module, a)) for a in CONTRACT}
     if min(sizes.values()) < 1:
         raise BadInput(f"encoder {who} has {sizes}: each must be a positive integer")

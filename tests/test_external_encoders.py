@@ -102,8 +102,11 @@ def test_the_key_holds_the_files_checksum(store, tmp_path):
     data = str(pretrain_squares(tmp_path))
     path = scripted(Pooled(), tmp_path / "pooled.pt")
     before = keys(spec(tmp_path, path, features_data=(data,)), store)
-    assert keys(spec(tmp_path, "file:" + path, features_data=(data,)), store) != before  # named otherwise
     assert keys(spec(tmp_path, path, features_data=(data,)), store) == before
+    moved = tmp_path / "elsewhere" / "renamed.pt"
+    moved.parent.mkdir()
+    moved.write_bytes(open(path, "rb").read())  # the same file under another path and name: the same encoder
+    assert keys(spec(tmp_path, "file:" + str(moved), features_data=(data,)), store) == before
     changed = Pooled()
     with torch.no_grad():
         changed.linear.bias.add_(1.0)
@@ -232,3 +235,69 @@ def test_encoders_export_and_check_on_the_command_line(tmp_path):
     refused = run_tarp(tmp_path, "encoders", "check", checkpoint, timeout=120)
     assert refused.returncode == 2 and "not a TorchScript file" in refused.stderr
     assert not (tmp_path / "runs.db").exists()  # a file's export opens no store
+
+
+def test_a_recipe_transfers_and_probes_an_encoder_file_beside_its_own(tmp_path, monkeypatch,
+                                                                       one_thread):  # noqa: F811
+    from helpers import walker_recipe
+    from tarp_core.recipes import load_recipe, plan, run_recipe
+    from tarp_core.report.curves import collect_transfer_curves
+
+    scripted(Pooled(), tmp_path / "pooled.pt")
+    text = walker_recipe(["atc"], ["pretrained", "file:pooled.pt"]) + (
+        '\n[probe]\nencoders = ["file:pooled.pt"]\ntargets = ["state"]\ndata = "expert"\n')
+    (tmp_path / "mine.toml").write_text(text)
+    recipe = load_recipe(str(tmp_path / "mine.toml"))
+    jobs = {j.key: j for j in plan(recipe, "tiny")}
+    transfer = [j for j in jobs.values() if j.stage == "transfer" and "pooled" in j.key]
+    assert len(transfer) == 1 and transfer[0].needs["features_data"]  # standardised on the pretraining frames
+    assert set(transfer[0].needs["features_data"]) == set(jobs["pretrain atc"].needs["files"])
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+    monkeypatch.chdir(tmp_path)
+    result = run_recipe(recipe, "tiny", store, root=tmp_path)
+    assert not result.failed, [(j.key, j.error) for j in result.failed]
+    assert {g.label for g in collect_transfer_curves(store)} == {"atc", "pooled"}
+    probes = store.list_runs(kind="probe")
+    assert [r.method for r in probes] == ["pooled"]
+    again = run_recipe(recipe, "tiny", store, root=tmp_path)  # every job found done by its key
+    assert {j.status for j in again.jobs} == {"reused"}
+    bad = walker_recipe(["atc"], ["file:pooled.pt"]).replace('[[pretrain]]\nmethods = ["atc"]\ndata = "expert"\n', "")
+    (tmp_path / "bad.toml").write_text(bad)
+    with pytest.raises(BadInput, match="features_data"):
+        load_recipe(str(tmp_path / "bad.toml"))
+
+
+def test_the_readme_example_runs_as_written_at_a_small_budget(tmp_path):
+    """README "Evaluate your own encoder": its module and its commands, with budgets cut to seconds."""
+    import re
+    import subprocess
+    import sys
+
+    from helpers import REPO
+
+    section = (REPO / "README.md").read_text().split("## Evaluate your own encoder", 1)[1].split("\n## ", 1)[0]
+    module = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    commands = [line.split("#")[0].split() for line in re.search(r"```\n(python .*?)```", section, re.S).group(1)
+                .strip().splitlines()]
+    (tmp_path / "my_encoder.py").write_text(module)
+    assert commands[0] == ["python", "my_encoder.py"]
+    subprocess.run([sys.executable, "my_encoder.py"], cwd=tmp_path, check=True, timeout=120)
+    small = {"collect": ["--max-steps", "30"],
+             "transfer": ["--steps", "60", "--set", "sac.initial_steps=20", "--set", "sac.batch_size=8",
+                          "--set", "sac.hidden=32", "--set", "eval_every=60", "--set", "eval_episodes=1",
+                          "--set", "episode_steps=30", "--set", "eval_episode_steps=30"],
+             "probe": ["--set", "steps=20"]}
+    for command in commands[1:]:
+        assert command[0] == "tarp", command
+        args = command[1:]
+        if args[0] == "collect":
+            args = [a if a != "10" else "2" for a in args]  # 2 episodes a task
+        if args[0] == "transfer":
+            args = [a if a != "0,1,2" else "0" for a in args]
+        done = run_tarp(tmp_path, *args, *small.get(args[0], []), timeout=600)
+        assert done.returncode == 0, (args, done.stderr)
+        if args[0] == "encoders":
+            assert "gives 32 features" in done.stdout
+    runs = Store(f"sqlite:///{tmp_path}/runs.db").list_runs(kind="transfer")
+    assert [r.method for r in runs] == ["pooled"] and runs[0].config["features"] == "standardised"
+    assert list((tmp_path / "reports").glob("*"))

@@ -20,6 +20,7 @@ ABOUT = "about"  # a scale's line for --help in scales.toml, not a budget
 STAGES = ("expert", "collect", "pretrain", "transfer", "probe", "saliency")  # the order jobs run in
 SCRATCH = "scratch"  # a randomly initialised encoder
 BASELINES = (SCRATCH, "oracle", "policy-transfer")
+EXTERNAL = ("file:", "plugin:")  # encoders from outside tarp (tarp_core.external_encoders): file:PATH under the root
 ALGOS = ("sac", "sqil")
 PLOTS = ("transfer", "finetune", "probe", "num-tasks", "data-quality", "multi-source")  # tarp report --plot
 COMPARED = ("data", "finetune")  # variant axes a figure can compare
@@ -113,7 +114,7 @@ _ENTRIES = {
              "episodes": _NUMBER, "total_episodes": _FLAG},
     "pretrain": {"methods": _TEXT + _LIST, "data": _TEXT + _LIST, "label": _TEXT, "set": _TABLE},
     "transfer": {"encoders": _LIST, "tasks": _TEXT + _LIST, "finetune": _LIST, "algo": _TEXT, "demos": _TEXT,
-                 "features": _TEXT + _LIST, "set": _TABLE},
+                 "features": _TEXT + _LIST, "features_data": _TEXT + _LIST, "set": _TABLE},
     "probe": {"encoders": _LIST, "targets": _LIST, "data": _TEXT},
     "saliency": {"encoders": _LIST, "data": _TEXT},
 }
@@ -322,9 +323,12 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, jobs, distractors, lev
             sources.append((name, policy[0] if name == "policy-transfer" else None))
         elif any(m == name for m, _ in pretrained):  # one method's encoders, where the list puts them
             sources += [(m, job) for m, job in pretrained if m == name]
+        elif name.startswith(EXTERNAL):
+            sources.append((name, None))
         else:
             raise unknown(f"recipe {recipe.name}: [transfer] encoder", name,
-                          ("pretrained",) + BASELINES + tuple(dict.fromkeys(m for m, _ in pretrained)))
+                          ("pretrained",) + BASELINES + tuple(dict.fromkeys(m for m, _ in pretrained))
+                          + ("file:PATH", "plugin:NAME"))
     set_key = "ppo_set" if suite.discrete else "transfer_set"
     overrides = {"steps": int(budget["transfer_steps"]), **budget.get(set_key, {}),
                  **_settings(recipe, entry, "[transfer]")}
@@ -349,6 +353,8 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, jobs, distractors, lev
                                                    "finetuned" if finetune else "", "sqil" if algo == "sqil" else "",
                                                    task, f"seed {seed}") if w)
                         needs = {"encoder": (pretrain_job.key,)} if pretrain_job is not None else {}
+                        if source.startswith(EXTERNAL) and frozen and features != "raw":
+                            needs["features_data"] = _features_data(recipe, entry, data)
                         if demos is not None:
                             needs["demos"] = tuple(demos["keys"])
                         jobs.append(Job("transfer", key, {"suite": suite.name, "task": task, "source": source,
@@ -356,6 +362,21 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, jobs, distractors, lev
                                                           "size": budget["size"], "overrides": overrides,
                                                           "distractors": distractors, "features": features},
                                         needs=needs, tags=tags))
+
+
+def _features_data(recipe, entry, data) -> Tuple[str, ...]:
+    """The collect jobs whose frames standardise an external encoder's features: [transfer] features_data (a
+    data group or a list of them), by default the groups the first [[pretrain]] reads, so that every encoder
+    of the recipe is standardised on the same pretraining frames."""
+    named = entry.get("features_data")
+    if named is None:
+        pretrain = recipe.raw.get("pretrain", [])
+        if not pretrain:
+            raise BadInput(f"recipe {recipe.name}: an encoder file's standardised features need pretraining frames: "
+                           f"name a data group with [transfer] features_data, or set features = \"raw\"")
+        named = pretrain[0].get("data", "expert")
+    names = [named] if isinstance(named, str) else named
+    return tuple(k for n in names for k in _group(recipe, data, n, "[transfer] features_data")["keys"])
 
 
 def _settings(recipe, entry, where: str) -> Dict:
@@ -390,11 +411,13 @@ def _analysis_jobs(recipe, budget, data, encoders, jobs, level_tags) -> None:
         group = _group(recipe, data, entry.get("data", "probe"), f"[{stage}]")
         names = entry.get("encoders", ["pretrained"])
         for name in names:
-            if name not in ("pretrained", SCRATCH):
-                raise unknown(f"recipe {recipe.name}: [{stage}] encoder", name, ("pretrained", SCRATCH))
+            if name not in ("pretrained", SCRATCH) and not name.startswith(EXTERNAL):
+                raise unknown(f"recipe {recipe.name}: [{stage}] encoder", name,
+                              ("pretrained", SCRATCH, "file:PATH", "plugin:NAME"))
         chosen = [(m, job) for (m, _), job in encoders.items() if m != "policy-bc"] if "pretrained" in names else []
         if SCRATCH in names:
             chosen.append((SCRATCH, None))  # a randomly initialised encoder: what no pretraining keeps
+        chosen += [(name, None) for name in names if name.startswith(EXTERNAL)]
         targets = entry.get("targets", ["state", "background"]) if stage == "probe" else ["saliency"]
         for method, pretrain_job in chosen:
             tags = dict(pretrain_job.tags) if pretrain_job is not None else dict(level_tags)

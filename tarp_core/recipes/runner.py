@@ -445,7 +445,7 @@ def transfer_spec(jobs, inputs, context):
     from tarp_core.runs import transfer
 
     p = jobs[0].params
-    source = p["source"]
+    source = _external_under_root(p["source"], context)
     if "encoder" in jobs[0].needs:
         run_id = inputs["encoder"][0]
         source = f"policy-transfer:{run_id}" if source == "policy-transfer" else str(run_id)
@@ -454,7 +454,8 @@ def transfer_spec(jobs, inputs, context):
                                  finetune=p["finetune"], distractors=p.get("distractors", DEFAULT_DISTRACTORS),
                                  overrides=p["overrides"],
                                  demos=tuple(str(f) for f in inputs.get("demos", ())), device=context["device"],
-                                 features=p.get("features"), reuse=True, workspace=context["root"])
+                                 features=p.get("features"), features_data=tuple(inputs.get("features_data", ())),
+                                 reuse=True, workspace=context["root"])
 
 
 def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
@@ -469,9 +470,19 @@ def _transfer(job, inputs, store, context, progress):
     return status, run_id, run_id
 
 
-def _analysed_encoder(job, inputs) -> str:
-    """The encoder a probe or saliency job analyses: its pretrain job's run, or a baseline (scratch)."""
-    return str(inputs["encoder"][0]) if "encoder" in job.needs else job.params["encoder"]
+def _analysed_encoder(job, inputs, context) -> str:
+    """The encoder a probe or saliency job analyses: its pretrain job's run, a baseline (scratch) or an
+    external encoder."""
+    return str(inputs["encoder"][0]) if "encoder" in job.needs else _external_under_root(job.params["encoder"], context)
+
+
+def _external_under_root(source: str, context) -> str:
+    """A recipe's `file:PATH` with a relative PATH names a file under the recipe's root (--root)."""
+    from pathlib import Path
+
+    if not source.startswith("file:") or Path(source[len("file:"):]).is_absolute():
+        return source
+    return "file:" + str(Path(context["root"]) / source[len("file:"):])
 
 
 def probe_spec(job, inputs, context):
@@ -479,7 +490,7 @@ def probe_spec(job, inputs, context):
 
     p = job.params
     overrides = {k: p[k] for k in ("steps", "seed") if p.get(k) is not None}
-    return probe.ProbeSpec(_analysed_encoder(job, inputs), p["target"], data=tuple(str(f) for f in inputs["files"]),
+    return probe.ProbeSpec(_analysed_encoder(job, inputs, context), p["target"], data=tuple(str(f) for f in inputs["files"]),
                            overrides=overrides, threads=context["threads"], device=context["device"], reuse=True,
                            workspace=context["root"])
 
@@ -494,7 +505,7 @@ def _probe(job, inputs, store, context, progress):
 def saliency_spec(job, inputs, context):
     from tarp_core.runs import saliency
 
-    return saliency.SaliencySpec(_analysed_encoder(job, inputs), data=tuple(str(f) for f in inputs["files"]),
+    return saliency.SaliencySpec(_analysed_encoder(job, inputs, context), data=tuple(str(f) for f in inputs["files"]),
                                  frames=job.params["frames"], out="saliency", threads=context["threads"],
                                  device=context["device"], reuse=True, workspace=context["root"])
 

@@ -13,6 +13,9 @@ migration 0005) the key of a recorded run from its row, and both agree. The meth
 the kinds that name it themselves; a transfer's or probe's method is its encoder's, named in its
 config. Imports nothing of torch, nor of the store's tables (the migration calls it).
 
+A run that reads an encoder file from outside tarp (tarp_core.external_encoders) holds its SHA-256
+(`encoder.sha256`): that stands for the encoder, not the file's path or name.
+
 A run that reads another run's encoder names it by run id in its config (`"encoder": "5"`,
 `"policy-transfer:5"`). That id enters the key as the named run's own key (`encoder_key`), not as
 the id: a pretraining made again because its checkpoint was lost (a new id, the same key) is the same
@@ -98,6 +101,10 @@ def key_config(kind: str, config: Optional[Mapping], encoder_key: Optional[str] 
     if encoder_key is not None and encoder_run(kind, config) is not None:
         prefix = _POLICY_PREFIX if str(kept["encoder"]).startswith(_POLICY_PREFIX) else ""
         kept["encoder"] = f"{prefix}key:{encoder_key}"
+    if kind in READS_ENCODER and "encoder.sha256" in kept:  # an encoder file stands as its checksum: the
+        # same file under another path or name (another machine, a recipe root moved) is the same encoder
+        kept.pop("encoder", None)
+        kept.pop("encoder.file", None)
     return kept
 
 
