@@ -111,6 +111,9 @@ def _register():
                 continue  # a command group not built yet
             raise
         module.register(app)
+    from tarp_cli.help_format import tidy_help
+
+    tidy_help(app)
 
 
 _register()
