@@ -19,8 +19,8 @@ from tarp_core.report.aggregate import (aggregate_mean, iqm, iqm_of, mean_of, op
                                         stratified_resamples)
 from tarp_core.report.aggregate_table import format_aggregate_csv, format_aggregate_markdown
 from tarp_core.report.curves import run_label
-from tarp_core.report.style import (KNOWN_COLOURS, assign_colours, legend_order, line_style, method_family,
-                                    split_data_variant, split_label)
+from tarp_core.report.style import (KNOWN_COLOURS, assign_colours, assign_dashes, legend_order, method_family,
+                                    split_data_variant, split_label, variant_marker)
 from tarp_core.store import Store
 
 REPO = Path(__file__).resolve().parents[1]
@@ -98,12 +98,35 @@ def test_labels_group_finetuned_and_non_default_algorithms():
     assert run_label("tarp-v", {"algo": "sqil", "finetune": True}) == "tarp-v (sqil, finetuned)"
     assert split_label("tarp-v (sqil, finetuned)") == ("tarp-v", "sqil", True)
     assert split_label("pred-r+o") == ("pred-r+o", None, False)
-    assert [line_style(l) for l in ("a", "a (finetuned)", "a (sqil)", "a (sqil, finetuned)")] == ["-", "--", ":", "-."]
+    assert [variant_marker(l) for l in ("a", "a (finetuned)", "a (sqil)", "a (sqil, finetuned)")] == [None, "o", "^",
+                                                                                                     "s"]
+    assert len(set(assign_dashes(["a", "a (finetuned)", "a (sqil)"]).values())) == 1  # variants keep the dash
     assert method_family("policy-bc") == "task-induced"
     for method in ("tarp-bc", "tarp-v", "tarp-v+bc", "tarp-cql", "tarp-bisim", "policy-bc"):
         r, g, b = (int(KNOWN_COLOURS[method][i:i + 2], 16) for i in (1, 3, 5))
         assert b > r and b > g, method  # task-induced: blues
 
+
+
+def test_every_method_is_distinguishable_its_family_keeps_its_hue():
+    import colorsys
+
+    from tarp_core.report.style import FAMILY_ORDER, KNOWN_DASHES
+
+    methods = list(KNOWN_COLOURS)
+    dashes = assign_dashes(methods)
+    assert len(set(KNOWN_COLOURS.values())) == len(methods)  # vae and pred-r+o were both brown
+    hls = {m: colorsys.rgb_to_hls(*(int(KNOWN_COLOURS[m][i:i + 2], 16) / 255 for i in (1, 3, 5))) for m in methods}
+    for family in FAMILY_ORDER[:3]:
+        members = [m for m in methods if method_family(m) == family]
+        assert len({str(dashes[m]) for m in members}) == len(members), family  # one dash each
+        lightness = sorted(hls[m][1] for m in members)
+        assert min(b - a for a, b in zip(lightness, lightness[1:])) >= 0.05, family  # and a lightness each
+        hues = [hls[m][0] for m in members if hls[m][2] > 0.15]  # the saturated ones (greys have no hue)
+        assert not hues or max(hues) - min(hues) < 0.08, family  # one hue
+    assert set(KNOWN_DASHES) == set(methods)
+    others = assign_dashes(["pooled", "resnet", "atc"])  # outside encoders take the free patterns in turn
+    assert others["pooled"] != others["resnet"]
 
 
 def test_data_variants_keep_the_method_and_get_ordered_shades():

@@ -174,8 +174,8 @@ def _transfer_sections(store, tmp: Path, filters: dict, fraction: float, at_step
 
     if any(g.finetune and g.curves for g in report.groups):
         s = Section("Frozen vs finetuned encoders",
-                    "Per method with finetuned runs: the frozen encoder (solid) against the encoder finetuned "
-                    "with the downstream policy (dashed); mean over seeds with a 95% Student-t band.")
+                    "Per method with finetuned runs: the frozen encoder (plain line) against the encoder "
+                    "finetuned with the downstream policy (circles); mean over seeds with a 95% Student-t band.")
         for png in write_finetune_plots(report, out=tmp / "finetune"):
             s.figure(png, png.stem.replace("finetune-", "").replace("-", " / ", 1))
         sections.append(s)

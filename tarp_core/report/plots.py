@@ -1,8 +1,8 @@
 """Learning-curve plots as PNG files, drawn with matplotlib's Agg canvas (no display, no pyplot state).
 
-Colours, line styles and method order come from style.py (the paper's figure style): one colour per
-method, a finetuned variant dashed, another downstream algorithm dotted; mean over seeds with a 95%
-Student-t band at each step (stats.mean_ci).
+Colours, dashes, markers and method order come from style.py (the paper's figure style): a hue per method
+family, a lightness and dash per method, a marker per variant (finetuned, another downstream algorithm);
+mean over seeds with a 95% Student-t band at each step (stats.mean_ci).
 """
 
 import math
@@ -20,8 +20,10 @@ from tarp_core.report.curves import CurveGroup, align
 from tarp_core.report.stats import mean_ci
 # Re-exported: the palette's old home was this module.
 from tarp_core.report.style import (BAND_ALPHA, DEFAULT_DPI, DEFAULT_SIZE_PX, KNOWN_COLOURS,  # noqa: F401
-                                    LINE_WIDTH, SPARE_COLOURS, assign_colours, label_key, legend_order,
-                                    line_style, split_label, steps_formatter, style_axes, variant_label)
+                                    LINE_WIDTH, SPARE_COLOURS, assign_colours, assign_dashes, label_key,
+                                    legend_order, split_label, steps_formatter, style_axes, variant_label,
+                                    variant_marker)
+MARKS_PER_CURVE = 8  # a variant's markers along its curve
 
 CURVE_STATISTIC = "(mean over seeds, 95% t interval)"  # the y label's second line (one overflows the height)
 DEFAULT_YLABEL = f"return\n{CURVE_STATISTIC}"
@@ -67,13 +69,16 @@ def _save(fig, path, dpi) -> Path:
 def draw_curves(ax, curves: Sequence[PlotCurve], colours: dict, legend_labels: Optional[dict] = None) -> None:
     """One line (and band) per curve on `ax`, in legend order."""
     by_label = {c.label: c for c in curves}
+    dashes = assign_dashes(list(by_label))
     for label in legend_order(list(by_label)):
         c = by_label[label]
         colour = colours[label]
         seeds = f"{c.seeds} seed" + ("" if c.seeds == 1 else "s")
         name = (legend_labels or {}).get(label, label)
-        ax.plot(c.steps, c.mean, line_style(label), color=colour, linewidth=LINE_WIDTH,
-                label=f"{name} ({seeds})", marker="o" if c.steps.size == 1 else None)
+        marker = variant_marker(label) or ("o" if c.steps.size == 1 else None)
+        ax.plot(c.steps, c.mean, linestyle=dashes[label], color=colour, linewidth=LINE_WIDTH,
+                label=f"{name} ({seeds})", marker=marker, markersize=5,
+                markevery=max(1, c.steps.size // MARKS_PER_CURVE))
         if c.seeds > 1 and np.all(np.isfinite(c.lo)):
             ax.fill_between(c.steps, c.lo, c.hi, color=colour, alpha=BAND_ALPHA, linewidth=0)
     ax.xaxis.set_major_formatter(FuncFormatter(steps_formatter))
@@ -123,7 +128,7 @@ def finetune_pairs(groups: Sequence[CurveGroup], suite: str, task: str) -> dict:
 def plot_finetune(groups: Sequence[CurveGroup], path, suite: str, task: str, dpi: int = DEFAULT_DPI,
                   ylabel: str = DEFAULT_YLABEL) -> Optional[Path]:
     """Frozen vs finetuned encoders on one (suite, task): one panel per method that has finetuned runs,
-    the frozen curve solid and the finetuned one dashed in the method's colour, panels sharing their
+    the finetuned curve marked with circles, both in the method's colour and dash, panels sharing their
     axes. None when no method on the pair has a finetuned run with data."""
     pairs = finetune_pairs(groups, suite, task)
     if not pairs:

@@ -1,9 +1,12 @@
 """The paper's figure style, in one place for every plot of the report.
 
-Method families and their colours: task-induced methods (tarp-*, policy-bc) in shades of blue,
-unsupervised ones (vae, pred-o, pred-r+o, atc) in greens and browns, baselines (scratch, oracle,
-policy-transfer) in grey and purple. A method has one colour in every figure; its variants (a
-finetuned encoder, a non-default downstream algorithm) keep that colour and change the line style.
+Method families keep their hue: task-induced methods (tarp-*, policy-bc) blue, unsupervised ones (atc,
+vae, pred-o, pred-r+o) green, baselines (scratch, oracle, policy-transfer) grey; the members of a family
+differ by lightness and dash pattern, so every method stays distinguishable in one figure (and in
+grey print). A method has one colour and one dash in every figure; its variants keep them and add a
+marker (a finetuned encoder circles, another downstream algorithm triangles, both squares); a data
+variant of the pretraining is a shade of the method's colour. Methods from outside (an encoder file,
+a plug-in) take further hues in turn.
 """
 
 import re
@@ -19,29 +22,37 @@ TASK_INDUCED_METHODS = {"policy-bc"}  # besides every tarp-* method
 UNSUPERVISED_METHODS = {"atc", "vae", "pred-o", "pred-r+o"}
 BASELINE_METHODS = {"scratch", "oracle", "policy-transfer"}
 
-# Fixed colours for the methods we know, so a method looks the same in every figure.
+# Fixed colours for the methods we know, so a method looks the same in every figure: one hue per family,
+# members from dark to light.
 KNOWN_COLOURS = {
-    "tarp-bc": "#0F52BA",      # the paper's sapphire
-    "tarp-v": "#5DA5E8",
     "tarp-cql": "#17307A",
-    "tarp-bisim": "#7FB8F0",
-    "tarp-v+bc": "#2E6FD0",
+    "tarp-bc": "#0F52BA",      # the paper's sapphire
     "policy-bc": "#4A7BA6",
+    "tarp-v+bc": "#4C8BE0",
+    "tarp-v": "#74B3EC",
+    "tarp-bisim": "#A9CCF5",
+    "vae": "#1B5E35",
     "atc": "#2E8B57",
-    "vae": "#8B5A2B",
-    "pred-o": "#6B8E23",
-    "pred-r+o": "#A0522D",
+    "pred-o": "#4FB377",
+    "pred-r+o": "#96D4AC",
+    "oracle": "#3D3D3D",
     "scratch": "#7F7F7F",
-    "oracle": "#6A3D9A",
-    "policy-transfer": "#B39DDB",
+    "policy-transfer": "#B5B5B5",
 }
 # Further colours per family, handed out in order to methods without a fixed colour.
 SPARE_COLOURS = {
     TASK_INDUCED: ("#004C99", "#4169E1", "#89CFF0", "#1F3A93"),
-    UNSUPERVISED: ("#556B2F", "#C19A6B", "#228B22", "#704214"),
-    BASELINE: ("#404040", "#9E67AB", "#B0B0B0"),
+    UNSUPERVISED: ("#0E3B20", "#3FA066", "#6CC08F", "#B9E4C8"),
+    BASELINE: ("#262626", "#9A9A9A", "#CFCFCF"),
     OTHER: ("#D62728", "#FF7F0E", "#E377C2", "#BCBD22", "#17BECF"),
 }
+# Dash patterns (on, off, ... in points) a family's members take in turn: solid, dashed, dotted, dash-dot,
+# long dashes, dash-dot-dot. The known methods hold fixed places, so each keeps its dash in every figure.
+MEMBER_DASHES = ((), (6, 2), (1.2, 1.6), (6, 2, 1.2, 2), (12, 3), (6, 1.6, 1.2, 1.6, 1.2, 1.6))
+KNOWN_DASHES = {"tarp-bc": 0, "tarp-v": 1, "tarp-cql": 2, "tarp-bisim": 3, "tarp-v+bc": 4, "policy-bc": 5,
+                "atc": 0, "vae": 1, "pred-o": 2, "pred-r+o": 3,
+                "scratch": 0, "oracle": 1, "policy-transfer": 2}
+VARIANT_MARKERS = {"finetuned": "o", "algo": "^", "both": "s"}  # the marks of a method's variants
 BAND_ALPHA = 0.2    # the 95% t band under each mean curve
 LINE_WIDTH = 2.0
 DEFAULT_SIZE_PX = (960, 600)
@@ -174,14 +185,35 @@ def shade(colour: str, amount: float) -> str:
     return "#" + "".join(f"{round(min(max(c, 0), 1) * 255):02X}" for c in mixed)
 
 
-def line_style(label: str) -> str:
-    """Solid for the default variant, dashed finetuned, dotted another algorithm, dash-dot both."""
+def assign_dashes(labels: Sequence[str]) -> dict:
+    """label -> matplotlib linestyle: the method's dash pattern (see MEMBER_DASHES); variants share it.
+    Methods without a fixed place take the family's free patterns in turn."""
+    used = {f: {i for m, i in KNOWN_DASHES.items() if method_family(m) == f} for f in FAMILY_ORDER}
+    turn = {f: 0 for f in FAMILY_ORDER}
+    place = {}
+    for method in sorted({base_method(l) for l in labels}):
+        if method in KNOWN_DASHES:
+            place[method] = KNOWN_DASHES[method]
+            continue
+        family = method_family(method)
+        free = [i for i in range(len(MEMBER_DASHES)) if i not in used[family]] or list(range(len(MEMBER_DASHES)))
+        place[method] = free[turn[family] % len(free)]
+        turn[family] += 1
+    return {label: _linestyle(MEMBER_DASHES[place[base_method(label)]]) for label in labels}
+
+
+def _linestyle(dashes: tuple):
+    return "-" if not dashes else (0, dashes)
+
+
+def variant_marker(label: str):
+    """The marker of a method's variant (VARIANT_MARKERS), None for the default one."""
     _, algo, finetune = split_label(label)
     if algo and finetune:
-        return "-."
+        return VARIANT_MARKERS["both"]
     if algo:
-        return ":"
-    return "--" if finetune else "-"
+        return VARIANT_MARKERS["algo"]
+    return VARIANT_MARKERS["finetuned"] if finetune else None
 
 
 def style_axes(ax) -> None:
