@@ -22,10 +22,12 @@ def db_url_from_env() -> str:
     return os.environ.get("TARP_DB", DEFAULT_DB)
 
 
-def get_store():
-    """The experiment store named by --db / TARP_DB, opened (and migrated) once per process."""
-    if state._store is None or state._store_url != state.db_url:
+def get_store(read_only: bool = False):
+    """The experiment store named by --db / TARP_DB, opened (and migrated) once per process. `read_only`: for
+    commands that only read (report, runs list/show, experiment show): nothing is written in the store or
+    beside it, a missing store is not created, and an older schema is read from a migrated copy."""
+    if state._store is None or state._store_url != (state.db_url, read_only):
         from tarp_core.store import Store
 
-        state._store, state._store_url = Store(state.db_url), state.db_url
+        state._store, state._store_url = Store(state.db_url, read_only=read_only), (state.db_url, read_only)
     return state._store

@@ -31,7 +31,7 @@ def list_command(
     as_json: bool = typer.Option(False, "--json", help="Print a JSON list of datasets (all fields)."),
 ):
     """List the registered datasets: id, suite, task, policy, supervision, episodes, steps, size, path."""
-    store = get_store()
+    store = get_store(read_only=True)
     records = store.list_datasets(suite=suite, task=task)
     if as_json:
         typer.echo(json.dumps([r.to_json() for r in records], indent=2))

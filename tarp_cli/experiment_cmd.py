@@ -91,7 +91,7 @@ def _existing_store():
     url = state.db_url
     if url.startswith("sqlite:///") and not Path(url[len("sqlite:///"):]).expanduser().exists():
         return None
-    return get_store()
+    return get_store(read_only=True)
 
 
 def run(

@@ -139,7 +139,7 @@ def register(app: typer.Typer) -> None:
         if table == "cost":
             if plot is not None or html_dir is not None or at_steps or reference is not None:
                 raise BadInput("--table cost takes no --plot, --html, --at or --reference")
-            _print_cost(get_store(), suite, task, run_ids, recipe, include_incomplete, fmt)
+            _print_cost(get_store(read_only=True), suite, task, run_ids, recipe, include_incomplete, fmt)
             return
         if table == "protocols" and not at_steps:
             raise BadInput("--table protocols compares the protocols at env steps: name them with --at, e.g. "
@@ -161,7 +161,7 @@ def register(app: typer.Typer) -> None:
                 raise BadInput("--html writes every figure into the page; leave out --plot/--out")
             from tarp_core.report.html import write_html_report
 
-            path = write_html_report(get_store(), html_dir, suite=suite, task=task, run_ids=run_ids,
+            path = write_html_report(get_store(read_only=True), html_dir, suite=suite, task=task, run_ids=run_ids,
                                      include_incomplete=include_incomplete, metric=METRICS[metric],
                                      fraction=fraction, recipe=recipe, at_steps=at_steps, reference=reference)
             typer.echo(json.dumps({"html": str(path)}) if fmt == "json" else f"wrote {path}")
@@ -174,33 +174,33 @@ def register(app: typer.Typer) -> None:
             kind = "probe" if plot in ("probe", "saliency") else "transfer"
             # A data-variant figure without --recipe shows every recipe of that figure that has runs.
             names = [recipe] if recipe is not None else [
-                n for n in recipes_with_plot(plot) if get_store().tagged_runs("recipe", n)]
+                n for n in recipes_with_plot(plot) if get_store(read_only=True).tagged_runs("recipe", n)]
             if not names:
                 raise BadInput(f"no runs of a {plot} recipe in the store (tarp experiment run "
                                f"{' or '.join(recipes_with_plot(plot))} makes them)")
-            chosen = {i for n in names for i in recipe_runs(get_store(), n, kind, run_ids)}
+            chosen = {i for n in names for i in recipe_runs(get_store(read_only=True), n, kind, run_ids)}
             if not chosen:
                 raise BadInput(f"recipe {' / '.join(names)} has no {kind} runs" + (" among --runs" if runs else ""))
             run_ids = sorted(chosen)
             variants = {}
             for n in names:
-                variants.update(recipe_variants(get_store(), n, run_ids))
+                variants.update(recipe_variants(get_store(read_only=True), n, run_ids))
         if plot in ("probe", "saliency"):
             if plot == "saliency" and recipe is not None:
-                run_ids = [r.id for r in get_store().list_runs(ids=run_ids) if r.config.get("target") == "saliency"]
+                run_ids = [r.id for r in get_store(read_only=True).list_runs(ids=run_ids) if r.config.get("target") == "saliency"]
                 if not run_ids:
                     raise BadInput(f"recipe {recipe} has no saliency runs")
-            _analysis_plot(get_store(), plot, out, suite, run_ids, fmt)
+            _analysis_plot(get_store(read_only=True), plot, out, suite, run_ids, fmt)
             return
 
         if table == "protocols":
-            _print_protocols(get_store(), suite, task, run_ids, include_incomplete, METRICS[metric], at_steps, fmt)
+            _print_protocols(get_store(read_only=True), suite, task, run_ids, include_incomplete, METRICS[metric], at_steps, fmt)
             return
         # The aggregate normalises by default (its optimality gap needs 1 = best); curves and the
         # transfer table only for Meta-World, unless told.
         curves_normalised = normalise if normalise is not None else suite == "metaworld" and metric == "return"
         scores_normalised = normalise if normalise is not None else metric == "return"
-        result = transfer_report(get_store(), suite=suite, task=task, run_ids=run_ids,
+        result = transfer_report(get_store(read_only=True), suite=suite, task=task, run_ids=run_ids,
                                  include_incomplete=include_incomplete, metric=METRICS[metric],
                                  normalise=curves_normalised, variants=variants, normalise_by=by,
                                  strict_reference=strict, at_steps=at_steps,
@@ -213,7 +213,7 @@ def register(app: typer.Typer) -> None:
             if curves_normalised:  # the groups are divided by their references already
                 refs = {(r.suite, r.task): r for r in result.references.values()}
             else:
-                refs = references(result.groups, by, get_store(), strict=strict) if scores_normalised else None
+                refs = references(result.groups, by, get_store(read_only=True), strict=strict) if scores_normalised else None
             rows = build_aggregate_rows(result.groups, fraction=fraction, normalise=scores_normalised,
                                         gap=scores_normalised or metric == "success", refs=refs,
                                         already_normalised=curves_normalised, reference=reference)

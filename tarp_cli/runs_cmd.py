@@ -39,7 +39,7 @@ def list_command(
     as_json: bool = typer.Option(False, "--json", help="Print a JSON list of runs (all fields)."),
 ):
     """List runs, oldest first: id, kind, method, suite, task, seed, status, start, duration, parent."""
-    store = get_store()
+    store = get_store(read_only=True)
     runs = store.list_runs(kind=kind, suite=suite, task=task, method=method, status=status,
                            parent_id=parent)
     if as_json:
@@ -73,7 +73,7 @@ def show_command(
                                                        "and artifacts as one JSON object."),
 ):
     """Show one run: every field, its config, the last value of each metric, datasets and artifacts."""
-    store = get_store()
+    store = get_store(read_only=True)
     run = store.get_run(run_id)  # BadInput (exit 2) for an unknown id
     last = store.last_metrics(run_id)
     datasets = store.run_datasets(run_id)
@@ -209,9 +209,9 @@ def backup_command(
     from tarp_core.store import Store
     from tarp_core.store.backup import backup_sqlite_store
 
-    store = get_store()
+    store = get_store(read_only=True)
     path = backup_sqlite_store(store.url, dest, force=force)
-    copy = Store(f"sqlite:///{path.resolve()}")
+    copy = Store(f"sqlite:///{path.resolve()}", read_only=True)  # the copy stays one file, in DELETE mode
     runs = copy.list_runs()
     summary = {"path": str(path), "runs": len(runs), "completed": sum(r.status == "completed" for r in runs),
                "bytes": path.stat().st_size}

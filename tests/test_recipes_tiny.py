@@ -31,7 +31,11 @@ def study(tmp_path_factory):
     return root, Store(f"sqlite:///{root}/runs.db")
 
 
-@pytest.mark.parametrize("name", ORDER)
+# The slowest at tiny scale (metaworld's many tasks, 55 s and 90 s on CI): run with -m slow, as `make test-slow`.
+SLOW = {"finetune-metaworld", "num-tasks-metaworld"}
+
+
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.slow) if n in SLOW else n for n in ORDER])
 def test_recipe_runs_at_tiny_scale_and_the_report_reads_it(study, name, monkeypatch):
     root, store = study
     monkeypatch.chdir(root)

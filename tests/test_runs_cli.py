@@ -99,7 +99,14 @@ def test_list_filters_and_json(url, filled):
 
 
 def test_empty_store(url):
-    assert " ".join(invoke(url, "list").split()) == f"no runs in {shown(url)}"  # rich wraps a long URL
+    expected = f"no runs in {shown(url)}"  # the store made (and migrated) by a writer first
+    assert " ".join(invoke(url, "list").split()) == expected  # rich wraps a long URL
+
+
+def test_listing_a_store_that_is_not_there_makes_none(tmp_path):
+    result = run_tarp(tmp_path, "--db", f"sqlite:///{tmp_path}/runs.db", "runs", "list")
+    assert result.returncode == 2 and "no store at" in result.stderr
+    assert not (tmp_path / "runs.db").exists()
 
 
 def test_show_prints_fields_config_last_metrics_datasets_artifacts(tmp_path, url, filled):
@@ -135,6 +142,7 @@ def test_unknown_run_id_exits_2_with_one_line(tmp_path, url, filled):
 
 
 def test_bad_kind_and_bad_url_exit_2(tmp_path, url):
+    shown(url)  # the store exists
     result = run_tarp(tmp_path, "--db", url, "runs", "list", "--kind", "train")
     assert result.returncode == 2
     assert result.stderr.strip() == ("error: unknown run kind 'train'; accepted: collect, expert, "
@@ -145,9 +153,10 @@ def test_bad_kind_and_bad_url_exit_2(tmp_path, url):
 
 
 def test_default_db_is_runs_db_in_the_working_directory(tmp_path):
+    with Store(f"sqlite:///{tmp_path}/runs.db") as store:
+        store.start_run("collect", method="expert", suite="dmc", task="walk", seed=0).finish("completed")
     result = run_tarp(tmp_path, "runs", "list", "--json")
-    assert result.returncode == 0 and json.loads(result.stdout) == []
-    assert (tmp_path / "runs.db").exists()
+    assert result.returncode == 0 and [r["task"] for r in json.loads(result.stdout)] == ["walk"]
 
 
 def test_a_run_whose_heartbeat_stopped_lists_as_abandoned(tmp_path, url, filled):

@@ -699,3 +699,29 @@ def test_of_two_processes_resuming_one_run_at_once_one_wins(url):
     won[0].finish()
     for store in stores:
         store.close()
+
+
+def test_a_process_whose_store_is_gone_exits_at_once_not_after_the_outage_wait(tmp_path):
+    """At exit the unfinished runs are recorded once, best effort: a store that is away then (a test's server
+    stopped, a file gone) must not hold the process for STORE_OUTAGE_S per run (it held CI for minutes)."""
+    import subprocess
+    import sys
+
+    script = (
+        "import os, sys\n"
+        "from tarp_core.store import Store\n"
+        "path = sys.argv[1]\n"
+        "store = Store(f'sqlite:///{path}')\n"
+        "for seed in range(3):\n"
+        "    store.start_run('collect', method='expert', suite='dmc', task='walk', seed=seed).log(0, {'x': 1.0})\n"
+        "store._engine.dispose()\n"
+        "for suffix in ('', '-wal', '-shm'):\n"
+        "    if os.path.exists(path + suffix):\n"
+        "        os.remove(path + suffix)\n"
+        "os.mkdir(path)  # no database can be opened there any more\n")
+    from pathlib import Path
+
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parents[1]), TARP_STORE_OUTAGE_S="300")
+    done = subprocess.run([sys.executable, "-c", script, str(tmp_path / "runs.db")], env=env, capture_output=True,
+                          text=True, timeout=90)
+    assert done.returncode == 0, done.stderr

@@ -7,7 +7,7 @@ import sqlite3
 from pathlib import Path
 
 from tarp_core.errors import BadInput
-from tarp_core.store.engine import parse_url
+from tarp_core.store.engine import parse_url, readonly_sqlite_uri
 
 
 def backup_sqlite_store(url: str, dest, force: bool = False) -> Path:
@@ -30,7 +30,7 @@ def backup_sqlite_store(url: str, dest, force: bool = False) -> Path:
     dest.parent.mkdir(parents=True, exist_ok=True)
     partial = dest.with_name(dest.name + ".partial")
     partial.unlink(missing_ok=True)
-    src = sqlite3.connect(f"file:{source}?mode=ro", uri=True, timeout=30)
+    src = sqlite3.connect(readonly_sqlite_uri(source), uri=True, timeout=30)  # nothing written beside it
     try:
         out = sqlite3.connect(partial)
         try:

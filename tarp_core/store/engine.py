@@ -95,11 +95,44 @@ def absolute_url(url) -> str:
     return parsed.render_as_string(hide_password=False)
 
 
-def create_store_engine(url) -> Engine:
-    """An Engine for `url` with tarp's SQLite settings; BadInput for an unusable URL."""
+def readonly_sqlite_uri(path) -> str:
+    """An SQLite `file:` URI that reads `path` without writing in it or beside it: mode=ro, and for a
+    WAL-mode file that no writer holds open (no -wal file beside it) immutable=1 as well, because a
+    read-only reader of a WAL file creates -wal and -shm files it cannot remove (and cannot open the
+    file at all where the folder is not writable). A writer keeps its -wal file while it is connected,
+    so a store being written is read through the usual shared-memory locks."""
+    from urllib.parse import quote
+
+    path = Path(path).resolve()
+    uri = f"file:{quote(str(path))}?mode=ro"
+    if _is_wal_file(path) and not Path(f"{path}-wal").exists():
+        uri += "&immutable=1"
+    return uri
+
+
+def _is_wal_file(path: Path) -> bool:
+    """Whether the SQLite file's header says WAL journal mode (bytes 18 and 19 are 2)."""
+    with open(path, "rb") as fh:
+        header = fh.read(20)
+    return len(header) == 20 and header[18] == 2
+
+
+def create_store_engine(url, read_only: bool = False) -> Engine:
+    """An Engine for `url` with tarp's SQLite settings; BadInput for an unusable URL. `read_only`: an SQLite
+    file is opened through readonly_sqlite_uri (BadInput when it does not exist: nothing is created), a
+    PostgreSQL session is read-only."""
     parsed = parse_url(url)
     is_sqlite = parsed.get_backend_name() == "sqlite"
-    if is_sqlite:
+    if is_sqlite and read_only:
+        import sqlite3
+
+        if not parsed.database or parsed.database == ":memory:" or not Path(parsed.database).is_file():
+            raise BadInput(f"no store at {parsed.database or ':memory:'}: nothing has run against it yet "
+                           "(or --db / TARP_DB names another)")
+        uri = readonly_sqlite_uri(parsed.database)
+        kwargs = {"creator": lambda: sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, check_same_thread=False)}
+        parsed = parsed.set(database=None)  # the creator opens the file
+    elif is_sqlite:
         kwargs = {"connect_args": {"timeout": BUSY_TIMEOUT_S}}
     else:
         kwargs = {"pool_pre_ping": True}
@@ -115,9 +148,19 @@ def create_store_engine(url) -> Engine:
         raise BadInput(f"store URL {display_url(parsed)!r} needs the Python package "
                        f"{err.name!r}; install it to use this database{hint}") from None
     if is_sqlite:
-        _tune_sqlite(engine)
+        _tune_sqlite(engine, read_only)
+    elif read_only:
+        _read_only_sessions(engine)
     _guard_fork(engine)
     return engine
+
+
+def _read_only_sessions(engine: Engine) -> None:
+    @event.listens_for(engine, "connect")
+    def on_connect(dbapi_connection, _record):
+        with dbapi_connection.cursor() as cursor:
+            cursor.execute("SET SESSION CHARACTERISTICS AS TRANSACTION READ ONLY")
+        dbapi_connection.commit()
 
 
 def write_engine(engine: Engine) -> Engine:
@@ -142,15 +185,16 @@ def _set_wal(cursor) -> None:
             time.sleep(0.05)
 
 
-def _tune_sqlite(engine: Engine) -> None:
+def _tune_sqlite(engine: Engine, read_only: bool = False) -> None:
     @event.listens_for(engine, "connect")
     def on_connect(dbapi_connection, _record):
         # Stop pysqlite from issuing its own BEGIN (see "begin" below).
         dbapi_connection.isolation_level = None
         cursor = dbapi_connection.cursor()
         cursor.execute(f"PRAGMA busy_timeout = {int(BUSY_TIMEOUT_S * 1000)}")
-        _set_wal(cursor)
-        cursor.execute("PRAGMA synchronous = NORMAL")  # durable enough with WAL, much faster
+        if not read_only:  # a reader leaves the file's journal mode as it is
+            _set_wal(cursor)
+            cursor.execute("PRAGMA synchronous = NORMAL")  # durable enough with WAL, much faster
         cursor.execute("PRAGMA foreign_keys = ON")
         cursor.close()
 

@@ -31,7 +31,8 @@ import numpy as np
 from sqlalchemy import and_, delete, func, insert, or_, select, update
 
 from tarp_core.errors import BadInput, unknown
-from tarp_core.store.engine import create_store_engine, display_url, migrate, write_engine
+from tarp_core.store.engine import (create_store_engine, current_revisions, display_url, head_revisions, migrate,
+                                   write_engine)
 from tarp_core.store.keys import data_identity, encoder_run, run_key
 from tarp_core.store.models import Artifact, Dataset, JobClaim, Metric, Run, RunDataset, RunTag, StoreInfo
 from tarp_core.store.records import (FINAL_STATUSES, RESUMABLE_STATUSES, RUN_KINDS, RUN_STATUSES,
@@ -68,9 +69,13 @@ def _transient(err: BaseException) -> bool:
         isinstance(err, DBAPIError) and bool(getattr(err, "connection_invalidated", False)))
 
 
+_EXITING = threading.Event()  # set at interpreter exit: nothing waits for a store that is away any more
+
+
 def _retrying(action):
-    """action(), retried with doubling waits while the store is away, for up to STORE_OUTAGE_S."""
-    delay, deadline = RETRY_FIRST_S, time.monotonic() + STORE_OUTAGE_S
+    """action(), retried with doubling waits while the store is away, for up to STORE_OUTAGE_S (at exit: once;
+    a process ending must not wait minutes for a store that is gone, e.g. a test's server stopped)."""
+    delay, deadline = RETRY_FIRST_S, time.monotonic() + (0.0 if _EXITING.is_set() else STORE_OUTAGE_S)
     while True:
         try:
             return action()
@@ -94,21 +99,48 @@ class Store:
     """
 
     def __init__(self, url: str = "sqlite:///runs.db", *, flush_rows: int = 200,
-                 flush_seconds: float = 5.0, abandoned_after_s: Optional[float] = None):
+                 flush_seconds: float = 5.0, abandoned_after_s: Optional[float] = None, read_only: bool = False):
         self.url = str(url)
         self.flush_rows = int(flush_rows)
         self.flush_seconds = float(flush_seconds)
         self._abandoned_after_s = None if abandoned_after_s is None else float(abandoned_after_s)
-        self._engine = create_store_engine(self.url)
-        self._writer = write_engine(self._engine)
-        self.display_url = display_url(self._engine.url)
+        self.read_only = bool(read_only)
+        self.display_url = display_url(self.url)
         self._uid: Optional[str] = None
         self._open_runs: "weakref.WeakSet[ActiveRun]" = weakref.WeakSet()
-        migrate(self._engine)
+        self._copy_dir: Optional[str] = None
+        self._engine = create_store_engine(self.url, read_only=self.read_only)
+        if self.read_only:
+            self._engine = self._current_schema_to_read(self._engine)
+        else:
+            migrate(self._engine)
+        self._writer = write_engine(self._engine)
+
+    def _current_schema_to_read(self, engine):
+        """A read-only store at this tarp's schema: itself, else (an older SQLite store) a migrated copy in a
+        folder of its own, so that reading never upgrades the file in place. A PostgreSQL store is migrated
+        by the first command that writes to it."""
+        if current_revisions(engine) == head_revisions():
+            return engine
+        engine.dispose()
+        if engine.dialect.name != "sqlite":
+            raise BadInput(f"store {self.display_url} has an older schema than this tarp reads; any writing "
+                           "command (tarp runs list does not write, tarp collect does) upgrades it")
+        import shutil
+        import tempfile
+
+        from tarp_core.store.backup import backup_sqlite_store
+
+        self._copy_dir = tempfile.mkdtemp(prefix="tarp-store-copy-")
+        atexit.register(shutil.rmtree, self._copy_dir, True)
+        copy = backup_sqlite_store(self.url, Path(self._copy_dir) / "store.db")
+        migrated = create_store_engine(f"sqlite:///{copy}")
+        migrate(migrated)
+        return migrated
 
     # A Store travels to worker processes by its URL and reopens there.
     def __reduce__(self):
-        return (_reopen, (self.url, self.flush_rows, self.flush_seconds, self._abandoned_after_s))
+        return (_reopen, (self.url, self.flush_rows, self.flush_seconds, self._abandoned_after_s, self.read_only))
 
     def __repr__(self) -> str:
         return f"Store({self.display_url!r})"
@@ -464,9 +496,9 @@ class Store:
             conn.execute(delete(CLAIMS).where(CLAIMS.c.key.in_([str(k) for k in keys]), CLAIMS.c.owner == str(owner)))
 
 
-def _reopen(url, flush_rows, flush_seconds, abandoned_after_s=None) -> Store:
+def _reopen(url, flush_rows, flush_seconds, abandoned_after_s=None, read_only=False) -> Store:
     return Store(url, flush_rows=flush_rows, flush_seconds=flush_seconds,
-                 abandoned_after_s=abandoned_after_s)
+                 abandoned_after_s=abandoned_after_s, read_only=read_only)
 
 
 class ActiveRun:
@@ -709,6 +741,7 @@ _UNFINISHED: Dict[int, ActiveRun] = {}
 
 @atexit.register
 def _finish_abandoned_runs() -> None:
+    _EXITING.set()
     for run in list(_UNFINISHED.values()):
         if run._pid != os.getpid() or run.status != "running":
             continue  # inherited through fork: the parent owns it
