@@ -29,7 +29,8 @@ def test_no_command_output_or_report_shows_the_password(postgres_url, tmp_path):
         run.log(100, {"eval/return": 2.0})
     listed = run_tarp(tmp_path, "--db", url, "runs", "list", timeout=120)
     assert listed.returncode == 0, listed.stderr
-    assert "runs in postgresql" in listed.stdout and password not in listed.stdout + listed.stderr
+    assert "runs in postgresql" in " ".join(listed.stdout.split())  # rich wraps a long URL
+    assert password not in listed.stdout + listed.stderr
     report = run_tarp(tmp_path, "--db", url, "report", "--html", str(tmp_path / "page"), timeout=300)
     assert report.returncode == 0, report.stderr
     page = (tmp_path / "page" / "index.html").read_text()

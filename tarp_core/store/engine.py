@@ -284,6 +284,14 @@ def current_revisions(engine: Engine) -> tuple:
         return tuple(sorted(connection.execute(text("SELECT version_num FROM alembic_version")).scalars()))
 
 
+def reachable_revisions(engine: Engine, shown: str) -> tuple:
+    """current_revisions, or BadInput (one line, the store as `shown`) when the store cannot be opened."""
+    try:
+        return current_revisions(engine)
+    except SQLAlchemyError as err:
+        raise BadInput(f"cannot open store {shown}: {_reason(err)}") from None
+
+
 def migrate(engine: Engine) -> None:
     """Upgrade the database to the head schema; cheap when it is already there.
 
@@ -293,10 +301,7 @@ def migrate(engine: Engine) -> None:
     """
     url = display_url(engine.url)
     heads = head_revisions()
-    try:
-        current = current_revisions(engine)
-    except SQLAlchemyError as err:
-        raise BadInput(f"cannot open store {url}: {_reason(err)}") from None
+    current = reachable_revisions(engine, url)
     if current == heads:
         return
     _refuse_unknown_revisions(current, url)

@@ -31,8 +31,8 @@ import numpy as np
 from sqlalchemy import and_, delete, func, insert, or_, select, update
 
 from tarp_core.errors import BadInput, unknown
-from tarp_core.store.engine import (create_store_engine, current_revisions, display_url, head_revisions, migrate,
-                                   write_engine)
+from tarp_core.store.engine import (create_store_engine, display_url, head_revisions, migrate, parse_url,
+                                   reachable_revisions, write_engine)
 from tarp_core.store.keys import data_identity, encoder_run, run_key
 from tarp_core.store.models import Artifact, Dataset, JobClaim, Metric, Run, RunDataset, RunTag, StoreInfo
 from tarp_core.store.records import (FINAL_STATUSES, RESUMABLE_STATUSES, RUN_KINDS, RUN_STATUSES,
@@ -105,7 +105,7 @@ class Store:
         self.flush_seconds = float(flush_seconds)
         self._abandoned_after_s = None if abandoned_after_s is None else float(abandoned_after_s)
         self.read_only = bool(read_only)
-        self.display_url = display_url(self.url)
+        self.display_url = display_url(parse_url(self.url))  # the driver named, as the engine opens it
         self._uid: Optional[str] = None
         self._open_runs: "weakref.WeakSet[ActiveRun]" = weakref.WeakSet()
         self._copy_dir: Optional[str] = None
@@ -120,7 +120,7 @@ class Store:
         """A read-only store at this tarp's schema: itself, else (an older SQLite store) a migrated copy in a
         folder of its own, so that reading never upgrades the file in place. A PostgreSQL store is migrated
         by the first command that writes to it."""
-        if current_revisions(engine) == head_revisions():
+        if reachable_revisions(engine, self.display_url) == head_revisions():
             return engine
         engine.dispose()
         if engine.dialect.name != "sqlite":
