@@ -43,8 +43,14 @@ def transfer(
                                      "a TorchScript file (file:PATH) or an installed plug-in (plugin:NAME), "
                                      "see README, 'Evaluate your own encoder'."),
     steps: Optional[int] = typer.Option(None, "--steps", help="Environment steps (agent steps x action repeat)."),
-    seeds: str = typer.Option("0", "--seeds", help="Comma-separated seeds; one run per seed. The seeds train together "
-                                                   "as members of one batched SAC, each env in its own worker process."),
+    seeds: str = typer.Option("0", "--seeds", help="Comma-separated seeds; one run per seed. The seeds of a lane "
+                                                   "(--lanes) train together as members of one batched SAC, each env "
+                                                   "in its own worker process."),
+    lanes: Optional[int] = typer.Option(None, "--lanes", min=1,
+                                        help="Processes side by side, each training its share of the seeds as one "
+                                             "batch. Default: on a CPU one per seed up to the free cores (two "
+                                             "single-seed processes beat one batch of both: docs/results.md), on "
+                                             "a GPU 1."),
     seed_batch: Optional[int] = typer.Option(None, "--seed-batch", min=1,
                                              help="At most this many seeds per process (default: all); 1 trains "
                                                   "them one after another, each env in this process."),
@@ -111,10 +117,12 @@ def transfer(
                                      finetune=finetune, distractors=distractors, overrides=overrides,
                                      demos=() if demos is None else (demos,), seed_batch=seed_batch, device=device,
                                      features=features, features_data=tuple(features_data))
+    from tarp_core.runs.transfer_lanes import default_lanes, run_in_lanes
+
     store = get_store()
     checked = transfer_run.check(spec, store)  # refused before any run starts and before the progress bars
     with rich_progress("env steps") as progress:
-        outcomes = transfer_run.run(spec, store, progress, checked)
+        outcomes = run_in_lanes(spec, store, lanes or default_lanes(spec), progress, checked)
     _print_results(store, [o.run_id for o in outcomes], as_json)
 
 

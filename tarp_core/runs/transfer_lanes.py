@@ -1,0 +1,108 @@
+"""A transfer's seeds in lanes: processes side by side, each training its share of the seeds as one batch.
+
+    outcomes = run_in_lanes(spec, store, lanes=default_lanes(spec))
+
+On a CPU the SAC update is compute-bound: one batch of two seeds ran at 0.85x the env steps of two single-seed
+processes on 2 cores (docs/results.md, "The heavy paths"), so by default the seeds go in as many lanes as the
+machine has free cores (one per seed at most); on a GPU the batch pays, and one lane holds them all. A seed
+learns the same alone and in a batch (tests/test_transfer_resume.py), so the lanes change the time, not the
+rows. Each lane is a spawned process that ends with this one; its progress reaches `progress` here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+import os
+import threading
+from concurrent.futures import ProcessPoolExecutor
+from typing import List, Optional, Sequence
+
+from tarp_core.progress import ProgressFn, no_progress
+from tarp_core.runs.spec import Outcome
+
+
+def free_cores() -> int:
+    """Cores this process may use that no other process keeps busy (the 1-minute load average), at least 1."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    busy = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    return max(1, cores - int(round(busy)))
+
+
+def default_lanes(spec, cores: Optional[int] = None) -> int:
+    """One lane per seed up to the free cores on a CPU; one lane on a GPU."""
+    from tarp_core.devices import resolve_device
+
+    if resolve_device(spec.device).type != "cpu":
+        return 1
+    return max(1, min(len(spec.seeds), free_cores() if cores is None else int(cores)))
+
+
+def lane_seeds(seeds: Sequence[int], lanes: int) -> List[tuple]:
+    """`seeds` in `lanes` contiguous groups of sizes differing by at most one, in order."""
+    lanes = max(1, min(int(lanes), len(seeds)))
+    size, extra = divmod(len(seeds), lanes)
+    groups, start = [], 0
+    for lane in range(lanes):
+        stop = start + size + (lane < extra)
+        groups.append(tuple(seeds[start:stop]))
+        start = stop
+    return groups
+
+
+def run_in_lanes(spec, store, lanes: int, progress: ProgressFn = no_progress, checked=None) -> List[Outcome]:
+    """transfer.run(spec) with its seeds split over `lanes` processes (1: in this process); one Outcome per seed,
+    in seed order. `checked` is transfer.check(spec, store), done here when not given: bad input is refused
+    before any lane starts."""
+    import torch
+
+    from tarp_core.rl.policy_transfer import is_policy_transfer
+    from tarp_core.runs import transfer
+
+    checked = checked or transfer.check(spec, store)
+    groups = lane_seeds(spec.seeds, lanes)
+    if len(groups) == 1:
+        return transfer.run(spec, store, progress, checked)
+    if is_policy_transfer(spec.encoder) and checked.representation.encoder is None:
+        transfer.ensure_policy(spec, checked.config, store, progress)  # pretrained once, before the lanes look
+    threads = spec.threads if spec.threads is not None else torch.get_num_threads()  # a spawned process has
+    # torch's default (every core), not this one's setting
+    spawn = multiprocessing.get_context("spawn")
+    with spawn.Manager() as manager:
+        messages = manager.Queue()
+        relay = threading.Thread(target=_relay, args=(messages, progress), daemon=True)
+        relay.start()
+        from tarp_core.workers import exit_with_parent
+
+        with ProcessPoolExecutor(max_workers=len(groups), mp_context=spawn, initializer=exit_with_parent) as pool:
+            futures = [pool.submit(_lane, dataclasses.replace(spec, seeds=group, threads=threads), store.url, messages)
+                       for group in groups]
+            results = [f.result() for f in futures]  # a lane's failure is raised here, after the others end
+        messages.put(None)
+        relay.join()
+    outcomes = {seed: Outcome(run_id, status) for lane in results for seed, run_id, status in lane}
+    return [outcomes[seed] for seed in spec.seeds]
+
+
+def _lane(spec, url: str, messages) -> List[tuple]:
+    """One lane's body (in its own process): its seeds as one batch against the store at `url`."""
+    from tarp_core.runs import transfer
+    from tarp_core.store import Store
+
+    def progress(phase, done, total=None, **fields):
+        messages.put((phase, done, total, fields))
+
+    store = Store(url)
+    try:
+        return [(seed, o.run_id, o.status) for seed, o in zip(spec.seeds, transfer.run(spec, store, progress))]
+    finally:
+        store.close()
+
+
+def _relay(messages, progress: ProgressFn) -> None:
+    while True:
+        message = messages.get()
+        if message is None:
+            return
+        phase, done, total, fields = message
+        progress(phase, done, total, **fields)
