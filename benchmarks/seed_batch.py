@@ -2,12 +2,15 @@
 
 For a frozen and a scratch walker-run transfer (distracting `images`, 2x256 MLPs, batch 256, one
 update per agent step after the warm-up), the same 5 seeds are trained
-  * batched: one `tarp transfer --seeds 0,1,2,3,4` (one SAC with 5 members, envs in worker processes),
-    with 1 and with 2 learner threads;
-  * parallel: two single-seed processes at a time (`--seed-batch 1 --threads 1`, seeds split 3 + 2).
+  * batched: one `tarp transfer --seeds 0,1,2,3,4 --lanes 1` (one SAC with 5 members, envs in worker
+    processes), with 1 and with 2 learner threads;
+  * default: `tarp transfer --seeds 0,1,2,3,4` as it is typed (lanes: one per free core, issue 37);
+  * parallel: two single-seed processes at a time by hand (`--seed-batch 1 --threads 1`, seeds split 3 + 2).
 Each mode's aggregate env steps/s is the seeds' env steps over the wall time of its commands
-(start-up included). Prints one JSON line per encoder with the rates and their ratios.
+(start-up included). Prints one JSON line per encoder with the rates and their ratios. The default's
+lanes follow the free cores (the load average): run it on an idle machine.
 Usage: python benchmarks/seed_batch.py [--steps 3000] [--initial 1000] [--encoders frozen,scratch]
+                                       [--modes batched_1_threads,batched_2_threads,default,parallel_2_processes]
 """
 
 import argparse
@@ -20,6 +23,7 @@ import time
 from pathlib import Path
 
 SEEDS = [0, 1, 2, 3, 4]
+MODES = ("batched_1_threads", "batched_2_threads", "default", "parallel_2_processes")
 
 
 def tarp(cwd: Path, *args) -> subprocess.Popen:
@@ -46,7 +50,9 @@ def main():
     parser.add_argument("--steps", type=int, default=3000, help="Env steps per seed.")
     parser.add_argument("--initial", type=int, default=1000, help="Env steps of random warm-up.")
     parser.add_argument("--encoders", default="frozen,scratch")
+    parser.add_argument("--modes", default=",".join(MODES))
     args = parser.parse_args()
+    modes = args.modes.split(",")
     root = Path(tempfile.mkdtemp(prefix="tarp-seed-batch-"))
     import torch
 
@@ -63,26 +69,30 @@ def main():
                   "--set", "eval_episodes=1", "--set", "eval_episode_steps=1", "--device", "cpu"]
         total = args.steps * len(SEEDS)
         seconds = {}
-        for threads in (1, 2):
-            folder = root / f"{kind}-batched-{threads}"
+        seeds = ",".join(map(str, SEEDS))
+        for mode in modes:
+            folder = root / f"{kind}-{mode}"
             folder.mkdir()
-            seeds = ",".join(map(str, SEEDS))
-            seconds[f"batched_{threads}_threads"] = timed(lambda: wait(
-                [tarp(folder, *common, "--seeds", seeds, "--threads", str(threads))]))
-        folder = root / f"{kind}-parallel"
-        folder.mkdir()
-        lanes = [SEEDS[0::2], SEEDS[1::2]]  # 3 + 2 seeds, one after another in each lane
-        # Each lane is its own folder (store), so the two never wait on each other's database.
-        for i in range(2):
-            (folder / str(i)).mkdir()
-        seconds["parallel_2_processes"] = timed(lambda: wait(
-            [tarp(folder / str(i), *common, "--seeds", ",".join(map(str, lane)), "--seed-batch", "1",
-                  "--threads", "1") for i, lane in enumerate(lanes)]))
+            if mode.startswith("batched_"):
+                threads = mode.split("_")[1]
+                seconds[mode] = timed(lambda: wait([tarp(folder, *common, "--seeds", seeds, "--lanes", "1",
+                                                         "--threads", threads)]))
+            elif mode == "default":
+                seconds[mode] = timed(lambda: wait([tarp(folder, *common, "--seeds", seeds)]))
+            else:
+                lanes = [SEEDS[0::2], SEEDS[1::2]]  # 3 + 2 seeds, one after another in each lane
+                # Each lane is its own folder (store), so the two never wait on each other's database.
+                for i in range(2):
+                    (folder / str(i)).mkdir()
+                seconds[mode] = timed(lambda: wait(
+                    [tarp(folder / str(i), *common, "--seeds", ",".join(map(str, lane)), "--seed-batch", "1",
+                          "--lanes", "1", "--threads", "1") for i, lane in enumerate(lanes)]))
         rates = {k: round(total / v, 1) for k, v in seconds.items()}
-        best = max(rates["batched_1_threads"], rates["batched_2_threads"])
-        print(json.dumps({"encoder": kind, "seeds": len(SEEDS), "env_steps_per_seed": args.steps,
-                          "env_steps_per_s": rates, "wall_s": {k: round(v, 1) for k, v in seconds.items()},
-                          "batched_vs_parallel": round(best / rates["parallel_2_processes"], 2)}), flush=True)
+        out = {"encoder": kind, "seeds": len(SEEDS), "env_steps_per_seed": args.steps, "env_steps_per_s": rates,
+               "wall_s": {k: round(v, 1) for k, v in seconds.items()}}
+        if "parallel_2_processes" in rates:
+            out["vs_parallel_by_hand"] = {k: round(v / rates["parallel_2_processes"], 2) for k, v in rates.items()}
+        print(json.dumps(out), flush=True)
 
 
 if __name__ == "__main__":

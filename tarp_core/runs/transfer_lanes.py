@@ -2,9 +2,9 @@
 
     outcomes = run_in_lanes(spec, store, lanes=default_lanes(spec))
 
-On a CPU the SAC update is compute-bound: one batch of two seeds ran at 0.85x the env steps of two single-seed
+On a CPU the SAC update is compute-bound: one batch of five seeds ran at 0.85x the env steps of two single-seed
 processes on 2 cores (docs/results.md, "The heavy paths"), so by default the seeds go in as many lanes as the
-machine has free cores (one per seed at most); on a GPU the batch pays, and one lane holds them all. A seed
+machine has cores that nothing else keeps busy (one per seed at most); on a GPU the batch pays, and one lane holds them all. A seed
 learns the same alone and in a batch (tests/test_transfer_resume.py), so the lanes change the time, not the
 rows. Each lane is a spawned process that ends with this one; its progress reaches `progress` here.
 """
@@ -22,11 +22,36 @@ from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.runs.spec import Outcome
 
 
+SAMPLE_S = 0.3  # how long the machine's CPU use is watched to count the busy cores
+
+
 def free_cores() -> int:
-    """Cores this process may use that no other process keeps busy (the 1-minute load average), at least 1."""
+    """Cores this process may use that other processes do not keep busy now, at least 1."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    busy = os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
-    return max(1, cores - int(round(busy)))
+    return max(1, cores - int(round(busy_cores(cores))))
+
+
+def busy_cores(cores: int) -> float:
+    """How many cores are busy: the share of non-idle time in /proc/stat over SAMPLE_S (this process sleeps
+    meanwhile), times `cores`; elsewhere the 1-minute load average (which lags the machine by minutes)."""
+    import time
+
+    try:
+        first = _cpu_ticks()
+        time.sleep(SAMPLE_S)
+        second = _cpu_ticks()
+    except OSError:
+        return os.getloadavg()[0] if hasattr(os, "getloadavg") else 0.0
+    total = sum(b - a for a, b in zip(first, second))
+    idle = (second[3] - first[3]) + (second[4] - first[4])  # idle and iowait
+    return cores * (total - idle) / total if total > 0 else 0.0
+
+
+def _cpu_ticks() -> List[int]:
+    """user, nice, system, idle, iowait, irq, softirq, steal: the machine's CPU time so far, in ticks."""
+    with open("/proc/stat") as fh:
+        fields = fh.readline().split()
+    return [int(v) for v in fields[1:9]]
 
 
 def default_lanes(spec, cores: Optional[int] = None) -> int:
