@@ -24,6 +24,7 @@ class ScriptableEncoder(nn.Module):
     image_size: int
     channels: int
     frame_stack: int
+    channels_last: bool  # take the batch channels-last (tarp_core.external_encoders): no float layout change
     provenance: str
 
     def __init__(self, encoder, provenance: str):
@@ -31,6 +32,7 @@ class ScriptableEncoder(nn.Module):
         self.image_size = int(encoder.image_size)
         self.frame_stack = int(encoder.frame_stack)
         self.channels = int(encoder.in_channels) // self.frame_stack
+        self.channels_last = True
         self.provenance = provenance
         self.convs = copy.deepcopy(encoder.convs)
         self.linear = copy.deepcopy(encoder.linear)

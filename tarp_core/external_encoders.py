@@ -137,6 +137,9 @@ class ExternalEncoder(nn.Module):
         self.architecture = architecture
         self.latent, self.image_size, self.frame_stack = int(latent), int(image_size), int(frame_stack)
         self.in_channels = int(channels) * self.frame_stack
+        # A module that says so takes its batch channels-last (NHWC in memory, the same (N, C, H, W) tensor):
+        # the layout the CPU's convolutions run fastest in; others get the default, contiguous layout.
+        self.channels_last = bool(getattr(module, "channels_last", False))
 
     @property
     def spec(self) -> Dict:
@@ -163,6 +166,8 @@ class ExternalEncoder(nn.Module):
         return twin.to(next(self.parameters(), torch.empty(0)).device)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        if self.channels_last and obs.dim() == 4:  # the layout changes on the uint8 batch, a quarter of the bytes
+            obs = obs.contiguous(memory_format=torch.channels_last)
         scaled = obs.float().mul_(1.0 / 255.0) if obs.dtype == torch.uint8 else obs * (1.0 / 255.0)
         return self.module(scaled)
 
