@@ -27,6 +27,20 @@ def a_store(path: Path) -> Path:
     return path
 
 
+def a_store_elsewhere(path: Path) -> Path:
+    """a_store(path) made by another process: this one never writes the file (a process that writes a file
+    reads it as its writers do, tarp_core.store.engine)."""
+    import sys
+
+    from helpers import REPO
+
+    made = subprocess.run([sys.executable, "-c", f"import sys; sys.path[:0] = [{str(REPO)!r}, {str(REPO / 'tests')!r}]\n"
+                           "from pathlib import Path\nfrom test_store_read_only import a_store\n"
+                           f"a_store(Path({str(path)!r}))"], capture_output=True, text=True, timeout=120)
+    assert made.returncode == 0, made.stderr
+    return path
+
+
 def snapshot(folder: Path) -> dict:
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())}
 
@@ -48,7 +62,7 @@ def test_reading_commands_write_nothing_in_or_beside_the_store(tmp_path):
 
 
 def test_a_read_only_store_refuses_writes_and_is_not_created(tmp_path):
-    path = a_store(tmp_path / "runs.db")
+    path = a_store_elsewhere(tmp_path / "runs.db")
     reader = Store(f"sqlite:///{path}", read_only=True)
     assert [r.method for r in reader.list_runs()] == ["atc"]
     with pytest.raises(Exception, match="readonly|read-only"):
@@ -103,3 +117,33 @@ def test_a_store_without_write_permission_is_still_readable(tmp_path):
             subprocess.run(["umount", "-l", str(folder)], capture_output=True)
         else:
             folder.chmod(0o755)
+
+
+def test_no_lock_free_reader_stays_beside_a_writer_in_the_same_process(tmp_path):
+    """An immutable reader takes no locks, and closing its file drops this process's locks on the file: a
+    writer opened in the same process closes such readers first, and later readers read through the locks
+    (without this, the tiny recipes' store was corrupted by the report of the recipe before)."""
+    import sqlite3
+    import sys
+
+    from helpers import REPO
+    from tarp_core.store.engine import readonly_sqlite_uri
+
+    path = a_store_elsewhere(tmp_path / "runs.db")
+    assert "immutable=1" in readonly_sqlite_uri(path)  # nothing writes it: read without locks, nothing beside
+    reader = Store(f"sqlite:///{path}", read_only=True)
+    assert len(reader.list_runs()) == 1
+    writer = Store(f"sqlite:///{path}")
+    assert "immutable=1" not in readonly_sqlite_uri(path)
+    other = subprocess.Popen([sys.executable, "-c", f"import sys; sys.path[:0] = [{str(REPO)!r}]\n"
+                              "from tarp_core.store import Store\n"
+                              f"s = Store('sqlite:///{path}')\n"
+                              "for seed in range(40):\n"
+                              "    s.start_run('collect', method='expert', suite='dmc', task='walk', seed=seed)"
+                              ".finish('completed')\n"])
+    for seed in range(40):
+        writer.start_run("collect", method="expert", suite="dmc", task="stand", seed=seed).finish("completed")
+        assert len(reader.list_runs(kind="transfer")) == 1  # the reader reads on beside the writers
+    assert other.wait(timeout=120) == 0
+    assert len(writer.list_runs(kind="collect")) == 80
+    assert sqlite3.connect(path).execute("PRAGMA integrity_check").fetchone() == ("ok",)

@@ -18,6 +18,7 @@ import ast
 import os
 import re
 import time
+import weakref
 from pathlib import Path
 from typing import Optional
 
@@ -95,19 +96,38 @@ def absolute_url(url) -> str:
     return parsed.render_as_string(hide_password=False)
 
 
+# SQLite files this process has opened for writing, and its read-only engines of each file. A read-only
+# connection beside writers of the same file in one process lost their writes (an immutable one takes no
+# locks, and closing its descriptor drops every POSIX lock the process holds on the file; the tiny recipes'
+# runs vanished with plain mode=ro too): so once a process writes a file, its readers of that file connect
+# as the writers do (they still write nothing), and a writer's engine first closes the read-only connections.
+_WRITTEN_PATHS: set = set()
+_IMMUTABLE_READERS: "weakref.WeakValueDictionary" = weakref.WeakValueDictionary()  # id -> engine
+_READER_PATHS: dict = {}  # id(engine) -> resolved path
+
+
 def readonly_sqlite_uri(path) -> str:
     """An SQLite `file:` URI that reads `path` without writing in it or beside it: mode=ro, and for a
-    WAL-mode file that no writer holds open (no -wal file beside it) immutable=1 as well, because a
-    read-only reader of a WAL file creates -wal and -shm files it cannot remove (and cannot open the
-    file at all where the folder is not writable). A writer keeps its -wal file while it is connected,
-    so a store being written is read through the usual shared-memory locks."""
+    WAL-mode file that no writer holds open (no -wal file beside it, none in this process) immutable=1
+    as well, because a read-only reader of a WAL file creates -wal and -shm files it cannot remove (and
+    cannot open the file at all where the folder is not writable). A writer keeps its -wal file while it
+    is connected, so a store being written is read through the usual shared-memory locks."""
     from urllib.parse import quote
 
     path = Path(path).resolve()
     uri = f"file:{quote(str(path))}?mode=ro"
-    if _is_wal_file(path) and not Path(f"{path}-wal").exists():
+    if _is_wal_file(path) and not Path(f"{path}-wal").exists() and str(path) not in _WRITTEN_PATHS:
         uri += "&immutable=1"
     return uri
+
+
+def _writing(path) -> None:
+    """Record that this process writes the SQLite file `path`; close its immutable readers first."""
+    path = str(Path(path).resolve())
+    _WRITTEN_PATHS.add(path)
+    for key, engine in list(_IMMUTABLE_READERS.items()):
+        if _READER_PATHS.get(key) == path:
+            engine.dispose()  # their next connection reads through the locks (readonly_sqlite_uri)
 
 
 def _is_wal_file(path: Path) -> bool:
@@ -123,17 +143,31 @@ def create_store_engine(url, read_only: bool = False) -> Engine:
     PostgreSQL session is read-only."""
     parsed = parse_url(url)
     is_sqlite = parsed.get_backend_name() == "sqlite"
+    if is_sqlite and read_only and parsed.database and str(Path(parsed.database).resolve()) in _WRITTEN_PATHS:
+        # This process writes the file already (a library user, a test): a second, read-only connection
+        # beside its writers lost their writes (measured: the tiny recipes' runs vanished); read through the
+        # writer's settings instead, which the writer has applied to the file already.
+        read_only = False
     if is_sqlite and read_only:
         import sqlite3
 
         if not parsed.database or parsed.database == ":memory:" or not Path(parsed.database).is_file():
             raise BadInput(f"no store at {parsed.database or ':memory:'}: nothing has run against it yet "
                            "(or --db / TARP_DB names another)")
-        uri = readonly_sqlite_uri(parsed.database)
-        kwargs = {"creator": lambda: sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, check_same_thread=False)}
+        path = parsed.database
+
+        def connect():  # chosen at each connect: once this process writes the file, as its writers do
+            if str(Path(path).resolve()) in _WRITTEN_PATHS:
+                return sqlite3.connect(path, timeout=BUSY_TIMEOUT_S, check_same_thread=False)
+            return sqlite3.connect(readonly_sqlite_uri(path), uri=True, timeout=BUSY_TIMEOUT_S,
+                                   check_same_thread=False)
+
+        kwargs = {"creator": connect}
         parsed = parsed.set(database=None)  # the creator opens the file
     elif is_sqlite:
         kwargs = {"connect_args": {"timeout": BUSY_TIMEOUT_S}}
+        if parsed.database and parsed.database != ":memory:" and not read_only:
+            _writing(parsed.database)
     else:
         kwargs = {"pool_pre_ping": True}
         if parsed.get_backend_name() == "postgresql" and "connect_timeout" not in parsed.query:
@@ -147,6 +181,9 @@ def create_store_engine(url, read_only: bool = False) -> Engine:
         hint = (" (pip install 'tarp[postgres]')" if parsed.get_backend_name() == "postgresql" else "")
         raise BadInput(f"store URL {display_url(parsed)!r} needs the Python package "
                        f"{err.name!r}; install it to use this database{hint}") from None
+    if is_sqlite and read_only:
+        _IMMUTABLE_READERS[id(engine)] = engine
+        _READER_PATHS[id(engine)] = str(Path(path).resolve())
     if is_sqlite:
         _tune_sqlite(engine, read_only)
     elif read_only:
