@@ -5,12 +5,13 @@ update per agent step after the warm-up), the same 5 seeds are trained
   * batched: one `tarp transfer --seeds 0,1,2,3,4 --lanes 1` (one SAC with 5 members, envs in worker
     processes), with 1 and with 2 learner threads;
   * default: `tarp transfer --seeds 0,1,2,3,4` as it is typed (lanes: one per free core, issue 37);
+  * by hand in lanes: `--seeds 0,1,2` and `--seeds 3,4` in two processes at once (`--lanes 1` each);
   * parallel: two single-seed processes at a time by hand (`--seed-batch 1 --threads 1`, seeds split 3 + 2).
 Each mode's aggregate env steps/s is the seeds' env steps over the wall time of its commands
 (start-up included). Prints one JSON line per encoder with the rates and their ratios. The default's
 lanes follow the free cores (the load average): run it on an idle machine.
 Usage: python benchmarks/seed_batch.py [--steps 3000] [--initial 1000] [--encoders frozen,scratch]
-                                       [--modes batched_1_threads,batched_2_threads,default,parallel_2_processes]
+                                       [--modes batched_1_threads,batched_2_threads,default,by_hand_lanes,parallel_2_processes]
 """
 
 import argparse
@@ -23,7 +24,7 @@ import time
 from pathlib import Path
 
 SEEDS = [0, 1, 2, 3, 4]
-MODES = ("batched_1_threads", "batched_2_threads", "default", "parallel_2_processes")
+MODES = ("batched_1_threads", "batched_2_threads", "default", "by_hand_lanes", "parallel_2_processes")
 
 
 def tarp(cwd: Path, *args) -> subprocess.Popen:
@@ -79,6 +80,13 @@ def main():
                                                          "--threads", threads)]))
             elif mode == "default":
                 seconds[mode] = timed(lambda: wait([tarp(folder, *common, "--seeds", seeds)]))
+            elif mode == "by_hand_lanes":  # what the default does, typed in two terminals
+                halves = [SEEDS[:3], SEEDS[3:]]
+                for i in range(2):
+                    (folder / str(i)).mkdir()
+                seconds[mode] = timed(lambda: wait(
+                    [tarp(folder / str(i), *common, "--seeds", ",".join(map(str, half)), "--lanes", "1",
+                          "--threads", "1") for i, half in enumerate(halves)]))
             else:
                 lanes = [SEEDS[0::2], SEEDS[1::2]]  # 3 + 2 seeds, one after another in each lane
                 # Each lane is its own folder (store), so the two never wait on each other's database.
