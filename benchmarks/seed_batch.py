@@ -64,7 +64,8 @@ def main():
     encoder_file = save_encoder(root / "encoder.pt", ConvEncoder(), method="atc")
     for kind in args.encoders.split(","):
         source = str(encoder_file) if kind == "frozen" else "scratch"
-        common = ["--env", "dmc", "--task", "run", "--encoder", source, "--steps", str(args.steps),
+        frozen = ["--features", "raw"] if kind == "frozen" else []  # a file of no store's pretraining
+        common = ["--env", "dmc", "--task", "run", "--encoder", source, *frozen, "--steps", str(args.steps),
                   "--set", f"sac.initial_steps={args.initial}", "--set", "sac.batch_size=256",
                   "--set", "sac.update_every=1", "--set", f"eval_every={10 * args.steps}",
                   "--set", "eval_episodes=1", "--set", "eval_episode_steps=1", "--device", "cpu"]
