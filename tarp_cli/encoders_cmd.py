@@ -52,7 +52,7 @@ def check_command(
     (N, D) of a float32 batch in [0, 1])."""
     from tarp_core.external_encoders import is_external
 
-    if not is_external(encoder) and not encoder.startswith("file:"):
+    if not is_external(encoder):
         raise BadInput(f"{encoder} is not a TorchScript file (torch.jit.save), file:PATH or plugin:NAME" +
                        ("" if os.path.exists(encoder) else ": no such file"))
     _print(encoder, as_json, f"{encoder} keeps the contract")

@@ -20,7 +20,9 @@ ABOUT = "about"  # a scale's line for --help in scales.toml, not a budget
 STAGES = ("expert", "collect", "pretrain", "transfer", "probe", "saliency")  # the order jobs run in
 SCRATCH = "scratch"  # a randomly initialised encoder
 BASELINES = (SCRATCH, "oracle", "policy-transfer")
-EXTERNAL = ("file:", "plugin:")  # encoders from outside tarp (tarp_core.external_encoders): file:PATH under the root
+# Encoders from outside tarp (tarp_core.external_encoders' FILE_PREFIX, PLUGIN_PREFIX; not imported here:
+# it imports torch, and reading a recipe does not need it): file:PATH under the root, plugin:NAME
+EXTERNAL = ("file:", "plugin:")
 ALGOS = ("sac", "sqil")
 PLOTS = ("transfer", "finetune", "probe", "num-tasks", "data-quality", "multi-source")  # tarp report --plot
 COMPARED = ("data", "finetune")  # variant axes a figure can compare

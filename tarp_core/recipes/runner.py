@@ -480,9 +480,12 @@ def _external_under_root(source: str, context) -> str:
     """A recipe's `file:PATH` with a relative PATH names a file under the recipe's root (--root)."""
     from pathlib import Path
 
-    if not source.startswith("file:") or Path(source[len("file:"):]).is_absolute():
+    from tarp_core.external_encoders import FILE_PREFIX
+
+    path = source[len(FILE_PREFIX):]
+    if not source.startswith(FILE_PREFIX) or Path(path).is_absolute():
         return source
-    return "file:" + str(Path(context["root"]) / source[len("file:"):])
+    return FILE_PREFIX + str(Path(context["root"]) / path)
 
 
 def probe_spec(job, inputs, context):

@@ -102,8 +102,7 @@ def absolute_url(url) -> str:
 # runs vanished with plain mode=ro too): so once a process writes a file, its readers of that file connect
 # as the writers do (they still write nothing), and a writer's engine first closes the read-only connections.
 _WRITTEN_PATHS: set = set()
-_IMMUTABLE_READERS: "weakref.WeakValueDictionary" = weakref.WeakValueDictionary()  # id -> engine
-_READER_PATHS: dict = {}  # id(engine) -> resolved path
+_READ_ONLY_ENGINES: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()  # engine -> resolved path
 
 
 def readonly_sqlite_uri(path) -> str:
@@ -125,8 +124,8 @@ def _writing(path) -> None:
     """Record that this process writes the SQLite file `path`; close its immutable readers first."""
     path = str(Path(path).resolve())
     _WRITTEN_PATHS.add(path)
-    for key, engine in list(_IMMUTABLE_READERS.items()):
-        if _READER_PATHS.get(key) == path:
+    for engine, read in list(_READ_ONLY_ENGINES.items()):
+        if read == path:
             engine.dispose()  # their next connection reads through the locks (readonly_sqlite_uri)
 
 
@@ -182,8 +181,7 @@ def create_store_engine(url, read_only: bool = False) -> Engine:
         raise BadInput(f"store URL {display_url(parsed)!r} needs the Python package "
                        f"{err.name!r}; install it to use this database{hint}") from None
     if is_sqlite and read_only:
-        _IMMUTABLE_READERS[id(engine)] = engine
-        _READER_PATHS[id(engine)] = str(Path(path).resolve())
+        _READ_ONLY_ENGINES[engine] = str(Path(path).resolve())
     if is_sqlite:
         _tune_sqlite(engine, read_only)
     elif read_only:
