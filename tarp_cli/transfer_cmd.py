@@ -50,7 +50,7 @@ def transfer(
                                         help="Processes side by side, each training its share of the seeds as one "
                                              "batch. Default: on a CPU one per seed up to the free cores (two "
                                              "single-seed processes beat one batch of both: docs/results.md), on "
-                                             "a GPU 1."),
+                                             "a GPU 1. With --resume: the batches side by side."),
     seed_batch: Optional[int] = typer.Option(None, "--seed-batch", min=1,
                                              help="At most this many seeds per process (default: all); 1 trains "
                                                   "them one after another, each env in this process."),
@@ -76,7 +76,8 @@ def transfer(
     resume: Optional[str] = typer.Option(None, "--resume",
                                          help="Continue killed or interrupted transfer runs (comma-separated run "
                                               "ids) from their last checkpoints, in the same runs; their settings "
-                                              "come from the store, so give no other run options."),
+                                              "come from the store, so give no other run options but "
+                                              "--lanes. They continue in the batches they trained in."),
     algo: Optional[str] = typer.Option(None, "--algo",
                                        help="sac (RL from the task reward) or sqil (soft Q imitation of expert "
                                             "demonstrations: demo steps reward 1, the agent's own 0; the task "
@@ -101,8 +102,10 @@ def transfer(
     if resume is not None:
         run_ids = parse_seeds(resume, "--resume")
         store = get_store()
+        from tarp_core.runs.transfer_lanes import resume_in_lanes
+
         with rich_progress("env steps") as progress:
-            done = transfer_run.resume(run_ids, store, os.getcwd(), progress=progress, device=device)
+            done = resume_in_lanes(run_ids, store, os.getcwd(), lanes, progress=progress, device=device)
         return _print_results(store, done, as_json)
     if encoder is None:
         raise BadInput("--encoder is required (a pretrain run id, a checkpoint file, scratch, oracle or "

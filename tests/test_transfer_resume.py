@@ -75,8 +75,11 @@ def _cli(cwd, *args):
     return [sys.executable, "-m", "tarp_cli", "transfer", *args], env
 
 
-def test_a_transfer_killed_with_sigkill_resumes_to_the_rows_of_an_uninterrupted_one(tmp_path):
-    args = ["--encoder", "scratch", "--seeds", "3,4", *CLI_TINY]
+@pytest.mark.parametrize("lanes", [1, 2])
+def test_a_transfer_killed_with_sigkill_resumes_to_the_rows_of_an_uninterrupted_one(tmp_path, lanes):
+    """Two seeds in one batch (lanes 1: the process killed is the learner) or in two lanes (the lanes notice
+    their parent gone and record themselves interrupted); resumed, each run in the batch it trained in."""
+    args = ["--encoder", "scratch", "--seeds", "3,4", "--lanes", str(lanes), *CLI_TINY]
     whole, killed = tmp_path / "whole", tmp_path / "killed"
     whole.mkdir(), killed.mkdir()
     command, env = _cli(whole, *args)
@@ -85,7 +88,7 @@ def test_a_transfer_killed_with_sigkill_resumes_to_the_rows_of_an_uninterrupted_
     command, env = _cli(killed, *args)
     process = subprocess.Popen(command, cwd=killed, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.time() + 300
-    while not list(killed.glob(f"checkpoints/*/{RESUME_FILE}")):
+    while len(list(killed.glob(f"checkpoints/*/{RESUME_FILE}"))) < 2:
         assert process.poll() is None, process.stderr.read().decode()[-2000:]
         assert time.time() < deadline
         time.sleep(0.05)
@@ -93,9 +96,14 @@ def test_a_transfer_killed_with_sigkill_resumes_to_the_rows_of_an_uninterrupted_
     process.send_signal(signal.SIGKILL)
     process.wait()
 
-    store = Store(f"sqlite:///{killed}/runs.db", abandoned_after_s=0.0)
-    runs = store.list_runs(kind="transfer")
-    assert [r.status for r in runs] == ["abandoned", "abandoned"]
+    store = Store(f"sqlite:///{killed}/runs.db")
+    expected = "abandoned" if lanes == 1 else "interrupted"
+    deadline = time.time() + 120
+    while lanes > 1 and any(r.status == "running" for r in store.list_runs(kind="transfer")):
+        assert time.time() < deadline, "the lanes of a killed transfer did not end"
+        time.sleep(0.2)
+    runs = Store(f"sqlite:///{killed}/runs.db", abandoned_after_s=0.0).list_runs(kind="transfer")
+    assert [r.status for r in runs] == [expected] * 2
     # Resumed as a user would, in a fresh process like the uninterrupted run's (this test process has
     # run hundreds of tests by now; its numerics need not match a new process's to the last bit).
     command, env = _cli(killed, "--resume", ",".join(str(r.id) for r in runs), "--threads", "1", "--json")
@@ -104,8 +112,11 @@ def test_a_transfer_killed_with_sigkill_resumes_to_the_rows_of_an_uninterrupted_
     assert resumed.returncode == 0, resumed.stderr[-2000:]
     assert sorted(r["run_id"] for r in json.loads(resumed.stdout)) == [r.id for r in runs]
     reference = Store(f"sqlite:///{whole}/runs.db")
-    for run, ref in zip(runs, reference.list_runs(kind="transfer")):
+    by_seed = {r.seed: r for r in reference.list_runs(kind="transfer")}  # lanes open their runs in any order
+    for run in runs:
+        ref = by_seed[run.seed]
         assert store.get_run(run.id).status == "completed"
+        assert store.get_run(run.id).config["seed_batch"] == 3 - lanes
         assert rows(store, run.id) == rows(reference, ref.id)
         assert not (checkpoint_folder(killed / "checkpoints", store, run.id) / RESUME_FILE).exists()
 

@@ -3,7 +3,8 @@ resolves it from a TransferSpec; benchmarks call these directly):
 
     train_seeds(...)   SAC or SQIL, one batch member per seed, each seed's run opened (or reopened) here
     train_ppo(...)     PPO, one seed
-    resume_runs(...)   interrupted SAC/SQIL runs, grouped into batches of one config and step
+    resume_runs(...)   interrupted SAC/SQIL runs, in the batches plan_resume(...) groups them into (one config,
+                       step and batch size); resume_batch(...) continues one
 
 Each resolves the representation and its env options (tarp_core.runs.representation) unless handed
 one, builds the envs (tarp_core.envs.members), opens the runs, hands both to the learner
@@ -13,6 +14,7 @@ end and agent file.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
@@ -213,14 +215,26 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
         eval_env.close()
 
 
-def resume_runs(run_ids: Sequence[int], store, progress: ProgressFn = no_progress, *,
-                checkpoint_root: Path, device: str = "cpu", env_workers: Optional[bool] = None) -> List[int]:
-    """Continue killed or interrupted transfer runs from their last checkpoints, in the same runs.
+@dataclasses.dataclass(frozen=True)
+class ResumeBatch:
+    """Runs that continue together as one batch: one (suite, task, representation, config), stopped at one
+    step, and trained in batches of one size (`seed_batch`)."""
+    suite: str
+    task: str
+    source: str
+    config: Dict
+    runs: Dict[int, int]  # seed -> the run it continues
 
-    Runs of one (suite, task, representation, config) that stopped at the same step continue
-    together as one batch; a run without a checkpoint starts again from step 0 (its rows are
-    dropped first). Everything is checked before any run is touched: unknown, completed or live
-    runs, PPO runs, and damaged or foreign checkpoints are refused in one line.
+
+def plan_resume(run_ids: Sequence[int], store, checkpoint_root: Path) -> List[ResumeBatch]:
+    """The batches `run_ids` continue in, everything checked before any run is touched: unknown, completed
+    or live runs, PPO runs, and damaged or foreign checkpoints are refused in one line.
+
+    Runs of one (suite, task, representation, config) that stopped at the same step continue together,
+    in batches of the size they trained in (their `seed_batch`), in seed order: a seed's numbers depend on
+    its batch's size in the last bits (a scratch encoder's batched convolutions), so the runs of one
+    transfer resumed together reach the rows of the uninterrupted transfer. A run without a checkpoint
+    starts again from step 0 (its rows are dropped first).
     """
     import json
 
@@ -251,20 +265,41 @@ def resume_runs(run_ids: Sequence[int], store, progress: ProgressFn = no_progres
         elif run.parent_id is not None and not Path(source).exists():
             source = str(run.parent_id)
         shared = {k: v for k, v in config.items() if k not in RUNTIME_KEYS}
-        key = (run.suite, run.task, source, json.dumps(shared, sort_keys=True, default=str), step)
+        size = max(1, int(config.get("seed_batch") or 1))
+        key = (run.suite, run.task, source, json.dumps(shared, sort_keys=True, default=str), step, size)
         groups.setdefault(key, {})[int(run.seed)] = run.id
         plans[key] = (run.suite, run.task, source, config)
-    done = []
-    for key, seeds in groups.items():
+    batches = []
+    for key, runs in groups.items():
         suite, task, source, config = plans[key]
-        imitation = None
-        if config.get("algo") == "sqil":
-            from tarp_core.rl.sqil import SQILDemos
+        seeds, size = sorted(runs), key[-1]
+        for first in range(0, len(seeds), size):
+            batches.append(ResumeBatch(suite, task, source, config,
+                                       {seed: runs[seed] for seed in seeds[first:first + size]}))
+    return batches
 
-            imitation = SQILDemos(config["demos"], config)
-        finetune = bool(config.get("finetune")) and not source.startswith("policy-transfer")
-        done += train_seeds(suite, task, source, config, sorted(seeds), finetune=finetune,
-                            distractors=config.get("distractors", "images"), store=store, progress=progress,
-                            checkpoint_root=checkpoint_root, imitation=imitation, device=device,
-                            env_workers=env_workers, resume=seeds)
+
+def resume_batch(batch: ResumeBatch, store, progress: ProgressFn = no_progress, *, checkpoint_root: Path,
+                 device: str = "cpu", env_workers: Optional[bool] = None) -> List[int]:
+    """Continue one planned batch (see `plan_resume`) from its checkpoints, in the same runs."""
+    imitation = None
+    if batch.config.get("algo") == "sqil":
+        from tarp_core.rl.sqil import SQILDemos
+
+        imitation = SQILDemos(batch.config["demos"], batch.config)
+    finetune = bool(batch.config.get("finetune")) and not batch.source.startswith("policy-transfer")
+    return train_seeds(batch.suite, batch.task, batch.source, batch.config, sorted(batch.runs), finetune=finetune,
+                       distractors=batch.config.get("distractors", "images"), store=store, progress=progress,
+                       checkpoint_root=checkpoint_root, imitation=imitation, device=device,
+                       env_workers=env_workers, resume=batch.runs)
+
+
+def resume_runs(run_ids: Sequence[int], store, progress: ProgressFn = no_progress, *,
+                checkpoint_root: Path, device: str = "cpu", env_workers: Optional[bool] = None) -> List[int]:
+    """Continue killed or interrupted transfer runs from their last checkpoints, in the same runs, one
+    planned batch after another (`plan_resume`; tarp_core.runs.transfer_lanes puts them side by side)."""
+    done = []
+    for batch in plan_resume(run_ids, store, checkpoint_root):
+        done += resume_batch(batch, store, progress, checkpoint_root=checkpoint_root, device=device,
+                             env_workers=env_workers)
     return done
