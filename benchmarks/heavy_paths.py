@@ -111,7 +111,10 @@ def _code_setup():
 
 
 def worker_pretrain(method: str, data: Path, scale: float, out: Path) -> dict:
-    from tarp_core.config import pretrain_config
+    try:
+        from tarp_core.objectives import pretrain_config
+    except ImportError:  # a baseline from before it moved out of tarp_core.config
+        from tarp_core.config import pretrain_config
     from tarp_core.data.offline import OfflineData
     from tarp_core.objectives import OBJECTIVES, make_objective
     from tarp_core.objectives.trainer import train

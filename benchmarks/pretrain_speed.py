@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from tarp_core.config import pretrain_config
+from tarp_core.objectives import pretrain_config
 from tarp_core.data.offline import OfflineData
 from tarp_core.objectives import OBJECTIVES, make_objective
 from tarp_core.objectives.augment import random_shift

@@ -31,3 +31,28 @@ def get_store(read_only: bool = False):
 
         state._store, state._store_url = Store(state.db_url, read_only=read_only), (state.db_url, read_only)
     return state._store
+
+
+def existing_store(read_only: bool = True):
+    """The store --db / TARP_DB names, or None when it is an SQLite file that does not exist (the command
+    creates none): for commands that look at a store without making one (experiment show, datasets
+    verify, --dry-run)."""
+    from pathlib import Path
+
+    url = state.db_url
+    if url.startswith("sqlite:///") and url != "sqlite:///:memory:" and \
+            not Path(url[len("sqlite:///"):]).expanduser().exists():
+        return None
+    return get_store(read_only=read_only)
+
+
+def dry_run_store():
+    """The store a --dry-run looks at: the existing one, read-only, or (none there yet) an empty one in memory,
+    named in messages as the store that is not there."""
+    store = existing_store()
+    if store is None:
+        from tarp_core.store import Store
+
+        store = Store("sqlite://")
+        store.display_url = f"{state.db_url} (no store there yet)"
+    return store

@@ -11,7 +11,7 @@ from rich.markup import escape
 from rich.table import Table
 
 from tarp_cli.collect_cmd import format_size
-from tarp_cli.context import get_store, state
+from tarp_cli.context import existing_store, get_store, state
 from tarp_cli.progress import rich_progress
 from tarp_core.errors import BadInput
 
@@ -61,15 +61,6 @@ def _short_path(path: str) -> str:
         return path
 
 
-def _existing_store():
-    """The store, unless it is an SQLite file that does not exist yet (verify creates nothing)."""
-    url = state.db_url
-    if url.startswith("sqlite:///") and url != "sqlite:///:memory:":
-        if not Path(url[len("sqlite:///"):]).exists():
-            return None
-    return get_store()
-
-
 def verify_file(path: Path, store) -> dict:
     """Validate one file and compare it with the store's record; {'ok': bool, 'problem': str|None, ...}."""
     from tarp_core.data.hdf5 import dataset_checksum, open_dataset
@@ -113,7 +104,7 @@ def verify_command(
 
     Prints OK or the precise problem per file; exits with code 2 if any file is invalid.
     """
-    store = _existing_store()
+    store = existing_store(read_only=False)
     if not files:
         if store is None:
             from tarp_core.store.engine import display_url

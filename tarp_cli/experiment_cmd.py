@@ -8,7 +8,7 @@ from pathlib import Path
 
 import typer
 
-from tarp_cli.context import get_store
+from tarp_cli.context import existing_store, get_store
 from rich.markup import escape
 
 from rich.console import Console
@@ -64,7 +64,7 @@ def show(
 
     recipe = load_recipe(name)
     jobs = plan(recipe, scale)
-    store = _existing_store()
+    store = existing_store()
     states = recipe_status(recipe, scale, store, root) if store is not None else None
     if as_json:
         typer.echo(json.dumps([{"stage": j.stage, "key": j.key, "params": dict(j.params), "tags": dict(j.tags),
@@ -82,16 +82,6 @@ def show(
         mark = "" if states is None else f"{states[i - 1].state:<10} " + (
             f"run {states[i - 1].run_id:<6}" if states[i - 1].run_id is not None else " " * 10)
         output.print(f"{i:4d}. {mark}{escape(job.key)}", highlight=False)
-
-
-def _existing_store():
-    """The store --db names, or None when it is an SQLite file that does not exist (showing makes no file)."""
-    from tarp_cli.context import state
-
-    url = state.db_url
-    if url.startswith("sqlite:///") and not Path(url[len("sqlite:///"):]).expanduser().exists():
-        return None
-    return get_store(read_only=True)
 
 
 def run(

@@ -30,7 +30,7 @@ def _help(ctx: typer.Context, value: bool):
     if not method:  # the registry's names: built-ins and installed plug-ins (tarp.objectives)
         lines = [f"Methods: {', '.join(sorted(OBJECTIVES))}"]
     else:  # resolved before anything is printed: an unknown method or env is only its one-line error
-        from tarp_core.config import pretrain_config
+        from tarp_core.objectives import pretrain_config
         from tarp_core.envs import get_suite
 
         env = ctx.params.get("env")
@@ -72,6 +72,9 @@ def pretrain_command(
                                           help="Torch threads (default 1: two wait on each other whenever another "
                                                "job holds a core; docs/results.md)."),
     device: Optional[str] = typer.Option(None, "--device", help=DEVICE_HELP + " (default cpu)."),
+    dry_run: bool = typer.Option(False, "--dry-run",
+                                 help="Check the data and settings as a run would, print the config the run would "
+                                      "record, its key and what the store holds of it, and record nothing."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Pretrain an image encoder on offline data and record it as a pretrain run.
@@ -102,6 +105,11 @@ def pretrain_command(
     if device is not None:
         values["device"] = device
     spec = pretrain.PretrainSpec(method, suite=env, data=tuple(data or ()), overrides=values, out=out)
+    if dry_run:
+        from tarp_cli.context import dry_run_store
+        from tarp_cli.dry_run import print_dry_run
+
+        return print_dry_run([pretrain.dry_run(spec, dry_run_store())], as_json)
 
     try:
         with rich_progress("steps") as progress:

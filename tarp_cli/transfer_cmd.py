@@ -87,6 +87,9 @@ def transfer(
                                         help="SQIL's demonstrations: a dataset file of the target task (default: "
                                              "the store's newest expert dataset of it, from `tarp collect --tasks "
                                              "<task> --policy expert --supervision demonstrations`)."),
+    dry_run: bool = typer.Option(False, "--dry-run",
+                                 help="Check the spec as a run would, print each seed's key, the config its run "
+                                      "would record and what the store holds of it, and record nothing."),
     as_json: bool = typer.Option(False, "--json", help="Print the run ids and final returns as JSON."),
 ):
     """Train SAC (PPO on suites with discrete actions, SQIL with --algo sqil) on the target task; the learning
@@ -120,6 +123,11 @@ def transfer(
                                      finetune=finetune, distractors=distractors, overrides=overrides,
                                      demos=() if demos is None else (demos,), seed_batch=seed_batch, device=device,
                                      features=features, features_data=tuple(features_data))
+    if dry_run:
+        from tarp_cli.context import dry_run_store
+        from tarp_cli.dry_run import print_dry_run
+
+        return print_dry_run(transfer_run.dry_run(spec, dry_run_store()), as_json)
     from tarp_core.runs.transfer_lanes import default_lanes, run_in_lanes
 
     store = get_store()

@@ -1,6 +1,6 @@
 """Hyperparameter presets: the paper's appendix D values, kept here and on the objective classes.
 
-A config is a flat dict of dotted keys (e.g. "sac.batch_size"). `pretrain_config`
+A config is a flat dict of dotted keys (e.g. "sac.batch_size"). `tarp_core.objectives.pretrain_config`
 layers common -> method -> suite values (the method's and its suite values declared on its
 objective class), `sac_config` common -> suite -> size preset, then the user's
 `--set key=value` overrides (unknown keys refused); the result is the dict the run records
@@ -32,7 +32,7 @@ PRETRAIN_COMMON = {
 # The per-method values (and their per-suite differences, appendix D tables "TARP-BC", "TARP-Bisim",
 # "VAE", "Pred-S", "CQL") are declared on each objective's class, `defaults` and `suite_defaults`
 # (tarp_core/objectives/*.py; a plug-in's on its own class), and layered over PRETRAIN_COMMON by
-# pretrain_config.
+# tarp_core.objectives.pretrain_config.
 
 # Downstream SAC (appendix D tables "Common SAC" and "Distracting DMControl and MetaWorld SAC").
 SAC_COMMON = {
@@ -174,14 +174,6 @@ def apply_overrides(config: Dict, overrides: Mapping) -> Dict:
         check_range(key, value)
         config[key] = value
     return config
-
-
-def pretrain_config(method: str, suite: str, overrides: Optional[Mapping] = None) -> Dict:
-    """PRETRAIN_COMMON, then the method class's defaults and its values for `suite`, then overrides."""
-    from tarp_core.objectives import check_method  # the registry: built-in methods and plug-ins
-
-    base = _merge(PRETRAIN_COMMON, check_method(method).hyperparameters(suite), {"method": method, "suite": suite})
-    return apply_overrides(base, overrides or {})
 
 
 def sac_config(suite: str, size: str = "small", overrides: Optional[Mapping] = None) -> Dict:

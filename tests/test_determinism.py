@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from helpers import SMALL, Recorder, one_thread, write_squares  # noqa: F401
-from tarp_core.config import pretrain_config
+from tarp_core.objectives import pretrain_config
 from tarp_core.data.hdf5 import open_dataset
 from tarp_core.data.offline import OfflineData
 from tarp_core.objectives import OBJECTIVES, make_objective

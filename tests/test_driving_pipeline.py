@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from tarp_core.config import pretrain_config, sac_config
+from tarp_core.config import sac_config
+from tarp_core.objectives import pretrain_config
 from tarp_core.data.hdf5 import open_dataset
 from tarp_core.encoders import load_encoder
 from tarp_core.runs.pretrain import PretrainSpec

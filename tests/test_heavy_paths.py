@@ -13,7 +13,7 @@ import sys
 import pytest
 import torch
 
-from tarp_core.config import pretrain_config
+from tarp_core.objectives import pretrain_config
 from tarp_core.objectives import OBJECTIVES, make_objective
 from tarp_core.objectives.vae import gaussian_kl
 from tarp_core.objectives.pred_o import gaussian_kl_between

@@ -3,7 +3,8 @@
 
 import pytest
 
-from tarp_core.config import check_range, expert_config, ppo_config, pretrain_config, sac_config
+from tarp_core.config import check_range, expert_config, ppo_config, sac_config
+from tarp_core.objectives import pretrain_config
 from tarp_core.errors import BadInput
 from tarp_core.objectives import OBJECTIVES
 

@@ -113,3 +113,81 @@ def test_the_run_checker_sees_each_way_of_opening_a_run(tmp_path):
     source.write_text("def f(store, s):\n    s.start_run('x')\n    store.resume_run(3)\n"
                       "    with store.run(kind='probe'):\n        pass\n    runs.run(spec, store)\n")
     assert sorted(opened_runs(source)) == [("resume_run", 3), ("run", 4), ("start_run", 2)]
+
+
+# ---- no import circle between files ------------------------------------------------------------------
+
+def import_graph(packages=("tarp_core", "tarp_cli")):
+    """{module: the modules of `packages` it imports}, lazy imports included (an import names the deepest
+    module of the packages it reaches: `from tarp_core.envs import suite` the module tarp_core.envs.suite)."""
+    root = PACKAGE.parent
+    files = {module_name(p): p for package in packages for p in sorted((root / package).rglob("*.py"))}
+
+    def resolve(name):
+        while name and name not in files:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph = {}
+    for name, path in files.items():
+        reached = set()
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.ImportFrom):
+                package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+                base = node.module or ""
+                if node.level:
+                    anchor = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+                    base = ".".join(anchor + ([base] if base else []))
+                reached.update(resolve(f"{base}.{alias.name}") for alias in node.names)
+            elif isinstance(node, ast.Import):
+                reached.update(resolve(alias.name) for alias in node.names)
+        graph[name] = {m for m in reached if m and m != name}
+    return graph
+
+
+def circles(graph):
+    """The strongly connected groups of more than one module (Tarjan's algorithm, iteratively)."""
+    index, low, on_stack, stack, found, counter = {}, {}, set(), [], [], [0]
+    for start in graph:
+        if start in index:
+            continue
+        work = [(start, iter(sorted(graph[start])))]
+        index[start] = low[start] = counter[0]
+        counter[0] += 1
+        stack.append(start), on_stack.add(start)
+        while work:
+            node, children = work[-1]
+            child = next(children, None)
+            if child is not None:
+                if child not in index:
+                    index[child] = low[child] = counter[0]
+                    counter[0] += 1
+                    stack.append(child), on_stack.add(child)
+                    work.append((child, iter(sorted(graph.get(child, ())))))
+                elif child in on_stack:
+                    low[node] = min(low[node], index[child])
+                continue
+            work.pop()
+            if work:
+                low[work[-1][0]] = min(low[work[-1][0]], low[node])
+            if low[node] == index[node]:
+                group = []
+                while True:
+                    member = stack.pop()
+                    on_stack.discard(member)
+                    group.append(member)
+                    if member == node:
+                        break
+                if len(group) > 1:
+                    found.append(sorted(group))
+    return found
+
+
+def test_no_two_files_import_each_other_even_lazily():
+    found = circles(import_graph())
+    assert not found, "import circles:\n" + "\n".join(" <-> ".join(group) for group in found)
+
+
+def test_the_circle_finder_finds_a_circle_through_three_modules():
+    assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+    assert circles({"a": {"b"}, "b": set()}) == []

@@ -16,7 +16,7 @@ import pytest
 import torch
 from torch import nn
 
-from tarp_core.config import pretrain_config
+from tarp_core.objectives import pretrain_config
 from tarp_core.encoders import load_encoder
 from tarp_core.errors import BadInput
 from tarp_core.objectives import make_objective

@@ -177,7 +177,7 @@ def test_expert_keys_and_reuse_need_the_weight_files(tmp_path):
 def test_migration_0005_fills_the_keys_of_runs_made_before_it(tmp_path, url):
     from alembic import command
 
-    from tarp_core.config import pretrain_config
+    from tarp_core.objectives import pretrain_config
     from tarp_core.data.hdf5 import dataset_checksum
 
     folder = squares(tmp_path)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import torch
 
-from tarp_core.config import pretrain_config
+from tarp_core.objectives import pretrain_config
 from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import load_encoder
 from tarp_core.envs.doom import ACTION_NAMES

@@ -25,7 +25,7 @@ from dm_control.utils import rewards
 
 from tarp_core.envs.distractors import KEY_COLOUR
 from tarp_core.envs.pixels import PixelObservation, observe
-from tarp_core.envs.registry import Suite
+from tarp_core.envs.suite import Suite
 
 TASKS = ("stand", "walk", "walk_back", "run")
 CAMERA = 0  # "side": tracks the walker's centre of mass

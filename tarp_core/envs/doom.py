@@ -53,7 +53,7 @@ import numpy as np
 
 from tarp_core.envs.doom_reward import PRETRAIN_TASKS, TARGET_TASKS, Measurements, doom_reward, task_weights
 from tarp_core.envs.pixels import PixelObservation, observe
-from tarp_core.envs.registry import Suite, reset_seed
+from tarp_core.envs.suite import Suite, reset_seed
 from tarp_core.errors import BadInput
 
 INSTALL_HINT = "the doom suite needs ViZDoom, which is not installed: pip install 'tarp[doom]'"

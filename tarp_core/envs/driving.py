@@ -52,7 +52,7 @@ from tarp_core.envs.distractors import KEY_COLOUR  # noqa: E402
 from tarp_core.envs.driving_render import EGO_COLOUR, OFFROAD_COLOUR, ROAD_GREY, TopDownView  # noqa: E402
 from tarp_core.envs.driving_reward import carla_reward, collision_intensity, reward_terms  # noqa: E402
 from tarp_core.envs.pixels import PixelObservation, observe  # noqa: E402
-from tarp_core.envs.registry import Suite  # noqa: E402
+from tarp_core.envs.suite import Suite  # noqa: E402
 
 SIMULATION_FREQUENCY = 15  # Hz
 POLICY_FREQUENCY = 5       # Hz: agent steps per simulated second

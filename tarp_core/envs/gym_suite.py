@@ -33,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 
 from tarp_core.envs.pixels import PixelObservation, observe
-from tarp_core.envs.registry import Suite, reset_seed
+from tarp_core.envs.suite import Suite, reset_seed
 from tarp_core.errors import BadInput
 
 PREFIX = "gym:"

@@ -29,7 +29,7 @@ import numpy as np
 
 from tarp_core.envs.distractors import KEY_COLOUR
 from tarp_core.envs.pixels import PixelObservation, observe
-from tarp_core.envs.registry import Suite
+from tarp_core.envs.suite import Suite
 
 PRETRAIN_TASKS = ("button-press", "button-press-topdown", "button-press-topdown-wall", "plate-slide",
                   "plate-slide-back", "plate-slide-side", "handle-pull", "handle-pull-side", "handle-press",

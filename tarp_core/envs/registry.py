@@ -1,54 +1,20 @@
 """The suite registry: `make(suite, task, ...)` is the one way to build an environment.
 
-Registered suites are looked up by name; `gym:<id>` names any registered gymnasium env that renders
-rgb_array (tarp_core.envs.gym_suite), its one task being the id. An installed plug-in adds a suite
+Registered suites are looked up by name, and families of suites by a prefix of it (`gym:<id>`, any
+registered gymnasium env that renders rgb_array, tarp_core.envs.gym_suite, registered by tarp_core.envs
+like the built-in suites). The contract a suite implements is tarp_core.envs.suite. An installed plug-in adds a suite
 with an entry point in the group `tarp.suites` naming a Suite or a callable returning one
 (tarp_core.plugins); its module is imported when the suite is first used.
 """
 
-from dataclasses import dataclass, field
-from typing import Callable, Mapping, MutableMapping, Optional, Tuple
+from typing import Callable, Dict, Mapping, MutableMapping, Tuple
 
-import numpy as np
-
+from tarp_core.envs.suite import Suite
 from tarp_core.errors import BadInput, unknown
 from tarp_core.plugins import SUITES_GROUP, PluginError, PluginRegistry
 
-GYM_PREFIX = "gym:"
 # `--set env.<key>=<value>`: the observation settings of `make` a command line may change.
 ENV_OPTIONS = {"env.image_size": "image_size", "env.frame_stack": "frame_stack", "env.action_repeat": "action_repeat"}
-
-
-@dataclass(frozen=True)
-class Suite:
-    """What a task suite offers: its tasks, default observation settings and experts.
-
-    `make_env(task, seed=..., image_size=..., frame_stack=..., action_repeat=...,
-    distractors=..., observation="pixels"|"state")` builds one gymnasium Env.
-    `expert(task)` returns a Policy that solves `task` (it may read info["state"]); a plug-in suite
-    may give its own; the built-in suites' experts are the policies layer's (envs import no
-    policies): ask `tarp_core.policies.get_expert(suite, task)` for any suite's.
-    """
-
-    name: str
-    pretrain_tasks: Tuple[str, ...]
-    target_tasks: Tuple[str, ...]
-    image_size: int
-    frame_stack: int
-    action_repeat: int
-    channels: int
-    make_env: Callable = field(repr=False)
-    expert: Optional[Callable] = field(default=None, repr=False)
-    discrete: bool = False  # discrete actions: `tarp transfer` trains PPO instead of SAC
-
-    @property
-    def tasks(self) -> Tuple[str, ...]:
-        return self.pretrain_tasks + tuple(t for t in self.target_tasks if t not in self.pretrain_tasks)
-
-    def check_task(self, task: str) -> str:
-        if task not in self.tasks:
-            raise unknown(f"task for suite {self.name!r}:", task, self.tasks)
-        return task
 
 
 def _plugin_suite(name: str, obj, origin: str) -> Callable[[], Suite]:
@@ -67,9 +33,18 @@ def _plugin_suite(name: str, obj, origin: str) -> Callable[[], Suite]:
 _SUITES: MutableMapping[str, Callable[[], Suite]] = PluginRegistry(SUITES_GROUP, _plugin_suite)
 
 
+_FAMILIES: Dict[str, Callable[[str], Suite]] = {}  # prefix -> factory of the suite of the rest of the name
+
+
 def register(name: str, factory: Callable[[], Suite]) -> None:
     """Register a suite factory; the suite module is imported only when the suite is used."""
     _SUITES[name] = factory
+
+
+def register_family(prefix: str, factory: Callable[[str], Suite], placeholder: str) -> None:
+    """Register suites named `<prefix><rest>` (gym:<id>): factory(rest) builds the suite of that name;
+    `placeholder` names the rest in messages ("<gymnasium id>")."""
+    _FAMILIES[prefix] = (factory, placeholder)
 
 
 def suite_names():
@@ -77,21 +52,12 @@ def suite_names():
 
 
 def get_suite(name: str) -> Suite:
-    if isinstance(name, str) and name.startswith(GYM_PREFIX) and name[len(GYM_PREFIX):]:
-        from tarp_core.envs.gym_suite import gym_suite
-
-        return gym_suite(name[len(GYM_PREFIX):])
+    for prefix, (factory, _) in _FAMILIES.items():
+        if isinstance(name, str) and name.startswith(prefix) and name[len(prefix):]:
+            return factory(name[len(prefix):])
     if name not in _SUITES:
-        raise unknown("env", name, suite_names() + (GYM_PREFIX + "<gymnasium id>",))
+        raise unknown("env", name, suite_names() + tuple(p + shown for p, (_, shown) in _FAMILIES.items()))
     return _SUITES[name]()
-
-
-def reset_seed(rng: np.random.Generator, seed: Optional[int]) -> Tuple[np.random.Generator, int]:
-    """(generator, seed) for an env reset: a given seed restarts the env's generator; without one the
-    seed is drawn from it, so unseeded resets follow the constructor's seed and runs stay reproducible."""
-    if seed is None:
-        return rng, int(rng.integers(2**31))
-    return np.random.default_rng(seed), seed
 
 
 def env_options(overrides: Mapping) -> Tuple[dict, dict]:

@@ -1,7 +1,7 @@
 """Recipe jobs as Ray tasks: on the cluster at `address`, or on a local Ray instance started (and stopped)
 here when there is none. Ray is an optional extra (`pip install 'tarp[ray]'`).
 
-Each task is one unit of `tarp_core.recipes.runner.run_jobs` (one job, or one seed batch of transfers),
+Each task is one unit of `tarp_core.executors.jobs.run_jobs` (one job, or one seed batch of transfers),
 asks for the CPUs its torch threads use and, with `--device cuda`, a GPU share (`--gpus-per-job`), reaches the store through its URL and the workspace through a
 path every node must see (a shared filesystem). A task whose worker dies is retried by Ray; the retry
 waits for the dead worker's claim to expire, then continues the run from its checkpoint where its kind
@@ -57,7 +57,7 @@ class RayExecutor:
     def __init__(self):
         import ray
 
-        from tarp_core.recipes.runner import run_jobs
+        from tarp_core.executors.jobs import run_jobs
 
         self._ray = ray
         self._task = ray.remote(max_retries=RETRIES)(run_jobs)

@@ -1,10 +1,11 @@
 """Pretraining objectives and their registry: a new method is one module plus one line here, or an
 installed plug-in declaring an entry point in the group `tarp.objectives` (tarp_core.plugins)."""
 
-from typing import Dict, MutableMapping, Type
+from typing import Dict, Mapping, MutableMapping, Optional, Type
 
 import torch
 
+from tarp_core.config import PRETRAIN_COMMON, apply_overrides
 from tarp_core.data.offline import DataInfo
 from tarp_core.errors import BadInput, unknown
 from tarp_core.objectives.atc import ATC
@@ -49,6 +50,12 @@ def check_method(method: str) -> Type[Objective]:
     if method not in OBJECTIVES:
         raise unknown("method", method, sorted(OBJECTIVES))
     return OBJECTIVES[method]
+
+
+def pretrain_config(method: str, suite: str, overrides: Optional[Mapping] = None) -> Dict:
+    """config.PRETRAIN_COMMON, then the method class's defaults and its values for `suite`, then overrides."""
+    base = {**PRETRAIN_COMMON, **check_method(method).hyperparameters(suite), "method": method, "suite": suite}
+    return apply_overrides(base, overrides or {})
 
 
 def usable_methods(info: DataInfo):

@@ -8,7 +8,7 @@ The shared trainer (trainer.py) does everything else.
 
 Its hyperparameters are declared on the class, the one place their defaults live:
 `defaults` (the method's own keys, layered over config.PRETRAIN_COMMON) and `suite_defaults`
-(suite name -> the values that differ on that suite). `config.pretrain_config` resolves them
+(suite name -> the values that differ on that suite). `objectives.pretrain_config` resolves them
 for a run; `self.config` is the given config over the same defaults, so an objective reads
 `self.config[key]` and never repeats a default.
 """

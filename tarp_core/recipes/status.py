@@ -3,7 +3,7 @@
     for state in recipe_status(recipe, "medium", store, root="study"):
         print(state.job.key, state.state, state.run_id)
 
-Each job's spec is built by the runner's own builders (tarp_core.recipes.runner), from what the jobs
+Each job's spec is built by the runner's own builders (tarp_core.recipes.specs), from what the jobs
 before it gave (a collection's file, a pretraining's run id), and its key looked up:
 
     done        the store holds a completed run of the key (the runner reuses it)
@@ -33,23 +33,23 @@ class JobState:
 
 def _key_and_output(job: Job, inputs: Dict, store, context):
     """(the key of the job's run, a function of its completed run giving what later jobs take from it)."""
-    from tarp_core.recipes import runner
+    from tarp_core.recipes import specs
     from tarp_core.runs import collect, expert, pretrain, probe, saliency, transfer
 
     if job.stage == "expert":
-        spec = runner.expert_spec(job, inputs, context)
+        spec = specs.expert_spec(job, inputs, context)
         return expert.key(spec), lambda record: {t: str(p) for t, p in expert.weight_paths(spec).items()}
     if job.stage == "collect":
-        spec = runner.collect_spec(job, inputs, context)
+        spec = specs.collect_spec(job, inputs, context)
         return collect.key(spec, job.params["task"]), lambda record: record.config.get("path")
     files = [str(f) for f in inputs.get("files", ())]
     if job.stage == "pretrain":
-        return pretrain.key(runner.pretrain_spec(job, inputs, context), store, files), None
+        return pretrain.key(specs.pretrain_spec(job, inputs, context), store, files), None
     if job.stage == "transfer":
-        return transfer.keys(runner.transfer_spec([job], inputs, context), store)[int(job.params["seed"])], None
+        return transfer.keys(specs.transfer_spec([job], inputs, context), store)[int(job.params["seed"])], None
     if job.stage == "probe":
-        return probe.key(runner.probe_spec(job, inputs, context), store, files), None
-    return saliency.key(runner.saliency_spec(job, inputs, context), store, files), None
+        return probe.key(specs.probe_spec(job, inputs, context), store, files), None
+    return saliency.key(specs.saliency_spec(job, inputs, context), store, files), None
 
 
 def recipe_status(recipe: Recipe, scale: str, store, root=".") -> List[JobState]:

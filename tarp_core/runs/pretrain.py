@@ -43,7 +43,7 @@ def input_files(spec: PretrainSpec) -> List[str]:
 
 def resolved(spec: PretrainSpec, files: List[str]) -> Tuple[str, Dict]:
     """(suite name, config) as the run records them."""
-    from tarp_core.config import pretrain_config
+    from tarp_core.objectives import pretrain_config
     from tarp_core.data.hdf5 import validate_dataset
     from tarp_core.envs import get_suite
 
@@ -51,10 +51,44 @@ def resolved(spec: PretrainSpec, files: List[str]) -> Tuple[str, Dict]:
     return suite, pretrain_config(spec.method, suite, spec.overrides)
 
 
-def key(spec: PretrainSpec, store=None, files: Optional[List[str]] = None) -> str:
+def key(spec: PretrainSpec, store=None, files: Optional[List[str]] = None, register: bool = True) -> str:
     files = input_files(spec) if files is None else files
     suite, config = resolved(spec, files)
-    return spec_key("pretrain", spec.method, suite, None, int(config["seed"]), config, files, store)
+    return spec_key("pretrain", spec.method, suite, None, int(config["seed"]), config, files, store, register)
+
+
+def dry_run(spec: PretrainSpec, store) -> Dict:
+    """What `run(spec)` would do, its data checked as a run checks it, recording nothing: its key, the config
+    the run records (with the device the trainer describes), the datasets it reads and what the store holds
+    of the key (`stored_state`)."""
+    from tarp_core.data.offline import dataset_attrs
+    from tarp_core.devices import describe_device, resolve_device
+    from tarp_core.envs import get_suite
+    from tarp_core.errors import BadInput
+    from tarp_core.objectives import check_method
+    from tarp_core.runs.spec import stored_state
+
+    check_method(spec.method)
+    files = input_files(spec)
+    if not files:
+        raise BadInput("no dataset files given")
+    suite, config = resolved(spec, files)
+    refuse_bad_data(config, get_suite(suite), dataset_attrs(files))
+    this_key = key(spec, store, files, register=False)
+    recorded = {**config, **describe_device(resolve_device(config["device"]))}
+    return {"kind": "pretrain", "method": spec.method, "suite": suite, "seed": int(config["seed"]), "key": this_key,
+            "config": recorded, "datasets": [str(f) for f in files], **stored_state(store, this_key)}
+
+
+def refuse_bad_data(config: Dict, suite_spec, attrs: Dict[str, dict]) -> None:
+    """BadInput for a sampling the trainer does not know, or data of the suite's target tasks that the
+    config does not allow."""
+    from tarp_core.data.offline import SAMPLING, refuse_target_data
+    from tarp_core.errors import unknown
+
+    if config["sampling"] not in SAMPLING:
+        raise unknown("sampling", config["sampling"], SAMPLING)
+    refuse_target_data(suite_spec, attrs, allow=bool(config["allow_target_data"]))
 
 
 def finished(spec: PretrainSpec, store, files: Optional[List[str]] = None) -> Optional[int]:
@@ -92,7 +126,7 @@ def _pretrain(store, method: str, files, suite: Optional[str], overrides: Dict, 
     """One pretrain run from dataset files to encoder checkpoint, recorded in `store`.
 
     Loads the files (suite from `suite` or the files), resolves the config
-    (`pretrain_config(method, suite, overrides)`), refuses data the method cannot use and data
+    (`objectives.pretrain_config(method, suite, overrides)`), refuses data the method cannot use and data
     of the suite's target tasks (unless config allow_target_data) before a run starts,
     registers unknown files, and trains (tarp_core.objectives.trainer.train). Checkpoints go to
     `folder`: one holding the files of an unfinished pretrain run of this store with this config and
@@ -101,11 +135,11 @@ def _pretrain(store, method: str, files, suite: Optional[str], overrides: Dict, 
     when the former holds another store's files (run ids start at 1 in every store).
     """
     from tarp_core import checkpoint_identity as ownership
-    from tarp_core.config import pretrain_config
-    from tarp_core.data.offline import (SAMPLING, OfflineData, dataset_attrs, find_datasets, recorded_frame_stack,
-                                        refuse_target_data, register_datasets)
+    from tarp_core.objectives import pretrain_config
+    from tarp_core.data.offline import (OfflineData, dataset_attrs, find_datasets, recorded_frame_stack,
+                                        register_datasets)
     from tarp_core.envs import get_suite
-    from tarp_core.errors import BadInput, unknown
+    from tarp_core.errors import BadInput
     from tarp_core.objectives import check_method, make_objective
     from tarp_core.objectives.trainer import saved_identity, train
 
@@ -116,9 +150,7 @@ def _pretrain(store, method: str, files, suite: Optional[str], overrides: Dict, 
     attrs = dataset_attrs(files)  # every file's attributes, read once, before its frames are
     suite_spec = get_suite(suite or attrs[str(files[0])]["suite"])
     config = pretrain_config(method, suite_spec.name, overrides or {})
-    if config["sampling"] not in SAMPLING:
-        raise unknown("sampling", config["sampling"], SAMPLING)
-    refuse_target_data(suite_spec, attrs, allow=bool(config["allow_target_data"]))
+    refuse_bad_data(config, suite_spec, attrs)
     folder = Path(folder) if folder is not None else None
     resume_id = None
     if folder is not None:

@@ -86,21 +86,40 @@ def workspace_path(workspace, *parts) -> Path:
 
 
 def spec_key(kind: str, method: Optional[str], suite: Optional[str], task: Optional[str], seed: Optional[int],
-             config: Dict, files: Iterable[str], store=None) -> str:
+             config: Dict, files: Iterable[str], store=None, register: bool = True) -> str:
     """The key of a run that reads dataset `files`, as the store keys the run it makes (tarp_core.store.keys):
-    each file as the store knows it (registering unknown files, so the run finds the same), and the
-    encoder run `config` names as that run's key. Without a store, the files' bytes."""
+    each file as the store knows it (registering unknown files, so the run finds the same; with `register`
+    False, an unknown file by its bytes, as it would be registered: nothing is written), and the encoder
+    run `config` names as that run's key. Without a store, the files' bytes."""
+    from tarp_core.data.hdf5 import dataset_checksum
     from tarp_core.store import normalize_config
 
     config = normalize_config(config)
     if store is None:
-        from tarp_core.data.hdf5 import dataset_checksum
-
         return run_key(kind, method, suite, task, seed, config, [dataset_checksum(f) for f in files])
-    from tarp_core.data.offline import register_datasets
+    if register:
+        from tarp_core.data.offline import register_datasets
 
-    identities, encoder_key = store.key_inputs(kind, config, register_datasets(store, list(files)))
-    return run_key(kind, method, suite, task, seed, config, identities, encoder_key)
+        known, unregistered = register_datasets(store, list(files)), []
+    else:
+        records = {str(f): store.get_dataset(str(f)) for f in files}
+        known = [r.id for r in records.values() if r is not None]
+        unregistered = [dataset_checksum(f) for f, r in records.items() if r is None]
+    identities, encoder_key = store.key_inputs(kind, config, known)
+    return run_key(kind, method, suite, task, seed, config, identities + unregistered, encoder_key)
+
+
+def stored_state(store, key: str) -> Dict:
+    """What the store holds of `key`: {"state": "done" (a completed run), "unfinished" (a run that stopped
+    or is running: a reusing run continues it), or "new", "run_id"}."""
+    from tarp_core.store import RESUMABLE_STATUSES
+
+    done = store.find_by_key(key, ("completed",))
+    if done is not None:
+        return {"state": "done", "run_id": done.id}
+    unfinished = store.find_by_key(key, tuple(RESUMABLE_STATUSES) + ("running",))
+    return {"state": "unfinished", "run_id": unfinished.id} if unfinished is not None else {"state": "new",
+                                                                                             "run_id": None}
 
 
 @dataclass

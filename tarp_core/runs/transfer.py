@@ -123,12 +123,32 @@ def demo_files(spec: TransferSpec, store, task: str) -> List[str]:
     return [default_demos(store, spec.suite, task)]
 
 
-def keys(spec: TransferSpec, store=None) -> Dict[int, str]:
-    """{seed: key}: the key of each seed's run (SQIL's default demonstrations need the store)."""
+def keys(spec: TransferSpec, store=None, register: bool = True) -> Dict[int, str]:
+    """{seed: key}: the key of each seed's run (SQIL's default demonstrations need the store); with
+    `register` False, files the store does not know are keyed by their bytes and not registered."""
     config = recorded_config(spec, learner_config(spec))
     task = target_task(spec)
     files = demo_files(spec, store, task) + list(config.get("features.data", []))
-    return {seed: spec_key("transfer", None, spec.suite, task, seed, config, files, store) for seed in spec.seeds}
+    return {seed: spec_key("transfer", None, spec.suite, task, seed, config, files, store, register)
+            for seed in spec.seeds}
+
+
+def dry_run(spec: TransferSpec, store) -> List[Dict]:
+    """What `run(spec)` would do, checked as `run` checks it, recording nothing: for each seed its key, the
+    config the key is computed from, with the representation's kind, its action repeat and the device, as
+    the run records them (beside them it records its torch threads and seed batch), and what the store holds
+    of the key (`stored_state`: with reuse, a done run is reused and an unfinished one continued)."""
+    from tarp_core.devices import describe_device, resolve_device
+    from tarp_core.runs.spec import stored_state
+
+    checked = check(spec, store)
+    config = recorded_config(spec, checked.config)
+    rep = checked.representation
+    config.update(representation=rep.kind, action_repeat=rep.env_options.get("action_repeat"),
+                  **describe_device(resolve_device(spec.device)))
+    return [{"kind": "transfer", "suite": spec.suite, "task": checked.task, "seed": seed, "key": key,
+             "config": config, **stored_state(store, key)}
+            for seed, key in keys(spec, store, register=False).items()]
 
 
 @dataclass(frozen=True)
