@@ -68,7 +68,7 @@ def show(
     states = recipe_status(recipe, scale, store, root) if store is not None else None
     if as_json:
         typer.echo(json.dumps([{"stage": j.stage, "key": j.key, "params": dict(j.params), "tags": dict(j.tags),
-                                **({"state": s.state, "run_id": s.run_id} if states else {})}
+                                **({"state": s.state, "run_id": s.run_id, "step": s.step} if states else {})}
                                for j, s in zip(jobs, states or [None] * len(jobs))], indent=2))
         return
     output.print(escape(f"{recipe.name} ({recipe.figure}): {recipe.description}"), highlight=False)
@@ -79,9 +79,11 @@ def show(
         output.print(f"at scale {scale}: {len(jobs)} runs; in the store: "
                       + ", ".join(f"{n} {state}" for state, n in counts.items() if n))
     for i, job in enumerate(jobs, 1):
-        mark = "" if states is None else f"{states[i - 1].state:<10} " + (
-            f"run {states[i - 1].run_id:<6}" if states[i - 1].run_id is not None else " " * 10)
-        output.print(f"{i:4d}. {mark}{escape(job.key)}", highlight=False)
+        state = states[i - 1] if states is not None else None
+        mark = "" if state is None else f"{state.state:<10} " + (
+            f"run {state.run_id:<6}" if state.run_id is not None else " " * 10)
+        at = f" (at step {state.step:,}: continues from its last checkpoint)" if state and state.step is not None else ""
+        output.print(f"{i:4d}. {mark}{escape(job.key)}{at}", highlight=False)
 
 
 def run(

@@ -86,3 +86,26 @@ def test_transfers_that_replay_frames_batch_only_the_seeds_memory_holds(monkeypa
     assert sizes(_units(jobs, 1), "tarp-bc") == [5, 5]  # features: every seed in one batch (each protocol)
     small = [j for j in plan(load_recipe("walker-study-v2"), "tiny") if j.stage == "transfer"]
     assert sizes(_units(small, 1), "scratch") == [1]  # one seed at tiny scale
+
+
+def test_an_unfinished_run_is_shown_with_the_step_it_reached(tmp_path):
+    import sqlite3
+
+    shutil.copy(STUDY, tmp_path / "study.db")
+    with sqlite3.connect(tmp_path / "study.db") as conn:
+        run_id = conn.execute("select id from runs where kind = 'transfer' and status = 'completed' "
+                              "order by id limit 1").fetchone()[0]
+        last = conn.execute("select max(step) from metrics where run_id = ?", (run_id,)).fetchone()[0]
+        conn.execute("update runs set status = 'interrupted' where id = ?", (run_id,))
+    states = recipe_status(load_recipe("walker-study"), "medium", Store(f"sqlite:///{tmp_path}/study.db",
+                                                                        read_only=True), root=tmp_path)
+    [unfinished] = [s for s in states if s.state == "unfinished"]
+    assert (unfinished.run_id, unfinished.step) == (run_id, last) and last > 0
+    assert collections.Counter(s.state for s in states) == {"done": 117, "unfinished": 1}
+    shown = run_tarp(tmp_path, "--db", f"sqlite:///{tmp_path}/study.db", "experiment", "show", "walker-study",
+                     "--scale", "medium", "--json", timeout=300)
+    assert shown.returncode == 0, shown.stderr
+    import json
+
+    [row] = [r for r in json.loads(shown.stdout) if r["state"] == "unfinished"]
+    assert (row["run_id"], row["step"]) == (run_id, last)

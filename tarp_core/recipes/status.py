@@ -29,6 +29,7 @@ class JobState:
     job: Job
     state: str
     run_id: Optional[int] = None
+    step: Optional[int] = None  # an unfinished run's last logged step (it continues from its last checkpoint)
 
 
 def _key_and_output(job: Job, inputs: Dict, store, context):
@@ -44,12 +45,13 @@ def _key_and_output(job: Job, inputs: Dict, store, context):
         return collect.key(spec, job.params["task"]), lambda record: record.config.get("path")
     files = [str(f) for f in inputs.get("files", ())]
     if job.stage == "pretrain":
-        return pretrain.key(specs.pretrain_spec(job, inputs, context), store, files), None
+        return pretrain.key(specs.pretrain_spec(job, inputs, context), store, files, register=False), None
     if job.stage == "transfer":
-        return transfer.keys(specs.transfer_spec([job], inputs, context), store)[int(job.params["seed"])], None
+        spec = specs.transfer_spec([job], inputs, context)
+        return transfer.keys(spec, store, register=False)[int(job.params["seed"])], None
     if job.stage == "probe":
-        return probe.key(specs.probe_spec(job, inputs, context), store, files), None
-    return saliency.key(specs.saliency_spec(job, inputs, context), store, files), None
+        return probe.key(specs.probe_spec(job, inputs, context), store, files, register=False), None
+    return saliency.key(specs.saliency_spec(job, inputs, context), store, files, register=False), None
 
 
 def recipe_status(recipe: Recipe, scale: str, store, root=".") -> List[JobState]:
@@ -72,5 +74,9 @@ def recipe_status(recipe: Recipe, scale: str, store, root=".") -> List[JobState]
             states.append(JobState(job, "done", record.id))
             continue
         unfinished = store.find_by_key(key, (*RESUMABLE_STATUSES, "running"))
-        states.append(JobState(job, "unfinished" if unfinished else "todo", unfinished.id if unfinished else None))
+        if unfinished is None:
+            states.append(JobState(job, "todo"))
+            continue
+        logged = store.last_metrics(unfinished.id)
+        states.append(JobState(job, "unfinished", unfinished.id, max((m.step for m in logged.values()), default=0)))
     return states

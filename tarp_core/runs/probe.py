@@ -65,13 +65,14 @@ def data_suite(files: List[str], store=None) -> str:
     return record.suite if record is not None else validate_dataset(files[0])["suite"]
 
 
-def key(spec: ProbeSpec, store, files: Optional[List[str]] = None) -> str:
+def key(spec: ProbeSpec, store, files: Optional[List[str]] = None, register: bool = True) -> str:
     from tarp_core.analysis.probe import probe_config
     from tarp_core.external_encoders import identity
 
     files = input_files(spec, store) if files is None else files
     config = {**probe_config(spec.target, spec.overrides), "encoder": str(spec.encoder), **identity(spec.encoder)}
-    return spec_key("probe", None, data_suite(files, store), None, int(config["seed"]), config, files, store)
+    return spec_key("probe", None, data_suite(files, store), None, int(config["seed"]), config, files, store,
+                    register)
 
 
 def run(spec: ProbeSpec, store, progress: ProgressFn = no_progress) -> Outcome:

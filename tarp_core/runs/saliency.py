@@ -32,14 +32,14 @@ class SaliencySpec(ComputeOptions):
     TUPLE_FIELDS = ("data",)
 
 
-def key(spec: SaliencySpec, store, files: Optional[List[str]] = None) -> str:
+def key(spec: SaliencySpec, store, files: Optional[List[str]] = None, register: bool = True) -> str:
     from tarp_core.analysis.saliency import SALIENCY_TARGET
     from tarp_core.external_encoders import identity
 
     files = input_files(spec, store) if files is None else files
     config = {"target": SALIENCY_TARGET, "frames": int(spec.frames), "seed": int(spec.seed), "reduce": spec.reduce,
               "encoder": str(spec.encoder), **identity(spec.encoder)}
-    return spec_key("probe", None, data_suite(files, store), None, int(spec.seed), config, files, store)
+    return spec_key("probe", None, data_suite(files, store), None, int(spec.seed), config, files, store, register)
 
 
 def _files_present(store, record) -> bool:
