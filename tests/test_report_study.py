@@ -62,7 +62,7 @@ def store_url(tmp_path_factory):
     url = f"sqlite:///{tmp_path_factory.mktemp('study') / 'runs.db'}"
     clock = Clock()
     with pytest.MonkeyPatch.context() as patch:
-        patch.setattr("tarp_core.store.store._now", clock)
+        patch.setattr("tarp_core.store.liveness.now", clock)
         store = Store(url)
         for seed, final in enumerate(SCRATCH):
             _transfer(store, "scratch", seed, GRID, [final * s / 200_000 for s in GRID])
@@ -280,7 +280,7 @@ def test_cost_rows_leave_out_the_time_a_resumed_run_lay_stopped(tmp_path, monkey
     # Two seeds of one process work 300 s (a log every 30 s), are interrupted, lie stopped for two
     # hours, and are resumed for 300 s more: 600 s of work each, 600 s of the process's time.
     clock = Clock()
-    monkeypatch.setattr("tarp_core.store.store._now", clock)
+    monkeypatch.setattr("tarp_core.store.liveness.now", clock)
     store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
     seeds = [store.start_run(kind="transfer", method="vae", suite="dmc", task="run", seed=s, config={"size": "small"})
              for s in range(2)]

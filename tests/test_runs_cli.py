@@ -164,7 +164,7 @@ def test_a_run_whose_heartbeat_stopped_lists_as_abandoned(tmp_path, url, filled)
 
     from sqlalchemy import update
 
-    from tarp_core.store.store import RUNS
+    from tarp_core.store.sql import RUNS
 
     with Store(url) as store:
         dead = store.start_run("transfer", method="atc", suite="dmc", task="run", seed=2)

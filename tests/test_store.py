@@ -29,7 +29,7 @@ import tarp_core
 from tarp_core.errors import BadInput
 from tarp_core.store import DatasetRecord, MetricRow, RunRecord, Store
 from tarp_core.store import engine as store_engine
-from tarp_core.store import store as store_module
+from tarp_core.store import liveness
 from tarp_core.store.models import Base
 
 from postgres_fixtures import postgres_server, postgres_url  # noqa: F401 - fixtures
@@ -643,7 +643,7 @@ def test_a_live_run_is_not_abandoned_and_cannot_be_resumed(store):
 
 
 def test_the_heartbeat_thread_keeps_a_quiet_run_alive(url, monkeypatch):
-    monkeypatch.setattr(store_module, "HEARTBEAT_EVERY_S", 0.05)
+    monkeypatch.setattr(liveness, "HEARTBEAT_EVERY_S", 0.05)
     with Store(url, abandoned_after_s=0.5) as store:
         run = store.start_run("pretrain")  # logs nothing
         first = store.get_run(run.id).heartbeat_at

@@ -17,7 +17,7 @@ import pytest
 from sqlalchemy import func, select
 
 from tarp_core.store import Store
-from tarp_core.store.store import METRICS, RUN_DATASETS, RUNS
+from tarp_core.store.sql import METRICS, RUN_DATASETS, RUNS
 
 from postgres_fixtures import postgres_server, postgres_url  # noqa: F401 - fixtures
 from store_load_writer import KEYS, value

@@ -12,7 +12,7 @@ import uuid
 from contextlib import contextmanager
 from typing import Callable, Iterable
 
-from tarp_core.store.store import CLAIM_LEASE_S
+from tarp_core.store.liveness import CLAIM_LEASE_S
 
 WAIT_POLL_S = 2.0
 

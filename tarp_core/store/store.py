@@ -13,84 +13,33 @@ ABANDONED_AFTER_S reads as "abandoned" (its process died without recording an en
 """
 
 import atexit
-import json
-import math
 import os
-import re
 import socket
-import threading
-import time
 import weakref
 from contextlib import contextmanager
-from datetime import datetime, timedelta, timezone
-from functools import lru_cache
+from datetime import datetime, timedelta
 from pathlib import Path, PurePath
 from typing import Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
-from sqlalchemy import and_, delete, func, insert, or_, select, update
+from sqlalchemy import and_, func, insert, select, update
 
 from tarp_core.errors import BadInput, unknown
+from tarp_core.store import liveness
+from tarp_core.store.active_run import ActiveRun
 from tarp_core.store.engine import (create_store_engine, display_url, head_revisions, migrate, parse_url,
                                    reachable_revisions, write_engine)
-from tarp_core.store.keys import data_identity, encoder_run, run_key
-from tarp_core.store.models import Artifact, Dataset, JobClaim, Metric, Run, RunDataset, RunTag, StoreInfo
-from tarp_core.store.records import (FINAL_STATUSES, RESUMABLE_STATUSES, RUN_KINDS, RUN_STATUSES,
-                                     SUPERVISIONS, ArtifactRecord, DatasetRecord, MetricRow, RunRecord)
-
-RUNS, METRICS, DATASETS = Run.__table__, Metric.__table__, Dataset.__table__
-RUN_DATASETS, ARTIFACTS, RUN_TAGS = RunDataset.__table__, Artifact.__table__, RunTag.__table__
-STORE_INFO, CLAIMS = StoreInfo.__table__, JobClaim.__table__
-
-# An open run's process writes its heartbeat at least this often (a background thread does it
-# when the run logs nothing for that long).
-HEARTBEAT_EVERY_S = 10.0
-# A run recorded running whose heartbeat is older than this reads as abandoned: three missed
-# beats plus a margin for a busy machine and for clock skew between the hosts of one store.
-# Read at each query, so a test may patch it; a Store(abandoned_after_s=...) overrides it.
-ABANDONED_AFTER_S = float(os.environ.get("TARP_ABANDONED_AFTER_S", 3 * HEARTBEAT_EVERY_S + 30.0))
-# A runner renews its job claims every third of this; a dead runner's claims expire after it
-# (TARP_CLAIM_LEASE_S). Long enough that when a claim expires, the runs its runner had open already
-# read as abandoned (renewed up to a third of the lease before the death, while the run's last
-# heartbeat is at most HEARTBEAT_EVERY_S old), so the runner that takes the claim over resumes them.
-CLAIM_LEASE_S = float(os.environ.get("TARP_CLAIM_LEASE_S", 1.5 * ABANDONED_AFTER_S + HEARTBEAT_EVERY_S))
-MAX_KEY_LENGTH = 128
-# A store the run cannot reach (a database server restarting, a network blip) is waited for this long,
-# retried with backoff, before the run fails; its metric rows stay buffered meanwhile (TARP_STORE_OUTAGE_S).
-STORE_OUTAGE_S = float(os.environ.get("TARP_STORE_OUTAGE_S", 300.0))
-RETRY_FIRST_S, RETRY_MAX_S = 0.5, 16.0
+from tarp_core.store.job_claims import JobClaims
+from tarp_core.store.provenance import code_version
+from tarp_core.store.records import (RESUMABLE_STATUSES, RUN_KINDS, RUN_STATUSES, SUPERVISIONS, ArtifactRecord,
+                                     DatasetRecord, MetricRow, RunRecord)
+from tarp_core.store.row_keys import key_inputs, store_key
+from tarp_core.store.sql import (ARTIFACTS, DATASETS, METRICS, RUN_DATASETS, RUN_TAGS, RUNS, STORE_INFO,
+                                 conflict_insert, insert_once)
+from tarp_core.store.values import dataset_path, normalize_config
 
 
-def _transient(err: BaseException) -> bool:
-    """Whether a store error is the database being away for a while (worth retrying), not a bad request."""
-    from sqlalchemy.exc import DBAPIError, InterfaceError, OperationalError
-
-    return isinstance(err, (OperationalError, InterfaceError)) or (
-        isinstance(err, DBAPIError) and bool(getattr(err, "connection_invalidated", False)))
-
-
-_EXITING = threading.Event()  # set at interpreter exit: nothing waits for a store that is away any more
-
-
-def _retrying(action):
-    """action(), retried with doubling waits while the store is away, for up to STORE_OUTAGE_S (at exit: once;
-    a process ending must not wait minutes for a store that is gone, e.g. a test's server stopped)."""
-    delay, deadline = RETRY_FIRST_S, time.monotonic() + (0.0 if _EXITING.is_set() else STORE_OUTAGE_S)
-    while True:
-        try:
-            return action()
-        except Exception as err:  # noqa: BLE001 - only transient ones are retried
-            if not _transient(err) or time.monotonic() + delay > deadline:
-                raise
-            time.sleep(delay)
-            delay = min(2 * delay, RETRY_MAX_S)
-
-
-def _now() -> datetime:
-    return datetime.now(timezone.utc)
-
-
-class Store:
+class Store(JobClaims):
     """The experiment store at an SQLAlchemy URL, migrated to the head schema on open.
 
     `flush_rows` and `flush_seconds` set how metrics are batched: a run's buffer is
@@ -155,7 +104,7 @@ class Store:
     @property
     def abandoned_after_s(self) -> float:
         """Seconds without a heartbeat after which a running run reads as abandoned."""
-        return ABANDONED_AFTER_S if self._abandoned_after_s is None else self._abandoned_after_s
+        return liveness.ABANDONED_AFTER_S if self._abandoned_after_s is None else self._abandoned_after_s
 
     @property
     def uid(self) -> str:
@@ -185,7 +134,7 @@ class Store:
         if seed is not None and not isinstance(seed, (int, np.integer)):
             raise BadInput(f"seed must be an integer, got {seed!r}")
         config = normalize_config(config or {})
-        now = _now()
+        now = liveness.now()
         with self._writer.begin() as conn:
             if parent_id is not None:
                 self._require_run(conn, parent_id, what="parent run")
@@ -194,7 +143,7 @@ class Store:
                 seed=None if seed is None else int(seed), config=config, status="running",
                 created_at=now, started_at=now, heartbeat_at=now, host=socket.gethostname(),
                 pid=os.getpid(), code_version=code_version(), parent_id=parent_id)).inserted_primary_key[0]
-            _store_key(conn, run_id)
+            store_key(conn, run_id)
         return ActiveRun(self, int(run_id), config)
 
     def resume_run(self, run_id: int, config: Optional[Mapping] = None) -> "ActiveRun":
@@ -211,7 +160,7 @@ class Store:
         """
         run_id = int(run_id)
         extra = normalize_config(config or {})
-        now = _now()
+        now = liveness.now()
         with self._writer.begin() as conn:
             row = conn.execute(select(RUNS).where(RUNS.c.id == run_id).with_for_update()).first()
             if row is None:
@@ -226,7 +175,7 @@ class Store:
             conn.execute(update(RUNS).where(RUNS.c.id == run_id).values(
                 status="running", error=None, ended_at=None, heartbeat_at=now,
                 host=socket.gethostname(), pid=os.getpid(), config=merged))
-            _store_key(conn, run_id)
+            store_key(conn, run_id)
         return ActiveRun(self, run_id, merged)
 
     @contextmanager
@@ -275,7 +224,7 @@ class Store:
         """(the data identities, the encoder run's key) that a `kind` run with `config` reading these
         datasets gets in its key, as the store keys it: for tarp_core.store.keys.run_key before the run exists."""
         with self._engine.connect() as conn:
-            return _key_inputs(conn, kind, normalize_config(config), list(dataset_ids))
+            return key_inputs(conn, kind, normalize_config(config), list(dataset_ids))
 
     def find_by_key(self, key: str, statuses: Sequence[str] = ("completed",)) -> Optional[RunRecord]:
         """The newest run with this key (tarp_core.store.keys.run_key) in one of `statuses` ("abandoned"
@@ -356,12 +305,12 @@ class Store:
                       size_bytes=int(size_bytes), checksum=str(checksum), supervision=supervision)
         if collect_run_id is not None:
             fields["collect_run_id"] = int(collect_run_id)
-        key = _dataset_path(path)
-        now = _now()
+        key = dataset_path(path)
+        now = liveness.now()
         with self._writer.begin() as conn:
             if collect_run_id is not None:
                 self._require_run(conn, collect_run_id, what="collect run")
-            upsert = _conflict_insert(conn, DATASETS)
+            upsert = conflict_insert(conn, DATASETS)
             if upsert is not None:  # one statement: two processes registering one file cannot collide
                 statement = upsert.values(path=key, created_at=now, updated_at=now, **fields)
                 statement = statement.on_conflict_do_update(index_elements=[DATASETS.c.path],
@@ -393,7 +342,7 @@ class Store:
                 isinstance(path_or_id, str) and path_or_id.isdigit() and not os.path.exists(path_or_id)):
             where = DATASETS.c.id == int(path_or_id)
         else:
-            where = DATASETS.c.path == _dataset_path(path_or_id)
+            where = DATASETS.c.path == dataset_path(path_or_id)
         with self._engine.connect() as conn:
             row = conn.execute(select(DATASETS).where(where)).first()
         return None if row is None else DatasetRecord.from_row(row)
@@ -427,7 +376,7 @@ class Store:
         with self._write() as conn:
             self._require_run(conn, run_id)
             rows = [{"run_id": int(run_id), "key": str(k), "value": str(v)} for k, v in tags.items()]
-            _insert_once(conn, RUN_TAGS, rows, select(RUN_TAGS).where(RUN_TAGS.c.run_id == int(run_id)),
+            insert_once(conn, RUN_TAGS, rows, select(RUN_TAGS).where(RUN_TAGS.c.run_id == int(run_id)),
                          ("run_id", "key", "value"))
 
     def run_tags(self, run_id: int) -> Dict[str, List[str]]:
@@ -450,7 +399,7 @@ class Store:
     # ---- internals used by ActiveRun ------------------------------------------------------
 
     def _abandoned_before(self) -> datetime:
-        return _now() - timedelta(seconds=self.abandoned_after_s)
+        return liveness.now() - timedelta(seconds=self.abandoned_after_s)
 
     def _record(self, row) -> RunRecord:
         return RunRecord.from_row(row, self._abandoned_before())
@@ -464,424 +413,6 @@ class Store:
     def _write(self):
         return self._writer.begin()
 
-    # ---- job claims: two runners of one recipe share its jobs -----------------------------
-
-    def claim_job(self, key: str, owner: str, lease_s: float = CLAIM_LEASE_S) -> Optional[str]:
-        """Claim job `key` for `owner` until `lease_s` from now. None when the claim is the caller's
-        (new, renewed, or taken over from a claim whose lease ran out); otherwise who holds it, in
-        words. One transaction that holds the row, so of two runners claiming at once one wins."""
-        now = _now()
-        row = {"key": str(key), "owner": str(owner), "host": socket.gethostname(), "pid": os.getpid(),
-               "claimed_at": now, "lease_until": now + timedelta(seconds=float(lease_s))}
-        with self._write() as conn:
-            _insert_once(conn, CLAIMS, [row], select(CLAIMS.c.key).where(CLAIMS.c.key == row["key"]), ("key",))
-            held = conn.execute(select(CLAIMS).where(CLAIMS.c.key == row["key"]).with_for_update()).first()
-            if held.owner != row["owner"] and _aware(held.lease_until) > now:
-                return f"{held.host} pid {held.pid} (lease until {_aware(held.lease_until):%H:%M:%S} UTC)"
-            values = {k: v for k, v in row.items() if k != "key" and not (k == "claimed_at" and held.owner == owner)}
-            conn.execute(update(CLAIMS).where(CLAIMS.c.key == row["key"]).values(**values))
-        return None
-
-    def renew_claims(self, keys: Iterable[str], owner: str, lease_s: float = CLAIM_LEASE_S) -> int:
-        """Push the leases of `owner`'s claims on `keys` forward; returns how many it still held."""
-        until = _now() + timedelta(seconds=float(lease_s))
-        with self._write() as conn:
-            return int(conn.execute(update(CLAIMS).where(CLAIMS.c.key.in_([str(k) for k in keys]),
-                                                         CLAIMS.c.owner == str(owner))
-                                    .values(lease_until=until)).rowcount)
-
-    def release_claims(self, keys: Iterable[str], owner: str) -> None:
-        """Drop `owner`'s claims on `keys` (another owner's claims are left alone)."""
-        with self._write() as conn:
-            conn.execute(delete(CLAIMS).where(CLAIMS.c.key.in_([str(k) for k in keys]), CLAIMS.c.owner == str(owner)))
-
-
 def _reopen(url, flush_rows, flush_seconds, abandoned_after_s=None, read_only=False) -> Store:
     return Store(url, flush_rows=flush_rows, flush_seconds=flush_seconds,
                  abandoned_after_s=abandoned_after_s, read_only=read_only)
-
-
-class ActiveRun:
-    """A running run: logs metrics, records artifacts and datasets, and records its end.
-
-    Used as a context manager (see `Store.run`) it ends as completed on normal exit,
-    failed (with "Type: message") on an exception, or interrupted on KeyboardInterrupt;
-    the exception is re-raised. One thread at a time may log, others may heartbeat.
-    From creation to its end a daemon thread renews the heartbeat every HEARTBEAT_EVERY_S, so a
-    live run never reads as abandoned however long it goes without logging.
-    """
-
-    def __init__(self, store: Store, run_id: int, config: dict):
-        self.store = store
-        self.id = run_id
-        self._config = config
-        self._buffer: List[dict] = []
-        self._lock = threading.Lock()
-        self._last_flush = time.monotonic()
-        self._last_heartbeat = time.monotonic()
-        self._away_since, self._backoff, self._next_try = None, 0.0, 0.0  # the store's outage, if it is away
-        self._pid = os.getpid()
-        self.status = "running"
-        _UNFINISHED[id(self)] = self
-        store._open_runs.add(self)
-        self._beating = threading.Event()
-        self._beater = threading.Thread(target=_beat, args=(weakref.ref(self), self._beating,
-                                                            HEARTBEAT_EVERY_S),
-                                        name=f"tarp-heartbeat-run-{run_id}", daemon=True)
-        self._beater.start()
-
-    def __repr__(self) -> str:
-        return f"ActiveRun(id={self.id}, status={self.status!r})"
-
-    @property
-    def config(self) -> dict:
-        return dict(self._config)
-
-    def record(self) -> RunRecord:
-        return self.store.get_run(self.id)
-
-    # ---- metrics and liveness -------------------------------------------------------------
-
-    def log(self, step: int, values: Mapping[str, float]) -> None:
-        """Buffer one step's metrics; ValueError for a non-finite or non-numeric value."""
-        self._check_running()
-        step = _as_step(step)
-        wall_time = _now().timestamp()  # the clock of the run's start and end times
-        rows = [{"run_id": self.id, "step": step, "key": _as_key(key), "value": _as_value(key, value),
-                 "wall_time": wall_time} for key, value in values.items()]
-        with self._lock:
-            self._buffer.extend(rows)
-            due = (len(self._buffer) >= self.store.flush_rows
-                   or time.monotonic() - self._last_flush >= self.store.flush_seconds)
-        beat = time.monotonic() - self._last_heartbeat >= HEARTBEAT_EVERY_S
-        if (due or beat) and time.monotonic() >= self._next_try:
-            self._flush(heartbeat=beat, wait=False)
-
-    def flush(self) -> None:
-        """Write buffered metrics now."""
-        self._flush(heartbeat=False)
-
-    def heartbeat(self) -> None:
-        """Record that the run is alive now (buffered metrics are written with it)."""
-        self._check_running()
-        self._flush(heartbeat=True)
-
-    def _flush(self, heartbeat: bool, then=None, wait: bool = True) -> None:
-        """Write buffered rows (and a heartbeat, and `then(conn)`) in one transaction. While the store is
-        away the rows stay buffered: with `wait` (an explicit flush, the run's end) the write is retried
-        with backoff for up to STORE_OUTAGE_S; without (a `log`), it is tried again at the next log after
-        a backoff, and the run fails only once the store has been away for STORE_OUTAGE_S."""
-        with self._lock:
-            rows, self._buffer = self._buffer, []
-        if not rows and not heartbeat and then is None:
-            return
-
-        def write():
-            with self.store._write() as conn:
-                self._write_rows(conn, rows, heartbeat)
-                if then is not None:
-                    then(conn)
-
-        try:
-            _retrying(write) if wait else write()
-        except BaseException as err:
-            with self._lock:  # keep them for the next try (e.g. the final flush)
-                self._buffer[:0] = rows
-            if wait or not isinstance(err, Exception) or not _transient(err):
-                raise
-            now = time.monotonic()
-            self._away_since = self._away_since or now
-            if now - self._away_since >= STORE_OUTAGE_S:
-                raise
-            self._backoff = min(2 * self._backoff, RETRY_MAX_S) if self._backoff else RETRY_FIRST_S
-            self._next_try = now + self._backoff
-            return
-        self._last_flush = time.monotonic()
-        self._away_since, self._backoff, self._next_try = None, 0.0, 0.0
-
-    def _write_rows(self, conn, rows, heartbeat):
-        if rows:
-            conn.execute(insert(METRICS), rows)
-        if heartbeat:
-            conn.execute(update(RUNS).where(RUNS.c.id == self.id).values(heartbeat_at=_now()))
-            self._last_heartbeat = time.monotonic()
-
-    def truncate_metrics(self, after_step: int) -> int:
-        """Delete this run's metric rows with step > `after_step` (buffered ones included) and
-        return how many stored rows went. A resumed run calls it with the step of the checkpoint it
-        continues from, so that the rows it logs again replace, not duplicate, those its killed
-        process wrote after that checkpoint, and its rows end equal to an uninterrupted run's.
-        Rows at `after_step` itself are kept. Buffered rows at or before it are written first, in
-        the same transaction."""
-        self._check_running()
-        after = _as_step(after_step)
-        with self._lock:
-            self._buffer = [row for row in self._buffer if row["step"] <= after]
-        deleted = []
-        self._flush(heartbeat=False, then=lambda conn: deleted.append(conn.execute(
-            delete(METRICS).where(METRICS.c.run_id == self.id, METRICS.c.step > after)).rowcount))
-        return int(deleted[0])
-
-    def _beat_only(self) -> bool:
-        """The background heartbeat: renew heartbeat_at while the row is still this process's
-        running run; False once it is not (ended, or resumed by another process)."""
-        with self.store._write() as conn:
-            result = conn.execute(update(RUNS).where(
-                RUNS.c.id == self.id, RUNS.c.status == "running",
-                or_(RUNS.c.pid.is_(None), RUNS.c.pid == self._pid),
-                or_(RUNS.c.host.is_(None), RUNS.c.host == socket.gethostname()),
-            ).values(heartbeat_at=_now()))
-        return result.rowcount == 1
-
-    def _stop_heartbeat(self) -> None:
-        self._beating.set()
-
-    # ---- what the run produced and used ---------------------------------------------------
-
-    def set_checkpoint(self, path) -> None:
-        def write():
-            with self.store._write() as conn:
-                conn.execute(update(RUNS).where(RUNS.c.id == self.id)
-                             .values(checkpoint_path=str(Path(path).expanduser().resolve())))
-
-        _retrying(write)
-
-    def add_artifact(self, kind: str, path) -> int:
-        if not kind or not isinstance(kind, str):
-            raise ValueError(f"artifact kind must be a non-empty string, got {kind!r}")
-        def write():
-            with self.store._write() as conn:
-                return int(conn.execute(insert(ARTIFACTS).values(
-                    run_id=self.id, kind=kind, path=str(Path(path).expanduser().resolve()),
-                    created_at=_now())).inserted_primary_key[0])
-
-        return _retrying(write)
-
-    def use_dataset(self, dataset_id: int) -> None:
-        """Record that this run reads the dataset (once, however often it is called)."""
-        dataset_id = int(dataset_id)
-        with self.store._write() as conn:
-            if conn.execute(select(DATASETS.c.id).where(DATASETS.c.id == dataset_id)).first() is None:
-                raise BadInput(f"no dataset with id {dataset_id} in {self.store.display_url}")
-            _insert_once(conn, RUN_DATASETS, [{"run_id": self.id, "dataset_id": dataset_id}],
-                         select(RUN_DATASETS).where(RUN_DATASETS.c.run_id == self.id), ("run_id", "dataset_id"))
-            _store_key(conn, self.id)
-
-    def update_config(self, values: Mapping) -> None:
-        """Merge these keys into the run's stored config."""
-        values = normalize_config(values)
-        with self.store._write() as conn:
-            stored = conn.execute(select(RUNS.c.config).where(RUNS.c.id == self.id)
-                                  .with_for_update()).scalar_one()
-            merged = {**(stored or {}), **values}
-            conn.execute(update(RUNS).where(RUNS.c.id == self.id).values(config=merged))
-            _store_key(conn, self.id)
-        self._config = merged
-
-    # ---- the end --------------------------------------------------------------------------
-
-    def finish(self, status: str = "completed", error: Optional[str] = None) -> None:
-        """Flush metrics and record the final status (completed, failed or interrupted)."""
-        if status not in FINAL_STATUSES:
-            raise unknown("final run status", status, FINAL_STATUSES)
-        self._check_running()
-        now = _now()
-        self._flush(heartbeat=False, then=lambda conn: conn.execute(
-            update(RUNS).where(RUNS.c.id == self.id).values(
-                status=status, error=error, ended_at=now, heartbeat_at=now)))
-        self.status = status
-        self._stop_heartbeat()
-        _UNFINISHED.pop(id(self), None)
-
-    def __enter__(self) -> "ActiveRun":
-        return self
-
-    def __exit__(self, exc_type, exc, _tb) -> bool:
-        if self.status != "running":  # finished explicitly inside the block
-            return False
-        if exc_type is None:
-            self.finish("completed")
-            return False
-        if issubclass(exc_type, Exception):
-            status, error = "failed", f"{exc_type.__name__}: {exc}"
-        else:  # KeyboardInterrupt, SystemExit
-            status, error = "interrupted", exc_type.__name__
-        try:
-            self.finish(status, error)
-        except Exception as store_error:  # never hide the run's own exception behind ours
-            exc.add_note(f"tarp could not record run {self.id} as {status}: {store_error}")
-        return False
-
-    def _check_running(self):
-        if self.status != "running":
-            raise RuntimeError(f"run {self.id} already ended as {self.status}")
-
-
-def _beat(ref, stop: threading.Event, every_s: float) -> None:
-    """Body of a run's heartbeat thread: beat every `every_s` until `stop`, the run's end, or the
-    handle's garbage collection. Errors (a store briefly unreachable) are retried at the next beat."""
-    pid = os.getpid()
-    while not stop.wait(every_s):
-        run = ref()
-        if run is None or run.status != "running" or os.getpid() != pid:
-            return
-        try:
-            if not run._beat_only():
-                return
-        except Exception:  # noqa: BLE001 - a missed beat is retried; the run itself reports errors
-            pass
-        del run
-
-
-# Runs started in this process and not yet finished. If the interpreter exits with some
-# (a script that never called finish), they are flushed and recorded as interrupted rather
-# than left "running" for ever. (A killed process cannot do this: its heartbeat stops.)
-_UNFINISHED: Dict[int, ActiveRun] = {}
-
-
-@atexit.register
-def _finish_abandoned_runs() -> None:
-    _EXITING.set()
-    for run in list(_UNFINISHED.values()):
-        if run._pid != os.getpid() or run.status != "running":
-            continue  # inherited through fork: the parent owns it
-        try:
-            run.finish("interrupted", error="the process exited before the run ended")
-        except Exception:  # noqa: BLE001 - the store may be gone at exit; nothing else to do
-            pass
-
-
-# ---- value checks and helpers ------------------------------------------------------------------
-
-def _store_key(conn, run_id) -> None:
-    """Set a run's key (tarp_core.store.keys) from its row, its datasets (whenever either changes) and
-    the key of the encoder run its config names."""
-    row = conn.execute(select(RUNS).where(RUNS.c.id == int(run_id))).one()
-    dataset_ids = conn.execute(select(RUN_DATASETS.c.dataset_id)
-                               .where(RUN_DATASETS.c.run_id == int(run_id))).scalars().all()
-    identities, encoder_key = _key_inputs(conn, row.kind, row.config, dataset_ids)
-    key = run_key(row.kind, row.method, row.suite, row.task, row.seed, row.config, identities, encoder_key)
-    conn.execute(update(RUNS).where(RUNS.c.id == int(run_id)).values(key=key))
-
-
-def _key_inputs(conn, kind: str, config, dataset_ids) -> Tuple[List[str], Optional[str]]:
-    """What a run's datasets and its encoder run stand as in its key (tarp_core.store.keys): each dataset's
-    data_identity (its collect run's key, else its checksum), and the key of the run config names."""
-    collection = RUNS.alias("collection")
-    data = conn.execute(select(DATASETS.c.checksum, collection.c.key)
-                        .select_from(DATASETS.outerjoin(collection, collection.c.id == DATASETS.c.collect_run_id))
-                        .where(DATASETS.c.id.in_([int(i) for i in dataset_ids]))).all() if dataset_ids else []
-    named = encoder_run(kind, config)
-    encoder_key = None if named is None else conn.execute(select(RUNS.c.key).where(RUNS.c.id == named)).scalar()
-    return [data_identity(checksum, collect_key) for checksum, collect_key in data], encoder_key
-
-
-def _conflict_insert(conn, table):
-    """INSERT ... ON CONFLICT for this connection's database (SQLite, PostgreSQL), else None."""
-    name = conn.dialect.name
-    if name == "postgresql":
-        from sqlalchemy.dialects.postgresql import insert as dialect_insert
-    elif name == "sqlite":
-        from sqlalchemy.dialects.sqlite import insert as dialect_insert
-    else:
-        return None
-    return dialect_insert(table)
-
-
-def _aware(moment: datetime) -> datetime:
-    """A stored timestamp as an aware UTC datetime (SQLite gives them back naive)."""
-    return moment if moment.tzinfo is not None else moment.replace(tzinfo=timezone.utc)
-
-
-def _insert_once(conn, table, rows, existing_query, key_columns) -> None:
-    """Insert the rows whose primary key is not there yet. With ON CONFLICT DO NOTHING where the
-    database has it, so that two processes adding the same row at once both succeed (PostgreSQL's
-    read committed transactions would otherwise let both see it missing and one fail)."""
-    if not rows:
-        return
-    statement = _conflict_insert(conn, table)
-    if statement is not None:
-        conn.execute(statement.on_conflict_do_nothing(), rows)
-        return
-    have = {tuple(getattr(r, c) for c in key_columns) for r in conn.execute(existing_query)}
-    rows = [row for row in rows if tuple(row[c] for c in key_columns) not in have]
-    if rows:
-        conn.execute(insert(table), rows)
-
-def _as_step(step) -> int:
-    if isinstance(step, (bool, np.bool_)):
-        raise ValueError(f"metric step must be an integer, got {step!r}")
-    try:
-        as_int = int(step)
-    except (TypeError, ValueError):
-        raise ValueError(f"metric step must be an integer, got {step!r}") from None
-    if as_int != step:
-        raise ValueError(f"metric step must be an integer, got {step!r}")
-    return as_int
-
-
-def _as_key(key) -> str:
-    if not isinstance(key, str) or not key or len(key) > MAX_KEY_LENGTH:
-        raise ValueError(f"metric key must be a non-empty string of at most {MAX_KEY_LENGTH} "
-                         f"characters, got {key!r}")
-    return key
-
-
-def _as_value(key, value) -> float:
-    try:
-        number = float(value)  # numbers, numpy scalars, 0-d arrays and tensors
-    except (TypeError, ValueError):
-        raise ValueError(f"metric {key!r} must be a number, got {value!r}") from None
-    if not math.isfinite(number):
-        raise ValueError(f"metric {key!r} is {number}; only finite values are stored")
-    return number
-
-
-def _json_default(value):
-    if isinstance(value, PurePath):
-        return str(value)
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    if isinstance(value, (set, frozenset)):
-        return sorted(value)
-    raise TypeError(f"config value {value!r} of type {type(value).__name__} is not JSON-serialisable")
-
-
-def normalize_config(config: Mapping) -> dict:
-    """The config as it will read back from the database (JSON types, finite numbers)."""
-    if not isinstance(config, Mapping):
-        raise TypeError(f"config must be a mapping, got {type(config).__name__}")
-    try:
-        text = json.dumps(dict(config), default=_json_default, allow_nan=False)
-    except ValueError as err:
-        raise ValueError(f"config holds a non-finite number: {err}") from None
-    return json.loads(text)
-
-
-def _dataset_path(path) -> str:
-    return str(Path(path).expanduser().resolve())
-
-
-@lru_cache(maxsize=1)
-def code_version() -> str:
-    """tarp's version plus the git commit it runs from, when it runs from a git checkout."""
-    import subprocess
-
-    import tarp_core
-
-    version = tarp_core.__version__
-    root = Path(tarp_core.__file__).resolve().parents[1]
-    if not (root / ".git").exists():
-        return version
-    try:
-        sha = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"], check=True,
-                             capture_output=True, text=True, timeout=5).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "diff", "--quiet", "HEAD", "--"],
-                               capture_output=True, timeout=5).returncode == 1
-    except (OSError, subprocess.SubprocessError):
-        return version
-    if not re.fullmatch(r"[0-9a-f]{4,40}", sha):
-        return version
-    return f"{version}+g{sha}{'.dirty' if dirty else ''}"
