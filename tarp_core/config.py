@@ -68,6 +68,7 @@ SAC_SIZE = {
 
 # What SAC transfers add to SAC_COMMON (state-based experts have no encoder to augment).
 SAC_TRANSFER = {
+    "sac.encoder_tau": 0.05,  # soft-update rate of a trained encoder's target copy (SAC-AE, DrQ; the paper's code)
     "sac.augment": "shift",   # an encoder trained by RL sees random shifts (DrQ, pad 4 px); none: off.
                               # Frozen encoders and the oracle see none (tarp_core.runs.transfer).
 }
@@ -136,7 +137,7 @@ RANGES = {
                      "max_grad_norm", "clip", "min_sigma", "max_sigma", "target_entropy_scale"), _POSITIVE),
     **dict.fromkeys(("initial_steps", "seed", "checkpoint_every", "shift", "temporal_shift", "alpha",
                      "entropy_coef", "value_coef", "reward_weight", "weight"), _NON_NEGATIVE),
-    **dict.fromkeys(("gamma", "tau", "target_tau", "gae_lambda", "demo_fraction"), _UNIT),
+    **dict.fromkeys(("gamma", "tau", "encoder_tau", "target_tau", "gae_lambda", "demo_fraction"), _UNIT),
     "shift_probability": (0, 1, True),
 }
 

@@ -33,3 +33,22 @@ def test_every_completed_run_of_a_study_store_keeps_its_key(path):
 
 def test_the_study_stores_are_here():
     assert {"walker-study.db", "walker-study-v2.db"} <= {p.name for p in STUDIES}
+
+
+def test_an_entry_recorded_at_its_legacy_value_keeps_the_key_and_another_value_makes_a_new_one():
+    """sac.encoder_tau was fixed in code (0.05) before transfers recorded it: a transfer recording 0.05 has
+    the key of one that recorded nothing; one at 0.1 (now overridable) has a key of its own."""
+    from tarp_core.config import sac_config
+    from tarp_core.errors import BadInput
+    from tarp_core.store.keys import with_legacy_values
+
+    config = sac_config("dmc")
+    assert config["sac.encoder_tau"] == 0.05
+    before = {k: v for k, v in config.items() if k != "sac.encoder_tau"}
+    key = lambda c: run_key("transfer", None, "dmc", "run", 0, c)  # noqa: E731
+    assert key(config) == key(before)
+    assert key(sac_config("dmc", overrides={"sac.encoder_tau": 0.1})) != key(before)
+    with pytest.raises(BadInput, match="encoder_tau"):
+        sac_config("dmc", overrides={"sac.encoder_tau": 2.0})
+    assert with_legacy_values("transfer", before)["sac.encoder_tau"] == 0.05  # a resumed old run's value
+    assert with_legacy_values("transfer", {"sac.encoder_tau": 0.1})["sac.encoder_tau"] == 0.1

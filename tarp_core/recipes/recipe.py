@@ -12,14 +12,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Mapping, Optional, Tuple
 
+from tarp_core.encoder_sources import BASELINES, ORACLE, POLICY_TRANSFER, SCRATCH, finetunes, is_frozen, trains_encoder
 from tarp_core.errors import BadInput, unknown
 
 RECIPES_DIR = Path(__file__).resolve().parent
 SCALES_FILE = RECIPES_DIR / "scales.toml"
 ABOUT = "about"  # a scale's line for --help in scales.toml, not a budget
 STAGES = ("expert", "collect", "pretrain", "transfer", "probe", "saliency")  # the order jobs run in
-SCRATCH = "scratch"  # a randomly initialised encoder
-BASELINES = (SCRATCH, "oracle", "policy-transfer")
 # Encoders from outside tarp (tarp_core.external_encoders' FILE_PREFIX, PLUGIN_PREFIX; not imported here:
 # it imports torch, and reading a recipe does not need it): file:PATH under the root, plugin:NAME
 EXTERNAL = ("file:", "plugin:")
@@ -337,16 +336,14 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, jobs, distractors, lev
     protocols = _feature_protocols(recipe, entry)
     for finetune in entry.get("finetune", [False]):
         for source, pretrain_job in sources:
-            if finetune and source in ("oracle", "policy-transfer"):
+            if finetune and source in (ORACLE, POLICY_TRANSFER):
                 continue  # nothing to finetune / always finetuned
-            trains_encoder = finetune or source in (SCRATCH, "policy-transfer")
-            seeds = budget["trained_encoder_seeds"] if trains_encoder else budget["seeds"]
-            frozen = not trains_encoder and source != "oracle"
-            for features in protocols if frozen else [None]:
+            seeds = budget["trained_encoder_seeds"] if trains_encoder(source, finetune) else budget["seeds"]
+            for features in protocols if is_frozen(source, finetune) else [None]:
                 for task in tasks:
                     for seed in (int(s) for s in seeds):
                         tags = dict(pretrain_job.tags) if pretrain_job is not None else dict(level_tags)
-                        tags.update(finetune="finetuned" if finetune or source == "policy-transfer" else "frozen",
+                        tags.update(finetune="finetuned" if finetunes(source, finetune) else "frozen",
                                     algo=algo)
                         if features is not None:
                             tags["features"] = features
@@ -355,7 +352,7 @@ def _transfer_jobs(recipe, suite, budget, data, encoders, jobs, distractors, lev
                                                    "finetuned" if finetune else "", "sqil" if algo == "sqil" else "",
                                                    task, f"seed {seed}") if w)
                         needs = {"encoder": (pretrain_job.key,)} if pretrain_job is not None else {}
-                        if source.startswith(EXTERNAL) and frozen and features != "raw":
+                        if source.startswith(EXTERNAL) and is_frozen(source, finetune) and features != "raw":
                             needs["features_data"] = _features_data(recipe, entry, data)
                         if demos is not None:
                             needs["demos"] = tuple(demos["keys"])

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Dict, List, Optional
 
+from tarp_core.encoder_sources import trains_encoder
 from tarp_core.errors import BadInput, unknown
 from tarp_core.executors.jobs import JobResult, run_jobs
 from tarp_core.executors.local import make_executor
@@ -219,7 +220,7 @@ def _seeds_that_fit(job: Job, workers: int) -> int:
     default 100,000 transitions of 64x64x9), so five scratch seeds in one process would not fit in 24 GiB.
     Frozen encoders and the oracle replay small vectors: no limit."""
     p = job.params
-    if job.stage != "transfer" or not (p.get("finetune") or p.get("source") in ("scratch", "policy-transfer")):
+    if job.stage != "transfer" or not trains_encoder(p.get("source"), p.get("finetune")):
         return 1 << 30
     from tarp_core.config import SAC_COMMON
     from tarp_core.envs import get_suite

@@ -14,6 +14,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from tarp_core.encoder_sources import POLICY_TRANSFER, policy_transfer_of
 from tarp_core.recipes.recipe import DEFAULT_DISTRACTORS
 
 
@@ -68,7 +69,7 @@ def transfer_spec(jobs, inputs, context):
     source = external_under_root(p["source"], context)
     if "encoder" in jobs[0].needs:
         run_id = inputs["encoder"][0]
-        source = f"policy-transfer:{run_id}" if source == "policy-transfer" else str(run_id)
+        source = policy_transfer_of(run_id) if source == POLICY_TRANSFER else str(run_id)
     return transfer.TransferSpec(p["suite"], source, task=p["task"], seeds=tuple(j.params["seed"] for j in jobs),
                                  algo=None if p["algo"] == "sac" else p["algo"], size=p["size"],
                                  finetune=p["finetune"], distractors=p.get("distractors", DEFAULT_DISTRACTORS),

@@ -11,14 +11,10 @@ and the actor's weights; only the critics start from scratch.
 
 from typing import Dict, Optional, Tuple
 
+from tarp_core.encoder_sources import POLICY_TRANSFER as NAME, named_policy_run
 from tarp_core.errors import BadInput
 
-NAME = "policy-transfer"
 POLICY_METHOD = "policy-bc"
-
-
-def is_policy_transfer(source: str) -> bool:
-    return source == NAME or source.startswith(NAME + ":")
 
 
 def _head_fits(policy_config: Dict, config: Dict) -> bool:
@@ -27,7 +23,7 @@ def _head_fits(policy_config: Dict, config: Dict) -> bool:
 
 
 def _explicit_run(source: str) -> Optional[int]:
-    text = source[len(NAME) + 1:] if source.startswith(NAME + ":") else ""
+    text = named_policy_run(source)
     if not text:
         return None
     if not text.isdigit():

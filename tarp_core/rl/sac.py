@@ -47,7 +47,7 @@ class SAC(nn.Module):
         self.members, self.action_dim = members, action_dim
         self.gamma = float(config["sac.gamma"])
         self.tau = float(config["sac.tau"])
-        self.encoder_tau = float(config.get("sac.encoder_tau", 0.05))
+        self.encoder_tau = config.get("sac.encoder_tau")  # transfers' (config.SAC_TRANSFER); experts train no encoder
         self.actor_interval = int(config["sac.actor_update_interval"])
         self.target_interval = int(config["sac.target_update_interval"])
         self.target_entropy = -float(config["sac.target_entropy_scale"]) * action_dim
@@ -248,7 +248,7 @@ class SAC(nn.Module):
             with torch.no_grad():
                 torch._foreach_lerp_(list(self.critic_target.parameters()), list(self.critic.parameters()), self.tau)
                 for target, online in zip(self.encoder_targets, self.encoders):
-                    torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), self.encoder_tau)
+                    torch._foreach_lerp_(list(target.parameters()), list(online.parameters()), float(self.encoder_tau))
         self.updates += 1
         return metrics
 

@@ -36,6 +36,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 import torch
 
+from tarp_core.data.datasets import episode_seed
 from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity
 from tarp_core.encoders import atomic_save, load_weights
 from tarp_core.errors import BadInput
@@ -46,7 +47,6 @@ from tarp_core.rl.member_envs import lockstep_episodes
 from tarp_core.rl.replay import FeatureReplay, FrameReplay, cat_members
 from tarp_core.rl.sac import SAC
 
-BASELINES = ("scratch", "oracle", "policy-transfer")
 AUGMENT_PAD = 4  # config "sac.augment" = "shift": DrQ's 4 px (the paper's code crops 64 of 70 px, +-3)
 RESUME_FILE, AGENT_FILE = "resume.pt", "agent.pt"
 FORMAT = 1
@@ -64,11 +64,6 @@ class Representation:
     actor: Optional[Dict] = None   # policy-transfer: the pretrained SAC actor's weights
     scratch: bool = False          # the encoder is drawn at random per seed
     env_options: Dict = field(default_factory=dict)  # make's image_size, frame_stack, action_repeat for it
-
-
-def episode_seed(seed: int, episode: int) -> int:
-    """The reset seed of a training episode: a function of the run's seed and the episode's index."""
-    return int(np.random.SeedSequence([int(seed), int(episode)]).generate_state(1)[0])
 
 
 def encoder_seed(seed: int) -> int:

@@ -32,13 +32,6 @@ ENCODE_BATCH = 256
 WAYS_OUT = "name its pretraining frames with --features-data PATH, or take the features as they are with --features raw"
 
 
-def is_frozen(encoder: str, finetune: bool) -> bool:
-    """Whether a transfer from `encoder` keeps it frozen (the only transfers with a features protocol)."""
-    from tarp_core.rl.policy_transfer import is_policy_transfer
-
-    return not finetune and str(encoder) not in ("scratch", "oracle") and not is_policy_transfer(str(encoder))
-
-
 def features_config(protocol: Optional[str], data: Sequence[str], frozen: bool) -> Dict:
     """The config entries of the protocol (see the module docstring); `protocol` None: the default.
     `data`: the files or folders of --features-data (recorded as absolute paths of files)."""

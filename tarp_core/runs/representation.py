@@ -30,6 +30,7 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
     The env the agent sees (`env_options`) is the suite's, with the config's `env.*` keys
     (`--set env.image_size=32`, as the data was collected); an encoder is checked against it.
     """
+    from tarp_core.encoder_sources import is_policy_transfer
     from tarp_core.encoders import load_encoder
     from tarp_core.envs import get_suite
     from tarp_core.external_encoders import is_external
@@ -41,7 +42,7 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
     asked = requested_env_options(config)
     options = {"image_size": s.image_size, "frame_stack": s.frame_stack, "action_repeat": s.action_repeat, **asked}
     expect = {"image_size": options["image_size"], "channels": s.channels, "frame_stack": options["frame_stack"]}
-    if policy_transfer.is_policy_transfer(source):
+    if is_policy_transfer(source):
         if store is None or config is None:
             raise BadInput("policy-transfer needs the experiment store and the SAC config")
         run_id = policy_transfer.policy_run(source, suite, config, store)

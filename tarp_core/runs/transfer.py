@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Tuple
 
+from tarp_core.encoder_sources import finetunes, is_policy_transfer, trains_encoder
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.runs.spec import ComputeOptions, Outcome, finished_run, spec_key
@@ -78,7 +79,8 @@ def learner_config(spec: TransferSpec) -> Dict:
     from tarp_core.config import ppo_config, sac_config, sqil_config
     from tarp_core.envs import env_options
     from tarp_core.external_encoders import identity
-    from tarp_core.runs.features import features_config, is_frozen
+    from tarp_core.encoder_sources import is_frozen
+    from tarp_core.runs.features import features_config
 
     make = {"ppo": ppo_config, "sac": sac_config, "sqil": sqil_config}[learner(spec)]
     _, hyperparameters = env_options(spec.overrides)  # refuses an unknown env.* key or a bad value
@@ -87,7 +89,8 @@ def learner_config(spec: TransferSpec) -> Dict:
                                is_frozen(spec.encoder, spec.finetune))
     config = make(spec.suite, spec.size, hyperparameters)
     config.update(identity(spec.encoder))  # an external encoder's checksum (a plug-in's version): in the key
-    if "sac.augment" in config and not trains_encoder(spec):  # frozen features, the oracle's state: no frames
+    if "sac.augment" in config and not trains_encoder(spec.encoder, spec.finetune):  # frozen features, the
+        # oracle's state: no frames
         if hyperparameters.get("sac.augment", "none") != "none":
             raise BadInput(f"sac.augment={hyperparameters['sac.augment']} shifts the frames of an encoder trained "
                            f"by RL (scratch, --finetune, policy-transfer); {spec.encoder} trains none")
@@ -95,20 +98,10 @@ def learner_config(spec: TransferSpec) -> Dict:
     return {**config, **env, **features}
 
 
-def trains_encoder(spec: TransferSpec) -> bool:
-    """Whether the transfer trains an encoder by RL (scratch, --finetune, policy-transfer)."""
-    from tarp_core.runs.features import is_frozen
-
-    return str(spec.encoder) != "oracle" and not is_frozen(spec.encoder, spec.finetune)
-
-
 def recorded_config(spec: TransferSpec, config: Dict) -> Dict:
     """`config` plus what the learner records beside it (the keys tarp_core.store.keys does not derive)."""
-    from tarp_core.rl.policy_transfer import is_policy_transfer
-
-    algo = learner(spec)
-    finetune = bool(spec.finetune) or (algo != "ppo" and is_policy_transfer(spec.encoder))
-    return dict(config, encoder=str(spec.encoder), finetune=finetune, distractors=spec.distractors, algo=algo)
+    return dict(config, encoder=str(spec.encoder), finetune=finetunes(spec.encoder, spec.finetune),
+                distractors=spec.distractors, algo=learner(spec))
 
 
 def demo_files(spec: TransferSpec, store, task: str) -> List[str]:
@@ -167,7 +160,6 @@ def check(spec: TransferSpec, store) -> Checked:
     used rather than resolved again."""
     from tarp_core.envs import get_suite
     from tarp_core.envs.distractors import DistractorSpec
-    from tarp_core.rl.policy_transfer import is_policy_transfer
     from tarp_core.runs.features import statistics_files
     from tarp_core.runs.representation import resolve_representation
 
@@ -206,7 +198,6 @@ def run(spec: TransferSpec, store, progress: ProgressFn = no_progress,
 
 
 def _run(spec, store, progress, checked: Checked) -> List[Outcome]:
-    from tarp_core.rl.policy_transfer import is_policy_transfer
     from tarp_core.store import RESUMABLE_STATUSES
 
     task, config, demos, rep = checked.task, checked.config, checked.demos, checked.representation

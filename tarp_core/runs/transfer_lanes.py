@@ -81,7 +81,7 @@ def run_in_lanes(spec, store, lanes: int, progress: ProgressFn = no_progress, ch
     """transfer.run(spec) with its seeds split over `lanes` processes (1: in this process); one Outcome per seed,
     in seed order. `checked` is transfer.check(spec, store), done here when not given: bad input is refused
     before any lane starts."""
-    from tarp_core.rl.policy_transfer import is_policy_transfer
+    from tarp_core.encoder_sources import is_policy_transfer
     from tarp_core.runs import transfer
 
     checked = checked or transfer.check(spec, store)

@@ -18,6 +18,7 @@ import dataclasses
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
+from tarp_core.encoder_sources import finetunes, is_policy_transfer, policy_transfer_of
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 
@@ -78,7 +79,7 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     observation = "state" if rep.kind == "oracle" else "pixels"
     episode_steps = config.get("episode_steps")
     repeat = rep.env_options["action_repeat"]
-    config = dict(config, encoder=str(source), finetune=bool(finetune) or rep.actor is not None,
+    config = dict(config, encoder=str(source), finetune=finetunes(source, finetune),
                   distractors=distractors, representation=rep.kind, action_repeat=repeat, algo="sac")
     config.update(imitation.config if imitation is not None else {})  # algo "sqil", its demos
     config.update(describe_device(torch_device), threads=torch.get_num_threads(), seed_batch=len(seeds))
@@ -162,7 +163,6 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
     from tarp_core.devices import describe_device, resolve_device
     from tarp_core.envs import get_suite
     from tarp_core.envs.members import make_transfer_env
-    from tarp_core.rl.policy_transfer import is_policy_transfer
     from tarp_core.rl.ppo_transfer import KINDS, PPOTransfer
     from tarp_core.rl.transfer import Representation
     from tarp_core.runs.features import standardise
@@ -241,6 +241,7 @@ def plan_resume(run_ids: Sequence[int], store, checkpoint_root: Path) -> List[Re
     from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity
     from tarp_core.devices import RUNTIME_KEYS
     from tarp_core.rl.transfer import RESUME_FILE, load_resume_state
+    from tarp_core.store.keys import with_legacy_values
 
     groups: Dict[tuple, Dict[int, int]] = {}
     plans = {}
@@ -260,15 +261,16 @@ def plan_resume(run_ids: Sequence[int], store, checkpoint_root: Path) -> List[Re
             check_identity(state.get(IDENTITY_KEY), identity(store, run.id, config), path)
             step = int(state["env_steps"])
         source = str(config["encoder"])
-        if source.startswith("policy-transfer") and run.parent_id is not None:
-            source = f"policy-transfer:{run.parent_id}"
+        if is_policy_transfer(source) and run.parent_id is not None:
+            source = policy_transfer_of(run.parent_id)
         elif run.parent_id is not None and not Path(source).exists():
             source = str(run.parent_id)
         shared = {k: v for k, v in config.items() if k not in RUNTIME_KEYS}
         size = max(1, int(config.get("seed_batch") or 1))
         key = (run.suite, run.task, source, json.dumps(shared, sort_keys=True, default=str), step, size)
         groups.setdefault(key, {})[int(run.seed)] = run.id
-        plans[key] = (run.suite, run.task, source, config)
+        plans[key] = (run.suite, run.task, source, with_legacy_values("transfer", config))  # a run from before
+        # an entry existed continues at the value it had
     batches = []
     for key, runs in groups.items():
         suite, task, source, config = plans[key]
@@ -287,7 +289,8 @@ def resume_batch(batch: ResumeBatch, store, progress: ProgressFn = no_progress, 
         from tarp_core.rl.sqil import SQILDemos
 
         imitation = SQILDemos(batch.config["demos"], batch.config)
-    finetune = bool(batch.config.get("finetune")) and not batch.source.startswith("policy-transfer")
+    finetune = bool(batch.config.get("finetune")) and not is_policy_transfer(batch.source)  # its recorded
+    # finetune is policy-transfer's own (encoder_sources.finetunes); the representation takes the one asked
     return train_seeds(batch.suite, batch.task, batch.source, batch.config, sorted(batch.runs), finetune=finetune,
                        distractors=batch.config.get("distractors", "images"), store=store, progress=progress,
                        checkpoint_root=checkpoint_root, imitation=imitation, device=device,

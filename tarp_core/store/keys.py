@@ -53,14 +53,21 @@ DERIVED_KEYS = {
 # value finds them done). A run that records another value has a key of its own.
 LEGACY_VALUES = {
     "transfer": {"features": "raw",      # frozen features as the encoder gives them (before tarp_core.runs.features)
-                 "sac.augment": "none"},  # no random shift (before trained encoders had one)
+                 "sac.augment": "none",  # no random shift (before trained encoders had one)
+                 "sac.encoder_tau": 0.05},  # the encoder target's rate, fixed in code before it was recorded
     # the objectives before they followed the paper (issue 33): one encoder for tarp-cql's policy and
     # critics, LayerNorm-ended bisim heads, the paper code's dual step on beta, teacher-forced prediction
     "pretrain": {"cql.critic_encoder": "shared", "bisim.head_norm": True, "pred.beta_update": "beta",
                  "vae.beta_update": "beta", "pred.rollout": "teacher-forced", "pred.context": 1,
                  "pred.skips": "latent"},
 }
-METHOD_IN_KEY = ("collect", "expert", "pretrain")  # the policy, the expert recipe, the objective
+METHOD_IN_KEY = ("collect", "expert", "pretrain")
+
+
+def with_legacy_values(kind: str, config: Mapping) -> dict:
+    """A recorded config with the entries added since at the value the run had (LEGACY_VALUES): what a run
+    recorded before an entry existed computes, e.g. when it is resumed by today's code."""
+    return {**LEGACY_VALUES.get(kind, {}), **dict(config or {})}  # the policy, the expert recipe, the objective
 READS_ENCODER = ("transfer", "probe")  # the kinds whose config["encoder"] may name a run (saliency is a probe)
 _POLICY_PREFIX = "policy-transfer:"
 
