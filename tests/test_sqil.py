@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 import torch
 
+from tarp_core.config import sqil_config
 from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import save_encoder
 from tarp_core.envs import make
@@ -136,7 +137,7 @@ def test_batches_are_half_demos_with_reward_one(demo_store):
 
     _, store, path = demo_store
     with pytest.raises(BadInput, match="holds dmc task run, but SQIL's target is dmc task walk"):
-        SQILDemos(path).prepare(store, "dmc", "walk", DMC_ENV, channels=3)
+        SQILDemos(path, sqil_config("dmc")).prepare(store, "dmc", "walk", DMC_ENV, channels=3)
     with pytest.raises(BadInput, match="demo_fraction"):
         SQILDemos(path, {"sqil.demo_fraction": 1.0})
     demos = SQILDemos(path, {"sqil.demo_fraction": 0.5})

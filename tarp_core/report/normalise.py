@@ -52,11 +52,6 @@ class Reference:
         return {"by": self.by, "value": self.value, "source": self.source, "run_id": self.run_id}
 
 
-def best_returns(groups: List[CurveGroup]) -> Dict[Tuple[str, str], float]:
-    """(suite, task) -> the highest value of any curve on that task."""
-    return {key: ref.value for key, ref in best_references(groups).items()}
-
-
 def best_references(groups: List[CurveGroup]) -> Dict[Tuple[str, str], Reference]:
     """(suite, task) -> the highest value any curve reached on that task, and the run that reached it."""
     best: Dict[Tuple[str, str], Tuple[float, int]] = {}
@@ -127,12 +122,6 @@ def normalise(groups: List[CurveGroup], refs: Dict[Tuple[str, str], Reference]) 
         out.append(CurveGroup(g.suite, g.task, g.label, g.method, g.finetune, curves, g.statuses.copy(),
                               g.excluded.copy(), list(g.no_data), algo=g.algo))
     return out
-
-
-def normalise_by_best(groups: List[CurveGroup]) -> Tuple[List[CurveGroup], Dict[Tuple[str, str], float]]:
-    """`normalise` by the best run on each task. Returns (groups, {(suite, task): best})."""
-    refs = best_references(groups)
-    return normalise(groups, refs), {key: ref.value for key, ref in refs.items()}
 
 
 def reference_kind(refs) -> str:

@@ -115,10 +115,6 @@ def describe_status_counts(counts: Counter) -> str:
 
 # --- human-readable cells ---
 
-def _fmt(x: Optional[float]) -> str:
-    return "-" if x is None else f"{x:.1f}"
-
-
 def fmt_ci(mean, lo, hi, digits: int = 1) -> str:
     if mean is None:
         return "-"

@@ -14,12 +14,11 @@ own replay does.
 """
 
 import os
-from typing import Dict, Optional, Sequence, Union
+from typing import Dict, Sequence, Union
 
 import numpy as np
 import torch
 
-from tarp_core.config import SQIL_COMMON
 from tarp_core.errors import BadInput
 from tarp_core.rl.replay import FeatureReplay
 
@@ -82,12 +81,12 @@ class SQILDemos:
     (the demo buffer in the agent's representation) and sample.
     """
 
-    def __init__(self, demos: Union[str, os.PathLike, Sequence], config: Optional[Dict] = None):
+    def __init__(self, demos: Union[str, os.PathLike, Sequence], config: Dict):  # config: sqil_config(...)
         paths = [demos] if isinstance(demos, (str, os.PathLike)) else list(demos)
         self.paths = [os.path.abspath(str(p)) for p in paths]
         if not self.paths:
             raise BadInput("SQIL needs a demonstration dataset")
-        self.fraction = float({**SQIL_COMMON, **(config or {})}["sqil.demo_fraction"])
+        self.fraction = float(config["sqil.demo_fraction"])  # config.sqil_config declares its default
         if not 0.0 < self.fraction < 1.0:
             raise BadInput(f"sqil.demo_fraction must be between 0 and 1 (exclusive), got {self.fraction}")
         self.data, self.buffer, self.dataset_ids, self.config = None, None, (), {}
@@ -154,8 +153,3 @@ class SQILDemos:
         own = list(replay.sample(batch_size - demo_n, rng))
         own[2] = torch.zeros_like(own[2])
         return tuple(torch.cat([d, o], dim=1) for d, o in zip(demo, own))
-
-
-def sqil_demos(demos, config: Dict) -> SQILDemos:
-    """The demonstrations of a SQIL transfer with this config (sqil.demo_fraction)."""
-    return SQILDemos(demos, {**SQIL_COMMON, **config})

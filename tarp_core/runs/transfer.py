@@ -261,9 +261,9 @@ def _train(spec, task, algo, config, demos, seeds, store, progress, checkpoints,
                           checkpoint_root=checkpoints, device=spec.device) for seed in seeds]
     imitation = None
     if algo == "sqil":
-        from tarp_core.rl.sqil import sqil_demos
+        from tarp_core.rl.sqil import SQILDemos
 
-        imitation = sqil_demos(demos, config)
+        imitation = SQILDemos(demos, config)
     return train_seeds(spec.suite, task, spec.encoder, config, seeds, finetune=spec.finetune,
                        distractors=spec.distractors, store=store, progress=progress, checkpoint_root=checkpoints,
                        imitation=imitation, device=spec.device, representation=rep)
