@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from tarp_core.config import expert_config
+from tarp_core.config import expert_config, sac_config
 from tarp_core.rl.sac import SAC
 
 
@@ -43,7 +43,8 @@ def test_encoder_is_trained_by_the_critic_only_when_asked(train_encoder):
     from tarp_core.nets import ConvEncoder
 
     encoder = ConvEncoder()
-    sac = SAC(encoder.latent, 6, expert_config({"sac.hidden": 32}), encoder=encoder, train_encoder=train_encoder)
+    sac = SAC(encoder.latent, 6, sac_config("dmc", overrides={"sac.hidden": 32}), encoder=encoder,
+              train_encoder=train_encoder)
     weights = [p.clone() for p in encoder.parameters()]
     obs = torch.randint(0, 255, (1, 4, 9, 64, 64), dtype=torch.uint8)
     sac.update(obs, torch.zeros(1, 4, 6), torch.ones(1, 4), torch.ones(1, 4), obs)
@@ -55,7 +56,7 @@ def test_a_trained_encoder_learns_at_its_own_rate():
     """sac.encoder_lr is the encoder's learning rate (it once trained at sac.lr whatever it said)."""
     from tarp_core.nets import ConvEncoder
 
-    config = expert_config({"sac.hidden": 32, "sac.lr": 3e-4, "sac.encoder_lr": 1e-5})
+    config = sac_config("dmc", overrides={"sac.hidden": 32, "sac.lr": 3e-4, "sac.encoder_lr": 1e-5})
     encoders = [ConvEncoder(), ConvEncoder()]
     sac = SAC(256, 6, config, members=2, encoder=encoders, train_encoder=True, member_seeds=[0, 1])
     groups = sac.critic_opt.param_groups

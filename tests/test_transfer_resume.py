@@ -97,13 +97,16 @@ def test_a_transfer_killed_with_sigkill_resumes_to_the_rows_of_an_uninterrupted_
     process.wait()
 
     store = Store(f"sqlite:///{killed}/runs.db")
-    expected = "abandoned" if lanes == 1 else "interrupted"
-    deadline = time.time() + 120
+    # The lanes notice their parent gone within a poll and record themselves interrupted; one caught where it
+    # cannot (its 30 s grace ran out on a loaded machine: seen once on CI) reads abandoned once its heartbeat
+    # is old. Either way nothing runs on: wait until no run of the killed transfer reads running.
+    deadline = time.time() + 180
     while lanes > 1 and any(r.status == "running" for r in store.list_runs(kind="transfer")):
         assert time.time() < deadline, "the lanes of a killed transfer did not end"
         time.sleep(0.2)
     runs = Store(f"sqlite:///{killed}/runs.db", abandoned_after_s=0.0).list_runs(kind="transfer")
-    assert [r.status for r in runs] == [expected] * 2
+    allowed = {"abandoned"} if lanes == 1 else {"interrupted", "abandoned"}
+    assert len(runs) == 2 and {r.status for r in runs} <= allowed, [r.status for r in runs]
     # Resumed as a user would, in a fresh process like the uninterrupted run's (this test process has
     # run hundreds of tests by now; its numerics need not match a new process's to the last bit).
     command, env = _cli(killed, "--resume", ",".join(str(r.id) for r in runs), "--threads", "1", "--json")

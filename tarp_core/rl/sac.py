@@ -57,6 +57,9 @@ class SAC(nn.Module):
         if encoders and len(encoders) != members:
             raise ValueError(f"{len(encoders)} encoders for {members} members")
         self.train_encoder = bool(train_encoder and encoders)
+        if self.train_encoder and self.encoder_tau is None:
+            raise ValueError("a SAC that trains an encoder needs sac.encoder_tau in its config "
+                             "(tarp_core.config.sac_config declares it)")
         self.encoders = nn.ModuleList(encoders)
         self.encoder_targets = nn.ModuleList(
             [copy.deepcopy(e).requires_grad_(False) for e in encoders] if self.train_encoder else [])
