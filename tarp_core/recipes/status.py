@@ -56,7 +56,7 @@ def _key_and_output(job: Job, inputs: Dict, store, context):
 
 def recipe_status(recipe: Recipe, scale: str, store, root=".") -> List[JobState]:
     """The state of every job of `recipe` at `scale` in `store` (see the module docstring), in plan order."""
-    from tarp_core.store import RESUMABLE_STATUSES
+    from tarp_core.runs.spec import stored_state
 
     context = {"root": str(Path(root).resolve()), "threads": 1, "device": "cpu", "workers": 1}
     outputs: Dict[str, object] = {}
@@ -68,15 +68,14 @@ def recipe_status(recipe: Recipe, scale: str, store, root=".") -> List[JobState]
             continue
         inputs = {name: [outputs[k] for k in keys] for name, keys in job.needs.items()}
         key, output = _key_and_output(job, inputs, store, context)
-        record = store.find_by_key(key, ("completed",))
-        if record is not None:
-            outputs[job.key] = output(record) if output is not None else record.id
-            states.append(JobState(job, "done", record.id))
-            continue
-        unfinished = store.find_by_key(key, (*RESUMABLE_STATUSES, "running"))
-        if unfinished is None:
+        stored = stored_state(store, key)
+        if stored["state"] == "done":
+            outputs[job.key] = output(store.get_run(stored["run_id"])) if output is not None else stored["run_id"]
+            states.append(JobState(job, "done", stored["run_id"]))
+        elif stored["state"] == "new":
             states.append(JobState(job, "todo"))
-            continue
-        logged = store.last_metrics(unfinished.id)
-        states.append(JobState(job, "unfinished", unfinished.id, max((m.step for m in logged.values()), default=0)))
+        else:
+            logged = store.last_metrics(stored["run_id"])
+            states.append(JobState(job, "unfinished", stored["run_id"],
+                                   max((m.step for m in logged.values()), default=0)))
     return states

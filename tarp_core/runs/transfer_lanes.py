@@ -104,15 +104,14 @@ def resume_in_lanes(run_ids: Sequence[int], store, workspace: str, lanes: Option
     in the order the batches list them. Everything is checked before any lane starts."""
     from tarp_core.devices import resolve_device
     from tarp_core.runs.spec import workspace_path
-    from tarp_core.runs.transfer_learners import plan_resume, resume_batch
+    from tarp_core.runs.transfer_learners import plan_resume, resume_runs
 
     checkpoints = workspace_path(workspace, "checkpoints")
     batches = plan_resume(run_ids, store, checkpoints)
     if lanes is None:
         lanes = 1 if resolve_device(device).type != "cpu" else min(len(batches), free_cores())
     if lanes <= 1 or len(batches) <= 1:
-        return [run_id for batch in batches
-                for run_id in resume_batch(batch, store, progress, checkpoint_root=checkpoints, device=device)]
+        return resume_runs(run_ids, store, progress, checkpoint_root=checkpoints, device=device, batches=batches)
     jobs = [(_resume_lane, (batch, checkpoints, device, _threads(None))) for batch in batches]
     return [run_id for lane in _in_processes(jobs, lanes, store, progress) for run_id in lane]
 

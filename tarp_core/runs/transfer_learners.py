@@ -298,11 +298,13 @@ def resume_batch(batch: ResumeBatch, store, progress: ProgressFn = no_progress, 
 
 
 def resume_runs(run_ids: Sequence[int], store, progress: ProgressFn = no_progress, *,
-                checkpoint_root: Path, device: str = "cpu", env_workers: Optional[bool] = None) -> List[int]:
+                checkpoint_root: Path, device: str = "cpu", env_workers: Optional[bool] = None,
+                batches: Optional[List[ResumeBatch]] = None) -> List[int]:
     """Continue killed or interrupted transfer runs from their last checkpoints, in the same runs, one
-    planned batch after another (`plan_resume`; tarp_core.runs.transfer_lanes puts them side by side)."""
+    planned batch after another (`batches`, plan_resume's when not given; tarp_core.runs.transfer_lanes puts
+    them side by side)."""
     done = []
-    for batch in plan_resume(run_ids, store, checkpoint_root):
+    for batch in plan_resume(run_ids, store, checkpoint_root) if batches is None else batches:
         done += resume_batch(batch, store, progress, checkpoint_root=checkpoint_root, device=device,
                              env_workers=env_workers)
     return done
