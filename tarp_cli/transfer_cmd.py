@@ -20,15 +20,13 @@ def register(app: typer.Typer) -> None:
 
 
 def parse_seeds(text: str, option: str = "--seeds") -> List[int]:
+    from tarp_core.runs.spec import distinct_ids
+
     try:
         seeds = [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
         raise BadInput(f"{option} expects comma-separated integers, got {text!r}") from None
-    if not seeds:
-        raise BadInput(f"{option} is empty")
-    if len(set(seeds)) != len(seeds):
-        raise BadInput(f"{option} names a value twice: {text!r}")
-    return seeds
+    return distinct_ids(seeds, option)
 
 
 def transfer(

@@ -55,6 +55,13 @@ def identity(store, run_id, config: Mapping) -> dict:
             "config_hash": config_hash(config)}
 
 
+def run_identity(run, config: Mapping) -> dict:
+    """The identity the checkpoints of `run` carry: an open store run (tarp_core.store.ActiveRun) knows its
+    store and id; a run of None (training without a store) has neither. The learners hand their run here
+    and never touch its store."""
+    return identity(getattr(run, "store", None), getattr(run, "id", None), config)
+
+
 def _describe(ident: Mapping) -> str:
     store, run_id = ident.get("store"), ident.get("run_id")
     where = f"store {str(store)[:8]}" if store else "no store"

@@ -41,3 +41,25 @@ def test_data_no_encoder_could_take_is_refused_before_it_is_collected(tmp_path):
                     timeout=120)
     assert done.returncode == 2 and "power of two >= 32, got 16" in done.stderr, done.stderr
     assert not list(tmp_path.glob("datasets/**/*.h5*"))
+
+
+def test_a_seed_given_twice_is_refused_in_one_place_at_every_entry(tmp_path):
+    """`--seeds 0,1,0` on the CLI, a TransferSpec and the learner's train_seeds: one check, one message."""
+    import pytest
+
+    from tarp_core.config import sac_config
+    from tarp_core.errors import BadInput
+    from tarp_core.runs import transfer
+    from tarp_core.runs.transfer_learners import train_seeds
+
+    done = run_tarp(tmp_path, "transfer", "--encoder", "oracle", "--seeds", "0,1,0", timeout=120)
+    assert done.returncode == 2 and "--seeds names 0 more than once: 0,1,0" in done.stderr, done.stderr
+    assert "Traceback" not in done.stderr and not (tmp_path / "runs.db").exists()
+    store = Store(f"sqlite:///{tmp_path}/other.db")
+    with pytest.raises(BadInput, match="seeds names 2 more than once"):
+        transfer.check(transfer.TransferSpec("dmc", "oracle", task="run", seeds=(2, 2)), store)
+    with pytest.raises(BadInput, match="seeds: none given"):
+        transfer.check(transfer.TransferSpec("dmc", "oracle", task="run", seeds=()), store)
+    with pytest.raises(BadInput, match="seeds names 3 more than once"):
+        train_seeds("dmc", "run", "oracle", sac_config("dmc"), [3, 3], store=store, checkpoint_root=tmp_path / "c")
+    assert store.list_runs() == []

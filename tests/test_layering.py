@@ -17,9 +17,12 @@ RULES = {
                        "tarp_core.store"),
     "tarp_core.data": ("tarp_core.envs", "tarp_core.policies", "tarp_core.rl", "tarp_core.objectives"),
     "tarp_core.store": ("torch",),
-    # The learners and analyses take what the run layer (tarp_core.runs) resolved: no env registry.
-    "tarp_core.rl": ("tarp_core.envs",),
-    "tarp_core.objectives": ("tarp_core.envs",),
+    # The learners and analyses take what the run layer (tarp_core.runs) resolved: no env registry; the
+    # learners and objectives take envs, data and a metrics sink (a run), and never see a store.
+    "tarp_core.rl": ("tarp_core.envs", "tarp_core.store", "tarp_core.runs", "tarp_core.recipes",
+                     "tarp_core.executors"),
+    "tarp_core.objectives": ("tarp_core.envs", "tarp_core.store", "tarp_core.runs", "tarp_core.recipes",
+                             "tarp_core.executors"),
     "tarp_core.analysis": ("tarp_core.envs",),
 }
 # Layers that are handed their store runs by the run layer and never open one themselves.
@@ -113,6 +116,44 @@ def test_the_run_checker_sees_each_way_of_opening_a_run(tmp_path):
     source.write_text("def f(store, s):\n    s.start_run('x')\n    store.resume_run(3)\n"
                       "    with store.run(kind='probe'):\n        pass\n    runs.run(spec, store)\n")
     assert sorted(opened_runs(source)) == [("resume_run", 3), ("run", 4), ("start_run", 2)]
+
+
+STORE_FREE = ("tarp_core.rl", "tarp_core.objectives")  # handed a run to log to, never the store behind it
+
+
+def store_uses(path: Path):
+    """(what, line) of each way the file reaches a store: a parameter named `store`, a name `store` read,
+    an attribute `.store` (a run's store: tarp_core.checkpoint_identity.run_identity reads it for them)."""
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            arguments = node.args.posonlyargs + node.args.args + node.args.kwonlyargs
+            for arg in arguments:
+                if arg.arg == "store":
+                    yield "a parameter store", node.lineno
+        elif isinstance(node, ast.Name) and node.id == "store":
+            yield "the name store", node.lineno
+        elif isinstance(node, ast.Attribute) and node.attr == "store":
+            yield "an attribute store", node.lineno
+        elif (isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id == "getattr"
+              and len(node.args) > 1 and isinstance(node.args[1], ast.Constant) and node.args[1].value == "store"):
+            yield "getattr store", node.lineno
+
+
+@pytest.mark.parametrize("layer", STORE_FREE)
+def test_learners_and_objectives_never_see_a_store(layer):
+    found = [f"{path.relative_to(PACKAGE.parent)}:{line} has {what}"
+             for path in sorted(PACKAGE.rglob("*.py")) if within(module_name(path), layer)
+             for what, line in store_uses(path)]
+    assert not found, "\n".join(found)
+
+
+def test_the_store_checker_sees_parameters_and_names(tmp_path):
+    source = tmp_path / "m.py"
+    source.write_text("def f(x, *, store=None):\n    return x\n\ndef g(run):\n    return store.get_run(run)\n"
+                      "\ndef h(run):\n    return run.store\n")
+    source.write_text(source.read_text() + "\ndef k(run):\n    return getattr(run, 'store', None)\n")
+    assert sorted(store_uses(source)) == [("a parameter store", 1), ("an attribute store", 8), ("getattr store", 11),
+                                          ("the name store", 5)]
 
 
 # ---- no import circle between files ------------------------------------------------------------------

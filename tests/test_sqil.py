@@ -137,13 +137,13 @@ def test_batches_are_half_demos_with_reward_one(demo_store):
 
     _, store, path = demo_store
     with pytest.raises(BadInput, match="holds dmc task run, but SQIL's target is dmc task walk"):
-        SQILDemos(path, sqil_config("dmc")).prepare(store, "dmc", "walk", DMC_ENV, channels=3)
+        SQILDemos(path, sqil_config("dmc")).prepare("dmc", "walk", DMC_ENV, channels=3)
     with pytest.raises(BadInput, match="demo_fraction"):
         SQILDemos(path, {"sqil.demo_fraction": 1.0})
     demos = SQILDemos(path, {"sqil.demo_fraction": 0.5})
     with pytest.raises(BadInput, match="has 64x64x3 frames, the dmc env 32x32x3"):
-        demos.prepare(store, "dmc", "run", dict(DMC_ENV, image_size=32), channels=3)
-    demos.prepare(store, "dmc", "run", DMC_ENV, channels=3)
+        demos.prepare("dmc", "run", dict(DMC_ENV, image_size=32), channels=3)
+    demos.prepare("dmc", "run", DMC_ENV, channels=3)
 
     class Agent:  # the oracle agent's view: states, actions already in [-1, 1]
         rep = type("Rep", (), {"kind": "oracle"})()

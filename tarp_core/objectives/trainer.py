@@ -31,6 +31,7 @@ import torch
 
 from tarp_core import checkpoint_identity as ownership
 from tarp_core import determinism
+from tarp_core.config import PRETRAIN_COMMON
 from tarp_core.devices import describe_device, resolve_device
 from tarp_core.encoders import ENCODER_FILE, atomic_save, load_weights, save_encoder
 from tarp_core.errors import BadInput, TarpError
@@ -107,8 +108,8 @@ def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=No
     """Train `objective` on batches from `sampler`; returns {"metrics", "checkpoint", "steps", "samples_per_s",
     "determinism"}.
 
-    `config` needs steps, batch_size, lr and may set log_every, checkpoint_every, seed,
-    threads (torch threads, default 1), device (auto | cpu | cuda[:N], default cpu). `run` is a store run (or None): metrics go to
+    `config` needs steps, batch_size, lr; the keys it leaves out (log_every, checkpoint_every, seed,
+    threads, device, sampling) take tarp_core.config.PRETRAIN_COMMON's values. `run` is a store run (or None): metrics go to
     `run.log`, the encoder checkpoint to `run.set_checkpoint` and `run.add_artifact`.
     Checkpoints carry the identity of (run's store, run id, config); with `resume`, a training
     checkpoint in `checkpoint_dir` is continued only when its identity is that one (BadInput
@@ -118,12 +119,12 @@ def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=No
     resumed run averages its metrics over the same windows as an uninterrupted one).
     """
     threads = torch.get_num_threads()
-    torch.set_num_threads(int(config.get("threads", 1)))
+    torch.set_num_threads(int(_settings(config)["threads"]))
     try:
         # Objectives draw their noise from torch's global RNG: seeded from the run's seed (and saved
         # in training checkpoints), so the same seed gives the same weights; the run records whether
         # torch ran anything without a deterministic implementation.
-        with determinism.seeded_torch(int(config.get("seed", 0))), determinism.watch() as report:
+        with determinism.seeded_torch(int(_settings(config)["seed"])), determinism.watch() as report:
             result = _train(objective, sampler, config, run, checkpoint_dir, progress, resume, checkpoint_seconds)
         determinism.record(run, report)
         return {**result, "determinism": report.describe()}
@@ -131,27 +132,34 @@ def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=No
         torch.set_num_threads(threads)
 
 
-def _train(objective, sampler, config, run, checkpoint_dir, progress, resume, checkpoint_seconds) -> Dict:
+def _settings(config: Dict) -> Dict:
+    """`config` over the defaults declared once in tarp_core.config.PRETRAIN_COMMON (a caller may pass only
+    steps, batch_size and lr); what the trainer reads. The identity its checkpoints carry is of `config`."""
+    return {**PRETRAIN_COMMON, **config}
+
+
+def _train(objective, sampler, given, run, checkpoint_dir, progress, resume, checkpoint_seconds) -> Dict:
+    config = _settings(given)
     steps = int(config["steps"])
     batch_size = int(config["batch_size"])
-    log_every = max(1, int(config.get("log_every", 100)))
-    checkpoint_every = int(config.get("checkpoint_every", 0))
+    log_every = max(1, int(config["log_every"]))
+    checkpoint_every = int(config["checkpoint_every"] or 0)
     run_id = getattr(run, "id", None)
     folder = Path(checkpoint_dir)
     folder.mkdir(parents=True, exist_ok=True)
     phase = f"pretrain {objective.name}"
     shift, shift_probability = objective.augmentation
     sample_kwargs = objective.sample_kwargs
-    draw = str(config.get("sampling", "task"))
+    draw = str(config["sampling"])
 
-    device = resolve_device(config.get("device", "cpu"))
+    device = resolve_device(config["device"])
     objective.to(device)
     if hasattr(run, "update_config"):  # runtime keys: they enter neither the run's key nor its identity
         run.update_config(describe_device(device))
-    generator = torch.Generator().manual_seed(int(config.get("seed", 0)))  # batches are drawn on the host
+    generator = torch.Generator().manual_seed(int(config["seed"]))  # batches are drawn on the host
     optimizer = torch.optim.Adam([p for p in objective.parameters() if p.requires_grad], lr=float(config["lr"]))
     step, logged = 0, {}
-    identity = ownership.identity(getattr(run, "store", None), run_id, config)
+    identity = ownership.run_identity(run, given)
     latest = latest_training_checkpoint(folder) if resume else None
     if latest is not None:
         step, logged = _restore_training_state(latest, objective, optimizer, generator, identity)

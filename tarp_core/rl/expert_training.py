@@ -93,7 +93,7 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
     obs = np.stack([env.reset(seed=seed + 7 * i)[0] for i, env in enumerate(envs)])
     best: Dict[str, Dict] = {} if overwrite else _existing(out_dir, suite, tasks)
     first = 1
-    identity = ownership.identity(getattr(run, "store", None), getattr(run, "id", None), config)
+    identity = ownership.run_identity(run, config)
     if state_path is not None and Path(state_path).is_file():
         first = _load_state(state_path, sac, replay, rng, tasks, identity) + 1
         if hasattr(run, "truncate_metrics"):
@@ -119,7 +119,7 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
         obs = acting_obs
         if step > initial:
             obs_b, act_b, rew_b, not_done, next_b = replay.sample(batch, rng)
-            metrics = sac.update(obs_b, act_b, rew_b, gamma * not_done, next_b)
+            sac.update(obs_b, act_b, rew_b, gamma * not_done, next_b)
         if step % eval_every == 0 or step == total:
             for i, task in enumerate(tasks):
                 ret = mean_return(eval_envs[i], _member_act(sac, i, m), episodes, seed=10_000 + step)

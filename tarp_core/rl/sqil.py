@@ -29,16 +29,6 @@ def collect_hint(suite: str, task: str) -> str:
     return f"tarp collect --env {suite} --tasks {task} --policy expert --supervision demonstrations"
 
 
-def default_demos(store, suite: str, task: str) -> str:
-    """The newest expert dataset of (suite, task) the store knows whose file still exists."""
-    records = [r for r in store.list_datasets(suite=suite, task=task)
-               if r.policy == "expert" and os.path.exists(r.path)]
-    if not records:
-        raise BadInput(f"no expert demonstrations of {suite} task {task} in the store; collect them with "
-                       f"`{collect_hint(suite, task)}` or name a dataset file with --demos")
-    return max(records, key=lambda r: (r.updated_at or r.created_at, r.id)).path
-
-
 class _FrameDemos:
     """Demo transitions as uint8 frame stacks, gathered by index at each batch (trained encoders)."""
 
@@ -77,8 +67,9 @@ class SQILDemos:
 
     `demos` is a dataset file (or a sequence of them) of the target task; `config` the run's
     config ("sqil.demo_fraction"). The run layer (tarp_core.runs.transfer_learners) calls prepare (before
-    the run: read, check and register the files); tarp_core.rl.transfer.SACTransfer calls attach
-    (the demo buffer in the agent's representation) and sample.
+    the run: read and check the files), registers the files in its store and records
+    `recorded_config(their dataset ids)`; tarp_core.rl.transfer.SACTransfer calls attach (the demo buffer
+    in the agent's representation) and sample. Nothing here sees a store.
     """
 
     def __init__(self, demos: Union[str, os.PathLike, Sequence], config: Dict):  # config: sqil_config(...)
@@ -89,12 +80,12 @@ class SQILDemos:
         self.fraction = float(config["sqil.demo_fraction"])  # config.sqil_config declares its default
         if not 0.0 < self.fraction < 1.0:
             raise BadInput(f"sqil.demo_fraction must be between 0 and 1 (exclusive), got {self.fraction}")
-        self.data, self.buffer, self.dataset_ids, self.config = None, None, (), {}
+        self.data, self.buffer, self.size = None, None, None  # size: (episodes, steps), read by prepare
 
-    def prepare(self, store, suite: str, task: str, env_options: Dict, *, channels: int) -> None:
-        """Read the files (refusing another suite or task, discrete actions, or frames unlike the env's:
-        `env_options`, Representation.env_options, and the suite's `channels`) and register them."""
-        from tarp_core.data.offline import OfflineData, register_datasets
+    def prepare(self, suite: str, task: str, env_options: Dict, *, channels: int) -> None:
+        """Read the files, refusing another suite or task, discrete actions, or frames unlike the env's
+        (`env_options`, Representation.env_options, and the suite's `channels`)."""
+        from tarp_core.data.offline import OfflineData
 
         for path in self.paths:
             if not os.path.isfile(path):
@@ -111,13 +102,17 @@ class SQILDemos:
         if (info.image_size, info.channels) != (size, channels):
             raise BadInput(f"{self.paths[0]} has {info.image_size}x{info.image_size}x{info.channels} frames, "
                            f"the {suite} env {size}x{size}x{channels}")
-        self.data = data
-        self.dataset_ids = tuple(register_datasets(store, self.paths))
+        self.data, self.size = data, (int(info.episodes), int(info.steps))
+
+    def recorded_config(self, dataset_ids: Sequence[int]) -> Dict:
+        """What a SQIL run records beside its SAC config: the files, their store ids, their size."""
+        if self.size is None:
+            raise RuntimeError("SQILDemos.prepare reads the demonstrations first")
         one = len(self.paths) == 1
-        self.config = {"algo": "sqil", "sqil.demo_fraction": self.fraction,
-                       "demos": self.paths[0] if one else self.paths,
-                       "demo_dataset": self.dataset_ids[0] if one else list(self.dataset_ids),
-                       "demo_episodes": int(info.episodes), "demo_steps": int(info.steps)}
+        return {"algo": "sqil", "sqil.demo_fraction": self.fraction,
+                "demos": self.paths[0] if one else self.paths,
+                "demo_dataset": int(dataset_ids[0]) if one else [int(i) for i in dataset_ids],
+                "demo_episodes": self.size[0], "demo_steps": self.size[1]}
 
     def attach(self, agent) -> None:
         """Fill the demo buffer in `agent`'s representation (a transfer._Agent)."""

@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from tarp_core.data.datasets import episode_seed
-from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity
+from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, run_identity
 from tarp_core.encoders import atomic_save, load_weights
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
@@ -212,7 +212,7 @@ def _members(runs, folders, resumed, seeds, rep, config, obs_space, action_space
 
 
 def _identity(member: _Member) -> Dict:
-    return identity(member.run.store, member.run.id, member.run.config)  # runtime keys do not enter it
+    return run_identity(member.run, member.run.config)  # runtime keys do not enter it
 
 
 def load_resume_state(path: Path) -> Dict:

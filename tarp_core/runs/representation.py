@@ -35,7 +35,7 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
     from tarp_core.envs import get_suite
     from tarp_core.external_encoders import is_external
     from tarp_core.nets import ConvEncoder
-    from tarp_core.rl import policy_transfer
+    from tarp_core.runs import policy_source
     from tarp_core.rl.transfer import Representation
 
     s = get_suite(suite)
@@ -45,11 +45,11 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
     if is_policy_transfer(source):
         if store is None or config is None:
             raise BadInput("policy-transfer needs the experiment store and the SAC config")
-        run_id = policy_transfer.policy_run(source, suite, config, store)
+        run_id = policy_source.policy_run(source, suite, config, store)
         if run_id is None:
-            return Representation("trained", policy_transfer.NAME, env_options=options)
-        encoder, ckpt, actor = policy_transfer.load_policy(run_id, store, expect, suite)
-        return Representation("trained", policy_transfer.NAME, encoder, parent_run=run_id, checkpoint=ckpt,
+            return Representation("trained", policy_source.NAME, env_options=options)
+        encoder, ckpt, actor = policy_source.load_policy(run_id, store, expect, suite)
+        return Representation("trained", policy_source.NAME, encoder, parent_run=run_id, checkpoint=ckpt,
                               actor=actor, env_options=options)
     if source == "oracle":
         if finetune:

@@ -12,9 +12,23 @@ from __future__ import annotations
 import os
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any, Dict, Iterable, Optional, Sequence
+from typing import Any, Dict, Iterable, List, Optional, Sequence
+
+from tarp_core.errors import BadInput
 
 from tarp_core.store.keys import run_key
+
+
+def distinct_ids(values: Iterable, what: str = "seeds") -> List[int]:
+    """`values` as ints, refused (BadInput, naming `what`) when empty or when one repeats: the one check of
+    a transfer's seeds (and of run ids to resume), from the CLI to the learner."""
+    values = [int(v) for v in values]
+    if not values:
+        raise BadInput(f"{what}: none given")
+    repeated = sorted({v for v in values if values.count(v) > 1})
+    if repeated:
+        raise BadInput(f"{what} names {', '.join(map(str, repeated))} more than once: {','.join(map(str, values))}")
+    return values
 
 
 def default_workspace() -> str:

@@ -17,13 +17,14 @@ sorted into reused, resumed and fresh; transfer_learners opens the runs and trai
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Tuple
 
 from tarp_core.encoder_sources import finetunes, is_policy_transfer, trains_encoder
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
-from tarp_core.runs.spec import ComputeOptions, Outcome, finished_run, spec_key
+from tarp_core.runs.spec import ComputeOptions, Outcome, distinct_ids, finished_run, spec_key
 from tarp_core.runs.transfer_learners import resume_runs, train_ppo, train_seeds
 
 ALGOS = ("sac", "sqil")  # chosen by name; PPO is what discrete suites get
@@ -111,9 +112,19 @@ def demo_files(spec: TransferSpec, store, task: str) -> List[str]:
         return []
     if spec.demos:
         return [str(spec.path(d)) for d in spec.demos]
-    from tarp_core.rl.sqil import default_demos
+    return [newest_demos(store, spec.suite, task)]
 
-    return [default_demos(store, spec.suite, task)]
+
+def newest_demos(store, suite: str, task: str) -> str:
+    """The newest expert dataset of (suite, task) the store knows whose file still exists."""
+    from tarp_core.rl.sqil import collect_hint
+
+    records = [r for r in store.list_datasets(suite=suite, task=task)
+               if r.policy == "expert" and os.path.exists(r.path)]
+    if not records:
+        raise BadInput(f"no expert demonstrations of {suite} task {task} in the store; collect them with "
+                       f"`{collect_hint(suite, task)}` or name a dataset file with --demos")
+    return max(records, key=lambda r: (r.updated_at or r.created_at, r.id)).path
 
 
 def keys(spec: TransferSpec, store=None, register: bool = True) -> Dict[int, str]:
@@ -164,8 +175,7 @@ def check(spec: TransferSpec, store) -> Checked:
     from tarp_core.runs.representation import resolve_representation
 
     task = target_task(spec)
-    if len(set(spec.seeds)) != len(spec.seeds) or not spec.seeds:
-        raise BadInput(f"seeds must be given and differ, got {list(spec.seeds)}")
+    distinct_ids(spec.seeds)
     DistractorSpec.parse(spec.distractors)
     algo = learner(spec)
     if algo == "sqil" and is_policy_transfer(spec.encoder):
@@ -242,7 +252,7 @@ def ensure_policy(spec: TransferSpec, config: Dict, store, progress: ProgressFn 
     this SAC actor, or one pretrained now (the suite's default datasets under the workspace)."""
     import torch
 
-    from tarp_core.rl.policy_transfer import POLICY_METHOD, policy_overrides, policy_run
+    from tarp_core.runs.policy_source import POLICY_METHOD, policy_overrides, policy_run
     from tarp_core.runs import pretrain
 
     found = policy_run(spec.encoder, spec.suite, config, store)

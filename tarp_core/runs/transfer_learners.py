@@ -21,6 +21,7 @@ from typing import Dict, List, Optional, Sequence
 from tarp_core.encoder_sources import finetunes, is_policy_transfer, policy_transfer_of
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
+from tarp_core.runs.spec import distinct_ids
 
 
 def checkpoint_folder(root: Path, store, run_id: int) -> Path:
@@ -52,15 +53,14 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     from tarp_core.devices import describe_device, resolve_device
     from tarp_core.envs import get_suite
     from tarp_core.envs.members import EnvSpec, MemberEnvs
+    from tarp_core.data.offline import register_datasets
     from tarp_core.rl.transfer import SACTransfer
     from tarp_core.runs.features import standardise
     from tarp_core.runs.representation import resolve_representation
 
     if store is None:  # the run layer passes its store; no default store in the working directory
         raise TypeError("a transfer needs the experiment store")
-    seeds = [int(s) for s in seeds]
-    if len(set(seeds)) != len(seeds):
-        raise BadInput(f"seeds must differ, got {seeds}")
+    seeds = distinct_ids(seeds)
     resume = dict(resume or {})
     s = get_suite(suite)
     s.check_task(task)
@@ -74,14 +74,15 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     if imitation is not None:
         if rep.actor is not None:
             raise BadInput("SQIL learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")
-        # read, check, register them before any run starts
-        imitation.prepare(store, suite, task, rep.env_options, channels=s.channels)
+        # read and check them, and register them, before any run starts
+        imitation.prepare(suite, task, rep.env_options, channels=s.channels)
+    demo_ids = register_datasets(store, imitation.paths) if imitation is not None else []
     observation = "state" if rep.kind == "oracle" else "pixels"
     episode_steps = config.get("episode_steps")
     repeat = rep.env_options["action_repeat"]
     config = dict(config, encoder=str(source), finetune=finetunes(source, finetune),
                   distractors=distractors, representation=rep.kind, action_repeat=repeat, algo="sac")
-    config.update(imitation.config if imitation is not None else {})  # algo "sqil", its demos
+    config.update(imitation.recorded_config(demo_ids) if imitation is not None else {})  # algo "sqil", its demos
     config.update(describe_device(torch_device), threads=torch.get_num_threads(), seed_batch=len(seeds))
 
     specs = [EnvSpec(suite, task, seed, distractors, observation, episode_steps, rep.env_options) for seed in seeds]
@@ -92,7 +93,7 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     with MemberEnvs(specs, eval_specs, workers=len(seeds) > 1 if env_workers is None else env_workers,
                     gpu=gpu) as envs:
         batch = SACTransfer(rep, envs, config, seeds, torch_device, imitation)  # refuses before any run opens
-        dataset_ids = list(imitation.dataset_ids if imitation is not None else ()) + _features_data_ids(store, config)
+        dataset_ids = list(demo_ids) + _features_data_ids(store, config)
         runs = _open_runs(store, rep, config, seeds, resume, dataset_ids, suite, task)
         try:
             folders = [checkpoint_folder(checkpoint_root, store, run.id) for run in runs]

@@ -1,8 +1,10 @@
-"""The policy-transfer baseline: a BC policy pretrained on all pretraining tasks, finetuned by SAC.
+"""Where a policy-transfer starts: the policy-bc pretrain run a `--encoder policy-transfer[:<run id>]` means.
+
+The policy-transfer baseline is a BC policy pretrained on all pretraining tasks, finetuned by SAC.
 
 `--encoder policy-transfer` uses the latest completed `policy-bc` pretrain run of the
 suite whose policy head fits the downstream SAC actor (`sac.hidden`, `sac.layers`);
-the run layer (tarp_core.runs.transfer) pretrains one on the suite's default datasets when the store
+tarp_core.runs.transfer pretrains one on the suite's default datasets when the store
 holds none;
 `--encoder policy-transfer:<run id>` names the run. SAC then starts from the whole
 pretrained policy: the encoder (trained further by the critic, as with --finetune)
