@@ -83,7 +83,7 @@ def collect_command(
 
     Each file is written as <file>.partial, one flushed episode at a time, and renamed when complete; an interrupted collection continues with --resume. Every file is recorded in the store with its checksum (see tarp datasets list).
     """
-    from tarp_core.config import parse_overrides
+    from tarp_core.hyperparameters import parse_overrides
     from tarp_core.envs import ENV_OPTIONS, env_options, get_suite
     from tarp_core.envs.distractors import DistractorSpec
     from tarp_core.runs import collect

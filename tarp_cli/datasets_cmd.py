@@ -183,7 +183,7 @@ def import_command(
 
     The frames must fit the suite: (H, W, C) frames or tarp-style (frame_stack*C, H, W) stacks at the suite's image size; a dataset without images, or with frames that do not fit, is refused (exit 2). The file is recorded in the store (see tarp datasets list).
     """
-    from tarp_core.config import parse_overrides
+    from tarp_core.hyperparameters import parse_overrides
     from tarp_core.data.hdf5 import dataset_checksum
     from tarp_core.data.minari_io import require_minari
     from tarp_core.runs.minari_import import import_minari

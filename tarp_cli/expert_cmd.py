@@ -38,7 +38,7 @@ def train(
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Train a state-based SAC expert per task; keeps the best evaluated actor (mean of eval episodes)."""
-    from tarp_core.config import parse_overrides
+    from tarp_core.hyperparameters import parse_overrides
     from tarp_core.devices import resolve_device
     from tarp_core.envs import get_suite
     from tarp_core.runs import expert

@@ -81,7 +81,7 @@ def pretrain_command(
 
     Batches come from the datasets in memory; metrics go to the store (--db) every log_every steps, the full training state to the checkpoint folder every checkpoint_every steps, and the encoder to <folder>/encoder.pt at the end. Transfer it with: tarp transfer --encoder <run id>.
     """
-    from tarp_core.config import parse_overrides
+    from tarp_core.hyperparameters import parse_overrides
     from tarp_core.envs import get_suite
     from tarp_core.objectives import check_method
     from tarp_core.runs import pretrain

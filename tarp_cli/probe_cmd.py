@@ -44,7 +44,7 @@ def probe_command(
     pretrain run); compare methods with: tarp report --plot probe.
     """
     from tarp_core.analysis.probe import probe_config
-    from tarp_core.config import parse_overrides
+    from tarp_core.hyperparameters import parse_overrides
     from tarp_core.devices import resolve_device
     from tarp_core.runs import probe
 

@@ -112,7 +112,7 @@ def transfer(
         raise BadInput("--encoder is required (a pretrain run id, a checkpoint file, scratch, oracle or "
                        "policy-transfer), unless --resume names runs to continue")
 
-    from tarp_core.config import parse_overrides
+    from tarp_core.hyperparameters import parse_overrides
 
     overrides = parse_overrides(set_)
     if steps is not None:

@@ -1,5 +1,6 @@
 """Fixtures shared by the objective tests."""
 
+import os
 import sys
 from pathlib import Path
 
@@ -21,3 +22,15 @@ def squares(tmp_path_factory):
     files = [write_squares(folder / f"{task}-expert.h5", task, episodes=6, steps=30, seed=i, size=SMALL)
              for i, task in enumerate(("walk", "walk_back"))]
     return OfflineData.load(files)
+
+
+@pytest.fixture(autouse=True)
+def _no_store_password_outlives_its_test():
+    """A recipe run in-process sets PGPASSWORD for the workers it starts (recipes.runner.worker_store_url):
+    put the environment back, so that no later test (a Ray cluster's nodes) connects through a leaked one."""
+    before = os.environ.get("PGPASSWORD")
+    yield
+    if before is None:
+        os.environ.pop("PGPASSWORD", None)
+    else:
+        os.environ["PGPASSWORD"] = before

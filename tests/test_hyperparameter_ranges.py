@@ -3,7 +3,9 @@
 
 import pytest
 
-from tarp_core.config import check_range, expert_config, ppo_config, sac_config
+from tarp_core import config as presets
+from tarp_core.config import expert_config, ppo_config, sac_config, sqil_config
+from tarp_core.hyperparameters import Hyperparameter, declared
 from tarp_core.objectives import pretrain_config
 from tarp_core.errors import BadInput
 from tarp_core.objectives import OBJECTIVES
@@ -28,11 +30,59 @@ def test_pretraining_ranges_and_every_default_lies_in_its_range():
         pretrain_config("atc", "dmc", {"lr": -1.0})
     assert sac_config("dmc", "small", {"steps": 1e5})["steps"] == 100000  # a whole float is an int
     for suite in ("dmc", "metaworld", "driving", "doom"):
-        configs = [sac_config(suite), ppo_config(suite), expert_config()]
-        configs += [pretrain_config(m, suite) for m in OBJECTIVES]
-        for config in configs:
+        tables = [({**presets.SAC, **presets.SAC_TRANSFER, **presets.TRANSFER}, sac_config(suite)),
+                  ({**presets.PPO, **presets.TRANSFER}, ppo_config(suite)),
+                  ({**presets.SAC, **presets.EXPERT}, expert_config())]
+        tables += [({**OBJECTIVES[m].defaults, **presets.PRETRAIN}, pretrain_config(m, suite)) for m in OBJECTIVES]
+        for table, config in tables:
             for key, value in config.items():
-                check_range(key, value)
+                if key not in ("size", "method", "suite"):  # recorded beside the hyperparameters
+                    assert declared(key, table[key]).check(key, value) == value
+
+
+@pytest.mark.parametrize("make, key, value, says", [
+    (sac_config, "episode_steps", "abc", "expects a whole number >= 1, or None, got 'abc'"),
+    (sac_config, "checkpoint_every", -1, "must be >= 0, got -1"),
+    (sac_config, "sac.augment", "crop", "unknown sac.augment 'crop'"),
+    (sac_config, "sac.hidden", "wide", "expects a whole number >= 1, got 'wide'"),
+    (sac_config, "sac.lr", None, "expects a number > 0, got None"),
+    (sqil_config, "sqil.demo_fraction", 1.0, "must be > 0 and < 1, got 1.0"),
+    (expert_config, "stop_at_return", "high", "expects a number, or None"),
+    (ppo_config, "ppo.normalize_advantage", 1, "expects true/false"),
+    (sac_config, "size", "paper", "unknown hyperparameter 'size'"),  # --size chooses the preset
+    (pretrain_config, "method", "vae", "unknown hyperparameter 'method'"),  # --method chooses the objective
+    (pretrain_config, "bc.loss", 3, "expects a string, got 3"),
+])
+def test_each_key_is_typed_by_its_declaration(make, key, value, says):
+    with pytest.raises(BadInput, match=f"(hyperparameter {key} )?.*{says}"):
+        if make is expert_config:
+            make({key: value})
+        elif make is pretrain_config:
+            make("tarp-bc", "dmc", {key: value})
+        else:
+            make("dmc", "small", {key: value})
+    assert sac_config("dmc", "small", {"episode_steps": 50})["episode_steps"] == 50
+    assert sac_config("dmc", "small", {"episode_steps": None})["episode_steps"] is None
+    assert expert_config({"stop_at_return": 900})["stop_at_return"] == 900.0
+
+
+def test_every_preset_value_fits_its_declaration(monkeypatch):
+    """A preset is code: a value of the wrong type in one is refused as --set's would be."""
+    for name, presets_of in (("SAC_SUITE", presets.SAC_SUITE), ("SAC_SIZE", presets.SAC_SIZE)):
+        for preset in presets_of.values():
+            for key, value in preset.items():
+                assert presets.SAC[key].check(key, value) == value, (name, key)
+    monkeypatch.setitem(presets.SAC_SIZE, "small", {"sac.hidden": 256.5})
+    with pytest.raises(BadInput, match="hyperparameter sac.hidden expects a whole number, got 256.5"):
+        sac_config("dmc", "small")
+
+
+def test_a_plain_default_is_typed_by_its_value_and_ranged_by_its_name():
+    assert declared("atc.target_tau", 0.01) == Hyperparameter(0.01, float, low=0, high=1, low_open=True)
+    assert declared("bc.loss", "mse").type is str and declared("x.flag", True).type is bool
+    assert declared("x.anything", 3).check("x.anything", -7) == -7  # no range known for that name
+    with pytest.raises(TypeError, match="a default of None needs a Hyperparameter"):
+        declared("x.cap", None)
 
 
 def test_the_cli_refuses_before_any_run_is_recorded(tmp_path):

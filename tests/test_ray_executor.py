@@ -38,12 +38,19 @@ def _free_port() -> int:
 
 
 @pytest.fixture
-def cluster():
-    """A Ray head and a second node on this machine, one CPU each; stopped (and its files gone) after."""
+def cluster(postgres_server):  # noqa: F811
+    """A Ray head and a second node on this machine, one CPU each; stopped (and its files gone) after.
+
+    The nodes know the store's password as a cluster's nodes do (README, "Scaling out"): from their
+    ~/.pgpass, not from the driver (which gives its tasks the store URL without it)."""
     temp = Path(tempfile.mkdtemp(prefix="tarp-ray-"))  # short: Ray's socket paths must stay < 108 bytes
     # HOME in the temporary folder too: a token that an earlier local Ray instance left in ~/.ray would
     # make the head ask the second node for it.
-    env = dict(os.environ, **FAST, HOME=str(temp), PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    pgpass = temp / ".pgpass"
+    pgpass.write_text(f"127.0.0.1:{postgres_server.port}:*:*:{postgres_server.password}\n")
+    pgpass.chmod(0o600)  # libpq ignores a password file others can read
+    env = {k: v for k, v in os.environ.items() if k != "PGPASSWORD"}  # none leaked by an earlier test in-process
+    env = dict(env, **FAST, HOME=str(temp), PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     port = _free_port()
     common = ["--num-cpus", "1", "--node-ip-address", "127.0.0.1", "--disable-usage-stats"]
     head = subprocess.run([str(RAY), "start", "--head", "--port", str(port), "--include-dashboard", "false",
@@ -85,7 +92,7 @@ def test_a_recipe_on_a_two_node_ray_cluster_survives_a_killed_worker(cluster, po
             os.kill(killed, signal.SIGKILL)  # in the middle of the transfer job
         time.sleep(0.2)
     out, err = runner.communicate(timeout=900)
-    assert killed is not None, "the transfer finished before a worker could be killed"
+    assert killed is not None, f"the recipe ended (exit code {runner.returncode}) before a worker was killed: {err[-3000:]}"
     assert runner.returncode == 0, err[-3000:]
     assert out.lstrip().startswith("{"), out[:3000]
     jobs = json.loads(out)["jobs"]

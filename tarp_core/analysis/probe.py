@@ -28,23 +28,25 @@ from torch.nn import functional as F
 
 from tarp_core import determinism
 from tarp_core.analysis.inputs import AnalysisInput, encode_frames, episode_frames, split_episodes
-from tarp_core.config import apply_overrides
 from tarp_core.devices import resolve_device
 from tarp_core.errors import BadInput, unknown
+from tarp_core.hyperparameters import Hyperparameter, apply_overrides, count, defaults, rate, whole
 from tarp_core.nets.mlp import mlp
 from tarp_core.progress import ProgressFn, no_progress
 
 TARGETS = ("state", "background")
-PROBE_DEFAULTS = {
-    "steps": 2000,
-    "batch_size": 256,
-    "lr": 1e-3,
-    "hidden": 256,
-    "layers": 2,
-    "held_out": 0.2,     # fraction of episodes held out
-    "log_every": 100,
-    "seed": 0,
+PROBE = {
+    "steps": count(2000),
+    "batch_size": count(256),
+    "lr": rate(1e-3),
+    "hidden": count(256),
+    "layers": whole(2, "hidden layers (0: a linear probe)"),
+    "held_out": Hyperparameter(0.2, float, low=0, high=1, low_open=True, high_open=True,
+                               help="fraction of episodes held out"),
+    "log_every": count(100),
+    "seed": whole(0),
 }
+PROBE_DEFAULTS = defaults(PROBE)
 EVAL_BATCH = 4096
 STATE_KEY = "probe/state_mse"
 ACCURACY_KEY = "probe/background_accuracy"
@@ -56,16 +58,7 @@ def probe_config(target: str, overrides: Optional[Mapping] = None) -> Dict:
     """The probe's hyperparameters with `overrides` applied; BadInput for an unknown target or key."""
     if target not in TARGETS:
         raise unknown("probe target", target, TARGETS)
-    config = apply_overrides(PROBE_DEFAULTS, overrides or {})
-    for key in ("steps", "batch_size", "hidden", "log_every"):
-        if int(config[key]) < 1 or int(config[key]) != config[key]:
-            raise BadInput(f"hyperparameter {key} must be a positive integer, got {config[key]!r}")
-    if int(config["layers"]) < 0:
-        raise BadInput(f"hyperparameter layers must be >= 0, got {config['layers']!r}")
-    if not 0.0 < float(config["held_out"]) < 1.0:
-        raise BadInput(f"hyperparameter held_out must lie strictly between 0 and 1, got {config['held_out']!r}")
-    if not float(config["lr"]) > 0:
-        raise BadInput(f"hyperparameter lr must be positive, got {config['lr']!r}")
+    config = apply_overrides(PROBE_DEFAULTS, overrides or {}, PROBE)
     return {"target": target, **config}
 
 

@@ -5,7 +5,8 @@ from typing import Dict, Mapping, MutableMapping, Optional, Type
 
 import torch
 
-from tarp_core.config import PRETRAIN_COMMON, apply_overrides
+from tarp_core.config import PRETRAIN, PRETRAIN_COMMON
+from tarp_core.hyperparameters import apply_overrides
 from tarp_core.data.offline import DataInfo
 from tarp_core.errors import BadInput, unknown
 from tarp_core.objectives.atc import ATC
@@ -53,9 +54,13 @@ def check_method(method: str) -> Type[Objective]:
 
 
 def pretrain_config(method: str, suite: str, overrides: Optional[Mapping] = None) -> Dict:
-    """config.PRETRAIN_COMMON, then the method class's defaults and its values for `suite`, then overrides."""
-    base = {**PRETRAIN_COMMON, **check_method(method).hyperparameters(suite), "method": method, "suite": suite}
-    return apply_overrides(base, overrides or {})
+    """config.PRETRAIN's defaults, then the method class's defaults and its values for `suite`, then
+    `overrides` (each checked against config.PRETRAIN's declaration, or an objective key's default);
+    "method" and "suite" are recorded beside them and cannot be --set."""
+    objective = check_method(method)
+    base = {**PRETRAIN_COMMON, **objective.hyperparameters(suite)}
+    config = apply_overrides(base, overrides or {}, {**objective.defaults, **PRETRAIN})
+    return {**config, "method": method, "suite": suite}
 
 
 def usable_methods(info: DataInfo):

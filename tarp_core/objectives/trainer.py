@@ -109,8 +109,8 @@ def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=No
     "determinism"}.
 
     `config` needs steps, batch_size, lr; the keys it leaves out (log_every, checkpoint_every, seed,
-    threads, device, sampling) take tarp_core.config.PRETRAIN_COMMON's values. `run` is a store run (or None): metrics go to
-    `run.log`, the encoder checkpoint to `run.set_checkpoint` and `run.add_artifact`.
+    threads, device, sampling) take tarp_core.config.PRETRAIN_COMMON's values. `run` is a store run (or
+    None): metrics go to `run.log`, the encoder checkpoint to `run.set_checkpoint` and `run.add_artifact`.
     Checkpoints carry the identity of (run's store, run id, config); with `resume`, a training
     checkpoint in `checkpoint_dir` is continued only when its identity is that one (BadInput
     otherwise), and a store run drops the metric rows it logged after that checkpoint.

@@ -6,7 +6,7 @@ true state), or uint8 images through an encoder that the PPO loss trains (finetu
 scratch). Rollouts of `ppo.buffer_size` steps are scored with GAE(lambda) and used for
 `ppo.epochs` epochs of minibatches of `ppo.batch_size`; the loss is the clipped surrogate
 plus `ppo.value_coef` x value error minus `ppo.entropy_coef` x entropy, gradients clipped
-to `ppo.max_grad_norm` (hyperparameters in tarp_core.config.PPO_COMMON).
+to `ppo.max_grad_norm` (hyperparameters declared in tarp_core.config.PPO).
 
 `train(env, ppo, observe, steps, ...)` is the one environment loop: tarp_core.rl.ppo_transfer
 calls it with the representation's `observe`, the tests call it on a gymnasium task.

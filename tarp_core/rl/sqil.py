@@ -19,6 +19,7 @@ from typing import Dict, Sequence, Union
 import numpy as np
 import torch
 
+from tarp_core.config import SQIL
 from tarp_core.errors import BadInput
 from tarp_core.rl.replay import FeatureReplay
 
@@ -77,9 +78,8 @@ class SQILDemos:
         self.paths = [os.path.abspath(str(p)) for p in paths]
         if not self.paths:
             raise BadInput("SQIL needs a demonstration dataset")
-        self.fraction = float(config["sqil.demo_fraction"])  # config.sqil_config declares its default
-        if not 0.0 < self.fraction < 1.0:
-            raise BadInput(f"sqil.demo_fraction must be between 0 and 1 (exclusive), got {self.fraction}")
+        key = "sqil.demo_fraction"  # declared in config.SQIL: its default and its range (0, 1)
+        self.fraction = SQIL[key].check(key, config[key])
         self.data, self.buffer, self.size = None, None, None  # size: (episodes, steps), read by prepare
 
     def prepare(self, suite: str, task: str, env_options: Dict, *, channels: int) -> None:
