@@ -12,6 +12,7 @@ from rich.table import Table
 from tarp_cli.context import get_store
 from tarp_cli.progress import rich_progress
 from tarp_core.errors import BadInput
+from tarp_core.paths import DATASETS
 
 console = Console()  # the summary goes to stdout; progress bars draw on stderr
 
@@ -64,7 +65,7 @@ def collect_command(
     difficulty: Optional[str] = typer.Option(
         None, "--difficulty", help="Distracting Control difficulty (dmc, metaworld): easy, medium, hard or a number "
                                    "in [0, 1]; also moves the camera and shifts colours. Same as --distractors <spec>@<d>."),
-    out: Path = typer.Option(Path("datasets"), "--out",
+    out: Path = typer.Option(Path(DATASETS), "--out",
                              help="Folder for the files (<out>/<suite>/<task>-<policy>.h5), or one "
                                   "file name ending in .h5 when collecting one task."),
     supervision: str = typer.Option("rewards", "--supervision",

@@ -14,6 +14,7 @@ from tarp_cli.collect_cmd import format_size
 from tarp_cli.context import existing_store, get_store, state
 from tarp_cli.progress import rich_progress
 from tarp_core.errors import BadInput
+from tarp_core.paths import DATASETS
 
 datasets_app = typer.Typer(help="List and verify the dataset files recorded in the store (--db); export them as "
                                 "Minari datasets and import Minari datasets.", no_args_is_help=True)
@@ -171,7 +172,7 @@ def import_command(
                                                               "exported it from, or gym:<id> of its env)."),
     task: Optional[str] = typer.Option(None, "--task", help="Task of the suite (default: the exported one, or "
                                                             "the suite's only task)."),
-    out: Path = typer.Option(Path("datasets"), "--out",
+    out: Path = typer.Option(Path(DATASETS), "--out",
                              help="Folder for the file (<out>/<suite>/<task>-<policy>.h5), or a file name ending "
                                   "in .h5."),
     set_: List[str] = typer.Option([], "--set", help="Expected env.image_size / env.frame_stack, key=value "

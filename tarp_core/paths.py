@@ -14,6 +14,14 @@ from pathlib import Path
 
 from tarp_core.errors import BadInput
 
+DATASETS = "datasets"  # the workspace folder of collected datasets: <workspace>/datasets/<suite>/<task>-<policy>.h5
+
+
+def recipe_datasets(setting: str) -> Path:
+    """`datasets/recipes/<setting>`: a recipe's collections of one setting (scale, episodes, ...), relative to
+    its workspace; part of each collection's key, so it must not change."""
+    return Path(DATASETS) / "recipes" / setting
+
 _UNSAFE = re.compile(r"[^A-Za-z0-9._:+@=,-]")  # separators, spaces, control and shell characters
 
 

@@ -12,8 +12,6 @@ import numpy as np
 
 from tarp_core.paths import inside, safe_name
 
-DEFAULT_OUT_DIR = "datasets"
-
 
 def episode_seed(seed: int, index: int) -> int:
     """The environment seed of episode `index` of a collection with seed `seed` (fits in 32 bits)."""

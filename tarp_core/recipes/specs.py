@@ -15,6 +15,7 @@ import re
 from pathlib import Path
 
 from tarp_core.encoder_sources import POLICY_TRANSFER, policy_transfer_of
+from tarp_core.paths import recipe_datasets
 from tarp_core.recipes.recipe import DEFAULT_DISTRACTORS
 
 
@@ -42,7 +43,7 @@ def collect_spec(job, inputs, context):
     return collect.CollectSpec(p["suite"], (p["task"],), policy=policy, episodes=p["episodes"], seed=0,
                                workers=context["workers"], supervision=p["supervision"], max_steps=p["max_steps"],
                                distractors=distractors,
-                               out=str(Path("datasets") / "recipes" / folder), reuse=True,
+                               out=str(recipe_datasets(folder)), reuse=True,
                                workspace=context["root"])
 
 

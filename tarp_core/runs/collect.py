@@ -31,7 +31,8 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from tarp_core.data.datasets import DEFAULT_OUT_DIR, dataset_path, episode_seed
+from tarp_core.data.datasets import dataset_path, episode_seed
+from tarp_core.paths import DATASETS
 from tarp_core.data.hdf5 import (PARTIAL_SUFFIX, SUPERVISION, DatasetWriter, Episode, action_space_dict,
                                  dataset_checksum, open_dataset)
 from tarp_core.errors import BadInput, unknown
@@ -463,7 +464,7 @@ class CollectSpec(RunOptions):
     supervision: str = "rewards"
     max_steps: Optional[int] = None
     env_options: Dict = field(default_factory=dict)  # image_size, frame_stack, action_repeat
-    out: str = DEFAULT_OUT_DIR         # folder (relative: under the workspace), or one .h5 file of one task
+    out: str = DATASETS                # folder (relative: under the workspace), or one .h5 file of one task
     resume: bool = False
     force: bool = False
 

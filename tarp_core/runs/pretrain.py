@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
+from tarp_core.paths import DATASETS
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.runs.spec import Outcome, RunOptions, checkpoint_present, finished_run, spec_key
 
@@ -37,7 +38,7 @@ def input_files(spec: PretrainSpec) -> List[str]:
 
     if spec.data:
         return find_datasets([str(spec.path(d)) for d in spec.data])
-    root = spec.path("datasets")
+    root = spec.path(DATASETS)
     return default_datasets(get_suite(spec.suite or default_suite(root)), root=root)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Dict, List, Optional, Tuple
 
+from tarp_core.paths import DATASETS
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.runs.spec import ComputeOptions, Outcome, finished_run, spec_key
 
@@ -42,7 +43,7 @@ def _scratch_files(spec) -> List[str]:
     from tarp_core.data.offline import default_datasets, default_suite
     from tarp_core.envs import get_suite
 
-    root = str(spec.path("datasets"))
+    root = str(spec.path(DATASETS))
     return default_datasets(get_suite(default_suite(root)), root=root)
 
 
