@@ -191,6 +191,11 @@ def _build_sac(rep, agent, config, seeds, obs_space, action_space, device) -> SA
         with torch.no_grad():
             own = sac.actor.net.state_dict(keep_vars=True)
             for name, value in rep.actor.items():
+                if name not in own or tuple(own[name].shape[1:]) != tuple(value.shape[1:]):
+                    raise BadInput(f"the policy of run {rep.parent_run} does not fit this SAC actor: its {name} is "
+                                   f"{tuple(value.shape[1:])}, the actor's "
+                                   f"{tuple(own[name].shape[1:]) if name in own else 'missing'} (was its data of "
+                                   f"another action size than the env's {action_dim}?)")
                 own[name].data[:] = value[:1].to(device)
     return sac
 
