@@ -1,6 +1,6 @@
 """The job body every executor runs: `run_jobs(jobs, inputs, context)` makes one recipe job's run (or one seed
-batch of transfer jobs) in this process, from the spec tarp_core.recipes.specs builds, holding the jobs'
-claims in the store. The local executors (tarp_core.executors.local) call it here or in a pool process, the
+batch of transfer jobs) in this process, through its stage (tarp_core.recipes.specs.stage: the spec, the
+run, what the run gives later jobs), holding the jobs' claims in the store. The local executors (tarp_core.executors.local) call it here or in a pool process, the
 Ray executor as a task.
 """
 
@@ -58,11 +58,10 @@ def run_jobs(jobs: List[Job], inputs: List[Dict], context: Dict, progress: Progr
         _check_inputs_visible(inputs)
         store = Store(context["store_url"])
         with claimed(store, [job.key for job in jobs]):
-            if len(jobs) == 1:
-                outcomes = [RUNNERS[jobs[0].stage](jobs[0], inputs[0], store, context, progress)]
-            else:
-                outcomes = [(status, run_id, run_id) for status, run_id in
-                            _transfer_batch(jobs, inputs[0], store, context, progress)]
+            stage = specs.stage(jobs[0].stage)
+            spec = stage.spec(jobs, inputs[0], context)
+            outcomes = [(o.status, stage.output(spec, job, o.run_id, store), o.run_id)
+                        for job, o in zip(jobs, stage.run(spec, store, progress))]
     except KeyboardInterrupt:
         raise
     except Exception as err:  # noqa: BLE001 - recorded, and the jobs that need it are blocked
@@ -73,57 +72,3 @@ def run_jobs(jobs: List[Job], inputs: List[Dict], context: Dict, progress: Progr
     seconds = time.monotonic() - started
     return [JobResult(j.key, j.stage, status, output, run_id, seconds)
             for j, (status, output, run_id) in zip(jobs, outcomes)]
-
-
-# ---- one function per stage: (job, inputs, store, context, progress) -> (status, output, run id) ----------
-
-def _expert(job, inputs, store, context, progress):
-    from tarp_core.runs import expert
-
-    spec = specs.expert_spec(job, inputs, context)
-    outcome = expert.run(spec, store, progress)
-    return outcome.status, {t: str(path) for t, path in expert.weight_paths(spec).items()}, outcome.run_id
-
-
-def _collect(job, inputs, store, context, progress):
-    from tarp_core.runs import collect
-
-    [outcome] = collect.run(specs.collect_spec(job, inputs, context), store, progress)
-    return outcome.status, str(outcome.result.path), outcome.run_id  # tagged with the recipe like every run
-
-
-def _pretrain(job, inputs, store, context, progress):
-    from tarp_core.runs import pretrain
-
-    outcome = pretrain.run(specs.pretrain_spec(job, inputs, context), store, progress)
-    return outcome.status, outcome.run_id, outcome.run_id
-
-
-def _transfer_batch(jobs, inputs, store, context, progress) -> List[tuple]:
-    """(status, run id) of each job of a batch that differs only in the seed: one spec of all their seeds."""
-    from tarp_core.runs import transfer
-
-    return [(o.status, o.run_id) for o in transfer.run(specs.transfer_spec(jobs, inputs, context), store, progress)]
-
-
-def _transfer(job, inputs, store, context, progress):
-    status, run_id = _transfer_batch([job], inputs, store, context, progress)[0]
-    return status, run_id, run_id
-
-
-def _probe(job, inputs, store, context, progress):
-    from tarp_core.runs import probe
-
-    outcome = probe.run(specs.probe_spec(job, inputs, context), store, progress)
-    return outcome.status, outcome.run_id, outcome.run_id
-
-
-def _saliency(job, inputs, store, context, progress):
-    from tarp_core.runs import saliency
-
-    outcome = saliency.run(specs.saliency_spec(job, inputs, context), store, progress)
-    return outcome.status, outcome.run_id, outcome.run_id
-
-
-RUNNERS = {"expert": _expert, "collect": _collect, "pretrain": _pretrain, "transfer": _transfer,
-           "probe": _probe, "saliency": _saliency}

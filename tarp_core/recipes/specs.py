@@ -1,7 +1,9 @@
 """A recipe job as its run layer spec (tarp_core.runs): one builder per stage, (job, inputs, context) -> spec,
 with reuse on (a completed run of the spec's key whose files are still here is reused, an unfinished one
-continues from its checkpoint where its kind keeps one). The executors' job bodies
-(tarp_core.executors.jobs) run these specs; `tarp experiment show` (tarp_core.recipes.status) keys them.
+continues from its checkpoint where its kind keeps one), and each stage behind one protocol, `STAGES[stage]`
+(a Stage: its spec, each job's key, its run, and what a completed run gives the jobs after it). The
+executors' job body (tarp_core.executors.jobs) runs stages; `tarp experiment show`
+(tarp_core.recipes.status) keys them; neither knows a stage by name.
 
 `context` is the runner's: store_url, root (every file lands under it), workers, threads, device.
 Datasets land under datasets/recipes/<scale>-<episodes>ep[-<max>steps][-demos][-<distractors>]/ (the
@@ -12,7 +14,9 @@ checkpoints/recipes/partial-experts-<scale>/.
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable, Dict, List
 
 from tarp_core.encoder_sources import POLICY_TRANSFER, policy_transfer_of
 from tarp_core.paths import recipe_datasets
@@ -114,3 +118,61 @@ def saliency_spec(job, inputs, context):
     return saliency.SaliencySpec(analysed_encoder(job, inputs, context), data=tuple(str(f) for f in inputs["files"]),
                                  frames=job.params["frames"], out="saliency", threads=context["threads"],
                                  device=context["device"], reuse=True, workspace=context["root"])
+
+
+# ---- the stages behind one protocol ---------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Stage:
+    """What the runner and `experiment show` need of one stage. `jobs` is one job, or (transfers) a batch
+    of jobs that differ only in their seed; `inputs` what the jobs before them gave (a collection's file,
+    a pretraining's run id)."""
+    spec: Callable      # (jobs, inputs, context) -> the run layer spec of the jobs
+    key: Callable       # (spec, job, store) -> the key of the job's run (files the store lacks keyed by bytes)
+    run: Callable       # (spec, store, progress) -> [Outcome], one per job, in the jobs' order
+    output: Callable = lambda spec, job, run_id, store: run_id  # what the job's completed run gives later jobs
+
+
+def _files(spec) -> List[str]:
+    return [str(f) for f in getattr(spec, "data", ())]
+
+
+def _collected(spec, job, run_id, store) -> str:
+    """A collection's file: the path its run recorded (on a copy of a study's store, the study's own: the
+    store knows that file's checksum), or where the spec puts it (a complete file found without a run)."""
+    from tarp_core.runs import collect
+
+    recorded = store.get_run(run_id).config.get("path") if run_id is not None else None
+    return recorded or str(collect.output_path(spec, job.params["task"]))
+
+
+def _one(run):
+    return lambda spec, store, progress: [run(spec, store, progress)]
+
+
+def _stages() -> Dict[str, Stage]:
+    from tarp_core.runs import collect, expert, pretrain, probe, saliency, transfer
+
+    single = lambda build: lambda jobs, inputs, context: build(jobs[0], inputs, context)  # noqa: E731
+    return {
+        "expert": Stage(single(expert_spec), lambda spec, job, store: expert.key(spec), _one(expert.run),
+                        lambda spec, job, run_id, store: {t: str(p) for t, p in expert.weight_paths(spec).items()}),
+        "collect": Stage(single(collect_spec), lambda spec, job, store: collect.key(spec, job.params["task"]),
+                         collect.run, _collected),
+        "pretrain": Stage(single(pretrain_spec),
+                          lambda spec, job, store: pretrain.key(spec, store, _files(spec), register=False),
+                          _one(pretrain.run)),
+        "transfer": Stage(transfer_spec,
+                          lambda spec, job, store: transfer.keys(spec, store, register=False)[int(job.params["seed"])],
+                          transfer.run),
+        "probe": Stage(single(probe_spec), lambda spec, job, store: probe.key(spec, store, _files(spec),
+                                                                               register=False), _one(probe.run)),
+        "saliency": Stage(single(saliency_spec), lambda spec, job, store: saliency.key(spec, store, _files(spec),
+                                                                                        register=False),
+                          _one(saliency.run)),
+    }
+
+
+def stage(name: str) -> Stage:
+    """The Stage of a recipe stage name (one of tarp_core.recipes.recipe.STAGES)."""
+    return _stages()[name]

@@ -3,7 +3,7 @@
     for state in recipe_status(recipe, "medium", store, root="study"):
         print(state.job.key, state.state, state.run_id)
 
-Each job's spec is built by the runner's own builders (tarp_core.recipes.specs), from what the jobs
+Each job's spec is built by the runner's own stages (tarp_core.recipes.specs.stage), from what the jobs
 before it gave (a collection's file, a pretraining's run id), and its key looked up:
 
     done        the store holds a completed run of the key (the runner reuses it)
@@ -32,30 +32,9 @@ class JobState:
     step: Optional[int] = None  # an unfinished run's last logged step (it continues from its last checkpoint)
 
 
-def _key_and_output(job: Job, inputs: Dict, store, context):
-    """(the key of the job's run, a function of its completed run giving what later jobs take from it)."""
-    from tarp_core.recipes import specs
-    from tarp_core.runs import collect, expert, pretrain, probe, saliency, transfer
-
-    if job.stage == "expert":
-        spec = specs.expert_spec(job, inputs, context)
-        return expert.key(spec), lambda record: {t: str(p) for t, p in expert.weight_paths(spec).items()}
-    if job.stage == "collect":
-        spec = specs.collect_spec(job, inputs, context)
-        return collect.key(spec, job.params["task"]), lambda record: record.config.get("path")
-    files = [str(f) for f in inputs.get("files", ())]
-    if job.stage == "pretrain":
-        return pretrain.key(specs.pretrain_spec(job, inputs, context), store, files, register=False), None
-    if job.stage == "transfer":
-        spec = specs.transfer_spec([job], inputs, context)
-        return transfer.keys(spec, store, register=False)[int(job.params["seed"])], None
-    if job.stage == "probe":
-        return probe.key(specs.probe_spec(job, inputs, context), store, files, register=False), None
-    return saliency.key(specs.saliency_spec(job, inputs, context), store, files, register=False), None
-
-
 def recipe_status(recipe: Recipe, scale: str, store, root=".") -> List[JobState]:
     """The state of every job of `recipe` at `scale` in `store` (see the module docstring), in plan order."""
+    from tarp_core.recipes import specs
     from tarp_core.runs.spec import stored_state
 
     context = {"root": str(Path(root).resolve()), "threads": 1, "device": "cpu", "workers": 1}
@@ -67,10 +46,11 @@ def recipe_status(recipe: Recipe, scale: str, store, root=".") -> List[JobState]
             states.append(JobState(job, "waiting"))
             continue
         inputs = {name: [outputs[k] for k in keys] for name, keys in job.needs.items()}
-        key, output = _key_and_output(job, inputs, store, context)
-        stored = stored_state(store, key)
+        stage = specs.stage(job.stage)
+        spec = stage.spec([job], inputs, context)
+        stored = stored_state(store, stage.key(spec, job, store))
         if stored["state"] == "done":
-            outputs[job.key] = output(store.get_run(stored["run_id"])) if output is not None else stored["run_id"]
+            outputs[job.key] = stage.output(spec, job, stored["run_id"], store)
             states.append(JobState(job, "done", stored["run_id"]))
         elif stored["state"] == "new":
             states.append(JobState(job, "todo"))
