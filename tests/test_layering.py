@@ -103,12 +103,11 @@ def opened_runs(path: Path):
                 yield attr, node.lineno
 
 
-@pytest.mark.parametrize("layer", HANDED_RUNS)
-def test_only_the_run_layer_opens_store_runs(layer):
-    found = [f"{path.relative_to(PACKAGE.parent)}:{line} calls {call}"
-             for path in sorted(PACKAGE.rglob("*.py")) if within(module_name(path), layer)
-             for call, line in opened_runs(path)]
-    assert not found, "\n".join(found)
+def found_in(layer: str, finder) -> str:
+    """`file:line what` of every finding of `finder(path)` ((what, line) pairs) in the modules of `layer`."""
+    return "\n".join(f"{path.relative_to(PACKAGE.parent)}:{line} {what}"
+                     for path in sorted(PACKAGE.rglob("*.py")) if within(module_name(path), layer)
+                     for what, line in finder(path))
 
 
 def test_the_run_checker_sees_each_way_of_opening_a_run(tmp_path):
@@ -139,19 +138,20 @@ def store_uses(path: Path):
             yield "getattr store", node.lineno
 
 
-@pytest.mark.parametrize("layer", STORE_FREE)
-def test_learners_and_objectives_never_see_a_store(layer):
-    found = [f"{path.relative_to(PACKAGE.parent)}:{line} has {what}"
-             for path in sorted(PACKAGE.rglob("*.py")) if within(module_name(path), layer)
-             for what, line in store_uses(path)]
-    assert not found, "\n".join(found)
+STORE_RULES = ([(layer, opened_runs) for layer in HANDED_RUNS]  # only the run layer opens store runs
+               + [(layer, store_uses) for layer in STORE_FREE])  # the learners and objectives never see a store
+
+
+@pytest.mark.parametrize("layer, finder", STORE_RULES, ids=[f"{f.__name__}-{layer}" for layer, f in STORE_RULES])
+def test_the_run_layer_owns_the_store(layer, finder):
+    found = found_in(layer, finder)
+    assert not found, found
 
 
 def test_the_store_checker_sees_parameters_and_names(tmp_path):
     source = tmp_path / "m.py"
     source.write_text("def f(x, *, store=None):\n    return x\n\ndef g(run):\n    return store.get_run(run)\n"
-                      "\ndef h(run):\n    return run.store\n")
-    source.write_text(source.read_text() + "\ndef k(run):\n    return getattr(run, 'store', None)\n")
+                      "\ndef h(run):\n    return run.store\n\ndef k(run):\n    return getattr(run, 'store', None)\n")
     assert sorted(store_uses(source)) == [("a parameter store", 1), ("an attribute store", 8), ("getattr store", 11),
                                           ("the name store", 5)]
 
