@@ -1,11 +1,19 @@
 """A hyperparameter declared once: its default, type, range or choices, and what it means.
 
-Each component declares its table, {dotted key: Hyperparameter} (CleanRL's typed Args, one list per
-algorithm): tarp_core.config for SAC, SAC transfers, the transfer loop, SQIL, PPO, experts and
-pretraining's common keys; tarp_core.analysis.probe for the probe. `defaults(table)` is the dict a run
-records (the store keeps dicts); `apply_overrides` maps `--set key=value` onto the declarations,
-refusing an unknown key, a value of the wrong type, outside the range or not among the choices, in
-one line, before any run is recorded.
+Each component declares its hyperparameters once, as a frozen dataclass of typed fields (CleanRL's Args,
+one per algorithm), each field `declare`d with its Hyperparameter:
+
+    @dataclass(frozen=True)
+    class SACArgs(Args):
+        PREFIX: ClassVar[str] = "sac."
+        lr: float = declare(rate(3e-4))          # config key "sac.lr"
+
+`SACArgs.table()` is its table, {dotted key: Hyperparameter}; `defaults(table)` the dict a run records
+(the store keeps dicts); `apply_overrides` maps `--set key=value` onto the table, refusing an unknown
+key, a value of the wrong type, outside the range or not among the choices, in one line, before any run
+is recorded; a learner reads its config through `SACArgs.of(config)`, typed. tarp_core.config declares
+SAC, SAC transfers, the transfer loop, SQIL, PPO, experts and pretraining's common keys;
+tarp_core.analysis.probe the probe.
 
 An objective declares its keys as plain defaults on its class (`Objective.defaults`, a plug-in's on its
 own): such a key takes its type from its default and its range from its name (`BY_NAME`: every
@@ -16,8 +24,8 @@ This module imports nothing of tarp's but its errors.
 
 import ast
 import math
-from dataclasses import dataclass
-from typing import Any, Dict, Iterable, Mapping, Optional, Tuple
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Dict, Iterable, Mapping, Optional, Tuple
 
 from tarp_core.errors import BadInput, unknown
 
@@ -133,6 +141,35 @@ def flag(default: bool, help: str = "") -> Hyperparameter:
 
 def text(default: str, help: str = "") -> Hyperparameter:
     return Hyperparameter(default, str, help=help)
+
+
+def declare(declaration: Hyperparameter, key: Optional[str] = None):
+    """A field of an Args dataclass, declared by `declaration` (the field's default is its default); `key`
+    its config key where that is not PREFIX + the field's name (a dotted one: "augment.shift")."""
+    return field(default=declaration.default, metadata={"declaration": declaration, "key": key})
+
+
+class Args:
+    """The base of a component's typed hyperparameters (a frozen dataclass of `declare`d fields)."""
+
+    PREFIX: ClassVar[str] = ""  # what the config keys of its fields start with
+
+    @classmethod
+    def _keyed(cls):
+        return [(f, f.metadata.get("key") or cls.PREFIX + f.name) for f in fields(cls)]
+
+    @classmethod
+    def table(cls) -> Dict[str, Hyperparameter]:
+        """{config key: Hyperparameter} of the fields, in their order."""
+        return {key: f.metadata["declaration"] for f, key in cls._keyed()}
+
+    @classmethod
+    def of(cls, config: Mapping):
+        """The fields read from `config`, each checked against its declaration; a key the config lacks takes
+        its declared default (the one place defaults live; a resumed older run gets the value it had from
+        tarp_core.store.keys.with_legacy_values first)."""
+        return cls(**{f.name: f.metadata["declaration"].check(key, config.get(key, f.default))
+                      for f, key in cls._keyed()})
 
 
 # The ranges of an objective's plain defaults, by the last part of their name.

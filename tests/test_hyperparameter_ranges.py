@@ -91,3 +91,28 @@ def test_the_cli_refuses_before_any_run_is_recorded(tmp_path):
     assert done.stderr.strip().splitlines() == ["error: hyperparameter eval_every must be >= 1, got 0"]
     listed = run_tarp(tmp_path, "runs", "list", "--json", timeout=120)
     assert listed.returncode == 0 and listed.stdout.strip() in ("[]", "")
+
+
+def test_each_component_reads_its_config_typed_and_declares_each_field_once():
+    import typing
+    from dataclasses import fields
+
+    from tarp_core.analysis.probe import ProbeArgs
+
+    components = (presets.PretrainArgs, presets.SACArgs, presets.SACTransferArgs, presets.TransferArgs,
+                  presets.SQILArgs, presets.PPOArgs, presets.ExpertArgs, ProbeArgs)
+    for args in components:
+        hints = typing.get_type_hints(args)
+        for f in fields(args):
+            declaration, hint = f.metadata["declaration"], hints[f.name]
+            optional = typing.get_origin(hint) is typing.Union and type(None) in typing.get_args(hint)
+            kind = next(t for t in typing.get_args(hint) if t is not type(None)) if optional else hint
+            assert kind is declaration.type and optional == declaration.optional, (args.__name__, f.name)
+            assert f.default == declaration.default
+    sac = presets.SACArgs.of(sac_config("driving", "paper", {"sac.lr": 1}))
+    assert (sac.batch_size, sac.update_every, sac.lr) == (128, 2, 1.0) and isinstance(sac.lr, float)
+    assert presets.PretrainArgs.of({"steps": 5}).augment_shift == 4  # what a config leaves out: the default
+    assert presets.TransferArgs.of(sac_config("dmc")).checkpoint_every is None
+    with pytest.raises(BadInput, match="hyperparameter sac.batch_size must be >= 1, got 0"):
+        presets.SACArgs.of({"sac.batch_size": 0})
+    assert presets.PRETRAIN["augment.shift"] is presets.PretrainArgs.table()["augment.shift"]

@@ -30,22 +30,27 @@ from tarp_core import determinism
 from tarp_core.analysis.inputs import AnalysisInput, encode_frames, episode_frames, split_episodes
 from tarp_core.devices import resolve_device
 from tarp_core.errors import BadInput, unknown
-from tarp_core.hyperparameters import Hyperparameter, apply_overrides, count, defaults, rate, whole
+from tarp_core.hyperparameters import Args, Hyperparameter, apply_overrides, count, declare, defaults, rate, whole
 from tarp_core.nets.mlp import mlp
 from tarp_core.progress import ProgressFn, no_progress
 
 TARGETS = ("state", "background")
-PROBE = {
-    "steps": count(2000),
-    "batch_size": count(256),
-    "lr": rate(1e-3),
-    "hidden": count(256),
-    "layers": whole(2, "hidden layers (0: a linear probe)"),
-    "held_out": Hyperparameter(0.2, float, low=0, high=1, low_open=True, high_open=True,
-                               help="fraction of episodes held out"),
-    "log_every": count(100),
-    "seed": whole(0),
-}
+@dataclass(frozen=True)
+class ProbeArgs(Args):
+    """A probe's hyperparameters: an MLP from frozen features to the target."""
+
+    steps: int = declare(count(2000))
+    batch_size: int = declare(count(256))
+    lr: float = declare(rate(1e-3))
+    hidden: int = declare(count(256))
+    layers: int = declare(whole(2, "hidden layers (0: a linear probe)"))
+    held_out: float = declare(Hyperparameter(0.2, float, low=0, high=1, low_open=True, high_open=True,
+                                             help="fraction of episodes held out"))
+    log_every: int = declare(count(100))
+    seed: int = declare(whole(0))
+
+
+PROBE = ProbeArgs.table()
 PROBE_DEFAULTS = defaults(PROBE)
 EVAL_BATCH = 4096
 STATE_KEY = "probe/state_mse"
@@ -84,7 +89,8 @@ def train_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Tens
     at the last step); the returned metrics add the per-dimension MSEs, the metric on the training
     frames (<key>_train) and, for background, the chance level.
     """
-    steps, batch_size, log_every = int(config["steps"]), int(config["batch_size"]), int(config["log_every"])
+    args = ProbeArgs.of(config)
+    steps, batch_size, log_every = args.steps, args.batch_size, args.log_every
     train_x, test_x, train_y, test_y = (t.to(device) for t in (train_x, test_x, train_y, test_y))
     train_x, test_x = _standardise(train_x.float(), test_x.float())
     if target == "state":
@@ -93,10 +99,10 @@ def train_probe(train_x: torch.Tensor, train_y: torch.Tensor, test_x: torch.Tens
     else:
         out_dim = int(max(train_y.max(), test_y.max())) + 1
     with torch.random.fork_rng(devices=[]):
-        torch.manual_seed(int(config["seed"]))
-        net = mlp(train_x.shape[1], int(config["hidden"]), out_dim, layers=int(config["layers"])).to(device)
-    generator = torch.Generator().manual_seed(int(config["seed"]))
-    optimizer = torch.optim.Adam(net.parameters(), lr=float(config["lr"]))
+        torch.manual_seed(args.seed)
+        net = mlp(train_x.shape[1], args.hidden, out_dim, layers=args.layers).to(device)
+    generator = torch.Generator().manual_seed(args.seed)
+    optimizer = torch.optim.Adam(net.parameters(), lr=args.lr)
 
     def loss_of(pred, y):
         return F.mse_loss(pred, y) if target == "state" else F.cross_entropy(pred, y)
@@ -149,7 +155,8 @@ def probe_split(inp: AnalysisInput, target: str, config: Mapping) -> ProbeSplit:
         if len(ids) < 2:
             raise BadInput(f"the datasets show one background (id {ids[0]}): the background probe needs data "
                            "collected with distractors (e.g. tarp collect --distractors images)")
-    train_eps, test_eps = split_episodes(loaded.info.episodes, config["held_out"], config["seed"])
+    args = ProbeArgs.of(config)
+    train_eps, test_eps = split_episodes(loaded.info.episodes, args.held_out, args.seed)
     return ProbeSplit(train_eps, test_eps, ids)
 
 
@@ -200,7 +207,7 @@ def probe(inp: AnalysisInput, target: str, config: Mapping, run=None, split: Opt
                 metrics["probe/background_seen"] = float(seen.float().mean())
             # The headline was logged at the last step already; the rest joins it there.
             if run is not None:
-                run.log(int(config["steps"]), {k: v for k, v in metrics.items() if k != HEADLINE[target]})
+                run.log(ProbeArgs.of(config).steps, {k: v for k, v in metrics.items() if k != HEADLINE[target]})
         determinism.record(run, report)
     finally:
         torch.set_num_threads(previous)

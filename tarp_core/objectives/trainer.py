@@ -31,7 +31,7 @@ import torch
 
 from tarp_core import checkpoint_identity as ownership
 from tarp_core import determinism
-from tarp_core.config import PRETRAIN_COMMON
+from tarp_core.config import PretrainArgs
 from tarp_core.devices import describe_device, resolve_device
 from tarp_core.encoders import ENCODER_FILE, atomic_save, load_weights, save_encoder
 from tarp_core.errors import BadInput, TarpError
@@ -108,8 +108,8 @@ def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=No
     """Train `objective` on batches from `sampler`; returns {"metrics", "checkpoint", "steps", "samples_per_s",
     "determinism"}.
 
-    `config` needs steps, batch_size, lr; the keys it leaves out (log_every, checkpoint_every, seed,
-    threads, device, sampling) take tarp_core.config.PRETRAIN_COMMON's values. `run` is a store run (or
+    `config` is read through tarp_core.config.PretrainArgs: a key it leaves out (log_every, checkpoint_every,
+    seed, threads, device, sampling, ...) takes its declared default. `run` is a store run (or
     None): metrics go to `run.log`, the encoder checkpoint to `run.set_checkpoint` and `run.add_artifact`.
     Checkpoints carry the identity of (run's store, run id, config); with `resume`, a training
     checkpoint in `checkpoint_dir` is continued only when its identity is that one (BadInput
@@ -119,47 +119,41 @@ def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=No
     resumed run averages its metrics over the same windows as an uninterrupted one).
     """
     threads = torch.get_num_threads()
-    torch.set_num_threads(int(_settings(config)["threads"]))
+    args = PretrainArgs.of(config)
+    torch.set_num_threads(args.threads)
     try:
         # Objectives draw their noise from torch's global RNG: seeded from the run's seed (and saved
         # in training checkpoints), so the same seed gives the same weights; the run records whether
         # torch ran anything without a deterministic implementation.
-        with determinism.seeded_torch(int(_settings(config)["seed"])), determinism.watch() as report:
-            result = _train(objective, sampler, config, run, checkpoint_dir, progress, resume, checkpoint_seconds)
+        with determinism.seeded_torch(args.seed), determinism.watch() as report:
+            result = _train(objective, sampler, config, args, run, checkpoint_dir, progress, resume,
+                            checkpoint_seconds)
         determinism.record(run, report)
         return {**result, "determinism": report.describe()}
     finally:
         torch.set_num_threads(threads)
 
 
-def _settings(config: Dict) -> Dict:
-    """`config` over the defaults declared once in tarp_core.config.PRETRAIN_COMMON (a caller may pass only
-    steps, batch_size and lr); what the trainer reads. The identity its checkpoints carry is of `config`."""
-    return {**PRETRAIN_COMMON, **config}
-
-
-def _train(objective, sampler, given, run, checkpoint_dir, progress, resume, checkpoint_seconds) -> Dict:
-    config = _settings(given)
-    steps = int(config["steps"])
-    batch_size = int(config["batch_size"])
-    log_every = max(1, int(config["log_every"]))
-    checkpoint_every = int(config["checkpoint_every"] or 0)
+def _train(objective, sampler, config, args, run, checkpoint_dir, progress, resume, checkpoint_seconds) -> Dict:
+    """`args`: config.PretrainArgs.of(config) (a key `config` leaves out takes its declared default); the
+    identity its checkpoints carry is of `config`."""
+    steps, batch_size, log_every, checkpoint_every = args.steps, args.batch_size, args.log_every, args.checkpoint_every
     run_id = getattr(run, "id", None)
     folder = Path(checkpoint_dir)
     folder.mkdir(parents=True, exist_ok=True)
     phase = f"pretrain {objective.name}"
     shift, shift_probability = objective.augmentation
     sample_kwargs = objective.sample_kwargs
-    draw = str(config["sampling"])
+    draw = args.sampling
 
-    device = resolve_device(config["device"])
+    device = resolve_device(args.device)
     objective.to(device)
     if hasattr(run, "update_config"):  # runtime keys: they enter neither the run's key nor its identity
         run.update_config(describe_device(device))
-    generator = torch.Generator().manual_seed(int(config["seed"]))  # batches are drawn on the host
-    optimizer = torch.optim.Adam([p for p in objective.parameters() if p.requires_grad], lr=float(config["lr"]))
+    generator = torch.Generator().manual_seed(args.seed)  # batches are drawn on the host
+    optimizer = torch.optim.Adam([p for p in objective.parameters() if p.requires_grad], lr=args.lr)
     step, logged = 0, {}
-    identity = ownership.run_identity(run, given)
+    identity = ownership.run_identity(run, config)
     latest = latest_training_checkpoint(folder) if resume else None
     if latest is not None:
         step, logged = _restore_training_state(latest, objective, optimizer, generator, identity)

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 
 from tarp_core import checkpoint_identity as ownership
+from tarp_core.config import ExpertArgs, SACArgs
 from tarp_core.devices import resolve_device
 from tarp_core.encoders import load_weights
 from tarp_core.errors import BadInput
@@ -36,7 +37,7 @@ def save_expert(path: Path, sac: SAC, member: int, suite: str, task: str, state_
     payload = {
         "actor": sac.actor.net.member_state_dict(member),
         "suite": suite, "task": task, "state_dim": state_dim, "action_dim": action_dim,
-        "hidden": int(config["sac.hidden"]), "layers": int(config["sac.layers"]),
+        "hidden": SACArgs.of(config).hidden, "layers": SACArgs.of(config).layers,
         "eval_return": float(eval_return), "agent_steps": int(steps), "config": dict(config),
     }
     tmp = path.with_suffix(path.suffix + ".partial")
@@ -83,12 +84,13 @@ def train_experts(suite: str, tasks: Sequence[str], config: Dict, out_dir: Path,
     action_dim = envs[0].action_space.shape[0]
     torch_device = resolve_device(device)
     sac = SAC(state_dim, action_dim, config, members=m, device=torch_device)
-    replay = FeatureReplay(int(config["sac.buffer_size"]), m, state_dim, action_dim, device=torch_device)
-    gamma = float(config["sac.gamma"])
-    total, initial = int(config["steps"]), int(config["sac.initial_steps"])
-    batch, eval_every = int(config["sac.batch_size"]), int(config["eval_every"])
-    episodes = int(config["eval_episodes"])
-    stop_at = config.get("stop_at_return")
+    sac_args, loop = SACArgs.of(config), ExpertArgs.of(config)
+    replay = FeatureReplay(sac_args.buffer_size, m, state_dim, action_dim, device=torch_device)
+    gamma = sac_args.gamma
+    total, initial = loop.steps, sac_args.initial_steps
+    batch, eval_every = sac_args.batch_size, loop.eval_every
+    episodes = loop.eval_episodes
+    stop_at = loop.stop_at_return
 
     obs = np.stack([env.reset(seed=seed + 7 * i)[0] for i, env in enumerate(envs)])
     best: Dict[str, Dict] = {} if overwrite else _existing(out_dir, suite, tasks)

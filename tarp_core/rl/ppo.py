@@ -21,6 +21,7 @@ import torch
 from torch import nn
 from torch.distributions import Categorical
 
+from tarp_core.config import PPOArgs
 from tarp_core.nets.mlp import mlp
 
 
@@ -90,23 +91,23 @@ class PPO(nn.Module):
 
     def __init__(self, input_dim: int, num_actions: int, config: Dict, encoder: Optional[nn.Module] = None):
         super().__init__()
-        hidden, layers = int(config["ppo.hidden"]), int(config["ppo.layers"])
+        args = PPOArgs.of(config)
+        hidden, layers = args.hidden, args.layers
         self.num_actions = num_actions
-        self.gamma, self.lam = float(config["ppo.gamma"]), float(config["ppo.gae_lambda"])
-        self.clip, self.epochs = float(config["ppo.clip"]), int(config["ppo.epochs"])
-        self.batch_size = int(config["ppo.batch_size"])
-        self.value_coef, self.entropy_coef = float(config["ppo.value_coef"]), float(config["ppo.entropy_coef"])
-        self.max_grad_norm = float(config["ppo.max_grad_norm"])
-        self.normalize_advantage = bool(config["ppo.normalize_advantage"])
+        self.gamma, self.lam = args.gamma, args.gae_lambda
+        self.clip, self.epochs = args.clip, args.epochs
+        self.batch_size = args.batch_size
+        self.value_coef, self.entropy_coef = args.value_coef, args.entropy_coef
+        self.max_grad_norm = args.max_grad_norm
+        self.normalize_advantage = args.normalize_advantage
         self.encoder = encoder
         self.policy = mlp(input_dim, hidden, num_actions, layers=layers)
         self.value = mlp(input_dim, hidden, 1, layers=layers)
         _init_linear(self.policy, 0.01)
         _init_linear(self.value, 1.0)
-        groups = [{"params": list(self.policy.parameters()) + list(self.value.parameters()),
-                   "lr": float(config["ppo.lr"])}]
+        groups = [{"params": list(self.policy.parameters()) + list(self.value.parameters()), "lr": args.lr}]
         if encoder is not None:
-            groups.append({"params": list(encoder.parameters()), "lr": float(config["ppo.encoder_lr"])})
+            groups.append({"params": list(encoder.parameters()), "lr": args.encoder_lr})
         self.optimizer = torch.optim.Adam(groups, eps=1e-5)
         self.updates = 0
 

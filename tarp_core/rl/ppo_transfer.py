@@ -21,6 +21,7 @@ from typing import Dict
 import numpy as np
 import torch
 
+from tarp_core.config import PPOArgs, TransferArgs
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.evaluate import evaluate_policy
 from tarp_core.rl.ppo import PPO, Rollout, train
@@ -35,7 +36,8 @@ class _Agent:
     def __init__(self, rep: Representation, env, state_dim: int, config: Dict):
         self.rep = rep
         n = int(env.action_space.n)
-        size = int(config["ppo.buffer_size"])
+        args = PPOArgs.of(config)
+        size = args.buffer_size
         if rep.kind == "oracle":
             self.ppo = PPO(state_dim, n, config)
             self.rollout = Rollout(size, (state_dim,), np.float32)
@@ -46,7 +48,7 @@ class _Agent:
         else:
             self.ppo = PPO(rep.encoder.latent, n, config, encoder=rep.encoder)
             self.rollout = Rollout(size, env.observation_space.shape, np.uint8)
-        self.deterministic_eval = bool(config["ppo.deterministic_eval"])
+        self.deterministic_eval = args.deterministic_eval
 
     @torch.no_grad()
     def observe(self, obs, info):
@@ -80,8 +82,8 @@ class PPOTransfer:
         in `folder`. The run is the caller's to end."""
         config, agent, seed, rep = self.config, self.agent, self.seed, self.rep
         repeat = rep.env_options["action_repeat"]
-        total, eval_every = int(config["steps"]), int(config["eval_every"])
-        episodes = int(config["eval_episodes"])
+        loop = TransferArgs.of(config)
+        total, eval_every, episodes = loop.steps, loop.eval_every, loop.eval_episodes
         last_eval = None
         started = time.time()
 

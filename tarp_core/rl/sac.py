@@ -24,6 +24,7 @@ from typing import Dict, List, Optional, Sequence, Union
 import torch
 from torch import nn
 
+from tarp_core.config import SACArgs, SACTransferArgs
 from tarp_core.nets.actor import SquashedGaussianActor
 from tarp_core.nets.batched import BatchedMLP
 
@@ -43,14 +44,15 @@ class SAC(nn.Module):
                  encoder: Union[None, nn.Module, Sequence[nn.Module]] = None, train_encoder: bool = False,
                  member_seeds: Optional[Sequence[int]] = None, device: Union[str, torch.device] = "cpu"):
         super().__init__()
-        hidden, layers = int(config["sac.hidden"]), int(config["sac.layers"])
+        args = SACArgs.of(config)
+        hidden, layers = args.hidden, args.layers
         self.members, self.action_dim = members, action_dim
-        self.gamma = float(config["sac.gamma"])
-        self.tau = float(config["sac.tau"])
-        self.encoder_tau = config.get("sac.encoder_tau")  # transfers' (config.SAC_TRANSFER); experts train no encoder
-        self.actor_interval = int(config["sac.actor_update_interval"])
-        self.target_interval = int(config["sac.target_update_interval"])
-        self.target_entropy = -float(config["sac.target_entropy_scale"]) * action_dim
+        self.gamma, self.tau = args.gamma, args.tau
+        # a transfer's (config.SACTransferArgs); experts train no encoder and have none
+        self.encoder_tau = SACTransferArgs.of(config).encoder_tau if "sac.encoder_tau" in config else None
+        self.actor_interval = args.actor_update_interval
+        self.target_interval = args.target_update_interval
+        self.target_entropy = -args.target_entropy_scale * action_dim
         self.device = torch.device(device)
 
         encoders = [] if encoder is None else [encoder] if isinstance(encoder, nn.Module) else list(encoder)
@@ -77,14 +79,14 @@ class SAC(nn.Module):
         if self.train_encoder:  # the targets start equal to the (possibly re-initialised) encoders
             for target, online in zip(self.encoder_targets, self.encoders):
                 target.load_state_dict(online.state_dict())
-        self.log_alpha = nn.Parameter(torch.full((members,), math.log(float(config["sac.initial_temperature"]))))
+        self.log_alpha = nn.Parameter(torch.full((members,), math.log(args.initial_temperature)))
         self.to(self.device)
         # One noise generator per member: its actions and target samples do not depend on the batch.
         self.generators: Optional[List[torch.Generator]] = None
         if member_seeds is not None:
             self.generators = [torch.Generator(self.device).manual_seed(int(s) + 7919) for s in member_seeds]
 
-        lr, encoder_lr = float(config["sac.lr"]), float(config.get("sac.encoder_lr", config["sac.lr"]))
+        lr, encoder_lr = args.lr, args.encoder_lr
         critic_groups = [{"params": list(self.critic.parameters())}]
         if self.train_encoder:
             critic_groups.append({"params": [p for e in self.encoders for p in e.parameters()], "lr": encoder_lr})

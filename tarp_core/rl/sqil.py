@@ -19,7 +19,7 @@ from typing import Dict, Sequence, Union
 import numpy as np
 import torch
 
-from tarp_core.config import SQIL
+from tarp_core.config import SQILArgs
 from tarp_core.errors import BadInput
 from tarp_core.rl.replay import FeatureReplay
 
@@ -78,8 +78,7 @@ class SQILDemos:
         self.paths = [os.path.abspath(str(p)) for p in paths]
         if not self.paths:
             raise BadInput("SQIL needs a demonstration dataset")
-        key = "sqil.demo_fraction"  # declared in config.SQIL: its default and its range (0, 1)
-        self.fraction = SQIL[key].check(key, config[key])
+        self.fraction = SQILArgs.of(config).demo_fraction  # declared there: its default and its range (0, 1)
         self.data, self.buffer, self.size = None, None, None  # size: (episodes, steps), read by prepare
 
     def prepare(self, suite: str, task: str, env_options: Dict, *, channels: int) -> None:

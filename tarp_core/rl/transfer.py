@@ -38,6 +38,7 @@ import torch
 
 from tarp_core.data.datasets import episode_seed
 from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, run_identity
+from tarp_core.config import SACArgs, SACTransferArgs, TransferArgs
 from tarp_core.encoders import atomic_save, load_weights
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
@@ -202,7 +203,7 @@ def _build_sac(rep, agent, config, seeds, obs_space, action_space, device) -> SA
 
 def _members(runs, folders, resumed, seeds, rep, config, obs_space, action_space, state_dim, device) -> List[_Member]:
     """Each seed's (opened) run, its folder and an empty replay buffer."""
-    capacity, action_dim = int(config["sac.buffer_size"]), action_space.shape[0]
+    capacity, action_dim = SACArgs.of(config).buffer_size, action_space.shape[0]
     frame_stack = rep.env_options["frame_stack"]
     members = []
     for seed, run, folder, again in zip(seeds, runs, folders, resumed):
@@ -301,7 +302,7 @@ def _act(sac, members, xs: Dict[int, np.ndarray], deterministic: bool, device) -
 
 
 def _evaluate(members, sac, envs, agent, config, env_steps, has_success) -> None:
-    episodes = int(config["eval_episodes"])
+    episodes = TransferArgs.of(config).eval_episodes
 
     def act(current):
         xs = {m: agent.observe(obs, info) for m, (obs, info) in current.items()}
@@ -339,13 +340,13 @@ def _sample(members, imitation, batch: int, shift: int = 0):
 
 
 def _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, imitation, progress, task):
-    total = int(config["steps"])
-    initial, eval_every = int(config["sac.initial_steps"]), int(config["eval_every"])
-    checkpoint_every = int(config.get("checkpoint_every") or eval_every)
-    batch, update_every = int(config["sac.batch_size"]), int(config["sac.update_every"])
-    gamma, algo = float(config["sac.gamma"]), config["algo"]
-    log_every = int(config.get("log_every", 500))
-    shift = AUGMENT_PAD if rep.kind == "trained" and config.get("sac.augment", "none") == "shift" else 0
+    loop, sac_args = TransferArgs.of(config), SACArgs.of(config)
+    total, initial, eval_every = loop.steps, sac_args.initial_steps, loop.eval_every
+    checkpoint_every = loop.checkpoint_every or eval_every
+    batch, update_every = sac_args.batch_size, sac_args.update_every
+    gamma, algo = sac_args.gamma, config["algo"]
+    log_every = loop.log_every
+    shift = AUGMENT_PAD if rep.kind == "trained" and SACTransferArgs.of(config).augment == "shift" else 0
     device = agent.device
     label = f"transfer {rep.label}{'' if algo == 'sac' else ' ' + algo} {task} seed" + \
         ("s " + ",".join(str(m.seed) for m in members) if len(members) > 1 else f" {members[0].seed}")
