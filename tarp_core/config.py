@@ -117,6 +117,7 @@ class SACTransferArgs(Args):
 
 SAC_TRANSFER = SACTransferArgs.table()
 
+
 @dataclass(frozen=True)
 class TransferArgs(Args):
     """The transfer loop, for SAC, SQIL and PPO alike ("size" is recorded beside it: the preset it ran at)."""
@@ -167,11 +168,6 @@ def _merge(*layers: Mapping) -> Dict:
     return out
 
 
-def apply_overrides(config: Dict, overrides: Mapping, declaring: Optional[Mapping] = None) -> Dict:
-    """tarp_core.hyperparameters.apply_overrides (config's values as plain defaults unless `declaring`)."""
-    return _apply(config, overrides, declaring)
-
-
 def _compose(declaring: Mapping, presets, overrides: Optional[Mapping], recorded: Mapping = ()) -> Dict:
     """The declarations' defaults, each preset's values over them (checked as overrides are: a preset is
     code, a bad value in one is a bug caught here), then `overrides`; `recorded` (what is not a
@@ -182,11 +178,15 @@ def _compose(declaring: Mapping, presets, overrides: Optional[Mapping], recorded
     return {**_apply(config, overrides or {}, declaring), **dict(recorded)}
 
 
-def sac_config(suite: str, size: str = "small", overrides: Optional[Mapping] = None) -> Dict:
+def _sac_presets(suite: str, size: str) -> list:
+    """The presets a transfer's SAC composes: the suite's values, then the size's."""
     if size not in SAC_SIZE:
         raise unknown("size preset", size, sorted(SAC_SIZE))
-    return _compose({**SAC, **SAC_TRANSFER, **TRANSFER}, [SAC_SUITE.get(suite, {}), SAC_SIZE[size]], overrides,
-                    {"size": size})
+    return [SAC_SUITE.get(suite, {}), SAC_SIZE[size]]
+
+
+def sac_config(suite: str, size: str = "small", overrides: Optional[Mapping] = None) -> Dict:
+    return _compose({**SAC, **SAC_TRANSFER, **TRANSFER}, _sac_presets(suite, size), overrides, {"size": size})
 
 
 @dataclass(frozen=True)
@@ -205,10 +205,8 @@ SQIL = SQILArgs.table()
 
 def sqil_config(suite: str, size: str = "small", overrides: Optional[Mapping] = None) -> Dict:
     """sac_config plus the SQIL keys (overrides may name either)."""
-    if size not in SAC_SIZE:
-        raise unknown("size preset", size, sorted(SAC_SIZE))
-    return _compose({**SAC, **SAC_TRANSFER, **TRANSFER, **SQIL}, [SAC_SUITE.get(suite, {}), SAC_SIZE[size]],
-                    overrides, {"size": size})
+    return _compose({**SAC, **SAC_TRANSFER, **TRANSFER, **SQIL}, _sac_presets(suite, size), overrides,
+                    {"size": size})
 
 
 def expert_config(overrides: Optional[Mapping] = None) -> Dict:

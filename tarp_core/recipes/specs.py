@@ -13,6 +13,7 @@ checkpoints/recipes/partial-experts-<scale>/.
 
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -150,6 +151,7 @@ def _one(run):
     return lambda spec, store, progress: [run(spec, store, progress)]
 
 
+@functools.lru_cache(maxsize=None)  # built once, on first use (the run modules are imported lazily)
 def _stages() -> Dict[str, Stage]:
     from tarp_core.runs import collect, expert, pretrain, probe, saliency, transfer
 

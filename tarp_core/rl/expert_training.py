@@ -34,10 +34,11 @@ from tarp_core.rl.sac import SAC
 def save_expert(path: Path, sac: SAC, member: int, suite: str, task: str, state_dim: int, action_dim: int,
                 config: Dict, eval_return: float, steps: int) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
+    sac_args = SACArgs.of(config)
     payload = {
         "actor": sac.actor.net.member_state_dict(member),
         "suite": suite, "task": task, "state_dim": state_dim, "action_dim": action_dim,
-        "hidden": SACArgs.of(config).hidden, "layers": SACArgs.of(config).layers,
+        "hidden": sac_args.hidden, "layers": sac_args.layers,
         "eval_return": float(eval_return), "agent_steps": int(steps), "config": dict(config),
     }
     tmp = path.with_suffix(path.suffix + ".partial")
