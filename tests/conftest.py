@@ -34,3 +34,11 @@ def _no_store_password_outlives_its_test():
         os.environ.pop("PGPASSWORD", None)
     else:
         os.environ["PGPASSWORD"] = before
+
+
+def pytest_collection_modifyitems(items):
+    """The slow end-to-end tests (`-m slow`) run for many minutes: they get 30 minutes before
+    pyproject's per-test timeout (600 s, for a test that hangs) stops them."""
+    for item in items:
+        if item.get_closest_marker("slow") and not item.get_closest_marker("timeout"):
+            item.add_marker(pytest.mark.timeout(1800))
