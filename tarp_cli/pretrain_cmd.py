@@ -30,15 +30,22 @@ def _help(ctx: typer.Context, value: bool):
     if not method:  # the registry's names: built-ins and installed plug-ins (tarp.objectives)
         lines = [f"Methods: {', '.join(sorted(OBJECTIVES))}"]
     else:  # resolved before anything is printed: an unknown method or env is only its one-line error
-        from tarp_core.objectives import pretrain_config
+        from tarp_core.config import PRETRAIN
+        from tarp_core.objectives import check_method, pretrain_config
         from tarp_core.envs import get_suite
 
         env = ctx.params.get("env")
         suite = get_suite(env).name if env else "dmc"
         config = pretrain_config(method, suite)
+        table = {**PRETRAIN, **check_method(method).hyperparameter_table()}
         lines = [f"Hyperparameters of {method} on {suite} (defaults; override with --set key=value"
                  f"{'' if env else '; --env S before --help shows those of suite S'}):"]
-        lines += [f"  {key} = {value!r}" for key, value in config.items() if key not in ("method", "suite")]
+        shown = {key: f"{key} = {value!r}" for key, value in config.items() if key not in ("method", "suite")}
+        width = max(map(len, shown.values()))
+        for key, text in shown.items():  # each with what it accepts and, where declared, what it means
+            declaration = table[key]
+            meaning = f": {declaration.help}" if declaration.help else ""
+            lines.append(f"  {text.ljust(width)}  {declaration.describe()}{meaning}")
     typer.echo(ctx.get_help())
     typer.echo("\n" + "\n".join(lines))
     raise typer.Exit()

@@ -15,10 +15,10 @@ is recorded; a learner reads its config through `SACArgs.of(config)`, typed. tar
 SAC, SAC transfers, the transfer loop, SQIL, PPO, experts and pretraining's common keys;
 tarp_core.analysis.probe the probe.
 
-An objective declares its keys as plain defaults on its class (`Objective.defaults`, a plug-in's on its
-own): such a key takes its type from its default and its range from its name (`BY_NAME`: every
-`*.batch_size` counts at least 1, every `*.tau` lies in (0, 1]); the choices of its string keys are
-checked where the objective reads them.
+Each built-in objective declares its keys the same way (`Objective.Args`, an ObjectiveArgs). A plug-in
+may give plain defaults instead (`Objective.defaults`): such a key takes its type from its default and
+its range from its name (`BY_NAME`: every `*.batch_size` counts at least 1, every `*.tau` lies in
+(0, 1]).
 This module imports nothing of tarp's but its errors.
 """
 

@@ -73,4 +73,7 @@ def test_pretrain_help_lists_the_methods_hyperparameters(tmp_path):
     assert result.returncode == 0
     assert "Hyperparameters of tarp-bc" in result.stdout and "bc.loss = 'mse'" in result.stdout
     assert "atc.temporal_shift" not in result.stdout
+    lines = {line.split()[0]: line for line in result.stdout.splitlines() if " = " in line}
+    assert "one of mse, gaussian: continuous actions: MSE or Gaussian NLL" in lines["bc.loss"]  # what it accepts
+    assert "a whole number >= 1" in lines["bc.sequence"] and "a number > 0" in lines["lr"]
     assert_bad_input(tarp(["pretrain", "--method", "nope", "--help"], tmp_path), "'nope'")

@@ -5,7 +5,7 @@ import pytest
 
 from tarp_core import config as presets
 from tarp_core.config import expert_config, ppo_config, sac_config, sqil_config
-from tarp_core.hyperparameters import Hyperparameter, declared
+from tarp_core.hyperparameters import Hyperparameter, declared, defaults
 from tarp_core.objectives import pretrain_config
 from tarp_core.errors import BadInput
 from tarp_core.objectives import OBJECTIVES
@@ -51,14 +51,22 @@ def test_pretraining_ranges_and_every_default_lies_in_its_range():
     (ppo_config, "ppo.normalize_advantage", 1, "expects true/false"),
     (sac_config, "size", "paper", "unknown hyperparameter 'size'"),  # --size chooses the preset
     (pretrain_config, "method", "vae", "unknown hyperparameter 'method'"),  # --method chooses the objective
-    (pretrain_config, "bc.loss", 3, "expects a string, got 3"),
+    (pretrain_config, "bc.loss", 3, "expects one of mse, gaussian, got 3"),
+    # an objective's choices and ranges are its Args' declarations: refused before any run, not when it builds
+    (pretrain_config, "bc.loss", "huber", "unknown bc.loss 'huber'"),
+    (pretrain_config, "pred.rollout", "closed", "unknown pred.rollout 'closed'"),
+    (pretrain_config, "cql.critic_encoder", "none", "unknown cql.critic_encoder 'none'"),
+    (pretrain_config, "bisim.head_norm", 1, "expects true/false"),
+    (pretrain_config, "atc.shift_probability", 1.5, "must be >= 0 and <= 1, got 1.5"),
 ])
 def test_each_key_is_typed_by_its_declaration(make, key, value, says):
     with pytest.raises(BadInput, match=f"(hyperparameter {key} )?.*{says}"):
         if make is expert_config:
             make({key: value})
         elif make is pretrain_config:
-            make("tarp-bc", "dmc", {key: value})
+            method = {"pred": "pred-o", "cql": "tarp-cql", "bisim": "tarp-bisim", "atc": "atc"}.get(key.split(".")[0],
+                                                                                                 "tarp-bc")
+            make(method, "dmc", {key: value})
         else:
             make("dmc", "small", {key: value})
     assert sac_config("dmc", "small", {"episode_steps": 50})["episode_steps"] == 50
@@ -99,8 +107,10 @@ def test_each_component_reads_its_config_typed_and_declares_each_field_once():
 
     from tarp_core.analysis.probe import ProbeArgs
 
+    objectives = [cls.Args for name, cls in sorted(OBJECTIVES.items())]
+    assert all(objectives), "every built-in objective declares its hyperparameters typed"
     components = (presets.PretrainArgs, presets.SACArgs, presets.SACTransferArgs, presets.TransferArgs,
-                  presets.SQILArgs, presets.PPOArgs, presets.ExpertArgs, ProbeArgs)
+                  presets.SQILArgs, presets.PPOArgs, presets.ExpertArgs, ProbeArgs, *objectives)
     for args in components:
         hints = typing.get_type_hints(args)
         for f in fields(args):
@@ -116,3 +126,25 @@ def test_each_component_reads_its_config_typed_and_declares_each_field_once():
     with pytest.raises(BadInput, match="hyperparameter sac.batch_size must be >= 1, got 0"):
         presets.SACArgs.of({"sac.batch_size": 0})
     assert presets.PRETRAIN["augment.shift"] is presets.PretrainArgs.table()["augment.shift"]
+    for name, cls in OBJECTIVES.items():  # an objective's defaults are its Args', and what its runs record
+        assert cls.defaults == defaults(cls.Args.table()) and set(cls.defaults) <= set(pretrain_config(name, "dmc"))
+
+
+def test_a_plugin_objective_with_plain_defaults_is_typed_by_value_and_its_suite_values_are_checked():
+    from tarp_core.objectives.base import Objective
+
+    class Plain(Objective):  # a plug-in's way: plain defaults, no Args; it reads self.config
+        name = "plain"
+        defaults = {"plain.steps_ahead": 3, "plain.mode": "a", "augment.shift": 2}
+        suite_defaults = {"driving": {"plain.steps_ahead": 5}}
+
+    table = Plain.hyperparameter_table()
+    assert table["plain.steps_ahead"].type is int and table["plain.mode"].type is str
+    assert Plain.hyperparameters("driving")["plain.steps_ahead"] == 5
+    with pytest.raises(TypeError, match=r"Bad.suite_defaults\['doom'\]: plain.nope is not a hyperparameter"):
+        class Bad(Plain):
+            suite_defaults = {"doom": {"plain.nope": 1}}
+    with pytest.raises(BadInput, match="hyperparameter tau must be > 0 and <= 1, got 2"):
+        class Worse(Objective):
+            defaults = {"tau": 0.5}
+            suite_defaults = {"doom": {"tau": 2}}

@@ -21,6 +21,7 @@ from tarp_core.encoders import load_encoder
 from tarp_core.errors import BadInput
 from tarp_core.objectives import make_objective
 from tarp_core.objectives.kl_constraint import KLWeight
+from tarp_core.objectives.pred_o import PredOArgs
 from tarp_core.objectives.trainer import train
 from tarp_core.store.keys import run_key
 
@@ -164,7 +165,7 @@ def test_bisim_loss_sees_the_encoders_scale_unless_the_heads_end_in_a_layer_norm
 def settle(config, steps=20000):
     """Dual steps against a KL that answers beta: 0 nats per dim down to beta 1, then rising 50/12 per
     unit of -log beta, so the target 50 needs log beta = -12 (beta 6e-6). Returns the KL per step."""
-    weight = KLWeight(config, "pred")
+    weight = KLWeight(PredOArgs.of(config))
     kls = []
     for _ in range(steps):
         kl = min(100.0, max(0.0, -float(weight.log_beta) * 50 / 12))

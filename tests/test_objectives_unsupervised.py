@@ -78,14 +78,16 @@ def test_vae_learned_beta_settles_the_kl_at_its_target(squares, tmp_path, target
 
 
 def test_kl_weight_modes():
-    from tarp_core.objectives.kl_constraint import KLWeight, kl_defaults
+    from tarp_core.objectives.kl_constraint import KLWeight
+    from tarp_core.objectives.pred_o import PredOArgs
+    from tarp_core.objectives.vae import VAEArgs
 
-    fixed = KLWeight({**kl_defaults("vae", 100.0), "vae.beta_mode": "fixed", "vae.beta": 100.0}, "vae")
+    fixed = KLWeight(VAEArgs.of({"vae.beta_mode": "fixed", "vae.beta": 100.0}))
     kl_sum = torch.tensor(64.0, requires_grad=True)
     assert float(fixed.weighted(kl_sum, dims=64, pixels=3072).detach()) == pytest.approx(64.0 / (100.0 * 3072))
     assert "vae/beta" not in fixed.metrics(64.0, 64)
 
-    learned = KLWeight({**kl_defaults("pred", 50.0), "pred.target_kl": 0.5, "pred.beta_lr": 0.1}, "pred")
+    learned = KLWeight(PredOArgs.of({"pred.target_kl": 0.5, "pred.beta_lr": 0.1, "pred.beta_update": "beta"}))
     term = learned.weighted(kl_sum, dims=64, pixels=3072)     # kl per dim 1.0, above the target
     assert float(term.detach()) == pytest.approx(1.0)         # beta 1 (before its step) * 1.0
     term.backward()
@@ -98,7 +100,7 @@ def test_kl_weight_modes():
     learned.weighted(torch.tensor(0.0), dims=64, pixels=3072)
     assert learned.beta == before                             # no dual step outside training
     with pytest.raises(BadInput, match="unknown vae.beta_mode 'sometimes'"):
-        KLWeight({**kl_defaults("vae", 100.0), "vae.beta_mode": "sometimes"}, "vae")
+        VAEArgs.of({"vae.beta_mode": "sometimes"})
 
 
 def test_pred_o_predicts_frames_better_than_copying_the_last(squares, tmp_path):

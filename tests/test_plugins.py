@@ -105,3 +105,29 @@ def test_a_broken_plugin_is_one_line_exit_1(tmp_path, monkeypatch, group, name, 
     if name == "broken":  # a plug-in that fails to import stops only the commands that use it
         fine = run_tarp(tmp_path, "pretrain", "--method", "tarp-bc", "--help")
         assert fine.returncode == 0 and "bc.sequence = 1" in fine.stdout, fine.stderr
+
+
+def test_readme_typed_hyperparameters_declare_the_same_keys_as_the_plain_ones():
+    """The README's typed variant of the plug-in's hyperparameters: an Args dataclass in place of the plain
+    defaults declares the same keys and defaults, and ranges and reads them typed."""
+    import dataclasses
+    import typing
+
+    from tarp_core import hyperparameters
+    from tarp_core.errors import BadInput
+    from tarp_core.objectives import Objective
+    from tarp_core.objectives.base import ObjectiveArgs
+
+    readme = (REPO / "README.md").read_text()
+    section = readme.split("## Extending tarp", 1)[1].split("\n## ", 1)[0]
+    plain_module, typed = re.findall(r"```python\n(.*?)```", section, re.S)[:2]
+    plain = {}
+    exec(compile(plain_module, "tarp_swing.py", "exec"), plain)
+    namespace = {"dataclass": dataclasses.dataclass, "ClassVar": typing.ClassVar, "ObjectiveArgs": ObjectiveArgs,
+                 "Objective": Objective, "declare": hyperparameters.declare, "rate": hyperparameters.rate}
+    exec(compile(typed, "README typed", "exec"), namespace)
+    typed_class, plain_class = namespace["ActMSE"], plain["ActMSE"]
+    assert typed_class.defaults == plain_class.defaults
+    assert namespace["ActArgs"].of({"act.weight": 3}).weight == 3.0
+    with pytest.raises(BadInput, match="hyperparameter act.weight must be > 0, got 0"):
+        typed_class.hyperparameter_table()["act.weight"].check("act.weight", 0)

@@ -55,11 +55,11 @@ def check_method(method: str) -> Type[Objective]:
 
 def pretrain_config(method: str, suite: str, overrides: Optional[Mapping] = None) -> Dict:
     """config.PRETRAIN's defaults, then the method class's defaults and its values for `suite`, then
-    `overrides` (each checked against config.PRETRAIN's declaration, or an objective key's default);
+    `overrides` (each checked against its declaration: config.PRETRAIN's or the objective's Args);
     "method" and "suite" are recorded beside them and cannot be --set."""
     objective = check_method(method)
     base = {**PRETRAIN_COMMON, **objective.hyperparameters(suite)}
-    config = apply_overrides(base, overrides or {}, {**objective.defaults, **PRETRAIN})
+    config = apply_overrides(base, overrides or {}, {**PRETRAIN, **objective.hyperparameter_table()})
     return {**config, "method": method, "suite": suite}
 
 

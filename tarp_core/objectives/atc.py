@@ -8,13 +8,16 @@ treats the other positives of the batch as negatives. The online encoder is tran
 """
 
 import copy
+from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
 from tarp_core.nets.mlp import mlp
-from tarp_core.objectives.base import Objective
+from tarp_core.hyperparameters import count, declare, fraction, probability, whole
+from tarp_core.objectives.base import Objective, ObjectiveArgs
 
 PREDICTOR_HIDDEN = 512  # ATC's anchor MLP
 
@@ -28,25 +31,31 @@ class ResidualPredictor(nn.Module):
         return x + self.mlp(x)
 
 
+@dataclass(frozen=True)
+class ATCArgs(ObjectiveArgs):
+    """atc's keys (appendix D)."""
+
+    PREFIX: ClassVar[str] = "atc."
+    augment_shift: int = declare(whole(4, "random-shift padding in pixels of anchor and positive"),
+                                 key="augment.shift")
+    temporal_shift: int = declare(whole(3, "the positive is the frame this many steps later (appendix D)"))
+    shift_probability: float = declare(probability(1.0, "the share of samples randomly shifted"))
+    target_tau: float = declare(fraction(0.01, "Polyak rate of the momentum target encoder"))
+    projection: int = declare(count(128, "the contrastive projection's size"))
+
+
 class ATC(Objective):
     name = "atc"
     requires = frozenset()
     image_keys = ("obs", "positive_obs")
     headline = "atc/accuracy"
-    defaults = {
-        "atc.temporal_shift": 3,        # positive = frame t+3 (appendix D)
-        "atc.shift_probability": 1.0,   # random shift always applied
-        "atc.target_tau": 0.01,         # momentum target encoder update
-        "atc.projection": 128,
-        "augment.shift": 4,
-    }
+    Args = ATCArgs
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        config = self.config
-        dim = int(config["atc.projection"])
-        self.temporal_shift = int(config["atc.temporal_shift"])
-        self.tau = float(config["atc.target_tau"])
+        dim = self.args.projection
+        self.temporal_shift = self.args.temporal_shift
+        self.tau = self.args.target_tau
         self.projection = nn.Linear(self.latent, dim)
         self.predictor = ResidualPredictor(dim, PREDICTOR_HIDDEN)
         self.bilinear = nn.Linear(dim, dim, bias=False)
@@ -59,7 +68,7 @@ class ATC(Objective):
 
     @property
     def augmentation(self):
-        return int(self.config["augment.shift"]), float(self.config["atc.shift_probability"])
+        return self.common.augment_shift, self.args.shift_probability
 
     def loss(self, batch):
         anchor = self.predictor(self.projection(self.encoder(batch["obs"])))

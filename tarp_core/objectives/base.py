@@ -6,21 +6,36 @@ run starts), what to ask the sampler for (`sample_kwargs`), which batch entries 
 images to augment (`image_keys`), and computes `loss(batch) -> (loss, metrics)`.
 The shared trainer (trainer.py) does everything else.
 
-Its hyperparameters are declared on the class, the one place their defaults live:
-`defaults` (the method's own keys, layered over config.PRETRAIN_COMMON) and `suite_defaults`
-(suite name -> the values that differ on that suite). `objectives.pretrain_config` resolves them
-for a run; `self.config` is the given config over the same defaults, so an objective reads
-`self.config[key]` and never repeats a default.
+Its hyperparameters are declared on the class, the one place their defaults live: `Args`, a
+frozen dataclass of typed fields (an `ObjectiveArgs`; the method's own keys, layered over
+config.PRETRAIN), and `suite_defaults` (suite name -> the values that differ on that suite, each
+checked against its declaration when the class is defined). `defaults` is derived from `Args`.
+`objectives.pretrain_config` resolves them for a run; `self.config` is the given config over the same
+defaults (the dict the run records) and `self.args` its method keys, typed and checked, so an objective
+reads `self.args.loss` and never repeats a default. A plug-in may declare plain `defaults` instead (a
+key typed by its value and ranged by its name, tarp_core.hyperparameters.BY_NAME); it has no `args`
+and reads `self.config[key]`.
 """
 
+from dataclasses import dataclass
 from typing import ClassVar, Dict, FrozenSet, Mapping, Optional, Tuple
 
 import torch
 from torch import nn
 
-from tarp_core.config import PRETRAIN_COMMON
+from tarp_core.config import PRETRAIN, PRETRAIN_COMMON, PretrainArgs
 from tarp_core.data.offline import DataInfo
+from tarp_core.hyperparameters import Args, Hyperparameter, declarations, declare, defaults as defaults_of, whole
 from tarp_core.nets.encoder import ConvEncoder
+
+
+@dataclass(frozen=True)
+class ObjectiveArgs(Args):
+    """The base of an objective's hyperparameters: a method's own keys are the fields of a subclass (with
+    its PREFIX, "bc.", "vae.", ...); each method sets its own random-shift padding."""
+
+    augment_shift: int = declare(whole(0, "random-shift padding in pixels of the batch's images (0: none)"),
+                                 key="augment.shift")
 
 
 class Objective(nn.Module):
@@ -28,14 +43,30 @@ class Objective(nn.Module):
     requires: FrozenSet[str] = frozenset()   # of "actions", "rewards"
     image_keys: Tuple[str, ...] = ("obs",)    # batch entries the trainer augments
     headline: str = ""                        # metric shown beside the loss on the progress bar
-    defaults: ClassVar[Dict] = {}             # the method's hyperparameters and their default values
+    Args: ClassVar[Optional[type]] = None     # the method's hyperparameters, typed (an ObjectiveArgs)
+    defaults: ClassVar[Dict] = {}             # their default values (from Args; a plug-in may write them plainly)
     suite_defaults: ClassVar[Dict[str, Dict]] = {}  # suite -> values that differ there from `defaults`
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if cls.__dict__.get("Args") is not None:
+            if "defaults" in cls.__dict__:
+                raise TypeError(f"{cls.__name__}: declare its hyperparameters in Args or in defaults, not both")
+            cls.defaults = defaults_of(cls.Args.table())
+        table = {**PRETRAIN, **cls.hyperparameter_table()}
+        for suite, values in cls.suite_defaults.items():
+            for key, value in values.items():
+                if key not in table:
+                    raise TypeError(f"{cls.__name__}.suite_defaults[{suite!r}]: {key} is not a hyperparameter of it")
+                table[key].check(key, value)
 
     def __init__(self, config: Dict, info: DataInfo, encoder: Optional[ConvEncoder] = None):
         super().__init__()
         self.config = self.with_defaults(config)
+        self.common = PretrainArgs.of(self.config)  # the keys every method shares: hidden, latent, augment.shift
+        self.args = self.Args.of(self.config) if self.Args is not None else None
         self.info = info
-        self.latent = int(self.config["latent"])
+        self.latent = self.common.latent
         self.encoder = encoder if encoder is not None else ConvEncoder(
             image_size=info.image_size, in_channels=info.channels * info.frame_stack,
             latent=self.latent, frame_stack=info.frame_stack)
@@ -44,6 +75,12 @@ class Objective(nn.Module):
     def hyperparameters(cls, suite: Optional[str] = None) -> Dict:
         """The method's own keys and their defaults on `suite` (without the common ones)."""
         return {**cls.defaults, **cls.suite_defaults.get(suite, {})}
+
+    @classmethod
+    def hyperparameter_table(cls) -> Dict[str, Hyperparameter]:
+        """{key: Hyperparameter} of the method's own keys: its Args', and any plain default beside them (a
+        plug-in's, declared by its value)."""
+        return {**declarations(cls.defaults), **(cls.Args.table() if cls.Args is not None else {})}
 
     @classmethod
     def with_defaults(cls, config: Mapping) -> Dict:
@@ -72,7 +109,7 @@ class Objective(nn.Module):
     @property
     def augmentation(self) -> Tuple[int, float]:
         """(random-shift padding in pixels, probability a sample is shifted)."""
-        return int(self.config["augment.shift"]), 1.0
+        return self.common.augment_shift, 1.0
 
     def loss(self, batch: Dict[str, torch.Tensor]) -> Tuple[torch.Tensor, Dict[str, float]]:
         raise NotImplementedError

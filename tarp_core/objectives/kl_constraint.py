@@ -34,51 +34,50 @@ requires_grad is off and this module sets its gradient itself.
 """
 
 import math
+from dataclasses import dataclass
 from typing import Dict
 
 import torch
 from torch import nn
 
+from tarp_core.hyperparameters import choice, declare, rate
+from tarp_core.objectives.base import ObjectiveArgs
+
 BETA_MODES = ("learned", "fixed")
-
-
 BETA_UPDATES = ("beta", "log")
 
 
-def kl_defaults(prefix: str, target_kl: float, beta_update: str = "beta", beta_lr: float = 3e-4) -> Dict:
-    """The KL weight's hyperparameters under `prefix`, for an objective's `defaults`: `target_kl` is the
+@dataclass(frozen=True)
+class KLArgs(ObjectiveArgs):
+    """The KL weight's hyperparameters, under an objective's PREFIX ("vae.", "pred."). `target_kl` is the
     appendix's beta constraint (also the fixed mode's beta); `beta_update` and `beta_lr` the dual step's
-    (see the module docstring; the paper's code: "beta", 3e-4)."""
-    return {
-        f"{prefix}.beta_mode": "learned",   # learned: beta by dual gradient descent toward target_kl (the paper's code)
-        f"{prefix}.target_kl": target_kl,   # beta constraint: target per-dimension mean KL (learned mode)
-        f"{prefix}.beta": target_kl,        # fixed mode only: KL summed over z weighted 1/beta vs summed pixel error
-        f"{prefix}.beta_update": beta_update,  # learned mode: d/d(log beta) beta*(target-kl) ("beta") | target-kl ("log")
-        f"{prefix}.beta_lr": beta_lr,       # learned mode: RAdam step of log beta
-        f"{prefix}.initial_beta": 1.0,
-    }
+    (see the module docstring; the paper's code: "beta", 3e-4). An objective redeclares the defaults
+    that differ."""
+
+    beta_mode: str = declare(choice("learned", BETA_MODES, "learned: beta by dual gradient descent toward "
+                                                           "target_kl (the paper's code); fixed: beta as given"))
+    target_kl: float = declare(rate(100.0, "beta constraint: target per-dimension mean KL (learned mode)"))
+    beta: float = declare(rate(100.0, "fixed mode only: KL summed over z weighted 1/beta against the summed "
+                                      "pixel error"))
+    beta_update: str = declare(choice("beta", BETA_UPDATES, "learned mode: d/d(log beta) of beta*(target-kl) "
+                                                            "(beta) or of log beta*(target-kl) (log)"))
+    beta_lr: float = declare(rate(3e-4, "learned mode: RAdam step of log beta"))
+    initial_beta: float = declare(rate(1.0))
 
 
 class KLWeight(nn.Module):
     """The KL term of a loss: `weighted(kl_sum, dims, pixels)` -> (loss term, metrics)."""
 
-    def __init__(self, config: Dict, prefix: str):
-        """`config` holds the six `<prefix>.` keys of `kl_defaults` (the objective's completed config)."""
+    def __init__(self, args: KLArgs):
+        """`args`: the objective's KL hyperparameters (its metrics are named by their prefix)."""
         super().__init__()
-        from tarp_core.errors import unknown
-
-        self.prefix = prefix
-        self.mode = str(config[f"{prefix}.beta_mode"])
-        if self.mode not in BETA_MODES:
-            raise unknown(f"{prefix}.beta_mode", self.mode, BETA_MODES)
-        self.update = str(config[f"{prefix}.beta_update"])
-        if self.update not in BETA_UPDATES:
-            raise unknown(f"{prefix}.beta_update", self.update, BETA_UPDATES)
-        self.target_kl = float(config[f"{prefix}.target_kl"])
-        self.fixed_beta = float(config[f"{prefix}.beta"])
-        initial = float(config[f"{prefix}.initial_beta"])
+        self.prefix = args.PREFIX.rstrip(".")
+        self.mode, self.update = args.beta_mode, args.beta_update
+        self.target_kl = args.target_kl
+        self.fixed_beta = args.beta
+        initial = args.initial_beta
         self.log_beta = nn.Parameter(torch.tensor(math.log(initial)), requires_grad=False)
-        self.beta_optimizer = torch.optim.RAdam([self.log_beta], lr=float(config[f"{prefix}.beta_lr"]),
+        self.beta_optimizer = torch.optim.RAdam([self.log_beta], lr=args.beta_lr,
                                                 betas=(0.9, 0.999))
 
     @property

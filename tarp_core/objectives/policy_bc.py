@@ -8,31 +8,38 @@ downstream SAC actor (`sac.hidden`, `sac.layers`); transfer checks. Actions are 
 to lie in [-1, 1], as they do in every continuous suite here.
 """
 
-from typing import Dict
+from dataclasses import dataclass
+from typing import ClassVar, Dict
 
 import torch
 
 from tarp_core.errors import BadInput
 from tarp_core.nets.actor import SquashedGaussianActor
-from tarp_core.objectives.base import Objective
+from tarp_core.hyperparameters import count, declare
+from tarp_core.objectives.base import Objective, ObjectiveArgs
+
+
+@dataclass(frozen=True)
+class PolicyBCArgs(ObjectiveArgs):
+    """policy-bc's keys: one SAC actor on all tasks' data, shaped as the downstream SAC's."""
+
+    PREFIX: ClassVar[str] = "policy."
+    hidden: int = declare(count(256, "the actor's width: must match the downstream sac.hidden (--size small: 256)"))
+    layers: int = declare(count(2, "the actor's hidden layers: must match sac.layers"))
 
 
 class PolicyBC(Objective):
     name = "policy-bc"
     requires = frozenset({"actions"})
     headline = "bc/mse"
-    defaults = {                        # one SAC actor on all tasks' data
-        "policy.hidden": 256,           # must match the downstream sac.hidden (--size small: 256)
-        "policy.layers": 2,             # and sac.layers
-        "augment.shift": 0,
-    }
+    Args = PolicyBCArgs
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
         if info.discrete:
             raise BadInput("policy-bc pretrains a SAC policy and needs continuous actions; "
                            f"suite {info.suite} has discrete actions")
-        self.hidden, self.layers = int(self.config["policy.hidden"]), int(self.config["policy.layers"])
+        self.hidden, self.layers = self.args.hidden, self.args.layers
         self.actor = SquashedGaussianActor(1, self.latent, info.action_dim, self.hidden, self.layers)
         # One head for all tasks, so the trivial baseline is one constant action: the mean of the task means.
         self.register_buffer("action_mean", torch.as_tensor(info.action_mean, dtype=torch.float32).mean(0))

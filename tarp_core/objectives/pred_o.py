@@ -43,17 +43,19 @@ predicting each frame as a copy of the last frame the model saw (the previous fr
 the last context frame open-loop), the trivial baseline.
 """
 
-from typing import Dict, NamedTuple, Tuple
+from dataclasses import dataclass
+from typing import ClassVar, Dict, NamedTuple, Tuple
 
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from tarp_core.errors import BadInput, unknown
+from tarp_core.errors import BadInput
 from tarp_core.nets.decoder import ConvDecoder
 from tarp_core.nets.encoder import to_unit_range
 from tarp_core.objectives.base import Objective
-from tarp_core.objectives.kl_constraint import KLWeight, kl_defaults
+from tarp_core.hyperparameters import choice, count, declare, rate
+from tarp_core.objectives.kl_constraint import KLArgs, KLWeight
 from tarp_core.objectives.vae import LOG_VAR_RANGE, gaussian_kl, reparameterise
 
 
@@ -94,22 +96,34 @@ ROLLOUTS = ("open-loop", "teacher-forced")
 SKIPS = ("conv", "latent")
 
 
+@dataclass(frozen=True)
+class PredOArgs(KLArgs):
+    """pred-o's keys: the KL weight's (beta constraint 50 on dmc, as vae's; log-beta dual steps of 1e-3
+    reach it within 20,000 steps) and the video model's."""
+
+    PREFIX: ClassVar[str] = "pred."
+    target_kl: float = declare(rate(50.0, "beta constraint: target per-dimension mean KL (learned mode)"))
+    beta: float = declare(rate(50.0, "fixed mode only: KL summed over z weighted 1/beta against the summed "
+                                     "pixel error"))
+    beta_update: str = declare(choice("log", ("beta", "log"), "learned mode: d/d(log beta) of beta*(target-kl) "
+                                                             "(beta) or of log beta*(target-kl) (log)"))
+    beta_lr: float = declare(rate(1e-3, "learned mode: RAdam step of log beta"))
+    rollout: str = declare(choice("open-loop", ROLLOUTS, "open-loop from a context (the paper's code) | "
+                                                         "teacher-forced (tarp's earlier)"))
+    context: int = declare(count(1, "open-loop: context frame stacks (the paper code's 1; 1 when teacher-forced)"))
+    skips: str = declare(choice("conv", SKIPS, "decoder skips from the last frame seen: conv maps (the code's) | "
+                                               "latent"))
+    horizon: int = declare(count(6, "predicted future frames (dmc)"))
+    z: int = declare(count(32, "stochastic latent (per step teacher-forced, per sequence open-loop)"))
+    rnn_hidden: int = declare(count(256, "posterior, prior and predictor LSTMs"))
+
+
 class PredO(Objective):
     name = "pred-o"
     requires = frozenset()
     image_keys = ()        # frames of a sequence must stay aligned: no random shift
     headline = "pred/recon_mse"
-    defaults = {
-        # beta constraint 50 (dmc), as vae's; log-beta dual steps of 1e-3 reach it within 20,000 steps
-        **kl_defaults("pred", 50.0, beta_update="log", beta_lr=1e-3),
-        "pred.rollout": "open-loop",    # open-loop from a context (the paper's code) | teacher-forced (tarp's earlier)
-        "pred.context": 1,              # open-loop: context frame stacks (the paper code's 1)
-        "pred.skips": "conv",           # decoder skips from the last frame seen: conv maps (the code's) | latent
-        "pred.horizon": 6,              # predicted future frames (dmc)
-        "pred.z": 32,                   # stochastic latent (per step teacher-forced, per sequence open-loop)
-        "pred.rnn_hidden": 256,         # posterior, prior and predictor LSTMs
-        "augment.shift": 0,
-    }
+    Args = PredOArgs
     suite_defaults = {
         "driving": {"pred.target_kl": 5.0, "pred.beta": 5.0, "pred.horizon": 8},
         "doom": {"pred.target_kl": 10.0, "pred.beta": 10.0},
@@ -117,16 +131,16 @@ class PredO(Objective):
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        config = self.config
-        self.rollout_mode = self._choice(config, "pred.rollout", ROLLOUTS)
-        self.conv_skips = self._choice(config, "pred.skips", SKIPS) == "conv"
-        self.context = int(config["pred.context"])
-        if self.context < 1 or (self.rollout_mode == "teacher-forced" and self.context != 1):
-            raise BadInput(f"pred.context must be >= 1 (and 1 with teacher-forced rollouts), got {self.context}")
-        self.horizon = int(config["pred.horizon"])
-        self.kl_weight = KLWeight(config, "pred")
-        z_dim = self.z_dim = int(config["pred.z"])
-        self.rnn_hidden = int(config["pred.rnn_hidden"])
+        args = self.args
+        self.rollout_mode = args.rollout
+        self.conv_skips = args.skips == "conv"
+        self.context = args.context
+        if self.rollout_mode == "teacher-forced" and self.context != 1:
+            raise BadInput(f"pred.context must be 1 with teacher-forced rollouts, got {self.context}")
+        self.horizon = args.horizon
+        self.kl_weight = KLWeight(args)
+        z_dim = self.z_dim = args.z
+        self.rnn_hidden = args.rnn_hidden
         skip_dim = 0 if self.conv_skips else self.latent  # a latent skip enters beside the decoder's input
         if self.rollout_mode == "teacher-forced":
             self.posterior = GaussianLSTM(self.latent, self.rnn_hidden, z_dim)
@@ -140,13 +154,6 @@ class PredO(Objective):
             self.predicted = nn.Linear(self.rnn_hidden, self.latent)  # the next embedding e_hat
             self.state_dim = self.latent
         self.decoder = ConvDecoder(self.state_dim + skip_dim, info.channels, info.image_size, skips=self.conv_skips)
-
-    @staticmethod
-    def _choice(config, key, accepted) -> str:
-        value = str(config[key])
-        if value not in accepted:
-            raise unknown(key, value, accepted)
-        return value
 
     @property
     def sample_kwargs(self):

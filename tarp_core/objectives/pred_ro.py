@@ -9,24 +9,32 @@ pred/reward_mse and pred/reward_mse_mean (the error of predicting the batch's me
 reward, the trivial baseline).
 """
 
+from dataclasses import dataclass
+
 import torch
 from torch import nn
 
 from tarp_core.nets.mlp import mlp
-from tarp_core.objectives.pred_o import PredO
+from tarp_core.hyperparameters import declare, weight
+from tarp_core.objectives.pred_o import PredO, PredOArgs
+
+
+@dataclass(frozen=True)
+class PredROArgs(PredOArgs):
+    """pred-r+o's keys: pred-o's and the weight of its reward loss."""
+
+    reward_weight: float = declare(weight(1.0, "reward MSE added to the per-pixel video loss"))
 
 
 class PredRO(PredO):
     name = "pred-r+o"
     requires = frozenset({"rewards"})
-    defaults = {**{k: v for k, v in PredO.defaults.items() if k != "augment.shift"},
-                "pred.reward_weight": 1.0,      # reward MSE added to the per-pixel video loss
-                "augment.shift": 0}
+    Args = PredROArgs
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        self.reward_weight = float(self.config["pred.reward_weight"])
-        hidden = int(self.config["hidden"])
+        self.reward_weight = self.args.reward_weight
+        hidden = self.common.hidden
         self.reward_heads = nn.ModuleList(mlp(self.state_dim, hidden, 1, layers=1) for _ in info.tasks)
 
     def predict_rewards(self, state: torch.Tensor, task: torch.Tensor) -> torch.Tensor:

@@ -8,14 +8,16 @@ actions, the accuracy of predicting each task's most frequent action).
 """
 
 import math
+from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
-from tarp_core.errors import BadInput
+from tarp_core.hyperparameters import choice, count, declare
 from tarp_core.nets.mlp import mlp
-from tarp_core.objectives.base import Objective
+from tarp_core.objectives.base import Objective, ObjectiveArgs
 
 LOG_STD_RANGE = (-5.0, 2.0)
 
@@ -34,25 +36,27 @@ class SequenceHead(nn.Module):
         return self.out(h)  # (B, steps, out)
 
 
+@dataclass(frozen=True)
+class TarpBCArgs(ObjectiveArgs):
+    """tarp-bc's keys (an 8-step action sequence from a 512-wide LSTM on driving)."""
+
+    PREFIX: ClassVar[str] = "bc."
+    loss: str = declare(choice("mse", ("mse", "gaussian"), "continuous actions: MSE or Gaussian NLL"))
+    sequence: int = declare(count(1, ">1: an LSTM predicts that many future actions"))
+    lstm_hidden: int = declare(count(512, "the sequence head's LSTM width"))
+
+
 class TarpBC(Objective):
     name = "tarp-bc"
     requires = frozenset({"actions"})
-    defaults = {
-        "bc.loss": "mse",               # mse | gaussian
-        "bc.sequence": 1,               # >1: an LSTM predicts that many future actions
-        "bc.lstm_hidden": 512,
-        "augment.shift": 0,
-    }
+    Args = TarpBCArgs
     suite_defaults = {"driving": {"bc.sequence": 8}}  # the LSTM (512) predicting 8-step action sequences
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        config = self.config
-        self.loss_kind = config["bc.loss"]
-        if self.loss_kind not in ("mse", "gaussian"):
-            raise BadInput(f"unknown bc.loss {self.loss_kind!r}; accepted: gaussian, mse")
-        self.sequence = int(config["bc.sequence"])
-        hidden = int(config["hidden"])
+        self.loss_kind = self.args.loss
+        self.sequence = self.args.sequence
+        hidden = self.common.hidden
         self.discrete = info.discrete
         self.action_dim = info.action_dim
         if self.discrete:
@@ -64,8 +68,7 @@ class TarpBC(Objective):
             self.headline = "bc/mse"
             self.register_buffer("action_mean", torch.as_tensor(info.action_mean, dtype=torch.float32))
         if self.sequence > 1:
-            lstm_hidden = int(config["bc.lstm_hidden"])
-            heads = [SequenceHead(self.latent, lstm_hidden, out, self.sequence) for _ in info.tasks]
+            heads = [SequenceHead(self.latent, self.args.lstm_hidden, out, self.sequence) for _ in info.tasks]
         else:
             heads = [mlp(self.latent, hidden, out, layers=1) for _ in info.tasks]
         self.heads = nn.ModuleList(heads)

@@ -23,13 +23,16 @@ encoder is transferred.
 """
 
 import copy
+from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 import torch.nn.functional as F
 from torch import nn
 
+from tarp_core import hyperparameters as hp  # a module name: the field `weight` would hide hp.weight
 from tarp_core.nets.mlp import mlp
-from tarp_core.objectives.base import Objective
+from tarp_core.objectives.base import Objective, ObjectiveArgs
 
 
 def own_task(modules: nn.ModuleList, x: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
@@ -61,37 +64,39 @@ class GaussianTransition(nn.Module):
         return torch.stack([mean, sigma], 1)  # (B, 2, E): stacked so own_task can pick per sample
 
 
+@dataclass(frozen=True)
+class TarpBisimArgs(ObjectiveArgs):
+    """tarp-bisim's keys (DBC's heads; the bisimulation weight 0.1 on dmc, 0.01 on driving, 10 on doom)."""
+
+    PREFIX: ClassVar[str] = "bisim."
+    weight: float = hp.declare(hp.weight(0.1, "bisimulation loss weight (dmc)"))
+    reward_weight: float = hp.declare(hp.weight(1.0, "reward prediction loss weight"))
+    gamma: float = hp.declare(hp.fraction(0.99, "discount of the bisimulation metric"))
+    embedding: int = hp.declare(hp.count(50, "per-task embedding size (DBC)"))
+    target_tau: float = hp.declare(hp.fraction(0.05, "Polyak rate of the momentum target encoder and heads"))
+    min_sigma: float = hp.declare(hp.rate(1e-4, "the transition model's sigma range (DBC)"))
+    max_sigma: float = hp.declare(hp.rate(10.0))
+    head_norm: bool = hp.declare(hp.flag(False, "True: heads end in a LayerNorm (tarp's earlier heads; hides phi's scale)"))
+
+
 class TarpBisim(Objective):
     name = "tarp-bisim"
     requires = frozenset({"rewards"})
     image_keys = ("obs", "next_obs")
     headline = "bisim/bisim_loss"
-    defaults = {
-        "bisim.weight": 0.1,            # bisimulation loss weight (dmc)
-        "bisim.reward_weight": 1.0,     # reward prediction loss weight
-        "bisim.gamma": 0.99,            # discount of the bisimulation metric
-        "bisim.embedding": 50,          # per-task embedding size (DBC)
-        "bisim.target_tau": 0.05,       # momentum target encoder and heads
-        "bisim.min_sigma": 1e-4,        # transition model sigma range (DBC)
-        "bisim.max_sigma": 10.0,
-        "bisim.head_norm": False,       # True: heads end in a LayerNorm (tarp's earlier heads; hides phi's scale)
-        "augment.shift": 0,
-    }
+    Args = TarpBisimArgs
     suite_defaults = {"driving": {"bisim.weight": 0.01}, "doom": {"bisim.weight": 10.0}}
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        config = self.config
-        embedding = int(config["bisim.embedding"])
-        hidden = int(config["hidden"])
-        self.gamma = float(config["bisim.gamma"])
-        self.bisim_weight = float(config["bisim.weight"])
-        self.reward_weight = float(config["bisim.reward_weight"])
-        self.tau = float(config["bisim.target_tau"])
-        sigmas = float(config["bisim.min_sigma"]), float(config["bisim.max_sigma"])
+        args = self.args
+        embedding, hidden = args.embedding, self.common.hidden
+        self.gamma, self.bisim_weight, self.reward_weight = args.gamma, args.weight, args.reward_weight
+        self.tau = args.target_tau
+        sigmas = args.min_sigma, args.max_sigma
         self.action_in = info.num_actions if info.discrete else info.action_dim
         tasks = range(info.num_tasks)
-        norm = bool(config["bisim.head_norm"])
+        norm = args.head_norm
         self.heads = nn.ModuleList(nn.Sequential(mlp(self.latent, hidden, embedding),
                                                  *([nn.LayerNorm(embedding)] if norm else []))
                                    for _ in tasks)

@@ -41,15 +41,18 @@ over pi and the logsumexp over actions are exact sums instead of samples:
 
 import copy
 import math
+from dataclasses import dataclass
+from typing import ClassVar
 
 import torch
 from torch import nn
 from torch.func import functional_call
 
-from tarp_core.errors import BadInput, unknown
+from tarp_core.errors import BadInput
+from tarp_core.hyperparameters import choice, count, declare, fraction, rate, weight, whole
 from tarp_core.nets.batched import BatchedLinear, BatchedMLP
 from tarp_core.nets.distributions import tanh_gaussian
-from tarp_core.objectives.base import Objective
+from tarp_core.objectives.base import Objective, ObjectiveArgs
 
 LOG_STD_RANGE = (-5.0, 2.0)
 # Discrete target entropy as a fraction of the uniform policy's log |A|. Christodoulou's 0.98
@@ -124,36 +127,43 @@ class DiscreteHeads(nn.Module):
         return out.view(self.members // self.tasks, self.tasks, len(task), -1)[:, task, torch.arange(len(task))]
 
 
+@dataclass(frozen=True)
+class TarpCQLArgs(ObjectiveArgs):
+    """tarp-cql's keys (CQL's regulariser weight 3 on dmc and driving, 1 on doom)."""
+
+    PREFIX: ClassVar[str] = "cql."
+    augment_shift: int = declare(whole(4, "random-shift padding: obs and next_obs shifted independently (DrQ)"),
+                                 key="augment.shift")
+    alpha: float = declare(weight(3.0, "CQL regulariser weight (dmc and driving; 1 on doom)"))
+    action_samples: int = declare(count(1, "uniform, pi(.|s) and pi(.|s') actions each in the logsumexp "
+                                           "(continuous actions; discrete sums all)"))
+    gamma: float = declare(fraction(0.99, "SAC discount"))
+    tau: float = declare(fraction(0.005, "Polyak rate of the target Q heads"))
+    initial_temperature: float = declare(rate(1.0, "entropy temperature, tuned towards -scale * dim(A)"))
+    target_entropy_scale: float = declare(rate(1.0))
+    layers: int = declare(count(1, "hidden layers of the policy and Q heads (width \"hidden\")"))
+    critic_encoder: str = declare(choice("own", CRITIC_ENCODERS, "own: critics have their own encoder; shared: "
+                                                                 "the policy's (tarp's earlier)"))
+
+
 class TarpCQL(Objective):
     name = "tarp-cql"
     requires = frozenset({"rewards"})
     image_keys = ("obs", "next_obs")
     headline = "cql/critic_loss"
-    defaults = {
-        "cql.alpha": 3.0,               # CQL regulariser weight (dmc and driving; 1 on doom)
-        "cql.action_samples": 1,        # uniform, pi(.|s) and pi(.|s') actions each in the logsumexp
-        "cql.gamma": 0.99,              # SAC discount
-        "cql.tau": 0.005,               # Polyak rate of the target Q heads
-        "cql.initial_temperature": 1.0, # entropy temperature, tuned towards -scale * dim(A)
-        "cql.target_entropy_scale": 1.0,
-        "cql.layers": 1,                # hidden layers of the policy and Q heads (width "hidden")
-        "cql.critic_encoder": "own",    # own: critics have their own encoder; shared: the policy's (tarp's earlier)
-        "augment.shift": 4,             # obs and next_obs shifted independently (DrQ)
-    }
+    Args = TarpCQLArgs
     suite_defaults = {"doom": {"cql.alpha": 1.0}}
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        config = self.config
-        hidden = int(config["hidden"])
-        layers = int(config["cql.layers"])
+        args = self.args
+        hidden, layers = self.common.hidden, args.layers
         tasks, actions = info.num_tasks, info.action_dim
         self.discrete = info.discrete
-        self.alpha = float(config["cql.alpha"])
-        self.samples = int(config["cql.action_samples"])  # continuous only: discrete sums all actions
-        self.gamma = float(config["cql.gamma"])
-        self.tau = float(config["cql.tau"])
-        scale = float(config["cql.target_entropy_scale"])
+        self.alpha = args.alpha
+        self.samples = args.action_samples  # continuous only: discrete sums all actions
+        self.gamma, self.tau = args.gamma, args.tau
+        scale = args.target_entropy_scale
         if self.discrete:
             if not info.num_actions or info.num_actions < 2:
                 raise BadInput(f"{self.name} needs at least 2 discrete actions; the datasets have {info.num_actions}")
@@ -167,18 +177,11 @@ class TarpCQL(Objective):
             self.uniform_log_density = -actions * math.log(2.0)  # uniform on [-1, 1]^A
         self.target_critics = copy.deepcopy(self.critics).requires_grad_(False)
         self.log_temperature = nn.Parameter(
-            torch.full((tasks,), math.log(float(config["cql.initial_temperature"]))))
-        self.own_critic_encoder = self._critic_encoder_mode(config) == "own"
+            torch.full((tasks,), math.log(args.initial_temperature)))
+        self.own_critic_encoder = args.critic_encoder == "own"
         if self.own_critic_encoder:  # built last: "shared" draws the same initial weights as before
             self.critic_encoder = type(self.encoder).from_spec(self.encoder.spec)
             self.target_critic_encoder = copy.deepcopy(self.critic_encoder).requires_grad_(False)
-
-    @staticmethod
-    def _critic_encoder_mode(config) -> str:
-        mode = str(config["cql.critic_encoder"])
-        if mode not in CRITIC_ENCODERS:
-            raise unknown("cql.critic_encoder", mode, CRITIC_ENCODERS)
-        return mode
 
     def _encode(self, batch):
         """(policy latent of obs, critic latent of obs, policy latent of next_obs, target critic latent of

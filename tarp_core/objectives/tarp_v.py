@@ -10,11 +10,15 @@ The trivial baseline, `value/return_var`, is the error of predicting each task's
 return: the within-task variance of the batch's targets.
 """
 
+from dataclasses import dataclass
+from typing import ClassVar
+
 import torch
 from torch import nn
 
+from tarp_core.hyperparameters import declare, fraction
 from tarp_core.nets.mlp import mlp
-from tarp_core.objectives.base import Objective
+from tarp_core.objectives.base import Objective, ObjectiveArgs
 
 
 def within_task_variance(values: torch.Tensor, task: torch.Tensor, num_tasks: int) -> torch.Tensor:
@@ -24,23 +28,27 @@ def within_task_variance(values: torch.Tensor, task: torch.Tensor, num_tasks: in
     return ((values - means[task]) ** 2).mean()
 
 
+@dataclass(frozen=True)
+class TarpVArgs(ObjectiveArgs):
+    """tarp-v's key: the discount of the return its heads regress (all suites)."""
+
+    PREFIX: ClassVar[str] = "value."
+    gamma: float = declare(fraction(0.4, "discount of the regressed return (all suites)"))
+
+
 class TarpV(Objective):
     name = "tarp-v"
     requires = frozenset({"rewards"})
     headline = "value/mse"
-    defaults = {
-        "value.gamma": 0.4,             # discount of the regressed return (all suites)
-        "augment.shift": 0,
-    }
+    Args = TarpVArgs
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        hidden = int(self.config["hidden"])
-        self.heads = nn.ModuleList(mlp(self.latent, hidden, 1, layers=1) for _ in info.tasks)
+        self.heads = nn.ModuleList(mlp(self.latent, self.common.hidden, 1, layers=1) for _ in info.tasks)
 
     @classmethod
     def data_gamma(cls, config):
-        return float(cls.with_defaults(config)["value.gamma"])
+        return TarpVArgs.of(config).gamma
 
     def predict(self, obs: torch.Tensor, task: torch.Tensor) -> torch.Tensor:
         """Each sample's value under its own task's head: (B,)."""

@@ -9,14 +9,16 @@ no sample in a batch contributes nothing and logs nothing that step.
 """
 
 import dataclasses
+from dataclasses import dataclass
 from typing import Dict, Optional, Sequence
 
 import torch
 
 from tarp_core.data.offline import DataInfo
 from tarp_core.objectives.base import Objective
-from tarp_core.objectives.tarp_bc import TarpBC
-from tarp_core.objectives.tarp_v import TarpV
+from tarp_core.hyperparameters import declare
+from tarp_core.objectives.tarp_bc import TarpBC, TarpBCArgs
+from tarp_core.objectives.tarp_v import TarpV, TarpVArgs
 
 
 def restrict_tasks(info: DataInfo, tasks: Sequence[str]) -> DataInfo:
@@ -28,15 +30,19 @@ def restrict_tasks(info: DataInfo, tasks: Sequence[str]) -> DataInfo:
         action_counts=None if info.action_counts is None else info.action_counts[index])
 
 
+@dataclass(frozen=True)
+class TarpVBCArgs(TarpBCArgs):
+    """tarp-v+bc's keys: tarp-bc's for the BC heads on the demonstration-only files, tarp-v's discount for
+    the value heads on the files with rewards."""
+
+    value_gamma: float = declare(TarpVArgs.table()["value.gamma"], key="value.gamma")
+
+
 class TarpVBC(Objective):
     name = "tarp-v+bc"
     requires = frozenset({"actions"})
     headline = "value/mse"
-    defaults = {
-        "value.gamma": TarpV.defaults["value.gamma"],  # value heads on the files with rewards
-        **{k: v for k, v in TarpBC.defaults.items() if k.startswith("bc.")},  # BC heads on the demonstration-only files
-        "augment.shift": 0,
-    }
+    Args = TarpVBCArgs
     suite_defaults = {suite: {k: v for k, v in values.items() if k.startswith("bc.")}
                       for suite, values in TarpBC.suite_defaults.items()}
 

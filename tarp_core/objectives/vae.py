@@ -19,13 +19,16 @@ the trivial baseline the reconstruction must beat.
 """
 
 import torch
+from dataclasses import dataclass
+from typing import ClassVar
+
 from torch import nn
 from torch.nn import functional as F
 
 from tarp_core.nets.decoder import ConvDecoder
 from tarp_core.nets.encoder import to_unit_range
 from tarp_core.objectives.base import Objective
-from tarp_core.objectives.kl_constraint import KLWeight, kl_defaults
+from tarp_core.objectives.kl_constraint import KLArgs, KLWeight
 
 LOG_VAR_RANGE = (-10.0, 4.0)
 
@@ -39,16 +42,23 @@ def reparameterise(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
     return mean + torch.randn_like(mean) * (0.5 * log_var).exp()
 
 
+@dataclass(frozen=True)
+class VAEArgs(KLArgs):
+    """vae's keys: the KL weight's (beta constraint 100 on dmc, 10 on driving)."""
+
+    PREFIX: ClassVar[str] = "vae."
+
+
 class VAE(Objective):
     name = "vae"
     requires = frozenset()
     headline = "vae/recon_mse"
-    defaults = {**kl_defaults("vae", 100.0), "augment.shift": 0}  # beta constraint 100 (dmc)
+    Args = VAEArgs
     suite_defaults = {"driving": {"vae.target_kl": 10.0, "vae.beta": 10.0}}
 
     def __init__(self, config, info, encoder=None):
         super().__init__(config, info, encoder)
-        self.kl_weight = KLWeight(self.config, "vae")
+        self.kl_weight = KLWeight(self.args)
         self.log_var = nn.Linear(self.latent, self.latent)
         self.decoder = ConvDecoder(self.latent, info.channels * info.frame_stack, info.image_size)
 
