@@ -214,3 +214,76 @@ def test_engine_does_not_outlive_a_controller_killed_while_the_game_starts():
     # A collection worker terminated while it builds its env (more workers than episodes) left engines
     # running for good before the guard started ahead of game.init().
     _kill_controller_and_watch_engine(kill_when_engine_appears=True)
+
+
+# ---- the watchdog: an engine that stops answering is killed, not waited on forever -------------------
+
+@pytest.fixture
+def quick_watchdog(monkeypatch):
+    from tarp_core.envs import doom_engine
+
+    for name, seconds in (("POLL_S", 0.2), ("CALL_LIMIT_S", 2.0), ("CLOSE_LIMIT_S", 2.0), ("START_LIMIT_S", 3.0)):
+        monkeypatch.setattr(doom_engine, name, seconds)
+    return doom_engine
+
+
+def _stop_engine() -> int:
+    """SIGSTOP this process's one ViZDoom engine (it then answers nothing, as a hung engine would)."""
+    engines = _engines_of(os.getpid())
+    assert len(engines) == 1
+    os.kill(engines[0], 19)  # SIGSTOP
+    return engines[0]
+
+
+@needs_vizdoom
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="the watchdog reads /proc (Linux)")
+def test_a_step_the_engine_never_answers_raises_engine_hung_and_close_returns(quick_watchdog, capfd):
+    env = make("doom", "frags")
+    env.reset(seed=0)
+    env.step(0)
+    engine = _stop_engine()
+    started = time.monotonic()
+    with pytest.raises(quick_watchdog.EngineHung, match="stopped answering make_action for 2 s and was killed"):
+        env.step(0)
+    assert time.monotonic() - started < 10 and not _alive(engine)
+    said = capfd.readouterr().err
+    assert "has not answered make_action for 2 s" in said and "most recent call first" in said  # every stack
+    started = time.monotonic()
+    env.close()
+    assert time.monotonic() - started < 10
+
+
+@needs_vizdoom
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="the watchdog reads /proc (Linux)")
+def test_a_close_the_engine_never_finishes_returns_once_the_engine_is_killed(quick_watchdog):
+    env = make("doom", "frags")
+    env.reset(seed=0)
+    engine = _stop_engine()
+    started = time.monotonic()
+    env.close()  # without the watchdog: joins the engine's thread forever
+    assert time.monotonic() - started < 10 and not _alive(engine)
+    assert _engines_of(os.getpid()) == []
+
+
+@needs_vizdoom
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="the watchdog reads /proc (Linux)")
+def test_a_start_the_engine_never_finishes_ends_the_process_instead_of_waiting_forever():
+    # ViZDoom's controller crashes when its engine dies during init(), so a hung start cannot be retried
+    # in-process: the process ends, saying why (a collection or env worker so ended is reported as died).
+    code = ("import os, threading, time, sys; sys.path.insert(0, 'tests')\n"
+            "from tarp_core.envs import doom_engine, make\n"
+            "from test_doom_env import _engines_of\n"
+            "doom_engine.POLL_S, doom_engine.START_LIMIT_S = 0.2, 3.0\n"
+            "def stop():\n"
+            "    while not (engines := _engines_of(os.getpid())): time.sleep(0.002)\n"
+            "    os.kill(engines[0], 19)\n"  # SIGSTOP the engine before init() returns
+            "threading.Thread(target=stop, daemon=True).start()\n"
+            "make('doom', 'frags')\n"
+            "print('started', flush=True)\n")
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert time.monotonic() - started < 40
+    assert done.returncode != 0 and "started" not in done.stdout
+    assert "the ViZDoom engine has not answered init for 3 s; killing it" in done.stderr
+    assert "most recent call first" in done.stderr  # the stacks, printed before the engine was killed

@@ -38,19 +38,18 @@ malformed one is refused, but no video is composited: `images`, `noise` and `dav
 accepted and ignored, `env.distractors` is always "none", and `info["background_id"]` is the
 constant 0 (one map whose textures never change).
 
-ViZDoom runs the game as a separate engine process; `close()` ends it, and a small guard
-process (see `_guard`) ends it when the controlling process dies without closing it.
+ViZDoom runs the game as a separate engine process (tarp_core.envs.doom_engine): `close()` ends it, a
+guard process ends it when the controlling process dies without closing it, and a watchdog kills it
+when it stops answering (a start is then tried again; another call raises EngineHung).
 """
 
 import math
-import os
-import subprocess
-import uuid
-from typing import Dict, Optional, Tuple
+from typing import Dict, Tuple
 
 import gymnasium as gym
 import numpy as np
 
+from tarp_core.envs.doom_engine import Engine
 from tarp_core.envs.doom_reward import PRETRAIN_TASKS, TARGET_TASKS, Measurements, doom_reward, task_weights
 from tarp_core.envs.pixels import PixelObservation, observe
 from tarp_core.envs.suite import Suite, reset_seed
@@ -122,56 +121,6 @@ def _resolution(vzd, image_size: int):
     raise AssertionError("unreachable")
 
 
-GUARD_VARIABLE = "TARP_DOOM_GUARD"  # in each engine's environment: the token its guard looks for
-
-
-def _guard(token: str) -> Optional[subprocess.Popen]:
-    """A shell loop that, once this process is gone, kills the ViZDoom engines it started.
-
-    ViZDoom runs the game as a separate process that waits for its controller forever: when the
-    controller dies without DoomGame.close() (killed by a signal, a timeout, or a collection worker
-    terminated, even while game.init() is still starting the engine), the engine is left behind.
-    The guard starts before the engine, in a session of its own; it polls, once a second, whether it
-    still has this process as its parent. Once it is re-parented, it kills every ViZDoom engine whose
-    environment holds GUARD_VARIABLE=token (set around game.init(), so only this env's engine has it;
-    a reused pid is left alone).
-    """
-    script = (f'while [ "$(cut -d" " -f4 /proc/$$/stat)" = "{os.getpid()}" ]; do sleep 1; done; '
-              f'for p in /proc/[0-9]*; do '
-              f'grep -qz "^{GUARD_VARIABLE}={token}$" $p/environ 2>/dev/null && '
-              f'grep -q viz_instance_id $p/cmdline 2>/dev/null && kill -9 "${{p#/proc/}}"; done')
-    try:
-        return subprocess.Popen(["/bin/sh", "-c", script], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, start_new_session=True)
-    except OSError:
-        return None
-
-
-def _init_guarded(game) -> Optional[subprocess.Popen]:
-    """game.init() with a guard (see `_guard`) that outlives this process only to end the engine."""
-    token = uuid.uuid4().hex
-    guard = _guard(token) if os.path.isdir("/proc") else None
-    saved = os.environ.get(GUARD_VARIABLE)
-    os.environ[GUARD_VARIABLE] = token  # the engine inherits this process's environment
-    try:
-        game.init()
-    except BaseException:
-        _stop(guard)
-        raise
-    finally:
-        if saved is None:
-            os.environ.pop(GUARD_VARIABLE, None)
-        else:
-            os.environ[GUARD_VARIABLE] = saved
-    return guard
-
-
-def _stop(guard: Optional[subprocess.Popen]) -> None:
-    if guard is not None:
-        guard.kill()
-        guard.wait()
-
-
 class DoomEnv(gym.Env):
     """Gymnasium view of the deathmatch scenario under one reward weighting."""
 
@@ -208,30 +157,32 @@ class DoomEnv(gym.Env):
         self._frags, self._last_counts = 0.0, None
 
     def _make_game(self, vzd, seed):
+        """The started game (through its Engine) and the (height, width) of its screen."""
         import os
 
-        import tempfile
-
-        game = vzd.DoomGame()
-        game.load_config(os.path.join(vzd.scenarios_path, SCENARIO))
-        # The engine writes its own settings file (_vizdoom.ini); not into the user's working directory.
-        game.set_doom_config_path(os.path.join(tempfile.gettempdir(), "tarp-vizdoom.ini"))
         resolution, shape = _resolution(vzd, self.image_size)
-        game.set_screen_resolution(resolution)
-        game.set_screen_format(vzd.ScreenFormat.GRAY8)
-        game.set_window_visible(False)
-        game.set_sound_enabled(False)
-        game.set_render_hud(False)
-        game.set_render_crosshair(False)
-        game.set_render_weapon(True)
-        game.set_labels_buffer_enabled(True)  # object labels: the state's visible objects, the experts' eyes
-        game.set_available_buttons([getattr(vzd.Button, b) for b in BUTTONS])
-        game.set_available_game_variables([getattr(vzd.GameVariable, v) for v in GAME_VARIABLES])
-        game.set_episode_timeout(EPISODE_TICS)
-        game.set_mode(vzd.Mode.PLAYER)
-        game.set_seed(int(seed) % 2**32)
-        self._guard = _init_guarded(game)
-        return game, shape
+
+        def build():
+            game = vzd.DoomGame()
+            game.load_config(os.path.join(vzd.scenarios_path, SCENARIO))
+            game.set_screen_resolution(resolution)
+            game.set_screen_format(vzd.ScreenFormat.GRAY8)
+            game.set_window_visible(False)
+            game.set_sound_enabled(False)
+            game.set_render_hud(False)
+            game.set_render_crosshair(False)
+            game.set_render_weapon(True)
+            game.set_labels_buffer_enabled(True)  # object labels: the state's visible objects, the experts' eyes
+            game.set_available_buttons([getattr(vzd.Button, b) for b in BUTTONS])
+            game.set_available_game_variables([getattr(vzd.GameVariable, v) for v in GAME_VARIABLES])
+            game.set_episode_timeout(EPISODE_TICS)
+            game.set_mode(vzd.Mode.PLAYER)
+            game.set_seed(int(seed) % 2**32)
+            return game
+
+        self._engine = Engine(build)
+        self._engine.start()
+        return self._engine.game, shape
 
     # observations --------------------------------------------------------------
     def _read(self) -> Dict[str, float]:
@@ -286,7 +237,7 @@ class DoomEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         self._rng, seed = reset_seed(self._rng, seed)
         self._game.set_seed(int(seed) % 2**32)
-        self._game.new_episode()
+        self._engine.call("new_episode", self._game.new_episode)
         self._frags, self._last_counts = 0.0, None
         return self._observe(first=True)
 
@@ -295,7 +246,7 @@ class DoomEnv(gym.Env):
         if not 0 <= action < len(ACTIONS):
             raise ValueError(f"doom action must be an integer in [0, {len(ACTIONS)}), got {action}")
         before = self._measurements
-        self._game.make_action(list(BUTTON_VALUES[action]), self.action_repeat)
+        self._engine.call("make_action", self._game.make_action, list(BUTTON_VALUES[action]), self.action_repeat)
         obs, info = self._observe(first=False)
         reward = doom_reward(self.weights, before, self._measurements)
         finished = self._game.is_episode_finished()
@@ -303,12 +254,10 @@ class DoomEnv(gym.Env):
         return obs, reward, terminated, bool(finished and not terminated), info
 
     def close(self):
-        game = getattr(self, "_game", None)
-        if game is not None:
-            self._game = None
-            game.close()
-        _stop(getattr(self, "_guard", None))
-        self._guard = None
+        engine = getattr(self, "_engine", None)
+        if engine is not None:
+            self._game = self._engine = None
+            engine.close()
 
 
 def make_env(task, seed=0, image_size=64, frame_stack=4, action_repeat=1, distractors="none",
