@@ -35,3 +35,70 @@ def exit_with_parent(interrupt: bool = True, poll_s: float = PARENT_POLL_S, grac
         os._exit(1)
 
     threading.Thread(target=watch, name="tarp-exit-with-parent", daemon=True).start()
+
+
+class WorkerDied(RuntimeError):
+    """A worker process ended without answering (killed, crashed)."""
+
+
+def _serve(conn, target, args) -> None:
+    """A WorkerProcess's entry point: the parent handles Ctrl-C and closes it; it ends with its parent."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent(interrupt=False)
+    target(conn, *args)
+
+
+class WorkerProcess:
+    """A spawned process (no forked torch or renderer state) running `target(conn, *args)`, that serves
+    commands over a pipe: `send(command)`, `recv()`, `close()`. The target answers each command with
+    `conn.send(answer(...))` (see `answer`) and ends on None. `recv` raises the worker's BadInput as a
+    BadInput, its other errors as RuntimeError with its traceback, and WorkerDied when it ended without
+    answering. The envs of lockstep members (tarp_core.envs.members) and collection's workers
+    (tarp_core.runs.collect) are WorkerProcesses."""
+
+    def __init__(self, context, target, args: tuple, name: str):
+        self.name = name
+        self.conn, child = context.Pipe()
+        self.process = context.Process(target=_serve, args=(child, target, args), daemon=True, name=name)
+        self.process.start()
+        child.close()
+
+    def send(self, command) -> None:
+        self.conn.send(command)
+
+    def recv(self):
+        try:
+            status, value = self.conn.recv()
+        except (EOFError, OSError):
+            self.process.join(timeout=5)
+            raise WorkerDied(f"{self.name} died (exit code {self.process.exitcode})") from None
+        if status == "error":
+            kind, message, trace = value
+            if kind == "BadInput":
+                from tarp_core.errors import BadInput
+
+                raise BadInput(message)
+            raise RuntimeError(f"{self.name} failed: {kind}: {message}\n{trace}")
+        return value
+
+    def close(self, timeout: float = 10.0) -> None:
+        """Ask it to end (None), wait up to `timeout`, then kill it."""
+        try:
+            self.conn.send(None)
+        except (BrokenPipeError, OSError):
+            pass
+        self.process.join(timeout=timeout)
+        if self.process.is_alive():
+            self.process.kill()
+            self.process.join(timeout=5)
+        self.conn.close()
+
+
+def answer(work, *args):
+    """("ok", work(*args)), or ("error", (class name, message, traceback)): what a WorkerProcess target sends."""
+    import traceback
+
+    try:
+        return "ok", work(*args)
+    except Exception as err:  # noqa: BLE001 - reported to the parent, which raises it
+        return "error", (type(err).__name__, str(err), traceback.format_exc())

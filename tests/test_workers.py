@@ -120,3 +120,48 @@ def test_a_command_started_with_sigint_ignored_still_stops_on_sigint(tmp_path):
     listed = subprocess.run([sys.executable, "-m", "tarp_cli", "runs", "list", "--json"], cwd=tmp_path, env=env,
                             capture_output=True, text=True, timeout=120)
     assert [r["status"] for r in json.loads(listed.stdout)] == ["interrupted"]
+
+
+# ---- WorkerProcess: the one worker of collections and lockstep members ---------------------------------
+
+def _double_until_told(conn):
+    """A WorkerProcess target: answers each command x with 2x; "bad", "boom" and "die" fail as their names say."""
+    from tarp_core.errors import BadInput
+    from tarp_core.workers import answer
+
+    def work(x):
+        if x == "bad":
+            raise BadInput("a worker's bad input")
+        if x == "boom":
+            raise ValueError("boom")
+        if x == "die":
+            os._exit(3)
+        return 2 * x
+
+    while (command := conn.recv()) is not None:
+        conn.send(answer(work, command))
+
+
+def test_a_worker_process_answers_raises_and_dies_as_the_parent_sees_it():
+    import multiprocessing
+
+    from tarp_core.errors import BadInput
+    from tarp_core.workers import WorkerDied, WorkerProcess
+
+    worker = WorkerProcess(multiprocessing.get_context("spawn"), _double_until_told, (), name="test worker")
+    try:
+        worker.send(21)
+        assert worker.recv() == 42
+        worker.send("bad")
+        with pytest.raises(BadInput, match="^a worker's bad input$"):  # the worker's BadInput, as one
+            worker.recv()
+        worker.send("boom")
+        with pytest.raises(RuntimeError, match="test worker failed: ValueError: boom") as err:
+            worker.recv()
+        assert "Traceback" in str(err.value)  # where it failed, in the worker
+        worker.send("die")
+        with pytest.raises(WorkerDied, match=r"test worker died \(exit code 3\)"):
+            worker.recv()
+    finally:
+        worker.close(timeout=1)
+    assert not worker.process.is_alive()

@@ -14,14 +14,13 @@ module: the run layer (tarp_core.runs.transfer_learners) builds it.
 
 import multiprocessing as mp
 import os
-import signal
-import traceback
 from dataclasses import dataclass, field
 from typing import Any, Dict, Optional, Sequence
 
 import numpy as np
 
 from tarp_core.env_roles import EVAL, TRAIN
+from tarp_core.workers import WorkerProcess
 
 
 @dataclass(frozen=True)
@@ -86,57 +85,19 @@ def _execute(envs: Dict[str, Any], command):
     raise ValueError(f"unknown env command {op!r}")
 
 
-def _worker(conn, train: EnvSpec, evaluation: EnvSpec) -> None:
-    from tarp_core.workers import exit_with_parent
+def _serve_pair(conn, train: EnvSpec, evaluation: EnvSpec) -> None:
+    """A member's worker: build its two envs, then execute each command until None."""
+    from tarp_core.workers import answer
 
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C and closes us
-    exit_with_parent(interrupt=False)
-    try:
-        envs = {TRAIN: build_env(train), EVAL: build_env(evaluation)}
-        conn.send(("ok", None))
-    except Exception:  # noqa: BLE001 - reported to the parent, which raises it
-        conn.send(("error", traceback.format_exc()))
+    built = answer(lambda: {TRAIN: build_env(train), EVAL: build_env(evaluation)})
+    conn.send(("ok", None) if built[0] == "ok" else built)
+    if built[0] != "ok":
         return
-    while True:
-        command = conn.recv()
-        if command is None:
-            break
-        try:
-            conn.send(("ok", _execute(envs, command)))
-        except Exception:  # noqa: BLE001
-            conn.send(("error", traceback.format_exc()))
+    envs = built[1]
+    while (command := conn.recv()) is not None:
+        conn.send(answer(_execute, envs, command))
     for env in envs.values():
         env.close()
-
-
-class _WorkerPair:
-    def __init__(self, context, train: EnvSpec, evaluation: EnvSpec):
-        self.conn, child = context.Pipe()
-        self.process = context.Process(target=_worker, args=(child, train, evaluation), daemon=True,
-                                       name=f"tarp-env-{train.seed}")
-        self.process.start()
-        child.close()
-
-    def send(self, command):
-        self.conn.send(command)
-
-    def recv(self):
-        try:
-            status, value = self.conn.recv()
-        except EOFError:
-            raise RuntimeError(f"env worker {self.process.name} died (exit code {self.process.exitcode})") from None
-        if status == "error":
-            raise RuntimeError(f"env worker {self.process.name} failed:\n{value}")
-        return value
-
-    def close(self):
-        try:
-            self.conn.send(None)
-        except (BrokenPipeError, OSError):
-            pass
-        self.process.join(timeout=10)
-        if self.process.is_alive():
-            self.process.kill()
 
 
 class MemberEnvs:
@@ -154,7 +115,8 @@ class MemberEnvs:
             if gpu is not None:  # MuJoCo's EGL renders on the learner's GPU
                 os.environ.setdefault("MUJOCO_EGL_DEVICE_ID", str(gpu))
             context = mp.get_context("spawn")
-            self._pairs = [_WorkerPair(context, t, e) for t, e in zip(train, evaluation)]
+            self._pairs = [WorkerProcess(context, _serve_pair, (t, e), name=f"env worker tarp-env-{t.seed}")
+                           for t, e in zip(train, evaluation)]
             for pair in self._pairs:
                 pair.recv()  # raises if the env could not be built
         else:

@@ -12,18 +12,16 @@ left its file here is reused, and any other continues a partial file or finds a 
 
 Episode `i` is always reset with the seed `episode_seed(seed, i)`, so the file's contents depend on
 the seed and the episode count, not on how many workers collected it or whether it was resumed.
-With `workers > 1`, worker processes (spawned, one render thread each) take episode indices from a
-queue and send finished episodes back; the parent writes them in index order.
+With `workers > 1`, worker processes (tarp_core.workers.WorkerProcess, spawned, one render thread each)
+are sent the next episode index whenever they are free and send finished episodes back; the parent
+writes them in index order.
 """
 
 from __future__ import annotations
 
 import os
-import queue as queue_mod
-import signal
 import sys
 import time
-import traceback
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -39,11 +37,9 @@ from tarp_core.errors import BadInput, unknown
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.runs.spec import Outcome, RunOptions, finished_run
 from tarp_core.store.keys import run_key
-from tarp_core.workers import exit_with_parent
 
 # Set for worker processes before they start: one render thread and one math thread per worker.
 WORKER_ENV = {"LP_NUM_THREADS": "0", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-WORKER_POLL_S = 1.0
 WORKER_FINISH_S = 30.0  # how long a finished collection waits for its workers to exit by themselves
 
 
@@ -246,29 +242,32 @@ def run_episode(env, policy, seed: int, supervision: str = "rewards",
 # ---------------------------------------------------------------------------------------------
 # workers
 
-def _worker_main(plan_fields: dict, tasks, results) -> None:
-    """A worker process: build env and policy, then collect the episode indices it is handed."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
-    exit_with_parent(interrupt=False)  # ... unless it was killed: then there is no one to collect for
+def _serve_episodes(conn, plan_fields: dict) -> None:
+    """A collection worker (a WorkerProcess): build env and policy, then collect each episode index it is
+    sent, until None."""
+    from tarp_core.workers import answer
+
     os.environ.update(WORKER_ENV)
-    worker = plan_fields.pop("worker")
-    try:
-        env, policy = _build(plan_fields["suite"], plan_fields["task"], plan_fields["policy_spec"],
-                             plan_fields["seed"], plan_fields["distractors"], plan_fields["env_options"])
+
+    def build():
         if "torch" in sys.modules:
             sys.modules["torch"].set_num_threads(1)
-        while True:
-            index = tasks.get()
-            if index is None:
-                break
-            ep, ret = run_episode(env, policy, episode_seed(plan_fields["seed"], index),
-                                  plan_fields["supervision"], plan_fields["max_steps"])
-            results.put(("episode", index, ep, ret))
-        env.close()
-        results.put(("done", worker, None, None))
-    except BaseException as err:  # noqa: BLE001 - reported to the parent, which raises it
-        message = f"{err.__class__.__name__}: {err}"
-        results.put(("error", worker, message, traceback.format_exc()))
+        return _build(plan_fields["suite"], plan_fields["task"], plan_fields["policy_spec"], plan_fields["seed"],
+                      plan_fields["distractors"], plan_fields["env_options"])
+
+    def episode(index):
+        ep, ret = run_episode(env, policy, episode_seed(plan_fields["seed"], index), plan_fields["supervision"],
+                              plan_fields["max_steps"])
+        return index, ep, ret
+
+    built = answer(build)
+    conn.send(("ok", None) if built[0] == "ok" else built)
+    if built[0] != "ok":
+        return
+    env, policy = built[1]
+    while (index := conn.recv()) is not None:
+        conn.send(answer(episode, index))
+    env.close()
 
 
 @contextmanager
@@ -296,61 +295,45 @@ def _episodes_in_process(plan: CollectPlan, indices):
 
 
 def _episodes_from_workers(plan: CollectPlan, indices, workers: int):
-    """Yield (index, episode, return) in index order from `workers` spawned processes."""
+    """Yield (index, episode, return) in index order from `workers` spawned processes (WorkerProcess), each
+    sent the next index as soon as it is free (episodes differ in length)."""
     import multiprocessing as mp
+    from multiprocessing.connection import wait
 
-    ctx = mp.get_context("spawn")
-    tasks, results = ctx.Queue(), ctx.Queue()
-    for index in indices:
-        tasks.put(index)
-    for _ in range(workers):
-        tasks.put(None)
+    from tarp_core.workers import WorkerDied, WorkerProcess
+
     fields = dict(suite=plan.suite, task=plan.task, policy_spec=plan.policy_spec, seed=plan.seed,
                   distractors=plan.distractors, supervision=plan.supervision, max_steps=plan.max_steps,
                   env_options=plan.env_options)
-    procs = []
+    context = mp.get_context("spawn")
     with _environ(WORKER_ENV):
-        for w in range(workers):
-            p = ctx.Process(target=_worker_main, args=(dict(fields, worker=w), tasks, results),
-                            name=f"tarp-collect-{plan.task}-{w}", daemon=True)
-            p.start()
-            procs.append(p)
-    pending, finished = {}, set()
+        pool = [WorkerProcess(context, _serve_episodes, (fields,), name=f"collection worker {w} for {plan.task}")
+                for w in range(workers)]
+    todo, pending, working = iter(indices), {}, {w.conn: w for w in pool}  # working: built or collecting
+    finish_s = 0.0  # on an error or Ctrl-C the workers are stopped at once
     try:
         for index in indices:
             while index not in pending:
-                try:
-                    kind, key, payload, extra = results.get(timeout=WORKER_POLL_S)
-                except queue_mod.Empty:
-                    dead = [w for w, p in enumerate(procs) if not p.is_alive() and w not in finished]
-                    if dead and results.empty():
-                        code = procs[dead[0]].exitcode
-                        raise RuntimeError(f"collection worker {dead[0]} for {plan.task} died "
-                                           f"(exit code {code}); finished episodes are kept in the partial file")
-                    continue
-                if kind == "episode":
-                    pending[key] = (payload, extra)
-                elif kind == "done":
-                    finished.add(key)
-                else:
-                    if payload.startswith("BadInput"):
-                        raise BadInput(payload.split(": ", 1)[1])
-                    raise RuntimeError(f"collection worker {key} failed: {payload}\n{extra}")
+                for conn in wait(list(working)):
+                    worker = working[conn]
+                    try:
+                        done = worker.recv()  # None: its env is built; else an episode
+                    except WorkerDied as err:
+                        raise RuntimeError(f"{err}; finished episodes are kept in the partial file") from None
+                    if done is not None:
+                        pending[done[0]] = done[1:]
+                    following = next(todo, None)
+                    if following is None:
+                        worker.send(None)  # nothing left for it: it closes its env and exits
+                        del working[conn]
+                    else:
+                        worker.send(following)
             ep, ret = pending.pop(index)
             yield index, ep, ret
-        # Every episode is in: the workers take their stop sentinel, close their envs and exit; one
-        # still building its env (more workers than episodes) is let finish rather than cut off.
-        for p in procs:
-            p.join(timeout=WORKER_FINISH_S)
+        finish_s = WORKER_FINISH_S  # one still building its env (more workers than episodes) may finish
     finally:
-        for p in procs:
-            if p.is_alive():
-                p.terminate()
-        for p in procs:
-            p.join(timeout=5)
-        for q in (tasks, results):
-            q.cancel_join_thread()
-            q.close()
+        for worker in pool:
+            worker.close(timeout=finish_s)
 
 
 # ---------------------------------------------------------------------------------------------
