@@ -10,7 +10,11 @@ import threading
 import time
 
 PARENT_POLL_S = 2.0
-GRACE_S = 30.0  # time for the work in progress to record itself interrupted before a hard exit
+# Time for the work in progress to record itself interrupted before a hard exit: longer than two SQLite
+# attempts that each wait out the store's busy timeout (tarp_core.store.engine.BUSY_TIMEOUT_S, 30 s), since
+# one such wait was a whole 30 s grace (a lane of a killed two-lane transfer once left its run "running").
+# A worker that records itself and exits does not wait for it.
+GRACE_S = 75.0
 
 
 def exit_with_parent(interrupt: bool = True, poll_s: float = PARENT_POLL_S, grace_s: float = GRACE_S) -> None:

@@ -165,3 +165,12 @@ def test_a_worker_process_answers_raises_and_dies_as_the_parent_sees_it():
     finally:
         worker.close(timeout=1)
     assert not worker.process.is_alive()
+
+
+def test_the_grace_to_record_an_interruption_outlasts_two_waits_on_a_busy_store():
+    # A lane's last write may wait out the SQLite busy timeout more than once (liveness.retrying); the
+    # grace it gets after its parent died must cover that, or its run is left "running" (abandoned).
+    from tarp_core.store.engine import BUSY_TIMEOUT_S
+    from tarp_core.workers import GRACE_S
+
+    assert GRACE_S > 2 * BUSY_TIMEOUT_S
