@@ -21,11 +21,11 @@ import os
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Tuple
 
-from tarp_core.encoder_sources import finetunes, is_policy_transfer, trains_encoder
+from tarp_core.encoder_sources import is_policy_transfer, trains_encoder
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.runs.spec import ComputeOptions, Outcome, distinct_ids, finished_run, spec_key
-from tarp_core.runs.transfer_learners import resume_runs, train_ppo, train_seeds
+from tarp_core.runs.transfer_learners import resume_runs, run_config, train_ppo, train_seeds
 
 ALGOS = ("sac", "sqil")  # chosen by name; PPO is what discrete suites get
 
@@ -99,10 +99,10 @@ def learner_config(spec: TransferSpec) -> Dict:
     return {**config, **env, **features}
 
 
-def recorded_config(spec: TransferSpec, config: Dict) -> Dict:
-    """`config` plus what the learner records beside it (the keys tarp_core.store.keys does not derive)."""
-    return dict(config, encoder=str(spec.encoder), finetune=finetunes(spec.encoder, spec.finetune),
-                distractors=spec.distractors, algo=learner(spec))
+def recorded_config(spec: TransferSpec, config: Dict, rep=None) -> Dict:
+    """What the spec's runs record of `config` (transfer_learners.run_config; without `rep`, the entries the
+    key is computed from)."""
+    return run_config(config, spec.encoder, spec.finetune, spec.distractors, learner(spec), rep)
 
 
 def demo_files(spec: TransferSpec, store, task: str) -> List[str]:
@@ -146,10 +146,8 @@ def dry_run(spec: TransferSpec, store) -> List[Dict]:
     from tarp_core.runs.spec import stored_state
 
     checked = check(spec, store)
-    config = recorded_config(spec, checked.config)
-    rep = checked.representation
-    config.update(representation=rep.kind, action_repeat=rep.env_options.get("action_repeat"),
-                  **describe_device(resolve_device(spec.device)))
+    config = recorded_config(spec, checked.config, checked.representation)
+    config.update(describe_device(resolve_device(spec.device)))
     return [{"kind": "transfer", "suite": spec.suite, "task": checked.task, "seed": seed, "key": key,
              "config": config, **stored_state(store, key)}
             for seed, key in keys(spec, store, register=False).items()]

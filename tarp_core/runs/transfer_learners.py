@@ -24,6 +24,21 @@ from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.runs.spec import distinct_ids
 
 
+def run_config(config: Dict, source: str, finetune: bool, distractors: str, algo: str, rep=None) -> Dict:
+    """What a transfer's run records, assembled in this one place (the spec side, `--dry-run` and the
+    learners call it): the learner's `config`, the representation as named (`encoder`, `finetune`) and,
+    once resolved (`rep`), its kind and action repeat, the distractors and the learner (`algo`). Its key is
+    computed from it less what tarp_core.store.keys derives (the resolved entries) or reads at run time
+    (device, threads: the learners add them)."""
+    recorded = dict(config, encoder=str(source), finetune=finetunes(str(source), finetune), distractors=distractors)
+    if rep is not None:
+        recorded.update(representation=rep.kind, action_repeat=rep.env_options.get("action_repeat"))
+    recorded["algo"] = algo
+    if algo == "ppo":
+        recorded["learner"] = "ppo"
+    return recorded
+
+
 def checkpoint_folder(root: Path, store, run_id: int) -> Path:
     """`transfer-<run id>-<store uid prefix>`: run ids restart in every store, folders must not."""
     from tarp_core.checkpoint_identity import store_uid
@@ -79,10 +94,8 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     demo_ids = register_datasets(store, imitation.paths) if imitation is not None else []
     observation = "state" if rep.kind == "oracle" else "pixels"
     episode_steps = config.get("episode_steps")
-    repeat = rep.env_options["action_repeat"]
-    config = dict(config, encoder=str(source), finetune=finetunes(source, finetune),
-                  distractors=distractors, representation=rep.kind, action_repeat=repeat, algo="sac")
-    config.update(imitation.recorded_config(demo_ids) if imitation is not None else {})  # algo "sqil", its demos
+    config = run_config(config, source, finetune, distractors, "sac" if imitation is None else "sqil", rep)
+    config.update(imitation.recorded_config(demo_ids) if imitation is not None else {})  # its demos
     config.update(describe_device(torch_device), threads=torch.get_num_threads(), seed_batch=len(seeds))
 
     specs = [EnvSpec(suite, task, seed, distractors, observation, episode_steps, rep.env_options) for seed in seeds]
@@ -196,11 +209,9 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise BadInput(f"PPO transfer needs discrete actions, but {suite} has {env.action_space}; "
                            f"use SAC transfer (tarp_core.rl.transfer) for continuous actions")
-        repeat = rep.env_options["action_repeat"]
-        source_name = source if isinstance(source, str) else rep.label
-        config = dict(config, encoder=str(source_name), finetune=bool(finetune), distractors=distractors,
-                      representation=rep.kind, action_repeat=repeat, learner="ppo", algo="ppo",
-                      threads=torch.get_num_threads(), **describe_device(torch.device("cpu")))
+        config = run_config(config, source if isinstance(source, str) else rep.label, finetune, distractors, "ppo",
+                            rep)
+        config.update(threads=torch.get_num_threads(), **describe_device(torch.device("cpu")))
         learner = PPOTransfer(rep, env, eval_env, config, seed)  # torch seeded, the env reset, the agent built
         with store.run(kind="transfer", method=rep.label, suite=suite, task=task, seed=seed, config=config,
                        parent_id=rep.parent_run) as run:
