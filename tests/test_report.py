@@ -17,8 +17,8 @@ from scipy.stats import t as t_dist
 from tarp_core.errors import BadInput
 from tarp_core.report import (EVAL_KEY, format_csv, format_json, format_markdown, parse_run_ids,
                               plot_path, run_label, transfer_report, write_transfer_plots)
-from tarp_core.report.curves import SeedCurve, align, clean_series, legend_order
-from tarp_core.report.plots import DEFAULT_SIZE_PX, KNOWN_COLOURS, assign_colours
+from tarp_core.report.curves import SeedCurve, align, clean_series
+from tarp_core.report.style import DEFAULT_SIZE_PX, KNOWN_COLOURS, assign_colours, legend_order
 from tarp_core.report.stats import mean_ci, normalised_auc
 
 REPO = Path(__file__).resolve().parents[1]

@@ -103,7 +103,6 @@ def main(argv=None) -> int:
     """python -m tarp_core.policies.metaworld_experts [--tasks a,b] [--episodes 10] [--seed 0] [--json]"""
     import argparse
     import json
-    import sys
 
     from tarp_core.envs import get_suite
 

@@ -29,7 +29,7 @@ from tarp_core.report.aggregate_table import (AggregateRow, aggregate_cells, bui
 from tarp_core.report.curves import (EVAL_KEY, CurveGroup, align, collect_transfer_curves,
                                      describe_filters, parse_run_ids, run_label)
 from tarp_core.report.milestones import WINDOW_PERCENT, add_study_columns, parse_steps
-from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, reference_kind, references
+from tarp_core.report.normalise import average_over_tasks, reference_kind, references
 from tarp_core.report.normalise import normalise as normalise_curves
 from tarp_core.report.plots import CURVE_STATISTIC, plot_finetune, plot_transfer
 from tarp_core.report.stats import mean_ci, normalised_auc, ratio_ci

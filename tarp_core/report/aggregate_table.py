@@ -20,7 +20,8 @@ import numpy as np
 
 from tarp_core.report.aggregate import (DEFAULT_RESAMPLES, DEFAULT_RNG_SEED, iqm_of, mean_of, optimality_gap_of,
                                         steps_to_fraction, steps_to_value, stratified_bootstrap)
-from tarp_core.report.curves import CurveGroup, align, check_reference, label_key
+from tarp_core.report.curves import CurveGroup, align, check_reference
+from tarp_core.report.style import label_key
 from tarp_core.report.normalise import ALL_TASKS, average_over_tasks, best_references, reference_kind
 from tarp_core.report.normalise import normalise as normalise_curves
 from tarp_core.report.tables import digits_for, fmt_ci, markdown_table, records_csv

@@ -13,7 +13,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from tarp_core.errors import BadInput
-from tarp_core.report.plots import assign_colours, legend_order
+from tarp_core.report.style import assign_colours, legend_order
 from tarp_core.report.stats import mean_ci
 
 PROBE_KIND = "probe"

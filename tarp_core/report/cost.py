@@ -31,7 +31,8 @@ import numpy as np
 
 from tarp_core.data.datasets import policy_name
 from tarp_core.errors import BadInput
-from tarp_core.report.curves import label_key, run_label
+from tarp_core.report.curves import run_label
+from tarp_core.report.style import label_key
 from tarp_core.report.tables import markdown_table, records_csv
 
 COMPLETED = "completed"

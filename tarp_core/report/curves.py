@@ -21,11 +21,7 @@ from typing import Iterable, Optional, Sequence
 import numpy as np
 
 from tarp_core.errors import BadInput
-# Families and labels live with the figure style; re-exported here for the report's other modules.
-from tarp_core.report.style import (BASELINE, BASELINE_METHODS, FAMILY_ORDER, FINETUNE_SUFFIX,  # noqa: F401
-                                    OTHER, TASK_INDUCED, UNSUPERVISED, UNSUPERVISED_METHODS,
-                                    base_method, label_key, legend_order, method_family, split_label,
-                                    variant_label, with_data_variant)
+from tarp_core.report.style import (label_key, variant_label, with_data_variant)
 
 EVAL_KEY = "eval/return"
 TRANSFER_KIND = "transfer"

@@ -18,11 +18,9 @@ from matplotlib.ticker import FuncFormatter
 
 from tarp_core.report.curves import CurveGroup, align
 from tarp_core.report.stats import mean_ci
-# Re-exported: the palette's old home was this module.
-from tarp_core.report.style import (BAND_ALPHA, DEFAULT_DPI, DEFAULT_SIZE_PX, KNOWN_COLOURS,  # noqa: F401
-                                    LINE_WIDTH, SPARE_COLOURS, assign_colours, assign_dashes, label_key,
-                                    legend_order, split_label, steps_formatter, style_axes, variant_label,
-                                    variant_marker)
+from tarp_core.report.style import (BAND_ALPHA, DEFAULT_DPI, DEFAULT_SIZE_PX, LINE_WIDTH, assign_colours,
+                                    assign_dashes, label_key, legend_order, split_label, steps_formatter,
+                                    style_axes, variant_label, variant_marker)
 MARKS_PER_CURVE = 8  # a variant's markers along its curve
 
 CURVE_STATISTIC = "(mean over seeds, 95% t interval)"  # the y label's second line (one overflows the height)
