@@ -98,6 +98,19 @@ class WorkerProcess:
         self.conn.close()
 
 
+def serve(conn, build, handle, close) -> None:
+    """A WorkerProcess target's loop: `state = build()` answered first (None, or its error), then each command
+    answered with `handle(state, command)` until None, then `close(state)`."""
+    built = answer(build)
+    conn.send(("ok", None) if built[0] == "ok" else built)
+    if built[0] != "ok":
+        return
+    state = built[1]
+    while (command := conn.recv()) is not None:
+        conn.send(answer(handle, state, command))
+    close(state)
+
+
 def answer(work, *args):
     """("ok", work(*args)), or ("error", (class name, message, traceback)): what a WorkerProcess target sends."""
     import traceback

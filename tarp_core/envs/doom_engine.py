@@ -26,7 +26,6 @@ import mmap
 import os
 import shutil
 import signal
-import struct
 import subprocess
 import sys
 import tempfile
@@ -35,14 +34,12 @@ import uuid
 from typing import Callable, Optional
 
 from tarp_core.envs import doom_watchdog
-from tarp_core.envs.doom_watchdog import CLOCK, GUARD_VARIABLE
+from tarp_core.envs.doom_watchdog import CALL, CALLS, CLOCK, GUARD_VARIABLE
 
 START_LIMIT_S = 120.0  # an engine starts in about 0.3 s on an idle machine
 CALL_LIMIT_S = 120.0   # one tic of the deathmatch takes milliseconds
 CLOSE_LIMIT_S = 30.0
 POLL_S = 1.0
-CALLS = {"init": 1, "new_episode": 2, "make_action": 3, "close": 4}
-CALL = struct.Struct("ddd")  # the clock's first three slots, this process's: (started, limit, call)
 _STACKS_ON_SIGUSR2 = []  # registered once per process
 
 

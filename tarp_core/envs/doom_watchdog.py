@@ -5,7 +5,7 @@ It must live outside the controlling process: a call into ViZDoom that waits on 
 that process's GIL (measured: `DoomGame.close()` does), and then no thread of it runs, not even a test
 runner's timeout. Every POLL_S seconds it reads CLOCK, three doubles the controller writes around each
 call into the game: (the wall-clock time the call started, 0 between calls; its limit in seconds; the
-call's code, doom_engine.CALLS), and ends the engines whose environment holds
+call's code, CALLS), and ends the engines whose environment holds
 GUARD_VARIABLE=TOKEN (`kill -9`; a reused pid is left alone):
 - when a call has waited past its limit: it says so on stderr, asks the controller for the stack of its
   every thread (with STACKS 1: SIGUSR2, which faulthandler answers without the GIL), writes the call's code into the
@@ -25,7 +25,9 @@ import time
 
 GUARD_VARIABLE = "TARP_DOOM_GUARD"  # in each engine's environment: the token its watchdog looks for
 CLOCK = struct.Struct("dddd")       # started, limit, call code, killed-in call code
-NAMES = {1: "init", 2: "new_episode", 3: "make_action", 4: "close"}
+CALL = struct.Struct("ddd")         # its first three slots, the controller's: (started, limit, call code)
+CALLS = {"init": 1, "new_episode": 2, "make_action": 3, "close": 4}
+NAMES = {code: name for name, code in CALLS.items()}
 
 
 def kill_engines(token: str) -> int:

@@ -87,17 +87,10 @@ def _execute(envs: Dict[str, Any], command):
 
 def _serve_pair(conn, train: EnvSpec, evaluation: EnvSpec) -> None:
     """A member's worker: build its two envs, then execute each command until None."""
-    from tarp_core.workers import answer
+    from tarp_core.workers import serve
 
-    built = answer(lambda: {TRAIN: build_env(train), EVAL: build_env(evaluation)})
-    conn.send(("ok", None) if built[0] == "ok" else built)
-    if built[0] != "ok":
-        return
-    envs = built[1]
-    while (command := conn.recv()) is not None:
-        conn.send(answer(_execute, envs, command))
-    for env in envs.values():
-        env.close()
+    serve(conn, lambda: {TRAIN: build_env(train), EVAL: build_env(evaluation)}, _execute,
+          lambda envs: [env.close() for env in envs.values()])
 
 
 class MemberEnvs:

@@ -17,7 +17,7 @@ from torch import nn
 
 from tarp_core.nets.mlp import mlp
 from tarp_core.hyperparameters import count, declare, fraction, probability, whole
-from tarp_core.objectives.base import Objective, ObjectiveArgs
+from tarp_core.objectives.base import Objective, ObjectiveArgs, augment_shift
 
 PREDICTOR_HIDDEN = 512  # ATC's anchor MLP
 
@@ -36,8 +36,7 @@ class ATCArgs(ObjectiveArgs):
     """atc's keys (appendix D)."""
 
     PREFIX: ClassVar[str] = "atc."
-    augment_shift: int = declare(whole(4, "random-shift padding in pixels of anchor and positive"),
-                                 key="augment.shift")
+    augment_shift: int = augment_shift(4, "random-shift padding in pixels of anchor and positive")
     temporal_shift: int = declare(whole(3, "the positive is the frame this many steps later (appendix D)"))
     shift_probability: float = declare(probability(1.0, "the share of samples randomly shifted"))
     target_tau: float = declare(fraction(0.01, "Polyak rate of the momentum target encoder"))

@@ -29,13 +29,17 @@ from tarp_core.hyperparameters import Args, Hyperparameter, declarations, declar
 from tarp_core.nets.encoder import ConvEncoder
 
 
+def augment_shift(default: int, help: str):
+    """The `augment.shift` field of an objective's Args (each method sets its own padding)."""
+    return declare(whole(default, help), key="augment.shift")
+
+
 @dataclass(frozen=True)
 class ObjectiveArgs(Args):
     """The base of an objective's hyperparameters: a method's own keys are the fields of a subclass (with
     its PREFIX, "bc.", "vae.", ...); each method sets its own random-shift padding."""
 
-    augment_shift: int = declare(whole(0, "random-shift padding in pixels of the batch's images (0: none)"),
-                                 key="augment.shift")
+    augment_shift: int = augment_shift(0, "random-shift padding in pixels of the batch's images (0: none)")
 
 
 class Objective(nn.Module):

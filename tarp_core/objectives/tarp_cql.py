@@ -49,10 +49,10 @@ from torch import nn
 from torch.func import functional_call
 
 from tarp_core.errors import BadInput
-from tarp_core.hyperparameters import choice, count, declare, fraction, rate, weight, whole
+from tarp_core.hyperparameters import choice, count, declare, fraction, rate, weight
 from tarp_core.nets.batched import BatchedLinear, BatchedMLP
 from tarp_core.nets.distributions import tanh_gaussian
-from tarp_core.objectives.base import Objective, ObjectiveArgs
+from tarp_core.objectives.base import Objective, ObjectiveArgs, augment_shift
 
 LOG_STD_RANGE = (-5.0, 2.0)
 # Discrete target entropy as a fraction of the uniform policy's log |A|. Christodoulou's 0.98
@@ -132,8 +132,7 @@ class TarpCQLArgs(ObjectiveArgs):
     """tarp-cql's keys (CQL's regulariser weight 3 on dmc and driving, 1 on doom)."""
 
     PREFIX: ClassVar[str] = "cql."
-    augment_shift: int = declare(whole(4, "random-shift padding: obs and next_obs shifted independently (DrQ)"),
-                                 key="augment.shift")
+    augment_shift: int = augment_shift(4, "random-shift padding: obs and next_obs shifted independently (DrQ)")
     alpha: float = declare(weight(3.0, "CQL regulariser weight (dmc and driving; 1 on doom)"))
     action_samples: int = declare(count(1, "uniform, pi(.|s) and pi(.|s') actions each in the logsumexp "
                                            "(continuous actions; discrete sums all)"))

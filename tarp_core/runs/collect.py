@@ -245,7 +245,7 @@ def run_episode(env, policy, seed: int, supervision: str = "rewards",
 def _serve_episodes(conn, plan_fields: dict) -> None:
     """A collection worker (a WorkerProcess): build env and policy, then collect each episode index it is
     sent, until None."""
-    from tarp_core.workers import answer
+    from tarp_core.workers import serve
 
     os.environ.update(WORKER_ENV)
 
@@ -255,19 +255,13 @@ def _serve_episodes(conn, plan_fields: dict) -> None:
         return _build(plan_fields["suite"], plan_fields["task"], plan_fields["policy_spec"], plan_fields["seed"],
                       plan_fields["distractors"], plan_fields["env_options"])
 
-    def episode(index):
+    def episode(built, index):
+        env, policy = built
         ep, ret = run_episode(env, policy, episode_seed(plan_fields["seed"], index), plan_fields["supervision"],
                               plan_fields["max_steps"])
         return index, ep, ret
 
-    built = answer(build)
-    conn.send(("ok", None) if built[0] == "ok" else built)
-    if built[0] != "ok":
-        return
-    env, policy = built[1]
-    while (index := conn.recv()) is not None:
-        conn.send(answer(episode, index))
-    env.close()
+    serve(conn, build, episode, lambda built: built[0].close())
 
 
 @contextmanager
