@@ -31,7 +31,7 @@ def main():
     from tarp_core.nets import ConvEncoder
     from tarp_core.rl.replay import FeatureReplay, FrameReplay
     from tarp_core.rl.sac import SAC
-    from tarp_core.runs.transfer_learners import train_seeds
+    from tarp_core.runs.transfer.learners import train_seeds
     from tarp_core.store import Store
 
     root = Path(tempfile.mkdtemp(prefix="tarp-ckpt-"))

@@ -5,7 +5,7 @@
 
 Writes three synthetic 64x64 datasets (stand, walk, walk_back; --episodes of --steps steps each, tarp's
 HDF5 layout and LZF) to a temporary folder, then times tarp_core.data.frame_sample.sample_stacks and the
-encoder pass of tarp_core.runs.features over them.
+encoder pass of tarp_core.runs.transfer.features over them.
 """
 
 import argparse
@@ -31,7 +31,7 @@ def main():
     from tarp_core.data.frame_sample import sample_stacks
     from tarp_core.nets import ConvEncoder
     from tarp_core.nets.standardised import FeatureStatistics
-    from tarp_core.runs.features import ENCODE_BATCH, SAMPLE_FRAMES, SAMPLE_SEED
+    from tarp_core.runs.transfer.features import ENCODE_BATCH, SAMPLE_FRAMES, SAMPLE_SEED
 
     root = Path(tempfile.mkdtemp(prefix="tarp-featstats-"))
     files = [write_squares(root / f"{task}.h5", task, episodes=args.episodes, steps=args.steps, seed=i)

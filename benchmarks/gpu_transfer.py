@@ -63,7 +63,7 @@ def main():
     from tarp_core.devices import describe_device, resolve_device
     from tarp_core.encoders import save_encoder
     from tarp_core.nets import ConvEncoder
-    from tarp_core.runs.transfer_learners import train_seeds
+    from tarp_core.runs.transfer.learners import train_seeds
     from tarp_core.store import Store
 
     device = resolve_device(args.device)

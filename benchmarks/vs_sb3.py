@@ -26,7 +26,7 @@ WARMUP = 1000  # agent steps of random actions
 
 def tarp_rate(encoder_file, seeds, updates, root) -> float:
     from tarp_core.config import sac_config
-    from tarp_core.runs.transfer_learners import train_seeds
+    from tarp_core.runs.transfer.learners import train_seeds
     from tarp_core.store import Store
 
     repeat = 2

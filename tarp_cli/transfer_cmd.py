@@ -103,7 +103,7 @@ def transfer(
     if resume is not None:
         run_ids = parse_seeds(resume, "--resume")
         store = get_store()
-        from tarp_core.runs.transfer_lanes import resume_in_lanes
+        from tarp_core.runs.transfer.lanes import resume_in_lanes
 
         with rich_progress("env steps") as progress:
             done = resume_in_lanes(run_ids, store, os.getcwd(), lanes, progress=progress, device=device)
@@ -126,7 +126,7 @@ def transfer(
         from tarp_cli.dry_run import print_dry_run
 
         return print_dry_run(transfer_run.dry_run(spec, dry_run_store()), as_json)
-    from tarp_core.runs.transfer_lanes import default_lanes, run_in_lanes
+    from tarp_core.runs.transfer.lanes import default_lanes, run_in_lanes
 
     store = get_store()
     checked = transfer_run.check(spec, store)  # refused before any run starts and before the progress bars

@@ -50,7 +50,7 @@ def test_a_seed_given_twice_is_refused_in_one_place_at_every_entry(tmp_path):
     from tarp_core.config import sac_config
     from tarp_core.errors import BadInput
     from tarp_core.runs import transfer
-    from tarp_core.runs.transfer_learners import train_seeds
+    from tarp_core.runs.transfer.learners import train_seeds
 
     done = run_tarp(tmp_path, "transfer", "--encoder", "oracle", "--seeds", "0,1,0", timeout=120)
     assert done.returncode == 2 and "--seeds names 0 more than once: 0,1,0" in done.stderr, done.stderr

@@ -13,12 +13,12 @@ from tarp_core.data.hdf5 import open_dataset
 from tarp_core.data.offline import OfflineData
 from tarp_core.encoders import load_encoder
 from tarp_core.envs.doom import ACTION_NAMES
-from tarp_core.runs.transfer_learners import checkpoint_folder
+from tarp_core.runs.transfer.learners import checkpoint_folder
 from tarp_core.envs.doom_reward import PRETRAIN_TASKS
 from tarp_core.errors import BadInput
 from tarp_core.runs.pretrain import PretrainSpec
 from tarp_core.runs.pretrain import run as pretrain_run
-from tarp_core.runs.transfer_learners import train_ppo as ppo_transfer
+from tarp_core.runs.transfer.learners import train_ppo as ppo_transfer
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 from tarp_core.encoders import load_weights

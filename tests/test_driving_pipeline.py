@@ -14,7 +14,7 @@ from tarp_core.data.hdf5 import open_dataset
 from tarp_core.encoders import load_encoder
 from tarp_core.runs.pretrain import PretrainSpec
 from tarp_core.runs.pretrain import run as pretrain_run
-from tarp_core.runs.transfer_learners import train_seeds
+from tarp_core.runs.transfer.learners import train_seeds
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 

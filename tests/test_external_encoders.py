@@ -136,7 +136,7 @@ def test_a_foreign_module_at_any_scale_transfers_probes_and_draws_saliency(store
 
 def test_a_torchscript_encoder_finetunes_and_a_changed_file_does_not_resume(store, tmp_path,
                                                                            one_thread):  # noqa: F811
-    from tarp_core.runs.representation import resolve_representation
+    from tarp_core.runs.transfer.representation import resolve_representation
 
     path = scripted(Pooled(), tmp_path / "pooled.pt")
     [outcome] = run(spec(tmp_path, path, finetune=True), store)

@@ -94,8 +94,8 @@ def test_scaling_the_encoder_leaves_a_standardised_transfer_unchanged_and_a_raw_
 
 def test_a_shifted_and_scaled_encoder_gives_the_same_standardised_features(tmp_path):
     from tarp_core.envs import get_suite
-    from tarp_core.rl.transfer import Representation
-    from tarp_core.runs.features import features_config, standardise
+    from tarp_core.rl.representation import Representation
+    from tarp_core.runs.transfer.features import features_config, standardise
     from tarp_core.encoders import load_encoder
 
     data = pretrain_squares(tmp_path)

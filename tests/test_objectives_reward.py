@@ -17,7 +17,7 @@ from tarp_core.objectives import make_objective, usable_methods
 from tarp_core.objectives.trainer import train
 from tarp_core.runs.pretrain import PretrainSpec
 from tarp_core.runs.pretrain import run as pretrain_run
-from tarp_core.runs.representation import resolve_representation
+from tarp_core.runs.transfer.representation import resolve_representation
 from tarp_core.store import Store
 
 from helpers import SMALL, Recorder, write_squares, one_thread  # noqa: F401

@@ -18,7 +18,7 @@ from tarp_core.nets.decoder import ConvDecoder
 from tarp_core.objectives import make_objective
 from tarp_core.objectives.tarp_bisim import same_task_pairs
 from tarp_core.objectives.trainer import train
-from tarp_core.runs.representation import resolve_representation
+from tarp_core.runs.transfer.representation import resolve_representation
 
 from helpers import SMALL, Recorder, write_squares
 

@@ -12,10 +12,10 @@ from tarp_core.objectives.policy_bc import PolicyBC
 from tarp_core.objectives.trainer import train
 from tarp_core.runs.pretrain import PretrainSpec
 from tarp_core.runs.pretrain import run as pretrain_run
-from tarp_core.rl.transfer import _Agent, _build_sac
-from tarp_core.runs.representation import resolve_representation
+from tarp_core.rl.offpolicy import _Agent, _build_sac
+from tarp_core.runs.transfer.representation import resolve_representation
 from tarp_core.runs.transfer import TransferSpec, ensure_policy
-from tarp_core.runs.transfer_learners import train_seeds
+from tarp_core.runs.transfer.learners import train_seeds
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 

@@ -20,7 +20,7 @@ def _loaders():
     from tarp_core.encoders import load_checkpoint
     from tarp_core.policies.expert import load_expert_file
     from tarp_core.rl.expert_training import saved_identity
-    from tarp_core.rl.transfer import load_resume_state
+    from tarp_core.rl.offpolicy import load_resume_state
 
     return {"encoder": load_checkpoint, "expert": load_expert_file, "expert state": saved_identity,
             "transfer resume": load_resume_state}

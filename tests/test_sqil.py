@@ -16,7 +16,7 @@ from tarp_core.nets import ConvEncoder
 from tarp_core.rl.sac import SAC
 from tarp_core.rl.sqil import SQILDemos, encode_frames
 from tarp_core.runs.transfer import TransferSpec, run
-from tarp_core.runs.transfer_learners import checkpoint_folder
+from tarp_core.runs.transfer.learners import checkpoint_folder
 from tarp_core.runs.collect import collect
 from tarp_core.store import Store
 from tarp_core.encoders import load_weights

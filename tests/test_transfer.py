@@ -7,7 +7,7 @@ from tarp_core.encoders import save_encoder
 from tarp_core.errors import BadInput
 from tarp_core.nets import ConvEncoder
 from tarp_core.runs.transfer import TransferSpec, run
-from tarp_core.runs.transfer_learners import checkpoint_folder
+from tarp_core.runs.transfer.learners import checkpoint_folder
 from tarp_core.store import Store
 from tarp_core.encoders import load_weights
 

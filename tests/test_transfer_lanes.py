@@ -9,7 +9,7 @@ import torch
 from tarp_core.encoders import save_encoder
 from tarp_core.nets import ConvEncoder
 from tarp_core.runs.transfer import TransferSpec
-from tarp_core.runs.transfer_lanes import default_lanes, lane_seeds, run_in_lanes
+from tarp_core.runs.transfer.lanes import default_lanes, lane_seeds, run_in_lanes
 from tarp_core.store import Store
 
 from helpers import one_thread, run_tarp  # noqa: F401 - fixture

@@ -8,8 +8,8 @@ pair in a worker process of its own, so that the envs step while the learner upd
 
 Each env is built from its `EnvSpec` by the same function (`make_transfer_env`) in the worker as in
 this process, so a member's transitions do not depend on where its env runs. Workers end with their
-parent. The learners (tarp_core.rl.transfer) take a MemberEnvs already built and never import this
-module: the run layer (tarp_core.runs.transfer_learners) builds it.
+parent. The learners (tarp_core.rl.offpolicy) take a MemberEnvs already built and never import this
+module: the run layer (tarp_core.runs.transfer.learners) builds it.
 """
 
 import multiprocessing as mp

@@ -1,7 +1,7 @@
 """Batch augmentation on uint8 frames (kept uint8: the encoder converts to float).
 
 The one random shift of tarp: pretraining objectives (tarp_core.objectives.trainer) and the RL learners
-that train an encoder (tarp_core.rl.transfer: scratch, finetune) both use it.
+that train an encoder (tarp_core.rl.offpolicy: scratch, finetune) both use it.
 """
 
 import torch

@@ -388,9 +388,9 @@ def _settings(recipe, entry, where: str) -> Dict:
 
 
 def _feature_protocols(recipe, entry) -> List[str]:
-    """The features protocols (tarp_core.runs.features) a recipe's frozen transfers run under: [transfer]
+    """The features protocols (tarp_core.runs.transfer.features) a recipe's frozen transfers run under: [transfer]
     features, one name or a list (default the standardised protocol alone)."""
-    from tarp_core.runs.features import DEFAULT, PROTOCOLS
+    from tarp_core.runs.transfer.features import DEFAULT, PROTOCOLS
 
     named = entry.get("features", DEFAULT)
     protocols = [named] if isinstance(named, str) else list(named)

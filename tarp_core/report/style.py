@@ -67,7 +67,7 @@ DEFAULT_ALGOS = {"sac", "ppo"}
 
 
 # The protocol variants that are not the default (issue 33): a frozen encoder's raw features
-# (tarp_core.runs.features), an encoder trained by RL without the random shift (sac.augment = none).
+# (tarp_core.runs.transfer.features), an encoder trained by RL without the random shift (sac.augment = none).
 RAW = "raw"
 NO_SHIFT = "no shift"
 

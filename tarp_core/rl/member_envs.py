@@ -1,6 +1,6 @@
 """What a lockstep learner asks of its members' envs, and the evaluation loop over them.
 
-The learner (tarp_core.rl.transfer) takes the envs already built: an object with one training and
+The learner (tarp_core.rl.offpolicy) takes the envs already built: an object with one training and
 one evaluation env per member (MemberEnvs of envs/members.py, built by the run layer) offering
 
     spaces()                                   (observation space, action space)

@@ -8,7 +8,7 @@ scratch). Rollouts of `ppo.buffer_size` steps are scored with GAE(lambda) and us
 plus `ppo.value_coef` x value error minus `ppo.entropy_coef` x entropy, gradients clipped
 to `ppo.max_grad_norm` (hyperparameters declared in tarp_core.config.PPO).
 
-`train(env, ppo, observe, steps, ...)` is the one environment loop: tarp_core.rl.ppo_transfer
+`train(env, ppo, observe, steps, ...)` is the one environment loop: tarp_core.rl.onpolicy
 calls it with the representation's `observe`, the tests call it on a gymnasium task.
 Episodes cut by a time limit are bootstrapped: the value of the observation at the cut is
 added, discounted, to the last reward, so truncation is not mistaken for an ending.

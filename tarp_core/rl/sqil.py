@@ -1,4 +1,4 @@
-"""Soft Q imitation learning (SQIL, Reddy et al. 2019) on the downstream SAC of tarp_core.rl.transfer.
+"""Soft Q imitation learning (SQIL, Reddy et al. 2019) on the downstream SAC of tarp_core.rl.offpolicy.
 
 SQIL is SAC with one change: rewards. Demonstration transitions get reward 1, the agent's own
 transitions reward 0, and every update batch is half demonstrations, half agent replay
@@ -67,9 +67,9 @@ class SQILDemos:
     """The demonstrations of one SQIL run: what the run records and how it forms batches.
 
     `demos` is a dataset file (or a sequence of them) of the target task; `config` the run's
-    config ("sqil.demo_fraction"). The run layer (tarp_core.runs.transfer_learners) calls prepare (before
+    config ("sqil.demo_fraction"). The run layer (tarp_core.runs.transfer.learners) calls prepare (before
     the run: read and check the files), registers the files in its store and records
-    `recorded_config(their dataset ids)`; tarp_core.rl.transfer.SACTransfer calls attach (the demo buffer
+    `recorded_config(their dataset ids)`; tarp_core.rl.offpolicy.SACTransfer calls attach (the demo buffer
     in the agent's representation) and sample. Nothing here sees a store.
     """
 

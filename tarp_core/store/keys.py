@@ -52,7 +52,7 @@ DERIVED_KEYS = {
 # that value, so the runs made before the entry existed keep their keys (and a recipe that pins the old
 # value finds them done). A run that records another value has a key of its own.
 LEGACY_VALUES = {
-    "transfer": {"features": "raw",      # frozen features as the encoder gives them (before tarp_core.runs.features)
+    "transfer": {"features": "raw",      # frozen features as the encoder gives them (before tarp_core.runs.transfer.features)
                  "sac.augment": "none",  # no random shift (before trained encoders had one)
                  "sac.encoder_tau": 0.05},  # the encoder target's rate, fixed in code before it was recorded
     # the objectives before they followed the paper (issue 33): one encoder for tarp-cql's policy and

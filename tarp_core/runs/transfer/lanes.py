@@ -99,12 +99,12 @@ def run_in_lanes(spec, store, lanes: int, progress: ProgressFn = no_progress, ch
 
 def resume_in_lanes(run_ids: Sequence[int], store, workspace: str, lanes: Optional[int] = None,
                     progress: ProgressFn = no_progress, device: str = "cpu") -> List[int]:
-    """transfer.resume(run_ids): the batches they continue in (transfer_learners.plan_resume), side by side in
+    """transfer.resume(run_ids): the batches they continue in (learners.plan_resume), side by side in
     up to `lanes` processes (default: one per batch up to the free cores on a CPU, one on a GPU); the run ids
     in the order the batches list them. Everything is checked before any lane starts."""
     from tarp_core.devices import resolve_device
     from tarp_core.runs.spec import workspace_path
-    from tarp_core.runs.transfer_learners import plan_resume, resume_runs
+    from tarp_core.runs.transfer.learners import plan_resume, resume_runs
 
     checkpoints = workspace_path(workspace, "checkpoints")
     batches = plan_resume(run_ids, store, checkpoints)
@@ -182,7 +182,7 @@ def _resume_lane(batch, checkpoints, device: str, threads: int, store, progress)
     """One planned resume batch, continued with `threads` torch threads."""
     import torch
 
-    from tarp_core.runs.transfer_learners import resume_batch
+    from tarp_core.runs.transfer.learners import resume_batch
 
     torch.set_num_threads(threads)
     return resume_batch(batch, store, progress, checkpoint_root=checkpoints, device=device)

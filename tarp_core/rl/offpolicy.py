@@ -10,7 +10,7 @@ own env and evaluation env (stepping in worker processes while the learner updat
 replay buffer, numpy generator (warm-up actions, batch draws) and noise generator, and its own
 run in the store. A seed's run does not depend on which seeds share its batch.
 
-This is a library of already-built things: the run layer (tarp_core.runs.transfer_learners) resolves the
+This is a library of already-built things: the run layer (tarp_core.runs.transfer.learners) resolves the
 representation and its env options, builds the members' envs, opens (or reopens) each seed's store
 run and records its end; here
 
@@ -46,25 +46,12 @@ from tarp_core.env_roles import EVAL
 from tarp_core.objectives.augment import shift_frames
 from tarp_core.rl.member_envs import lockstep_episodes
 from tarp_core.rl.replay import FeatureReplay, FrameReplay, cat_members
+from tarp_core.rl.representation import Representation
 from tarp_core.rl.sac import SAC
 
 AUGMENT_PAD = 4  # config "sac.augment" = "shift": DrQ's 4 px (the paper's code crops 64 of 70 px, +-3)
 RESUME_FILE, AGENT_FILE = "resume.pt", "agent.pt"
 FORMAT = 1
-
-
-@dataclass
-class Representation:
-    """What the agent sees: `kind` is oracle | frozen | trained (finetune or scratch)."""
-
-    kind: str
-    label: str                     # the method name reports group by
-    encoder: Optional[torch.nn.Module] = None
-    parent_run: Optional[int] = None
-    checkpoint: Optional[Dict] = None
-    actor: Optional[Dict] = None   # policy-transfer: the pretrained SAC actor's weights
-    scratch: bool = False          # the encoder is drawn at random per seed
-    env_options: Dict = field(default_factory=dict)  # make's image_size, frame_stack, action_repeat for it
 
 
 def encoder_seed(seed: int) -> int:

@@ -6,9 +6,9 @@ resolves it from a TransferSpec; benchmarks call these directly):
     resume_runs(...)   interrupted SAC/SQIL runs, in the batches plan_resume(...) groups them into (one config,
                        step and batch size); resume_batch(...) continues one
 
-Each resolves the representation and its env options (tarp_core.runs.representation) unless handed
+Each resolves the representation and its env options (tarp_core.runs.transfer.representation) unless handed
 one, builds the envs (tarp_core.envs.members), opens the runs, hands both to the learner
-(tarp_core.rl.transfer.SACTransfer, tarp_core.rl.ppo_transfer.PPOTransfer) and records each run's
+(tarp_core.rl.offpolicy.SACTransfer, tarp_core.rl.onpolicy.PPOTransfer) and records each run's
 end and agent file.
 """
 
@@ -69,9 +69,9 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     from tarp_core.envs import get_suite
     from tarp_core.envs.members import EnvSpec, MemberEnvs
     from tarp_core.data.offline import register_datasets
-    from tarp_core.rl.transfer import SACTransfer
-    from tarp_core.runs.features import standardise
-    from tarp_core.runs.representation import resolve_representation
+    from tarp_core.rl.offpolicy import SACTransfer
+    from tarp_core.runs.transfer.features import standardise
+    from tarp_core.runs.transfer.representation import resolve_representation
 
     if store is None:  # the run layer passes its store; no default store in the working directory
         raise TypeError("a transfer needs the experiment store")
@@ -152,7 +152,7 @@ def _open_runs(store, rep, config, seeds, resume, dataset_ids, suite, task) -> L
 
 def _finish(run, folder: Path, agent: Path) -> None:
     """The trained agent file as the run's checkpoint; the resume state goes; the run is completed."""
-    from tarp_core.rl.transfer import RESUME_FILE
+    from tarp_core.rl.offpolicy import RESUME_FILE
 
     run.set_checkpoint(str(agent))
     run.add_artifact("checkpoint", str(agent))
@@ -164,7 +164,7 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
               distractors: str = "none", store=None, progress: ProgressFn = no_progress, *,
               checkpoint_root: Path, device: str = "cpu") -> int:
     """Train PPO on `task` with the representation named by `source` (or already resolved, a
-    tarp_core.rl.transfer.Representation); returns the run id.
+    tarp_core.rl.representation.Representation); returns the run id.
 
     `config` is tarp_core.config.ppo_config(...). The learning curve goes to the store as
     metric "eval/return" at step = env steps, in a run of kind "transfer", and the agent is saved as
@@ -177,10 +177,10 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
     from tarp_core.devices import describe_device, resolve_device
     from tarp_core.envs import get_suite
     from tarp_core.envs.members import make_transfer_env
-    from tarp_core.rl.ppo_transfer import KINDS, PPOTransfer
-    from tarp_core.rl.transfer import Representation
-    from tarp_core.runs.features import standardise
-    from tarp_core.runs.representation import resolve_representation
+    from tarp_core.rl.onpolicy import KINDS, PPOTransfer
+    from tarp_core.rl.representation import Representation
+    from tarp_core.runs.transfer.features import standardise
+    from tarp_core.runs.transfer.representation import resolve_representation
 
     if store is None:  # the run layer passes its store; no default store in the working directory
         raise TypeError("a transfer needs the experiment store")
@@ -208,7 +208,7 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
     try:
         if not isinstance(env.action_space, gym.spaces.Discrete):
             raise BadInput(f"PPO transfer needs discrete actions, but {suite} has {env.action_space}; "
-                           f"use SAC transfer (tarp_core.rl.transfer) for continuous actions")
+                           f"use SAC transfer (tarp_core.rl.offpolicy) for continuous actions")
         config = run_config(config, source if isinstance(source, str) else rep.label, finetune, distractors, "ppo",
                             rep)
         config.update(threads=torch.get_num_threads(), **describe_device(torch.device("cpu")))
@@ -252,7 +252,7 @@ def plan_resume(run_ids: Sequence[int], store, checkpoint_root: Path) -> List[Re
 
     from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity
     from tarp_core.devices import RUNTIME_KEYS
-    from tarp_core.rl.transfer import RESUME_FILE, load_resume_state
+    from tarp_core.rl.offpolicy import RESUME_FILE, load_resume_state
     from tarp_core.store.keys import with_legacy_values
 
     groups: Dict[tuple, Dict[int, int]] = {}
@@ -313,7 +313,7 @@ def resume_runs(run_ids: Sequence[int], store, progress: ProgressFn = no_progres
                 checkpoint_root: Path, device: str = "cpu", env_workers: Optional[bool] = None,
                 batches: Optional[List[ResumeBatch]] = None) -> List[int]:
     """Continue killed or interrupted transfer runs from their last checkpoints, in the same runs, one
-    planned batch after another (`batches`, plan_resume's when not given; tarp_core.runs.transfer_lanes puts
+    planned batch after another (`batches`, plan_resume's when not given; tarp_core.runs.transfer.lanes puts
     them side by side)."""
     done = []
     for batch in plan_resume(run_ids, store, checkpoint_root) if batches is None else batches:

@@ -91,7 +91,7 @@ def statistics_files(config: Dict, rep, store, suite) -> List[str]:
 
 
 def standardise(rep, config: Dict, store, suite, progress: ProgressFn = no_progress):
-    """`rep` (tarp_core.rl.transfer.Representation) with its frozen encoder standardised, when the config's
+    """`rep` (tarp_core.rl.representation.Representation) with its frozen encoder standardised, when the config's
     protocol says so; else `rep` itself."""
     import torch
 

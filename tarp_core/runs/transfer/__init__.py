@@ -10,9 +10,9 @@ reused, and an unfinished SAC/SQIL run of it (interrupted, failed, abandoned) co
 checkpoint in the same run. A batch shares one clock, so resumed seeds continue in batches of those
 checkpointed at the same step, and the fresh seeds then train as one batch of their own.
 
-This module and tarp_core.runs.transfer_learners are the only ones of a transfer that read the env
+This module and tarp_core.runs.transfer.learners are the only ones of a transfer that read the env
 registry and open store runs: here the spec is checked, its learner and config resolved and its seeds
-sorted into reused, resumed and fresh; transfer_learners opens the runs and trains them.
+sorted into reused, resumed and fresh; learners opens the runs and trains them.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from tarp_core.encoder_sources import is_policy_transfer, trains_encoder
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.runs.spec import ComputeOptions, Outcome, distinct_ids, finished_run, spec_key
-from tarp_core.runs.transfer_learners import resume_runs, run_config, train_ppo, train_seeds
+from tarp_core.runs.transfer.learners import resume_runs, run_config, train_ppo, train_seeds
 
 ALGOS = ("sac", "sqil")  # chosen by name; PPO is what discrete suites get
 
@@ -75,13 +75,13 @@ def target_task(spec: TransferSpec) -> str:
 def learner_config(spec: TransferSpec) -> Dict:
     """The learner's hyperparameters: its preset at `size` with the overrides; `env.*` overrides (the
     env's image size, frame stack, action repeat: tarp_core.envs.ENV_OPTIONS) are kept beside them,
-    and a frozen encoder's features protocol (tarp_core.runs.features), so that the run's key and a
+    and a frozen encoder's features protocol (tarp_core.runs.transfer.features), so that the run's key and a
     resumed run see them."""
     from tarp_core.config import ppo_config, sac_config, sqil_config
     from tarp_core.envs import env_options
     from tarp_core.external_encoders import identity
     from tarp_core.encoder_sources import is_frozen
-    from tarp_core.runs.features import features_config
+    from tarp_core.runs.transfer.features import features_config
 
     make = {"ppo": ppo_config, "sac": sac_config, "sqil": sqil_config}[learner(spec)]
     _, hyperparameters = env_options(spec.overrides)  # refuses an unknown env.* key or a bad value
@@ -100,7 +100,7 @@ def learner_config(spec: TransferSpec) -> Dict:
 
 
 def recorded_config(spec: TransferSpec, config: Dict, rep=None) -> Dict:
-    """What the spec's runs record of `config` (transfer_learners.run_config; without `rep`, the entries the
+    """What the spec's runs record of `config` (learners.run_config; without `rep`, the entries the
     key is computed from)."""
     return run_config(config, spec.encoder, spec.finetune, spec.distractors, learner(spec), rep)
 
@@ -160,7 +160,7 @@ class Checked:
     task: str
     config: Dict                       # the learner's (learner_config)
     demos: List[str]                   # SQIL's demonstration files
-    representation: Any                # tarp_core.rl.transfer.Representation of spec.encoder
+    representation: Any                # tarp_core.rl.representation.Representation of spec.encoder
 
 
 def check(spec: TransferSpec, store) -> Checked:
@@ -169,8 +169,8 @@ def check(spec: TransferSpec, store) -> Checked:
     used rather than resolved again."""
     from tarp_core.envs import get_suite
     from tarp_core.envs.distractors import DistractorSpec
-    from tarp_core.runs.features import statistics_files
-    from tarp_core.runs.representation import resolve_representation
+    from tarp_core.runs.transfer.features import statistics_files
+    from tarp_core.runs.transfer.representation import resolve_representation
 
     task = target_task(spec)
     distinct_ids(spec.seeds)
@@ -233,7 +233,7 @@ def _run(spec, store, progress, checked: Checked) -> List[Outcome]:
     if fresh and rep is not None and algo != "ppo":  # a frozen encoder's statistics once, for every batch
         # of its seeds (PPO resolves its representation per seed, in train_ppo)
         from tarp_core.envs import get_suite
-        from tarp_core.runs.features import standardise
+        from tarp_core.runs.transfer.features import standardise
 
         rep = standardise(rep, config, store, get_suite(spec.suite), progress)
     batch = len(fresh) if spec.seed_batch is None else int(spec.seed_batch)
@@ -250,7 +250,7 @@ def ensure_policy(spec: TransferSpec, config: Dict, store, progress: ProgressFn 
     this SAC actor, or one pretrained now (the suite's default datasets under the workspace)."""
     import torch
 
-    from tarp_core.runs.policy_source import POLICY_METHOD, policy_overrides, policy_run
+    from tarp_core.runs.transfer.policy_source import POLICY_METHOD, policy_overrides, policy_run
     from tarp_core.runs import pretrain
 
     found = policy_run(spec.encoder, spec.suite, config, store)

@@ -1,14 +1,14 @@
 """Downstream transfer with PPO, for suites with discrete actions (ViZDoom): SACTransfer's twin
-(tarp_core.rl.transfer), one seed at a time.
+(tarp_core.rl.offpolicy), one seed at a time.
 
-The representation is resolved by the run layer (tarp_core.runs.representation): a pretrained
+The representation is resolved by the run layer (tarp_core.runs.transfer.representation): a pretrained
 encoder, frozen (each observation encoded once, when it is collected; the rollout holds 256-d
 features) or finetuned by the PPO loss (`finetune=True`), `scratch` (the same encoder, randomly
 initialised and trained by the PPO loss), or `oracle` (the env's info["state"]; the paper has no
 Doom oracle, it is here because it costs nothing). Step counts are environment steps (agent steps
 x action repeat); the learning curve goes to the run as metric "eval/return" at env steps 0,
 eval_every, 2 eval_every, ..., steps, and the agent is saved as agent.pt in the run's folder.
-The run layer (tarp_core.runs.transfer_learners) builds the envs and opens and ends the run:
+The run layer (tarp_core.runs.transfer.learners) builds the envs and opens and ends the run:
 
     learner = PPOTransfer(rep, env, eval_env, config, seed)    # before the run opens
     agent_file = learner.train(run, folder, task=task, progress=progress)
@@ -25,7 +25,7 @@ from tarp_core.config import PPOArgs, TransferArgs
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.evaluate import evaluate_policy
 from tarp_core.rl.ppo import PPO, Rollout, train
-from tarp_core.rl.transfer import Representation
+from tarp_core.rl.representation import Representation
 
 KINDS = ("oracle", "frozen", "trained")
 

@@ -1,4 +1,4 @@
-"""What a transfer's agent sees, resolved for the learner: the Representation (tarp_core.rl.transfer)
+"""What a transfer's agent sees, resolved for the learner: the Representation (tarp_core.rl.offpolicy)
 of a source (`scratch`, `oracle`, `policy-transfer[:<run id>]`, a pretrain run id, an encoder
 checkpoint file, or an encoder from outside tarp: a TorchScript file or a plug-in,
 tarp_core.external_encoders) with the env options it is seen through (the suite's image size, frame stack and
@@ -35,8 +35,8 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
     from tarp_core.envs import get_suite
     from tarp_core.external_encoders import is_external
     from tarp_core.nets import ConvEncoder
-    from tarp_core.runs import policy_source
-    from tarp_core.rl.transfer import Representation
+    from tarp_core.runs.transfer import policy_source
+    from tarp_core.rl.representation import Representation
 
     s = get_suite(suite)
     asked = requested_env_options(config)
@@ -77,7 +77,7 @@ def _external(source: str, finetune: bool, expect: Dict, suite: str, config: Opt
     resuming) refuses a file that has changed since."""
     from tarp_core.encoders import check_spec
     from tarp_core.external_encoders import identity, label, load_external
-    from tarp_core.rl.transfer import Representation
+    from tarp_core.rl.representation import Representation
 
     recorded = {k: v for k, v in (config or {}).items() if k in ("encoder.sha256", "encoder.version")}
     now = identity(source)
