@@ -138,7 +138,10 @@ def worker_pretrain(method: str, data: Path, scale: float, out: Path) -> dict:
 
 def worker_transfer(kind: str, encoder_file: Path, scale: float, out: Path) -> dict:
     from tarp_core.config import sac_config
-    from tarp_core.runs.transfer.learners import train_seeds
+    try:
+        from tarp_core.runs.transfer.learners import train_seeds
+    except ImportError:  # a baseline from before the transfer became a package
+        from tarp_core.runs.transfer_learners import train_seeds
     from tarp_core.store import Store
 
     code = _code_setup()
