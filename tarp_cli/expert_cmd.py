@@ -31,10 +31,11 @@ def train(
     threads: int = typer.Option(1, "--threads", min=1, help="Torch threads (1: fast on a busy machine too)."),
     device: str = typer.Option("cpu", "--device", help=DEVICE_HELP),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace existing weights even by a worse expert."),
-    state: Optional[Path] = typer.Option(None, "--state", help="Training-state file, saved at every evaluation; one "
-                                         "written by an unfinished run of this store with the same settings continues "
-                                         "that run, one of any other run is refused (default checkpoints/expert-<env>-"
-                                         "<tasks>-seed<seed>/train.pt, or a fresh folder beside it when that is another run's)."),
+    state: Optional[Path] = typer.Option(None, "--state", help="Training-state folder (each task's resume checkpoint, "
+                                         "saved at every evaluation); one written by an unfinished run of this store with "
+                                         "the same settings continues that run, one of any other run is refused (default "
+                                         "checkpoints/expert-<env>-<tasks>-seed<seed>/, or a fresh folder beside it when "
+                                         "that is another run's)."),
     as_json: bool = typer.Option(False, "--json", help="Print the result as JSON."),
 ):
     """Train a state-based SAC expert per task; keeps the best evaluated actor (mean of eval episodes)."""

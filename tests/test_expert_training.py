@@ -1,76 +1,111 @@
-"""State-based expert training: weights saved, better-only replacement, resumable training state."""
+"""State-based expert training on the off-policy loop: weights saved, better-only replacement, early stop,
+and a killed run that continues from its checkpoints to the rows of an uninterrupted one."""
 
+import numpy as np
 import pytest
 import torch
 
 from tarp_core.config import expert_config
 from tarp_core.errors import BadInput
-from tarp_core.policies.expert import load_expert_file
-from tarp_core.rl.expert_training import train_experts
-from tarp_core.runs.expert import open_expert_run, state_envs
+from tarp_core.policies.expert import StateActorPolicy, load_expert_file
+from tarp_core.rl.offpolicy import RESUME_FILE
+from tarp_core.runs import expert
 from tarp_core.store import Store
-from tarp_core.encoders import load_weights
 
-TINY = {"steps": 300, "sac.initial_steps": 200, "eval_every": 150, "eval_episodes": 1, "sac.hidden": 32,
+TINY = {"steps": 300, "sac.initial_steps": 100, "eval_every": 150, "eval_episodes": 1, "sac.hidden": 32,
         "sac.batch_size": 32}
-DMC = state_envs("dmc")  # the run layer's envs of the suite, observing the state
 
 
-def test_training_saves_weights_and_only_its_own_run_continues_its_state(tmp_path, monkeypatch):
-    import tarp_core.rl.expert_training as module
+def _spec(tmp_path, **fields):
+    return expert.ExpertSpec("dmc", ("stand",), overrides=dict(TINY), out="w", workspace=tmp_path, **fields)
 
-    calls = []
 
-    def killed_at_the_second_evaluation(env, act, episodes, seed):
-        calls.append(seed)
-        if len(calls) == 2:
+def _rows(store, run_id, name):
+    return [(m.step, m.value) for m in store.metrics(run_id, name)]
+
+
+class _KilledAt:
+    """A progress callback that interrupts the run once the loop passes `env_steps`."""
+
+    def __init__(self, env_steps):
+        self.env_steps = env_steps
+
+    def __call__(self, label, step, total, **fields):
+        if step >= self.env_steps:
             raise KeyboardInterrupt
-        return float(seed)  # eval: step-based
 
-    monkeypatch.setattr(module, "mean_return", killed_at_the_second_evaluation)
+
+def test_a_killed_expert_run_continues_to_the_rows_of_an_uninterrupted_one(tmp_path):
+    whole = Store(f"sqlite:///{tmp_path / 'whole.db'}")
+    uninterrupted = expert.run(_spec(tmp_path / "a"), whole)
+
     store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
-    config = expert_config(TINY)
-    default = tmp_path / "state" / "train.pt"
-    run, state = open_expert_run(store, default, config, explicit=False, suite="dmc", tasks=["stand"], seed=0)
-    assert state == default
-    with pytest.raises(KeyboardInterrupt), run:
-        train_experts("dmc", ["stand"], config, tmp_path / "w", run=run, state_path=state, make_env=DMC)
-    assert store.get_run(run.id).status == "interrupted"
-    assert load_weights(state)["step"] == 150
+    with pytest.raises(KeyboardInterrupt):  # past the checkpoint at agent step 150 (env step 300)
+        expert.run(_spec(tmp_path / "b"), store, progress=_KilledAt(400))
+    (killed,) = store.list_runs(kind="expert")
+    assert store.get_run(killed.id).status == "interrupted"
+    state = tmp_path / "b" / "checkpoints" / "expert-dmc-stand-seed0"
+    assert (state / "stand" / RESUME_FILE).is_file()
 
-    # Other settings, or another store, never continue it.
+    resumed = expert.run(_spec(tmp_path / "b"), store)
+    assert resumed.run_id == killed.id and store.get_run(killed.id).status == "completed"
+    for name in ("stand/eval_return", "stand/train_return", "stand/sac/critic_loss"):
+        assert _rows(store, killed.id, name) == _rows(whole, uninterrupted.run_id, name), name
+    assert [step for step, _ in _rows(store, killed.id, "stand/eval_return")] == [0, 150, 300]  # agent steps
+    assert not (state / "stand" / RESUME_FILE).exists()  # a completed run leaves nothing to continue
+    assert resumed.result["stand"]["eval_return"] == uninterrupted.result["stand"]["eval_return"]
+    assert load_expert_file(resumed.result["stand"]["path"]).eval_return == resumed.result["stand"]["eval_return"]
+
+
+def test_only_its_own_run_continues_a_state_folder(tmp_path):
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+    with pytest.raises(KeyboardInterrupt):
+        expert.run(_spec(tmp_path, state="state"), store, progress=_KilledAt(400))
+    state = tmp_path / "state"
     with pytest.raises(BadInput, match="with another config"):
-        open_expert_run(store, default, expert_config(dict(TINY, steps=450)), explicit=True, suite="dmc",
-                        tasks=["stand"], seed=0)
-    with pytest.raises(BadInput, match="belongs to run 1 of store .*, not an unrecorded run of no store"):
-        train_experts("dmc", ["stand"], config, tmp_path / "w", state_path=state, make_env=DMC)
+        expert.open_expert_run(store, state, expert_config(dict(TINY, steps=450)), explicit=True, suite="dmc",
+                               tasks=["stand"], seed=0)
     other = Store(f"sqlite:///{tmp_path / 'other.db'}")
-    fresh, fresh_state = open_expert_run(other, default, config, explicit=False, suite="dmc", tasks=["stand"], seed=0)
-    assert fresh_state == tmp_path / f"state-run1-{other.uid[:8]}" / "train.pt"
-    fresh.finish("interrupted")
     with pytest.raises(BadInput, match="not of this store"):
-        open_expert_run(other, default, config, explicit=True, suite="dmc", tasks=["stand"], seed=0)
-
-    # The same settings in the same store continue the same run from step 150.
-    calls.clear()
-    monkeypatch.setattr(module, "mean_return", lambda env, act, episodes, seed: float(seed))
-    again, state = open_expert_run(store, default, config, explicit=False, suite="dmc", tasks=["stand"], seed=0)
-    assert again.id == run.id and state == default
-    with again:
-        result = train_experts("dmc", ["stand"], config, tmp_path / "w", run=again, state_path=state, make_env=DMC)
-    assert result["stand"]["agent_steps"] == 300 and load_expert_file(result["stand"]["path"]).eval_return > 0
-    saved = load_weights(state)
-    assert saved["step"] == 300 and saved["replay"]["size"] == 300
-    assert store.get_run(run.id).status == "completed" and len(store.list_runs(kind="expert")) == 1
-    assert [m.step for m in store.metrics(run.id, "stand/eval_return")] == [150, 300]
+        expert.open_expert_run(other, state, expert_config(TINY), explicit=True, suite="dmc", tasks=["stand"],
+                               seed=0)
+    fresh, folder, resumed = expert.open_expert_run(other, state, expert_config(TINY), explicit=False, suite="dmc",
+                                                    tasks=["stand"], seed=0)
+    assert folder == tmp_path / f"state-run1-{other.uid[:8]}" and not resumed  # a folder of its own beside it
+    fresh.finish("interrupted")
 
 
-def test_a_worse_expert_does_not_replace_a_better_one(tmp_path, monkeypatch):
-    import tarp_core.rl.expert_training as module
+def test_a_worse_expert_does_not_replace_a_better_one_unless_overwritten(tmp_path):
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+    first = expert.run(_spec(tmp_path), store)
+    path = first.result["stand"]["path"]
+    payload = torch.load(path, weights_only=True)
+    payload["eval_return"] = 1e9  # an expert no tiny run beats
+    torch.save(payload, path)
+    again = expert.run(_spec(tmp_path), store)
+    assert again.result["stand"]["eval_return"] == 1e9 and load_expert_file(path).eval_return == 1e9
+    replaced = expert.run(_spec(tmp_path, overwrite=True), store)
+    assert replaced.result["stand"]["eval_return"] < 1e9 and load_expert_file(path).eval_return < 1e9
 
-    monkeypatch.setattr(module, "mean_return", lambda env, act, episodes, seed: 100.0)
-    train_experts("dmc", ["walk"], expert_config(TINY), tmp_path, make_env=DMC)
-    monkeypatch.setattr(module, "mean_return", lambda env, act, episodes, seed: 50.0)
-    result = train_experts("dmc", ["walk"], expert_config(TINY), tmp_path, make_env=DMC)
-    assert result["walk"]["eval_return"] == 100.0
-    assert load_expert_file(tmp_path / "dmc-walk.pt").eval_return == 100.0
+
+def test_training_stops_once_every_task_reaches_stop_at_return(tmp_path):
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+    spec = expert.ExpertSpec("dmc", ("stand", "walk"), overrides=dict(TINY, stop_at_return=-1.0), out="w",
+                             workspace=tmp_path)
+    outcome = expert.run(spec, store)
+    assert {task: info["agent_steps"] for task, info in outcome.result.items()} == {"stand": 0, "walk": 0}
+    assert [step for step, _ in _rows(store, outcome.run_id, "walk/eval_return")] == [0]
+    assert store.get_run(outcome.run_id).status == "completed"
+
+
+def test_an_expert_acts_in_the_bounds_it_was_trained_in():
+    from tarp_core.nets.batched import BatchedMLP
+
+    net = BatchedMLP(1, 3, 8, 4, 1)
+    payload = {"actor": net.state_dict(), "state_dim": 3, "action_dim": 2, "hidden": 8, "layers": 1}
+    unit = StateActorPolicy(payload, "unit")  # a file from before bounds were recorded acts in [-1, 1]
+    scaled = StateActorPolicy(dict(payload, action_low=[0.0, -4.0], action_high=[2.0, 4.0]), "scaled")
+    info = {"state": np.array([0.3, -0.2, 0.5], np.float32)}
+    tanh = unit.act(None, info)
+    assert np.all(np.abs(tanh) <= 1.0)
+    np.testing.assert_allclose(scaled.act(None, info), [tanh[0] + 1.0, 4.0 * tanh[1]], rtol=1e-6)

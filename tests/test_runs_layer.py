@@ -167,7 +167,6 @@ def test_expert_keys_and_reuse_need_the_weight_files(tmp_path):
     spec = expert.ExpertSpec("dmc", ("stand",), overrides=tiny, out="weights", reuse=True, workspace=tmp_path)
     made = expert.run(spec, store)
     assert made.status == "done" and store.get_run(made.run_id).key == expert.key(spec)
-    assert (tmp_path / "checkpoints" / "expert-dmc-stand-seed0" / "train.pt").is_file()  # its state, in the workspace
     assert expert.run(spec, store).status == "reused"
     os.remove(expert.weight_paths(spec)["stand"])
     again = expert.run(spec, store)

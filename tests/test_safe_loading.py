@@ -19,11 +19,9 @@ class _RunsCode:
 def _loaders():
     from tarp_core.encoders import load_checkpoint
     from tarp_core.policies.expert import load_expert_file
-    from tarp_core.rl.expert_training import saved_identity
     from tarp_core.rl.offpolicy import load_resume_state
 
-    return {"encoder": load_checkpoint, "expert": load_expert_file, "expert state": saved_identity,
-            "transfer resume": load_resume_state}
+    return {"encoder": load_checkpoint, "expert": load_expert_file, "resume state": load_resume_state}  # of transfers and experts alike
 
 
 @pytest.mark.parametrize("kind", sorted(_loaders()))

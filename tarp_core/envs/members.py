@@ -30,7 +30,7 @@ class EnvSpec:
     suite: str
     task: str
     seed: int
-    distractors: str
+    distractors: Optional[str]  # None: the suite's default (state envs render none)
     observation: str
     episode_steps: Optional[int] = None
     options: Dict = field(default_factory=dict)  # make's observation settings (Representation.env_options)
@@ -41,7 +41,8 @@ def make_transfer_env(suite, task, seed, distractors, observation, episode_steps
     `options` are make's observation settings (Representation.env_options)."""
     from tarp_core.envs import make
 
-    env = make(suite, task, seed=seed, distractors=distractors, observation=observation, **(options or {}))
+    chosen = {} if distractors is None else {"distractors": distractors}  # None: the suite's default
+    env = make(suite, task, seed=seed, observation=observation, **chosen, **(options or {}))
     if episode_steps is not None:
         from gymnasium.wrappers import TimeLimit
 

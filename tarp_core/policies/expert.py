@@ -26,6 +26,10 @@ class StateActorPolicy:
         self.net.load_state_dict(payload["actor"])
         self.net.requires_grad_(False)
         self.eval_return = payload.get("eval_return")
+        # Experts trained on the off-policy loop record the bounds their [-1, 1] actions were scaled to;
+        # older files have none (they acted on [-1, 1] unscaled).
+        self.low = np.asarray(payload.get("action_low", -1.0), np.float32)
+        self.high = np.asarray(payload.get("action_high", 1.0), np.float32)
 
     def reset(self, seed=None):
         pass
@@ -33,7 +37,8 @@ class StateActorPolicy:
     def act(self, obs, info):
         state = torch.as_tensor(np.asarray(info["state"], np.float32)).view(1, 1, -1)
         mean, _ = self.net(state).chunk(2, dim=-1)
-        return torch.tanh(mean).view(-1).numpy()
+        action = torch.tanh(mean).view(-1).numpy()
+        return self.low + (action + 1.0) * 0.5 * (self.high - self.low)
 
 
 def load_expert_file(path) -> StateActorPolicy:

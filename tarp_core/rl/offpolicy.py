@@ -1,5 +1,6 @@
-"""Downstream transfer: SAC (or SQIL, tarp_core.rl.sqil) on a target task with a pretrained, scratch or
-oracle representation, for several seeds at once.
+"""The lockstep off-policy loop. Downstream transfer: SAC (or SQIL, tarp_core.rl.sqil) on a target task with
+a pretrained, scratch or oracle representation, for several seeds at once; and expert training
+(tarp_core.rl.expert_training: its members are tasks, observed as the oracle sees them, through `fit`).
 
 Every step count here is in environment steps (agent steps x action repeat), the x axis of
 the learning curves. With a frozen encoder each observation is encoded once when it is
@@ -31,7 +32,7 @@ import hashlib
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
@@ -146,12 +147,25 @@ class SACTransfer:
         `seeds`; returns each seed's agent file. `folders` hold each seed's checkpoints; a `resumed` seed
         continues from its folder's resume state when there is one (else it starts again at step 0).
         The runs are the caller's to finish (or end, when this raises)."""
+        algo = self.config["algo"]
+        label = f"transfer {self.rep.label}{'' if algo == 'sac' else ' ' + algo} {task} seed" + \
+            ("s " + ",".join(map(str, self.seeds)) if len(self.seeds) > 1 else f" {self.seeds[0]}")
+        members = self.fit(runs, folders, resumed, label=label, progress=progress)
+        return [_save_agent(member, self.sac, m) for m, member in enumerate(members)]
+
+    def fit(self, runs: Sequence, folders: Sequence[Path], resumed: Sequence[bool], *, label: str,
+            progress: ProgressFn = no_progress,
+            on_evaluation: Optional[Callable[[int, List[float]], bool]] = None) -> List["_Member"]:
+        """The loop itself, as `train` runs it, without saving agents (expert training keeps its own
+        files): `on_evaluation(env_steps, returns)` is called after each evaluation with every member's
+        mean return, and training stops there when it returns True."""
         members = _members(runs, folders, resumed, self.seeds, self.rep, self.config, self.obs_space,
                            self.action_space, self.state_dim, self.device)
         clock = _restore(members, self.sac, self.envs, self.agent, self.rep, self.config)
         _train(members, self.sac, self.envs, self.agent, self.rep, self.config, clock,
-               self.rep.env_options["action_repeat"], self.has_success, self.imitation, progress, task)
-        return [_save_agent(member, self.sac, m) for m, member in enumerate(members)]
+               self.rep.env_options["action_repeat"], self.has_success, self.imitation, progress, label,
+               on_evaluation or (lambda env_steps, returns: False))
+        return members
 
 
 def _build_sac(rep, agent, config, seeds, obs_space, action_space, device) -> SAC:
@@ -288,7 +302,8 @@ def _act(sac, members, xs: Dict[int, np.ndarray], deterministic: bool, device) -
     return sac.act(torch.from_numpy(batch).to(device), deterministic=deterministic).cpu().numpy()
 
 
-def _evaluate(members, sac, envs, agent, config, env_steps, has_success) -> None:
+def _evaluate(members, sac, envs, agent, config, env_steps, has_success) -> List[float]:
+    """Evaluate every member, log its eval/return (and eval/success), and return the members' returns."""
     episodes = TransferArgs.of(config).eval_episodes
 
     def act(current):
@@ -305,6 +320,7 @@ def _evaluate(members, sac, envs, agent, config, env_steps, has_success) -> None
             values["eval/success"] = float(np.mean([ok for _, ok in results[m]]))
         member.run.log(env_steps, values)
         member.last_eval = values["eval/return"]
+    return [member.last_eval for member in members]
 
 
 def _sample(members, imitation, batch: int, shift: int = 0):
@@ -326,7 +342,8 @@ def _sample(members, imitation, batch: int, shift: int = 0):
     return tuple(cat_members(column) for column in zip(*parts))
 
 
-def _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, imitation, progress, task):
+def _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, imitation, progress, label,
+           stop_after):
     loop, sac_args = TransferArgs.of(config), SACArgs.of(config)
     total, initial, eval_every = loop.steps, sac_args.initial_steps, loop.eval_every
     checkpoint_every = loop.checkpoint_every or eval_every
@@ -335,10 +352,8 @@ def _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, i
     log_every = loop.log_every
     shift = AUGMENT_PAD if rep.kind == "trained" and SACTransferArgs.of(config).augment == "shift" else 0
     device = agent.device
-    label = f"transfer {rep.label}{'' if algo == 'sac' else ' ' + algo} {task} seed" + \
-        ("s " + ",".join(str(m.seed) for m in members) if len(members) > 1 else f" {members[0].seed}")
-    if clock.env_steps == 0:
-        _evaluate(members, sac, envs, agent, config, 0, has_success)
+    if clock.env_steps == 0 and stop_after(0, _evaluate(members, sac, envs, agent, config, 0, has_success)):
+        return
     started, start_steps = time.time(), clock.env_steps
     while clock.env_steps < total:
         if clock.env_steps < initial and rep.actor is None:  # a pretrained policy acts from the start
@@ -376,15 +391,16 @@ def _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, i
                 ended.append(m)
         if ended:
             _start_episodes(members, envs, agent, ended)
-        if clock.env_steps % eval_every < repeat:
-            _evaluate(members, sac, envs, agent, config, clock.env_steps, has_success)
+        if clock.env_steps % eval_every < repeat and stop_after(
+                clock.env_steps, _evaluate(members, sac, envs, agent, config, clock.env_steps, has_success)):
+            return
         if clock.env_steps % checkpoint_every < repeat and clock.env_steps < total:
             for m, member in enumerate(members):
                 _save_resume(member, sac, m, clock)
         rate = (clock.env_steps - start_steps) * len(members) / max(time.time() - started, 1e-9)
         progress(label, clock.env_steps, total, ret=float(np.mean([m.last_eval for m in members])), sps=rate)
     if total % eval_every >= repeat:
-        _evaluate(members, sac, envs, agent, config, clock.env_steps, has_success)
+        stop_after(clock.env_steps, _evaluate(members, sac, envs, agent, config, clock.env_steps, has_success))
 
 
 def _save_resume(member: _Member, sac: SAC, m: int, clock: _Progress) -> None:

@@ -3,14 +3,15 @@
     outcome = run(ExpertSpec("dmc", tasks=("stand", "walk"), overrides={"steps": 20000}), store)
 
 Weights go to `out` (default: the package's shipped weights folder), the training state to `state`
-(default <workspace>/checkpoints/expert-<suite>-<tasks>-seed<seed>/train.pt). An unfinished run that
-wrote that state file continues from it, in the same run. With `reuse`, a completed run of this
+(default <workspace>/checkpoints/expert-<suite>-<tasks>-seed<seed>/: each task's resume checkpoint of the
+off-policy loop in <state>/<task>/). An unfinished run that wrote that state continues from it, in the
+same run. With `reuse`, a completed run of this
 spec's key whose weight files are all still here is the outcome ("reused").
 
     rows = evaluate("dmc", ["walk"], episodes=10, store=store)   # tarp expert eval: the shipped experts' returns
 
-The suite is resolved here, and the learners get its state-observing envs (`state_envs`) and the
-open store run.
+The suite is resolved here; the learner gets one state-observing env pair per task (in this process:
+state envs render nothing) and, per task, a view of the open store run (`TaskRun`).
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ class ExpertSpec(ComputeOptions):
     seed: int = 0
     overrides: Dict = field(default_factory=dict)  # --set values, steps, stop_at_return
     out: Optional[str] = None          # weights folder (default: the shipped weights folder)
-    state: Optional[str] = None        # training-state file; given, another run's file is refused
+    state: Optional[str] = None        # training-state folder; given, another run's state is refused
     method: str = METHOD               # how the run is recorded (recipes' partially trained experts: "partial")
     overwrite: bool = False            # replace existing weights even by a worse expert
 
@@ -70,7 +71,9 @@ def run(spec: ExpertSpec, store, progress: ProgressFn = no_progress) -> Outcome:
     from tarp_core.config import expert_config
     from tarp_core.devices import describe_device, resolve_device
     from tarp_core.envs import get_suite
-    from tarp_core.rl.expert_training import train_experts
+    from tarp_core.envs.members import EnvSpec, MemberEnvs
+    from tarp_core.rl.expert_training import member_seeds, train_experts
+    from tarp_core.rl.offpolicy import RESUME_FILE
 
     device = resolve_device(spec.device)  # a missing GPU is refused before anything starts
     suite = get_suite(spec.suite)
@@ -83,17 +86,24 @@ def run(spec: ExpertSpec, store, progress: ProgressFn = no_progress) -> Outcome:
         if found is not None:
             return Outcome(found, "reused", {t: {"path": str(p)} for t, p in paths.items()})
     config = expert_config(spec.overrides)
-    default_state = spec.path("checkpoints", f"expert-{spec.suite}-{'-'.join(tasks)}-seed{spec.seed}", "train.pt")
+    default_state = spec.path("checkpoints", f"expert-{spec.suite}-{'-'.join(tasks)}-seed{spec.seed}")
     state = spec.path(spec.state) if spec.state is not None else default_state
-    active, state = open_expert_run(store, state, config, explicit=spec.state is not None, suite=spec.suite,
-                                    tasks=tasks, seed=spec.seed, method=spec.method)
-    with active as run_:
+    active, state, resumed = open_expert_run(store, state, config, explicit=spec.state is not None,
+                                             suite=spec.suite, tasks=tasks, seed=spec.seed, method=spec.method)
+    repeat = suite.action_repeat
+    seeds = member_seeds(spec.seed, tasks)
+    options = {"action_repeat": repeat}
+    train = [EnvSpec(spec.suite, t, s, None, "state", options=options) for t, s in zip(tasks, seeds)]
+    evaluation = [EnvSpec(spec.suite, t, s + 500, None, "state", options=options) for t, s in zip(tasks, seeds)]
+    with active as run_, MemberEnvs(train, evaluation, workers=False) as envs:
         run_.update_config(describe_device(device))
-        result = train_experts(spec.suite, tasks, config, out_dir(spec), seed=spec.seed, run=run_, progress=progress,
-                               threads=spec.threads, overwrite=spec.overwrite, state_path=state, device=spec.device,
-                               make_env=state_envs(suite))
+        result = train_experts(envs, spec.suite, tasks, config, out_dir(spec), [TaskRun(run_, t, repeat) for t in tasks],
+                               [state / t for t in tasks], resumed, seed=spec.seed, repeat=repeat,
+                               progress=progress, threads=spec.threads, overwrite=spec.overwrite, device=device)
         for info in result.values():
             run_.add_artifact("checkpoint", info["path"])
+        for task in tasks:  # done: nothing continues it (an unfinished run keeps its checkpoints)
+            (state / task / RESUME_FILE).unlink(missing_ok=True)
         run_.update_config({"results": result})
     return Outcome(run_.id, "done", result)
 
@@ -143,33 +153,62 @@ def evaluate(suite: str, tasks: Sequence[str], episodes: int = 10, seed: int = 1
     return rows
 
 
-def open_expert_run(store, state_path, config: Dict, explicit: bool, suite: str, tasks: Sequence[str],
-                    seed: int, method: str = METHOD) -> Tuple[object, Path]:
-    """(the store run that trains into `state_path`, the state path it uses).
+class TaskRun:
+    """One task's view of the expert run its tasks share, as the off-policy loop logs to a member's run:
+    its metrics go in as `<task>/<name>` (eval/return as <task>/eval_return) at agent steps (the loop
+    logs env steps: `repeat` of them per agent step); everything else is the run's."""
 
-    The unfinished expert run of this store that wrote `state_path` with this config is resumed;
-    otherwise a new run starts. A state file of any other run (another store's, a completed run's,
-    another config's) is refused in one line when the path was `explicit`, and otherwise makes the
-    new run use a fresh path beside it, <folder>-run<id>-<store uid>/<name>.
+    def __init__(self, run, task: str, repeat: int):
+        self._run, self._task, self._repeat = run, task, int(repeat)
+
+    def log(self, env_steps: int, values) -> None:
+        self._run.log(env_steps // self._repeat, {f"{self._task}/{_metric_name(k)}": v for k, v in values.items()})
+
+    def truncate_metrics(self, after_env_steps: int) -> int:
+        return self._run.truncate_metrics(after_env_steps // self._repeat if after_env_steps >= 0 else -1)
+
+    def __getattr__(self, name):  # id, config, flush, ... : the shared run's
+        return getattr(self._run, name)
+
+
+def _metric_name(name: str) -> str:
+    """eval/return -> eval_return, train/return -> train_return (an expert run's names); others as they are."""
+    return name.replace("/", "_", 1) if name.startswith(("eval/", "train/")) else name
+
+
+def open_expert_run(store, state, config: Dict, explicit: bool, suite: str, tasks: Sequence[str],
+                    seed: int, method: str = METHOD) -> Tuple[object, Path, bool]:
+    """(the store run that trains into the state folder `state`, the folder it uses, whether it continues).
+
+    The unfinished expert run of this store that wrote the checkpoints in `state` with this config is
+    resumed; otherwise a new run starts. Checkpoints of any other run (another store's, a completed run's,
+    another config's) are refused in one line when the folder was `explicit`, and otherwise make the new
+    run use a fresh folder beside it, <folder>-run<id>-<store uid>.
     """
-    path = Path(state_path)
+    path = Path(state)
     try:
-        resume_id = ownership.owner_to_resume(store, _saved_identity(path), config, path, "expert")
+        resume_id = ownership.owner_to_resume(store, saved_identity(path), config, path, "expert")
         taken = False
     except BadInput:
         if explicit:
             raise
         resume_id, taken = None, True
     if resume_id is not None:
-        return store.resume_run(resume_id, config=config), path
+        return store.resume_run(resume_id, config=config), path, True
     run = store.start_run(kind="expert", method=method, suite=suite, task=",".join(tasks), seed=seed, config=config)
     if taken:
         uid = ownership.store_uid(store) or "local"
-        path = path.parent.with_name(f"{path.parent.name}-run{run.id}-{uid[:8]}") / path.name
-    return run, path
+        path = path.with_name(f"{path.name}-run{run.id}-{uid[:8]}")
+    return run, path, False
 
 
-def _saved_identity(path):
-    from tarp_core.rl.expert_training import saved_identity
+def saved_identity(state) -> Optional[Dict]:
+    """None when the state folder holds no task's resume checkpoint, else the identity its first one
+    carries ({} for none); an unreadable checkpoint is BadInput."""
+    from tarp_core.checkpoint_identity import IDENTITY_KEY
+    from tarp_core.rl.offpolicy import RESUME_FILE, load_resume_state
 
-    return saved_identity(path)
+    found = sorted(Path(state).glob(f"*/{RESUME_FILE}")) if Path(state).is_dir() else []
+    if not found:
+        return None
+    return dict(load_resume_state(found[0]).get(IDENTITY_KEY) or {})
