@@ -109,3 +109,13 @@ def test_an_expert_acts_in_the_bounds_it_was_trained_in():
     tanh = unit.act(None, info)
     assert np.all(np.abs(tanh) <= 1.0)
     np.testing.assert_allclose(scaled.act(None, info), [tanh[0] + 1.0, 4.0 * tanh[1]], rtol=1e-6)
+
+
+def test_a_suite_of_discrete_actions_is_refused_before_a_run_opens(tmp_path):
+    from tarp_core.envs import get_suite
+
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+    task = get_suite("doom").pretrain_tasks[0]
+    with pytest.raises(BadInput, match="need continuous actions; suite doom"):
+        expert.run(expert.ExpertSpec("doom", (task,), overrides=dict(TINY), workspace=tmp_path), store)
+    assert store.list_runs(kind="expert") == []

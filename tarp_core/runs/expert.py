@@ -80,6 +80,9 @@ def run(spec: ExpertSpec, store, progress: ProgressFn = no_progress) -> Outcome:
     tasks = [suite.check_task(t) for t in spec.tasks]
     if not tasks:
         raise BadInput(f"name a task to train; accepted: {', '.join(suite.tasks)}")
+    if suite.discrete:
+        raise BadInput(f"SAC experts need continuous actions; suite {spec.suite} has discrete ones (its experts "
+                       "are scripted: tarp collect --policy expert)")
     paths = weight_paths(spec)
     if spec.reuse:
         found = finished_run(store, key(spec), lambda record: all(os.path.isfile(p) for p in paths.values()))
