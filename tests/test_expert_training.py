@@ -25,13 +25,13 @@ def _rows(store, run_id, name):
 
 
 class _KilledAt:
-    """A progress callback that interrupts the run once the loop passes `env_steps`."""
+    """A progress callback that interrupts the run once it passes `steps` (agent steps)."""
 
-    def __init__(self, env_steps):
-        self.env_steps = env_steps
+    def __init__(self, steps):
+        self.steps = steps
 
     def __call__(self, label, step, total, **fields):
-        if step >= self.env_steps:
+        if step >= self.steps:
             raise KeyboardInterrupt
 
 
@@ -40,8 +40,8 @@ def test_a_killed_expert_run_continues_to_the_rows_of_an_uninterrupted_one(tmp_p
     uninterrupted = expert.run(_spec(tmp_path / "a"), whole)
 
     store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
-    with pytest.raises(KeyboardInterrupt):  # past the checkpoint at agent step 150 (env step 300)
-        expert.run(_spec(tmp_path / "b"), store, progress=_KilledAt(400))
+    with pytest.raises(KeyboardInterrupt):  # past the checkpoint at agent step 150
+        expert.run(_spec(tmp_path / "b"), store, progress=_KilledAt(200))
     (killed,) = store.list_runs(kind="expert")
     assert store.get_run(killed.id).status == "interrupted"
     state = tmp_path / "b" / "checkpoints" / "expert-dmc-stand-seed0"
@@ -60,7 +60,7 @@ def test_a_killed_expert_run_continues_to_the_rows_of_an_uninterrupted_one(tmp_p
 def test_only_its_own_run_continues_a_state_folder(tmp_path):
     store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
     with pytest.raises(KeyboardInterrupt):
-        expert.run(_spec(tmp_path, state="state"), store, progress=_KilledAt(400))
+        expert.run(_spec(tmp_path, state="state"), store, progress=_KilledAt(200))
     state = tmp_path / "state"
     with pytest.raises(BadInput, match="with another config"):
         expert.open_expert_run(store, state, expert_config(dict(TINY, steps=450)), explicit=True, suite="dmc",

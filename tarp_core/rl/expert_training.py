@@ -99,7 +99,10 @@ def train_experts(envs, suite: str, tasks: Sequence[str], config: Dict, out_dir:
                 best[task] = {"path": str(path), "eval_return": float(ret), "agent_steps": env_steps // repeat}
         return stop_at is not None and all(best[t]["eval_return"] >= float(stop_at) for t in tasks)
 
-    batch.fit(runs, folders, [resumed] * len(tasks), label="expert " + ",".join(tasks), progress=progress,
+    def in_agent_steps(label, env_steps, total, sps=None, **fields):  # an expert's steps are agent steps
+        progress(label, env_steps // repeat, total // repeat, **fields)
+
+    batch.fit(runs, folders, [resumed] * len(tasks), label="expert " + ",".join(tasks), progress=in_agent_steps,
               on_evaluation=keep_best)
     return best
 
