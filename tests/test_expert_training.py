@@ -73,6 +73,9 @@ def test_only_its_own_run_continues_a_state_folder(tmp_path):
                                                     tasks=["stand"], seed=0)
     assert folder == tmp_path / f"state-run1-{other.uid[:8]}" and not resumed  # a folder of its own beside it
     fresh.finish("interrupted")
+    (tmp_path / "train.pt").write_bytes(b"")  # a state file of the loop before
+    with pytest.raises(BadInput, match="is a file; an expert's training state is a folder"):
+        expert.run(_spec(tmp_path, state="train.pt"), store)
 
 
 def test_a_worse_expert_does_not_replace_a_better_one_unless_overwritten(tmp_path):

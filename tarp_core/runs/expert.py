@@ -189,6 +189,9 @@ def open_expert_run(store, state, config: Dict, explicit: bool, suite: str, task
     run use a fresh folder beside it, <folder>-run<id>-<store uid>.
     """
     path = Path(state)
+    if path.is_file():  # a state file of tarp before experts trained on the off-policy loop
+        raise BadInput(f"{path} is a file; an expert's training state is a folder (each task's checkpoint in "
+                       "<folder>/<task>/): name another")
     try:
         resume_id = ownership.owner_to_resume(store, saved_identity(path), config, path, "expert")
         taken = False
