@@ -14,6 +14,7 @@ context frame: `ConvEncoder.encode_unit_with_maps`).
 """
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 from tarp_core.nets.encoder import FINAL_MAP, conv_channels
@@ -51,3 +52,13 @@ class ConvDecoder(nn.Module):
                 h = torch.cat([h, next(maps)], 1)
             h = layer(h)
         return h
+
+
+def pixel_mse(recon: torch.Tensor, target: torch.Tensor, reduction: str = "mean") -> torch.Tensor:
+    """Squared error of decoded frames (`(..., C, H, W)`, channels-last as the decoder outputs them)
+    against their targets: `F.mse_loss` on the channels-last views `(..., H, W, C)`. On the 4-d
+    tensors themselves the kernel's gradient comes back NCHW and the transposed convolutions'
+    backward copies it to channels-last again (a vae step's last layer and loss: 92-103 ms against
+    70-72 ms; docs/results.md, "The heavy paths"). With `reduction="none"` the result is laid out
+    `(..., H, W, C)`: reduce it over its last three axes."""
+    return F.mse_loss(recon.movedim(-3, -1), target.movedim(-3, -1), reduction=reduction)

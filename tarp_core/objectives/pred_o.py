@@ -48,10 +48,9 @@ from typing import ClassVar, Dict, NamedTuple, Tuple
 
 import torch
 from torch import nn
-from torch.nn import functional as F
 
 from tarp_core.errors import BadInput
-from tarp_core.nets.decoder import ConvDecoder
+from tarp_core.nets.decoder import ConvDecoder, pixel_mse
 from tarp_core.nets.encoder import to_unit_range
 from tarp_core.objectives.base import Objective
 from tarp_core.hyperparameters import choice, count, declare, rate
@@ -244,7 +243,7 @@ class PredO(Objective):
     @staticmethod
     def frame_mse(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
         """Per-pixel squared error of (B, h, C, H, W) frames, per step: (B, h)."""
-        return F.mse_loss(a, b, reduction="none").mean((2, 3, 4))
+        return pixel_mse(a, b, reduction="none").mean((2, 3, 4))
 
     def video_loss(self, out: Rollout, batch) -> Tuple[torch.Tensor, Dict[str, float]]:
         mse = self.masked_mean(self.frame_mse(out.recon, out.target), out.mask)  # per pixel

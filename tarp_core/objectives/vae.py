@@ -25,7 +25,7 @@ from typing import ClassVar
 from torch import nn
 from torch.nn import functional as F
 
-from tarp_core.nets.decoder import ConvDecoder
+from tarp_core.nets.decoder import ConvDecoder, pixel_mse
 from tarp_core.nets.encoder import to_unit_range
 from tarp_core.objectives.base import Objective
 from tarp_core.objectives.kl_constraint import KLArgs, KLWeight
@@ -67,7 +67,7 @@ class VAE(Objective):
         mean = self.encoder.encode_unit(target)
         log_var = self.log_var(mean).clamp(*LOG_VAR_RANGE)
         recon = self.decoder(reparameterise(mean, log_var))
-        mse = F.mse_loss(recon, target)  # one fused kernel each way (a pow, a mean and their backward: 2.3x slower)
+        mse = pixel_mse(recon, target)  # one fused kernel each way (a pow, a mean and their backward: 2.3x slower)
         kl = gaussian_kl(mean, log_var).mean()
         loss = mse + self.kl_weight.weighted(kl, dims=self.latent, pixels=target[0].numel())
         with torch.no_grad():  # the squared error of the batch's mean image
