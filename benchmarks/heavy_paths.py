@@ -2,7 +2,8 @@
 
 Each path is the work a study spends its hours on, one torch thread, as `tarp` runs it:
   * pretraining (vae, pred-o, pred-r+o, and the other objectives): the shared trainer on walker
-    datasets collected here first, batch 128, the method's defaults; samples/s;
+    datasets collected here first, batch 128, the method's defaults (pred-o's and pred-r+o's model as
+    88c41ad built it: SAME_MODEL); samples/s;
   * transfer (scratch, finetune, frozen): `walker run` behind the `images` distractors, SAC at the
     default `small` preset, one seed, as `tarp transfer` runs it; env steps/s after the warm-up.
 For every path and round, a fresh process runs the path on this checkout's code and another on the
@@ -37,6 +38,12 @@ BATCH = 128
 # Steps per path at --scale 1 (warm-up, timed, profiled): about 10-30 s of timed work each on 2 cores.
 PRETRAIN_STEPS = {"vae": (3, 60, 4), "pred-o": (2, 16, 2), "pred-r+o": (2, 16, 2), "tarp-bc": (3, 200, 10),
                   "tarp-v": (3, 200, 10), "tarp-cql": (3, 60, 4), "tarp-bisim": (3, 120, 6), "atc": (3, 120, 6)}
+# Later defaults of a method that change its model, set back to what 88c41ad built so that both sides time
+# the same work: pred-o's and pred-r+o's open-loop rollout with conv skips (issue 34's "as the paper trains
+# them") have posterior encoders and a U-Net decoder that 88c41ad's teacher-forced, latent-skip model lacks;
+# their later dual step of beta (a scalar: the same work) is set back too, so that the rows compare.
+SAME_MODEL = {m: {"pred.rollout": "teacher-forced", "pred.skips": "latent", "pred.beta_update": "beta",
+                  "pred.beta_lr": 3e-4} for m in ("pred-o", "pred-r+o")}
 TRANSFER = {"scratch": "scratch", "finetune": "encoder", "frozen": "encoder"}
 TRANSFER_STEPS = (1000, 400, 3000, 200)  # env steps: random warm-up, warm updates, timed, profiled
 DEFAULT_PATHS = ("vae", "pred-o", "pred-r+o", "scratch", "finetune", "frozen", "tarp-bc", "tarp-v", "tarp-cql",
@@ -123,8 +130,11 @@ def worker_pretrain(method: str, data: Path, scale: float, out: Path) -> dict:
     warm, timed, profiled = PRETRAIN_STEPS[method]
     timed = max(3, int(timed * scale))
     steps = warm + timed + profiled
+    # The model both commits can build: keys this code declares from SAME_MODEL[method] (a baseline from
+    # before a key existed builds that model without it)
+    same = {k: v for k, v in SAME_MODEL.get(method, {}).items() if k in OBJECTIVES[method].defaults}
     config = pretrain_config(method, "dmc", {"batch_size": BATCH, "steps": steps, "log_every": 1,
-                                             "checkpoint_every": 0, "threads": 1})
+                                             "checkpoint_every": 0, "threads": 1, **same})
     files = sorted(str(p) for p in data.rglob("*.h5"))
     loaded = OfflineData.load(files, frame_stack=3, gamma=OBJECTIVES[method].data_gamma(config))
     import torch
