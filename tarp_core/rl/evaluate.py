@@ -1,4 +1,5 @@
-"""Evaluation episodes: mean return (and success rate, where the env reports one) of a policy function."""
+"""Evaluation episodes: mean return, its spread over the episodes, and success rate (where the env reports
+one) of a policy function."""
 
 from typing import Callable, Dict, List, Tuple
 
@@ -31,10 +32,16 @@ def mean_return(env, act: Callable, episodes: int, seed: int) -> float:
     return float(np.mean(run_episodes(env, act, episodes, seed)))
 
 
-def evaluate_policy(env, act: Callable, episodes: int, seed: int, has_success: bool = False) -> Dict[str, float]:
-    """{"return": mean return} plus {"success": fraction of successful episodes} when `has_success`."""
-    results = _episodes(env, act, episodes, seed)
-    out = {"return": float(np.mean([r for r, _ in results]))}
+def evaluation_metrics(results: List[Tuple[float, bool]], has_success: bool = False) -> Dict[str, float]:
+    """{"return": mean return, "return_std": the episodes' spread (population standard deviation)} plus
+    {"success": fraction of successful episodes} when `has_success`, of `(return, succeeded)` pairs."""
+    returns = [r for r, _ in results]
+    out = {"return": float(np.mean(returns)), "return_std": float(np.std(returns))}
     if has_success:
         out["success"] = float(np.mean([s for _, s in results]))
     return out
+
+
+def evaluate_policy(env, act: Callable, episodes: int, seed: int, has_success: bool = False) -> Dict[str, float]:
+    """`evaluation_metrics` of `episodes` episodes from seeds seed, seed + 1, ..."""
+    return evaluation_metrics(_episodes(env, act, episodes, seed), has_success)

@@ -45,6 +45,7 @@ from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.env_roles import EVAL
 from tarp_core.objectives.augment import shift_frames
+from tarp_core.rl.evaluate import evaluation_metrics
 from tarp_core.rl.member_envs import lockstep_episodes
 from tarp_core.rl.replay import FeatureReplay, FrameReplay, cat_members
 from tarp_core.rl.representation import Representation
@@ -303,7 +304,8 @@ def _act(sac, members, xs: Dict[int, np.ndarray], deterministic: bool, device) -
 
 
 def _evaluate(members, sac, envs, agent, config, env_steps, has_success) -> List[float]:
-    """Evaluate every member, log its eval/return (and eval/success), and return the members' returns."""
+    """Evaluate every member, log its eval/return, eval/return_std (and eval/success), and return the
+    members' returns."""
     episodes = TransferArgs.of(config).eval_episodes
 
     def act(current):
@@ -314,10 +316,7 @@ def _evaluate(members, sac, envs, agent, config, env_steps, has_success) -> List
     seeds = {m: member.seed * 1000 + env_steps for m, member in enumerate(members)}
     results = lockstep_episodes(envs, act, list(range(len(members))), episodes, seeds, EVAL)
     for m, member in enumerate(members):
-        returns = [r for r, _ in results[m]]
-        values = {"eval/return": float(np.mean(returns))}
-        if has_success:
-            values["eval/success"] = float(np.mean([ok for _, ok in results[m]]))
+        values = {f"eval/{k}": v for k, v in evaluation_metrics(results[m], has_success).items()}
         member.run.log(env_steps, values)
         member.last_eval = values["eval/return"]
     return [member.last_eval for member in members]

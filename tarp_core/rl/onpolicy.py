@@ -92,7 +92,7 @@ class PPOTransfer:
             eval_seed = seed * 1000 + env_steps
             result = evaluate_policy(self.eval_env, agent.eval_policy(eval_seed), episodes, seed=eval_seed,
                                      has_success="success" in self.first_info)
-            run.log(env_steps, {f"eval/{k}": v for k, v in result.items()})  # eval/return, eval/success
+            run.log(env_steps, {f"eval/{k}": v for k, v in result.items()})  # eval/return, return_std, success
             last_eval = result["return"]
 
         def on_step(env_steps):
