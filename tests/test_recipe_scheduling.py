@@ -74,3 +74,38 @@ def test_finished_pretrainings_are_found_at_once_when_a_study_resumes(tmp_path):
     stages = [line.split("] ", 1)[1].split()[0] for line in lines]
     # the driver looks finished pretrainings up itself: none waits for a slot behind a transfer
     assert stages.index("transfer") > max(i for i, s in enumerate(stages) if s == "pretrain")
+
+
+def test_a_study_restored_without_its_files_remakes_only_what_a_run_still_to_do_needs(tmp_path):
+    """A store copy on a fresh machine: every dataset and checkpoint gone, tarp-bc's comparison complete and
+    atc's transfer interrupted. atc's pretraining and the collections it reads are made again; tarp-bc's
+    pretraining, whose every dependent is done, is reused as it stands."""
+    import shutil
+
+    import pytest
+
+    path = tmp_path / "restored.toml"
+    path.write_text(walker_recipe(["tarp-bc", "atc"], ["pretrained"]))
+    store = Store(f"sqlite:///{tmp_path}/runs.db")
+
+    def interrupt_atc_transfer(phase, done, total=None, **fields):
+        if phase.startswith("transfer") and "atc" in phase:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_recipe(load_recipe(str(path)), "tiny", store, root=tmp_path, progress=interrupt_atc_transfer)
+    before = {r.id: (r.kind, r.method, r.status) for r in store.list_runs()}
+    assert sorted(s for k, m, s in before.values() if k == "transfer") == ["completed", "interrupted"]
+    for folder in ("datasets", "checkpoints"):
+        shutil.rmtree(tmp_path / folder, ignore_errors=True)
+
+    result = run_recipe(load_recipe(str(path)), "tiny", store, root=tmp_path)
+    assert not result.failed
+    made = [(r.kind, r.method) for r in store.list_runs() if r.id not in before]
+    assert [m for k, m in made if k == "pretrain"] == ["atc"]  # tarp-bc's is not made again
+    assert any(k == "collect" for k, _ in made)  # atc's pretraining reads the datasets again
+    pretrainings = {j.output: j.status for j in result.jobs if j.stage == "pretrain"}
+    assert sorted(pretrainings.values()) == ["done", "reused"]
+    transfers = [store.get_run(j.run_id) for j in result.jobs if j.stage == "transfer"]
+    assert [r.status for r in transfers] == ["completed", "completed"]
+    assert [r.method for r in transfers if r.id in before and before[r.id][2] == "completed"] == ["tarp-bc"]

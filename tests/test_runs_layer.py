@@ -263,7 +263,10 @@ def test_keys_name_a_dataset_by_its_collection_and_an_encoder_by_its_runs_key(tm
         assert store.get_run(found.run_id).key == keys[moved.run_id]
 
 
-def test_a_recipe_reuses_runs_by_key_and_makes_again_what_lost_its_files(tmp_path):
+def test_a_recipe_reuses_runs_by_key_and_lost_files_that_nothing_still_to_do_needs(tmp_path):
+    """Files lost under runs whose every dependent is done are not made again (a study restored elsewhere
+    would remake hours of pretraining for nothing); test_a_study_store_continues_in_an_empty_workspace
+    makes again the ones an unfinished run needs."""
     from tarp_core.recipes import load_recipe, run_recipe
 
     path = tmp_path / "study.toml"
@@ -279,16 +282,11 @@ def test_a_recipe_reuses_runs_by_key_and_makes_again_what_lost_its_files(tmp_pat
     os.remove(store.get_run(pretrained.run_id).checkpoint_path)  # the encoder file is gone from this machine
     data = next(j for j in first.jobs if j.stage == "collect")
     os.remove(data.output)  # and one dataset
+    runs = len(store.list_runs())
     third = run_recipe(load_recipe(str(path)), "tiny", store, root=tmp_path)
-    statuses = {j.key: j.status for j in third.jobs}
-    assert not third.failed
-    assert statuses[data.key] == "done" and os.path.isfile(data.output)  # recollected, byte for byte
-    remade = next(j for j in third.jobs if j.stage == "pretrain")
-    assert remade.status == "done" and remade.run_id != pretrained.run_id
-    assert store.get_run(remade.run_id).key == store.get_run(pretrained.run_id).key  # the same encoder
-    transfers = [j for j in third.jobs if j.stage == "transfer"]  # its transfers are still done
-    assert transfers and {j.status for j in transfers} == {"reused"}
-    assert [j.run_id for j in transfers] == [j.run_id for j in first.jobs if j.stage == "transfer"]
+    assert not third.failed and {j.status for j in third.jobs} == {"reused"}
+    assert [j.run_id for j in third.jobs] == [j.run_id for j in first.jobs]
+    assert len(store.list_runs()) == runs and not os.path.exists(data.output)  # nothing made again
 
 
 PROBED = """

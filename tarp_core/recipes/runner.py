@@ -4,6 +4,8 @@ the store, unless the store already holds a completed run of the spec's key whos
 resumes where it stopped. Every run the recipe made or reused is tagged recipe=<name> and
 <name>/<axis>=<variant>.
 
+A completed run that no job still to run needs is reused even where its files are gone (`_settled`).
+
 The runner schedules: jobs start as their inputs are ready, in the order `_priorities` gives, in units
 (`_units`: a transfer's seeds as batches that fit in memory); tarp_core.recipes.specs turns a job into its
 run spec and the executors (tarp_core.executors) run the units. Files land under `root` (see
@@ -130,6 +132,9 @@ def _run_stages(recipe, scale, jobs, store, context, progress, log) -> RecipeRes
         log(f"[{len(outputs)}/{total}] {done.key}: {what}" + (f" (run {done.run_id})" if done.run_id else ""))
 
     pending, executor, priority = list(jobs), make_executor(context), _priorities(jobs)
+    for job, state in _settled(jobs, store, context):
+        pending.remove(job)
+        record(JobResult(job.key, job.stage, "reused", state.output, state.run_id))
     looked_up = set()  # pretraining jobs whose finished run the driver looked for
     try:
         while pending or executor.busy:
@@ -235,6 +240,22 @@ def _seeds_that_fit(job: Job, workers: int) -> int:
     except (ValueError, OSError, AttributeError):  # no sysconf: no limit
         return 1 << 30
     return max(1, int(0.5 * total / max(workers, 1) // per_seed))
+
+
+def _settled(jobs: List[Job], store, context) -> List[tuple]:
+    """(job, its JobState) of the jobs the store holds completed that no job still to run needs, in plan
+    order: they count as reused whether their files are here or not. So a study resumed from a copy of
+    its store on a fresh machine remakes only the collections and pretrainings that a transfer or probe
+    still to run needs (a pretraining is up to 2 h of a core), not every one whose files are gone."""
+    from tarp_core.recipes.status import job_states
+
+    states = job_states(jobs, store, context)
+    needed = set()
+    for job, state in zip(reversed(jobs), reversed(states)):  # a job's dependents come after it in a plan
+        if state.state != "done" or job.key in needed:
+            needed.add(job.key)
+            needed.update(k for keys in job.needs.values() for k in keys)
+    return [(job, state) for job, state in zip(jobs, states) if job.key not in needed]
 
 
 def _finished_pretraining(job, inputs, store, context) -> Optional[int]:

@@ -30,17 +30,24 @@ class JobState:
     state: str
     run_id: Optional[int] = None
     step: Optional[int] = None  # an unfinished run's last logged step (it continues from its last checkpoint)
+    output: object = None       # a done job's: what its run gives the jobs after it (a file, a run id)
 
 
 def recipe_status(recipe: Recipe, scale: str, store, root=".") -> List[JobState]:
     """The state of every job of `recipe` at `scale` in `store` (see the module docstring), in plan order."""
+    context = {"root": str(Path(root).resolve()), "threads": 1, "device": "cpu", "workers": 1}
+    return job_states(plan(recipe, scale), store, context)
+
+
+def job_states(jobs: List[Job], store, context: Dict) -> List[JobState]:
+    """The state of each of `jobs` (a plan, in its order: every job after the jobs it needs) in `store`,
+    their specs built with the runner's `context`."""
     from tarp_core.recipes import specs
     from tarp_core.runs.spec import stored_state
 
-    context = {"root": str(Path(root).resolve()), "threads": 1, "device": "cpu", "workers": 1}
     outputs: Dict[str, object] = {}
     states: List[JobState] = []
-    for job in plan(recipe, scale):
+    for job in jobs:
         needed = [k for keys in job.needs.values() for k in keys]
         if any(k not in outputs for k in needed):
             states.append(JobState(job, "waiting"))
@@ -51,7 +58,7 @@ def recipe_status(recipe: Recipe, scale: str, store, root=".") -> List[JobState]
         stored = stored_state(store, stage.key(spec, job, store))
         if stored["state"] == "done":
             outputs[job.key] = stage.output(spec, job, stored["run_id"], store)
-            states.append(JobState(job, "done", stored["run_id"]))
+            states.append(JobState(job, "done", stored["run_id"], output=outputs[job.key]))
         elif stored["state"] == "new":
             states.append(JobState(job, "todo"))
         else:
