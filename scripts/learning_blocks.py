@@ -19,8 +19,10 @@ from tarp_core.store import Store  # noqa: E402
 DIAGNOSTICS = ("ppo/approx_kl", "ppo/clip_fraction", "ppo/entropy")
 
 
-def in_block(store, run_id: int, key: str, lo: int, size: int) -> np.ndarray:
-    return np.array([m.value for m in store.metrics(run_id, key) if lo < m.step <= lo + size])
+def in_block(series, lo: int, size: int) -> np.ndarray:
+    """The values of one run's (steps, values) series logged in the block (lo, lo + size]."""
+    steps, values = series
+    return values[(steps > lo) & (steps <= lo + size)]
 
 
 def mean_with_interval(values: np.ndarray) -> str:
@@ -42,30 +44,33 @@ def main() -> None:
     if not runs:
         sys.exit(f"no transfer runs in {args.db}")
     names = [f"{r.method} (run {r.id})" for r in runs]
-    last = max((m.step for r in runs for m in store.metrics(r.id, "eval/return")), default=0)
+    ids = [r.id for r in runs]
+    keys = ("eval/return", "eval/return_std", "train/return") + DIAGNOSTICS
+    series = {key: store.metric_series(ids, key) for key in keys}  # each key read once, sliced per block
+    last = max((int(steps[-1]) for steps, _ in series["eval/return"].values() if len(steps)), default=0)
     print("| env steps | " + " | ".join(f"{n}: evaluations" for n in names) + " | "
           + " | ".join(f"{n}: training episodes" for n in names) + " | "
           + " | ".join(f"{n}: approx KL, clip fraction, entropy" for n in names) + " |")
     print("|---|" + "---:|" * (3 * len(runs)))
     for lo in range(0, last, args.block):
-        evaluations = [mean_with_interval(in_block(store, r.id, "eval/return", lo, args.block)) for r in runs]
+        evaluations = [mean_with_interval(in_block(series["eval/return"][i], lo, args.block)) for i in ids]
         training = []
-        for r in runs:
-            returns = in_block(store, r.id, "train/return", lo, args.block)
+        for i in ids:
+            returns = in_block(series["train/return"][i], lo, args.block)
             training.append(f"{returns.mean():.2f} ({len(returns)})" if len(returns) else "-")
         diagnostics = []
-        for r in runs:
-            kl, clip, entropy = (in_block(store, r.id, key, lo, args.block) for key in DIAGNOSTICS)
+        for i in ids:
+            kl, clip, entropy = (in_block(series[key][i], lo, args.block) for key in DIAGNOSTICS)
             diagnostics.append(f"{kl.mean():.3f}, {clip.mean():.2f}, {entropy.mean():.2f}" if len(kl) else "-")
         print(f"| ({lo:,}, {lo + args.block:,}] | " + " | ".join(evaluations + training + diagnostics) + " |")
     for r, name in zip(runs, names):
-        spread = [m.value for m in store.metrics(r.id, "eval/return_std")]
-        evals = store.metrics(r.id, "eval/return")
-        if evals:
-            line = f"{name}, {store.get_run(r.id).status}: {len(evals)} evaluations, the last at {evals[-1].step:,}"
-            if spread:
+        eval_steps, _ = series["eval/return"][r.id]
+        _, spread = series["eval/return_std"][r.id]
+        if len(eval_steps):
+            line = f"{name}, {r.status}: {len(eval_steps)} evaluations, the last at {int(eval_steps[-1]):,}"
+            if len(spread):
                 line += (f"; one evaluation's spread (std of its episodes) median {np.median(spread):.2f}, "
-                         f"{min(spread):.2f}-{max(spread):.2f}")
+                         f"{spread.min():.2f}-{spread.max():.2f}")
             print(line)
 
 
