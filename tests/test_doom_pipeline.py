@@ -126,3 +126,37 @@ def test_cli_transfer_trains_ppo_on_discrete_actions(chain):
     assert run.task == "balanced" and "ppo.clip" in run.config and "sac.hidden" not in run.config
     refused = tarp(root, "transfer", "--env", "doom", "--encoder", "policy-transfer", timeout=120)
     assert refused.returncode == 2 and "discrete actions (PPO)" in refused.stderr
+
+
+def test_the_oracle_reads_each_state_field_over_its_typical_magnitude(tmp_path):
+    """Raw, the state's positions are hundreds of map units beside the angle's sine and cosine (the pilot's
+    oracle PPO collapsed on them): the doom oracle records `state: scaled` and reads state / STATE_SCALE, a
+    run recorded before the entry (no `state`) keeps its key and reads the state raw."""
+    from tarp_core.envs.doom import STATE_SCALE, make_env
+    from tarp_core.runs.transfer import TransferSpec, learner_config, recorded_config
+    from tarp_core.runs.transfer.representation import resolve_representation
+    from tarp_core.store.keys import run_key, with_legacy_values
+
+    spec = TransferSpec("doom", encoder="oracle", overrides=dict(TINY_PPO))
+    config = recorded_config(spec, learner_config(spec))
+    assert config["state"] == "scaled"
+    rep = resolve_representation("oracle", "doom", False, config=config)
+    env = make_env("balanced", seed=3, observation="state")
+    try:
+        _, info = env.reset(seed=3)
+        raw = [info["state"]]
+        for action in np.random.default_rng(0).integers(env.action_space.n, size=60):
+            raw.append(env.step(int(action))[-1]["state"])
+    finally:
+        env.close()
+    raw = np.stack(raw)
+    assert np.abs(raw).max() > 100  # health, positions
+    scaled = rep.state(raw)
+    np.testing.assert_allclose(scaled, raw / np.asarray(STATE_SCALE, np.float32), rtol=1e-6)
+    assert np.abs(scaled).max() < 3 and np.abs(scaled).max() > 0.5
+    before = {k: v for k, v in config.items() if k != "state"}  # as the pilot's oracle recorded it
+    assert resolve_representation("oracle", "doom", False, config=with_legacy_values("transfer", before)).state_scale is None
+    key = lambda c: run_key("transfer", None, "doom", "balanced", 0, c)  # noqa: E731
+    assert key(before) == key({**before, "state": "raw"}) != key(config)
+    dmc = TransferSpec("dmc", encoder="oracle")
+    assert "state" not in recorded_config(dmc, learner_config(dmc))  # dm_control's state is of order one

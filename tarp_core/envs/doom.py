@@ -30,7 +30,8 @@ heading, and, for each kind of labelled object (OBJECT_KINDS), how many are visi
 the nearest visible one lies in the agent's frame (map units ahead, map units to the left;
 0 when none is visible). Visibility comes from the game's labels buffer (objects drawn on
 screen), so the state, like the pixels, does not see through walls. The scripted experts
-(tarp_core.policies.doom_experts) act on it.
+(tarp_core.policies.doom_experts) act on it in map units; the oracle baseline reads it divided by
+STATE_SCALE (each field's typical magnitude).
 
 Distractors: ViZDoom's visual clutter is the game's own (wall and floor textures, monster,
 item and weapon sprites, muzzle flashes). Every distractor spec is still parsed, so a
@@ -87,6 +88,13 @@ OBJECT_KINDS = ("enemy", "health", "bullets", "pickup")
 MEASURED = ("health", "ammo", "frags", "armor", "x", "y", "sin_angle", "cos_angle")
 STATE_FIELDS = MEASURED + tuple(f"{kind}_{part}" for kind in OBJECT_KINDS for part in ("count", "forward", "left"))
 STATE_INDEX = {name: i for i, name in enumerate(STATE_FIELDS)}
+# Each field's typical magnitude, for the oracle (Suite.state_scale), rounded from the scripted experts'
+# pretraining data (150 episodes, 232,555 steps): health std 24 (max 104), ammo 69 (max 200), frags 2.5,
+# armour 83, x and y 400-600 (max 1264), visible objects per kind up to 38, the nearest's offsets std
+# 76-376 map units (max about 1600). Raw, the positions are hundreds of times the angle's sine and cosine.
+_MEASURED_SCALE = {"health": 100.0, "ammo": 100.0, "frags": 10.0, "armor": 100.0, "x": 1000.0, "y": 1000.0,
+                   "sin_angle": 1.0, "cos_angle": 1.0}
+STATE_SCALE = tuple(_MEASURED_SCALE.get(name, 10.0 if name.endswith("_count") else 500.0) for name in STATE_FIELDS)
 GAME_VARIABLES = ("AMMO2", "HEALTH", "KILLCOUNT", "HITCOUNT", "DAMAGECOUNT", "ARMOR", "POSITION_X", "POSITION_Y",
                   "ANGLE")
 
@@ -268,4 +276,4 @@ def make_env(task, seed=0, image_size=64, frame_stack=4, action_repeat=1, distra
 
 SUITE = Suite(name="doom", pretrain_tasks=PRETRAIN_TASKS, target_tasks=TARGET_TASKS, image_size=64,
               frame_stack=4, action_repeat=1, channels=1, make_env=make_env,
-              discrete=True)
+              discrete=True, state_scale=STATE_SCALE)

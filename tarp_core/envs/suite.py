@@ -36,6 +36,9 @@ class Suite:
     make_env: Callable = field(repr=False)
     expert: Optional[Callable] = field(default=None, repr=False)
     discrete: bool = False  # discrete actions: `tarp transfer` trains PPO instead of SAC
+    # The typical magnitude of each info["state"] field: the oracle baseline reads state / state_scale, so
+    # that no field dwarfs the others (None: the state is already of order one, as dm_control's)
+    state_scale: Optional[Tuple[float, ...]] = None
 
     @property
     def tasks(self) -> Tuple[str, ...]:

@@ -82,7 +82,7 @@ class _Agent:
     def observe(self, obs, info):
         """The vector stored and acted on: state, frozen features, or the raw uint8 stack (numpy)."""
         if self.rep.kind == "oracle":
-            return np.asarray(info["state"], np.float32)
+            return self.rep.state(info["state"])
         if self.rep.kind == "frozen":
             return self.rep.encoder(torch.from_numpy(obs).unsqueeze(0).to(self.device))[0].cpu().numpy()
         return obs

@@ -54,7 +54,7 @@ class _Agent:
     def observe(self, obs, info):
         """The policy's input: the state, frozen features, or the raw uint8 stack."""
         if self.rep.kind == "oracle":
-            return np.asarray(info["state"], np.float32)
+            return self.rep.state(info["state"])
         if self.rep.kind == "frozen":
             return self.rep.encoder(torch.from_numpy(obs).unsqueeze(0))[0].numpy()
         return obs

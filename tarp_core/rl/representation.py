@@ -5,6 +5,7 @@ tarp_core.rl.onpolicy's PPO) take: the run layer resolves a transfer's source na
 from dataclasses import dataclass, field
 from typing import Dict, Optional
 
+import numpy as np
 import torch
 
 
@@ -20,3 +21,10 @@ class Representation:
     actor: Optional[Dict] = None   # policy-transfer: the pretrained SAC actor's weights
     scratch: bool = False          # the encoder is drawn at random per seed
     env_options: Dict = field(default_factory=dict)  # make's image_size, frame_stack, action_repeat for it
+    state_scale: Optional[np.ndarray] = None  # the oracle reads info["state"] / state_scale (None: as it is)
+
+    def state(self, state) -> np.ndarray:
+        """The oracle's input from the env's true state (info["state"], or rows of them), scaled when the
+        transfer's config says so."""
+        state = np.asarray(state, np.float32)
+        return state if self.state_scale is None else state / self.state_scale

@@ -126,7 +126,7 @@ class SQILDemos:
             self.buffer = _FrameDemos(data, actions, not_done)
             return
         if kind == "oracle":
-            rows = data.states
+            rows = agent.rep.state(data.states)
             if rows.shape[1] != agent.state_dim:
                 raise BadInput(f"the demonstrations' states are {rows.shape[1]}-d, the env's {agent.state_dim}-d")
         else:  # frozen: every frame stack encoded once; the frames are not kept

@@ -89,6 +89,7 @@ def learner_config(spec: TransferSpec) -> Dict:
     features = features_config(spec.features, [str(spec.path(d)) for d in spec.features_data],
                                is_frozen(spec.encoder, spec.finetune))
     config = make(spec.suite, spec.size, hyperparameters)
+    config.update(oracle_state_config(spec))
     config.update(identity(spec.encoder))  # an external encoder's checksum (a plug-in's version): in the key
     if "sac.augment" in config and not trains_encoder(spec.encoder, spec.finetune):  # frozen features, the
         # oracle's state: no frames
@@ -97,6 +98,17 @@ def learner_config(spec: TransferSpec) -> Dict:
                            f"by RL (scratch, --finetune, policy-transfer); {spec.encoder} trains none")
         config["sac.augment"] = "none"
     return {**config, **env, **features}
+
+
+def oracle_state_config(spec: TransferSpec) -> Dict:
+    """{"state": "scaled"} for an oracle transfer on a suite whose state has a scale (Suite.state_scale: the
+    oracle reads each field over its typical magnitude), else nothing. Recorded, so that the key tells it from
+    the runs made before it (tarp_core.store.keys.LEGACY_VALUES: "raw")."""
+    from tarp_core.envs import get_suite
+
+    if spec.encoder != "oracle" or get_suite(spec.suite).state_scale is None:
+        return {}
+    return {"state": "scaled"}
 
 
 def recorded_config(spec: TransferSpec, config: Dict, rep=None) -> Dict:

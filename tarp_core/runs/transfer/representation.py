@@ -8,6 +8,8 @@ learners never do.
 
 from typing import Dict, Optional
 
+import numpy as np
+
 from tarp_core.errors import BadInput
 
 
@@ -54,7 +56,9 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
     if source == "oracle":
         if finetune:
             raise BadInput("--finetune needs an encoder; the oracle baseline learns from the true state")
-        return Representation("oracle", "oracle", env_options=options)
+        scaled = (config or {}).get("state") == "scaled" and s.state_scale is not None
+        return Representation("oracle", "oracle", env_options=options,
+                              state_scale=np.asarray(s.state_scale, np.float32) if scaled else None)
     if source == "scratch":
         encoder = ConvEncoder(image_size=options["image_size"], in_channels=s.channels * options["frame_stack"],
                               frame_stack=options["frame_stack"])
