@@ -136,6 +136,9 @@ def pretrain_command(
                   f"{len(result['datasets'])} files", highlight=False)
     metrics = {k: v for k, v in result["metrics"].items() if k != "samples_per_s"}
     console.print("  " + "  ".join(f"{k} {v:.4g}" for k, v in metrics.items()), highlight=False)
+    if result.get("validation"):
+        console.print(f"  held out ({result['validation_episodes']} episodes): "
+                      + "  ".join(f"{k} {v:.4g}" for k, v in result["validation"].items()), highlight=False)
     console.print(f"encoder checkpoint: {escape(result['checkpoint'])}", highlight=False)
     env_settings = "".join(f" --set env.{k}={result[k]}" for k in ("image_size", "frame_stack")
                            if k in result and result[k] != getattr(suite, k))  # data collected with --set

@@ -26,7 +26,7 @@ from typing import ClassVar, Dict, Mapping, Optional
 
 from tarp_core.errors import unknown
 from tarp_core.hyperparameters import (Args, Hyperparameter, apply_overrides as _apply, choice, count, declare,
-                                       defaults, flag, fraction, rate, text, weight, whole)
+                                       defaults, flag, fraction, probability, rate, text, weight, whole)
 
 @dataclass(frozen=True)
 class PretrainArgs(Args):
@@ -54,6 +54,9 @@ class PretrainArgs(Args):
                                                   "(refused otherwise)"))
     sampling: str = declare(choice("task", ("task", "step"), "task: a uniform task, then one of its steps (equal "
                                                              "task weights); step: uniform steps"))
+    validation: float = declare(probability(0.0, "share of each task's episodes held out of training; their "
+                                                 "loss is logged as val/loss (0: none held out)"))
+    validation_every: int = declare(count(1000, "steps between validation losses (and one at the end)"))
 
 
 PRETRAIN = PretrainArgs.table()

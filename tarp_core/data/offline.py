@@ -245,6 +245,39 @@ class OfflineData:
             episodes=num_episodes, steps=num_steps, action_mean=action_mean, action_counts=action_counts)
         return cls(info, frames, steps, episode_frames, states, background)
 
+    # ---- held-out episodes ------------------------------------------------------------------
+
+    def holdout(self, share: float, seed: int) -> Tuple["OfflineData", "OfflineData"]:
+        """(training, held-out): `share` of each task's episodes (at least one, drawn with `seed`) held out,
+        the rest kept for training. Both share this data's frames (no copy); their `info` counts their own
+        episodes and steps. BadInput when a task has too few episodes to keep one on each side."""
+        first_of_step = self.step_arrays["first"].numpy()
+        task_of_step = self.step_arrays["task"].numpy()
+        starts = self.episode_frames[:, 0]
+        # each episode's task: that of its first step (every episode has one; its steps start at its first frame)
+        episode_task = task_of_step[np.searchsorted(first_of_step, starts)]
+        rng = np.random.default_rng(int(seed))
+        held = np.zeros(len(starts), np.bool_)
+        for task in range(self.info.num_tasks):
+            episodes = np.flatnonzero(episode_task == task)
+            if len(episodes) == 0:
+                continue
+            n = max(1, int(round(share * len(episodes))))
+            if n >= len(episodes):
+                raise BadInput(f"validation={share} holds out {n} of task {self.info.tasks[task]}'s {len(episodes)} "
+                               f"episodes and leaves none to train on; collect more episodes or lower validation")
+            held[rng.choice(episodes, n, replace=False)] = True
+        held_step = np.isin(first_of_step, starts[held])
+        return self._subset(~held, ~held_step), self._subset(held, held_step)
+
+    def _subset(self, episodes: np.ndarray, steps: np.ndarray) -> "OfflineData":
+        import dataclasses
+
+        arrays = {k: v.numpy()[steps] for k, v in self.step_arrays.items()}
+        info = dataclasses.replace(self.info, episodes=int(episodes.sum()), steps=int(steps.sum()))
+        return OfflineData(info, self.frames.numpy(), arrays, self.episode_frames[episodes], self.states,
+                           self.background_ids)
+
     # ---- sampling ---------------------------------------------------------------------------
 
     @property

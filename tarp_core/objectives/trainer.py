@@ -100,13 +100,48 @@ def _restore_training_state(path: Path, objective, optimizer, generator, identit
 
 
 CHECKPOINT_SECONDS = 600.0  # wall time between checkpoints at the latest (they fall on log steps)
+VALIDATION_BATCHES = 8    # batches of held-out steps per validation loss
+VALIDATION_SEED = 12345   # the same held-out batches and noise at every validation
+
+
+@torch.no_grad()
+def validation_metrics(objective: Objective, held_out, args: PretrainArgs, device) -> Dict[str, float]:
+    """{"val/<metric>": mean}: the objective's loss and metrics on VALIDATION_BATCHES fixed batches of held-out
+    steps, drawn and augmented as training draws them, in eval mode (no dual step of a learned KL weight).
+    Its random numbers come from a forked, fixed-seeded RNG: training draws the same numbers with or without
+    it, so a run with validation trains the weights a run without it would."""
+    shift, shift_probability = objective.augmentation
+    sums: Dict[str, float] = defaultdict(float)
+    forked = [device.index or 0] if device.type == "cuda" else []
+    objective.eval()
+    try:
+        with torch.random.fork_rng(devices=forked):
+            torch.manual_seed(VALIDATION_SEED)
+            generator = torch.Generator().manual_seed(VALIDATION_SEED)
+            for _ in range(VALIDATION_BATCHES):
+                batch = held_out.sample(args.batch_size, generator, draw=args.sampling, **objective.sample_kwargs)
+                if device.type != "cpu":
+                    batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+                for key in objective.image_keys:
+                    batch[key] = random_shift(batch[key], shift, generator, shift_probability)
+                loss, metrics = objective.loss(batch)
+                sums["loss"] += float(loss)
+                for k, v in metrics.items():
+                    sums[k] += v
+    finally:
+        objective.train()
+    return {f"val/{k}": v / VALIDATION_BATCHES for k, v in sums.items()}
 
 
 def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=None,
           progress: ProgressFn = no_progress, resume: bool = True,
-          checkpoint_seconds: float = CHECKPOINT_SECONDS) -> Dict:
+          checkpoint_seconds: float = CHECKPOINT_SECONDS, held_out=None) -> Dict:
     """Train `objective` on batches from `sampler`; returns {"metrics", "checkpoint", "steps", "samples_per_s",
-    "determinism"}.
+    "determinism", "validation"}.
+
+    With `held_out` (a sampler of episodes training never sees: OfflineData.holdout), `validation_metrics`
+    are logged every `validation_every` steps and at the end, and the last ones are the result's
+    "validation" ({} without).
 
     `config` is read through tarp_core.config.PretrainArgs: a key it leaves out (log_every, checkpoint_every,
     seed, threads, device, sampling, ...) takes its declared default. `run` is a store run (or
@@ -127,14 +162,15 @@ def train(objective: Objective, sampler, config: Dict, *, checkpoint_dir, run=No
         # torch ran anything without a deterministic implementation.
         with determinism.seeded_torch(args.seed), determinism.watch() as report:
             result = _train(objective, sampler, config, args, run, checkpoint_dir, progress, resume,
-                            checkpoint_seconds)
+                            checkpoint_seconds, held_out)
         determinism.record(run, report)
         return {**result, "determinism": report.describe()}
     finally:
         torch.set_num_threads(threads)
 
 
-def _train(objective, sampler, config, args, run, checkpoint_dir, progress, resume, checkpoint_seconds) -> Dict:
+def _train(objective, sampler, config, args, run, checkpoint_dir, progress, resume, checkpoint_seconds,
+           held_out) -> Dict:
     """`args`: config.PretrainArgs.of(config) (a key `config` leaves out takes its declared default); the
     identity its checkpoints carry is of `config`."""
     steps, batch_size, log_every, checkpoint_every = args.steps, args.batch_size, args.log_every, args.checkpoint_every
@@ -152,7 +188,7 @@ def _train(objective, sampler, config, args, run, checkpoint_dir, progress, resu
         run.update_config(describe_device(device))
     generator = torch.Generator().manual_seed(args.seed)  # batches are drawn on the host
     optimizer = torch.optim.Adam([p for p in objective.parameters() if p.requires_grad], lr=args.lr)
-    step, logged = 0, {}
+    step, logged, validation = 0, {}, {}
     identity = ownership.run_identity(run, config)
     latest = latest_training_checkpoint(folder) if resume else None
     if latest is not None:
@@ -200,7 +236,12 @@ def _train(objective, sampler, config, args, run, checkpoint_dir, progress, resu
             shown = {"loss": logged["loss"]}
             if objective.headline in logged:
                 shown[objective.headline] = logged[objective.headline]
-        progress(phase, step, steps, **(shown or {"loss": value}))
+        if held_out is not None and (step % args.validation_every == 0 or step == steps):
+            validation = validation_metrics(objective, held_out, args, device)
+            if run is not None:
+                run.log(step, validation)
+        progress(phase, step, steps, **(shown or {"loss": value}),
+                 **({"val/loss": validation["val/loss"]} if validation else {}))
         due = checkpoint_every and step % checkpoint_every == 0
         late = step % log_every == 0 and time.perf_counter() - saved_at >= checkpoint_seconds
         if (due or late) and step < steps:
@@ -214,5 +255,7 @@ def _train(objective, sampler, config, args, run, checkpoint_dir, progress, resu
         run.set_checkpoint(encoder_path)
         run.add_artifact("checkpoint", encoder_path)
     elapsed = time.perf_counter() - start
-    return {"metrics": logged, "checkpoint": str(encoder_path), "steps": step,
+    if held_out is not None and not validation:  # a run resumed at its last step
+        validation = validation_metrics(objective, held_out, args, device)
+    return {"metrics": logged, "validation": validation, "checkpoint": str(encoder_path), "steps": step,
             "samples_per_s": (step - start_step) * batch_size / elapsed if step > start_step and elapsed > 0 else None}

@@ -99,8 +99,9 @@ def finished(spec: PretrainSpec, store, files: Optional[List[str]] = None) -> Op
 
 def run(spec: PretrainSpec, store, progress: ProgressFn = no_progress) -> Outcome:
     """Pretrain (or, with `reuse`, find or continue the run of this key); the result is
-    {"run_id", "method", "suite", "tasks", "datasets", "steps", "metrics", "samples_per_s", "checkpoint",
-    "dataset_steps", "resumed", "image_size", "frame_stack"} (the encoder's input: the data's image size
+    {"run_id", "method", "suite", "tasks", "datasets", "steps", "metrics", "validation", "validation_episodes",
+    "samples_per_s", "checkpoint", "dataset_steps", "resumed", "image_size", "frame_stack"} ("validation": the
+    last held-out metrics with config `validation` > 0, else {}) (the encoder's input: the data's image size
     and recorded frame stack), or for a reused run {"run_id", "checkpoint"}."""
     from tarp_core.errors import BadInput
     from tarp_core.objectives import check_method
@@ -161,7 +162,10 @@ def _pretrain(store, method: str, files, suite: Optional[str], overrides: Dict, 
     info = data.info
     if info.suite != suite_spec.name:
         raise BadInput(f"the env is {suite_spec.name} but the datasets are from suite {info.suite}: {', '.join(files)}")
-    objective = make_objective(method, config, info)
+    objective = make_objective(method, config, info)  # the heads of every task and action the data holds
+    held_out = None
+    if config["validation"] > 0:  # the episodes held out are the seed's; training never samples them
+        data, held_out = data.holdout(float(config["validation"]), int(config["seed"]))
 
     dataset_ids = register_datasets(store, files)
     if resume_id is not None:
@@ -179,14 +183,17 @@ def _pretrain(store, method: str, files, suite: Optional[str], overrides: Dict, 
         if folder is None:
             folder = _fresh_default_folder(store, run_.id, root)
         try:
-            result = train(objective, data, config, run=run_, checkpoint_dir=folder, progress=progress)
+            result = train(objective, data, config, run=run_, checkpoint_dir=folder, progress=progress,
+                           held_out=held_out)
         except KeyboardInterrupt as err:
             err.add_note(f"run {run_.id} interrupted; to continue it from its last checkpoint, run the same "
                          f"command again with --out {folder}")
             raise
     return {"run_id": run_.id, "method": method, "suite": suite_spec.name, "tasks": list(info.tasks),
             "datasets": [str(f) for f in files], "dataset_steps": info.steps, "steps": result["steps"],
-            "metrics": result["metrics"], "samples_per_s": result["samples_per_s"],
+            "metrics": result["metrics"], "validation": result["validation"],
+            "validation_episodes": held_out.info.episodes if held_out is not None else 0,
+            "samples_per_s": result["samples_per_s"],
             "checkpoint": result["checkpoint"], "resumed": resume_id is not None,
             "image_size": info.image_size, "frame_stack": info.frame_stack}
 

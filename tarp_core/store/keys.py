@@ -60,7 +60,8 @@ LEGACY_VALUES = {
     # critics, LayerNorm-ended bisim heads, the paper code's dual step on beta, teacher-forced prediction
     "pretrain": {"cql.critic_encoder": "shared", "bisim.head_norm": True, "pred.beta_update": "beta",
                  "vae.beta_update": "beta", "pred.rollout": "teacher-forced", "pred.context": 1,
-                 "pred.skips": "latent"},
+                 "pred.skips": "latent",
+                 "validation": 0, "validation_every": 1000},  # no episodes held out (before issue 38)
 }
 METHOD_IN_KEY = ("collect", "expert", "pretrain")
 
