@@ -35,8 +35,9 @@ def transfer(
     encoder: Optional[str] = typer.Option(None, "--encoder",
                                 help="A pretrain run id, an encoder checkpoint file, 'scratch' (random init, "
                                      "trained end to end), 'oracle' (the true low-dimensional state) or "
-                                     "'policy-transfer[:<run id>]' (SAC finetunes a BC policy pretrained on all "
-                                     "pretraining tasks: the latest policy-bc run in the store that fits, or the "
+                                     "'policy-transfer[:<run id>]' (SAC, or PPO on discrete actions, finetunes a "
+                                     "BC policy pretrained on all pretraining tasks: the latest policy-bc run in "
+                                     "the store that fits, or the "
                                      "one named; pretrained first when there is none), or your own encoder: "
                                      "a TorchScript file (file:PATH) or an installed plug-in (plugin:NAME), "
                                      "see README, 'Evaluate your own encoder'."),

@@ -102,7 +102,7 @@ SAC_SIZE = {
               "sac.update_every": 2},
 }
 
-SAC_AUGMENTS = ("shift", "none")
+RL_AUGMENTS = ("shift", "none")  # what frames an encoder trained by RL sees (sac.augment, ppo.augment)
 
 
 @dataclass(frozen=True)
@@ -113,7 +113,7 @@ class SACTransferArgs(Args):
 
     encoder_tau: float = declare(fraction(0.05, "soft-update rate of a trained encoder's target copy (SAC-AE, "
                                                 "DrQ; the paper's code)"))
-    augment: str = declare(choice("shift", SAC_AUGMENTS, "an encoder trained by RL sees random shifts (DrQ, pad "
+    augment: str = declare(choice("shift", RL_AUGMENTS, "an encoder trained by RL sees random shifts (DrQ, pad "
                                                          "4 px); none: off. Frozen encoders and the oracle see none "
                                                          "(tarp_core.runs.transfer)"))
 
@@ -239,6 +239,10 @@ class PPOArgs(Args):
     encoder_lr: float = declare(rate(3e-4, "used when the encoder is trained (finetune, scratch)"))
     deterministic_eval: bool = declare(flag(False, "evaluate by sampling (seeded); argmax policies tend to spin "
                                                    "in place"))
+    augment: str = declare(choice("shift", RL_AUGMENTS, "an encoder trained by PPO (scratch, --finetune, "
+                                                        "policy-transfer) sees randomly shifted frames in its updates "
+                                                        "(RAD, DrQ's pad 4 px); none: off. Frozen encoders and the "
+                                                        "oracle see none"))
 
 
 PPO = PPOArgs.table()

@@ -104,11 +104,49 @@ def test_cli_collects_with_two_workers(tmp_path):
     assert json.loads(done.stdout)
 
 
-def test_ppo_transfer_refuses_policy_transfer_and_continuous_actions(chain, tmp_path):
+def test_policy_transfer_starts_ppo_from_a_behaviour_cloned_categorical_policy(chain, tmp_path):
+    """policy-bc on discrete data is PPO's policy MLP trained by cross-entropy; PPO starts from it (the same
+    action probabilities on the first observation) and trains it and its encoder further."""
+    from tarp_core.envs.doom import make_env
+    from tarp_core.rl.onpolicy import PPOTransfer
+    from tarp_core.runs.transfer.representation import resolve_representation
+
+    root, store, files, _ = chain
+    config = ppo_config("doom", "small", TINY_PPO)
+    with pytest.raises(BadInput, match="no completed policy-bc run in the store fits this PPO actor"):
+        ppo_transfer("doom", "balanced", "policy-transfer", config, store=store, checkpoint_root=tmp_path)
+    policy = pretrain_run(PretrainSpec("policy-bc", data=tuple(str(f) for f in files), overrides=TINY_PRETRAIN,
+                                       out=str(tmp_path / "policy"), workspace=str(tmp_path)), store).result
+    assert policy["metrics"]["bc/accuracy"] > policy["metrics"]["bc/accuracy_majority"] - 0.2
+    assert store.get_run(policy["run_id"]).config["policy.layers"] == 1  # PPO's one hidden layer
+    rep = resolve_representation("policy-transfer", "doom", False, store, config=config)
+    assert rep.kind == "trained" and rep.parent_run == policy["run_id"]
+    env, eval_env = make_env("balanced", seed=0), make_env("balanced", seed=1)
+    try:
+        learner = PPOTransfer(rep, env, eval_env, config, seed=0)
+        obs, _ = env.reset(seed=5)
+        x = torch.from_numpy(obs).unsqueeze(0)
+        weights = load_weights(policy["checkpoint"])
+        with torch.no_grad():
+            pretrained = torch.nn.Sequential(rep.encoder, learner.agent.ppo.policy)(x)
+            dist, _ = learner.agent.ppo.heads(x)
+        assert weights["policy"]["kind"] == "categorical"
+        for name, value in weights["policy"]["actor"].items():
+            assert torch.equal(learner.agent.ppo.policy.state_dict()[name], value)
+        torch.testing.assert_close(dist.logits, torch.log_softmax(pretrained, -1))
+    finally:
+        env.close()
+        eval_env.close()
+    run_id = ppo_transfer("doom", "balanced", "policy-transfer", config, store=store, checkpoint_root=tmp_path)
+    run = store.get_run(run_id)
+    assert run.status == "completed" and run.method == "policy-transfer" and run.parent_id == policy["run_id"]
+    agent = load_weights(checkpoint_folder(tmp_path, store, run_id) / "agent.pt")["ppo"]
+    assert not torch.equal(agent["policy.0.weight"], weights["policy"]["actor"]["0.weight"])  # trained further
+    assert not torch.equal(agent["encoder.linear.weight"], weights["encoder"]["linear.weight"])
+
+
+def test_ppo_transfer_refuses_continuous_actions(chain, tmp_path):
     _, store, _, _ = chain
-    with pytest.raises(BadInput, match="policy-transfer finetunes a pretrained SAC actor"):
-        ppo_transfer("doom", "balanced", "policy-transfer", ppo_config("doom", "small", TINY_PPO), store=store,
-                     checkpoint_root=tmp_path)
     with pytest.raises(BadInput, match="PPO transfer needs discrete actions"):
         ppo_transfer("dmc", "run", "oracle", ppo_config("dmc", "small", TINY_PPO), store=store,
                      checkpoint_root=tmp_path)
@@ -124,8 +162,8 @@ def test_cli_transfer_trains_ppo_on_discrete_actions(chain):
     [result] = json.loads(done.stdout)
     run = Store(f"sqlite:///{root / 'runs.db'}").get_run(result["run_id"])
     assert run.task == "balanced" and "ppo.clip" in run.config and "sac.hidden" not in run.config
-    refused = tarp(root, "transfer", "--env", "doom", "--encoder", "policy-transfer", timeout=120)
-    assert refused.returncode == 2 and "discrete actions (PPO)" in refused.stderr
+    refused = tarp(root, "transfer", "--env", "doom", "--encoder", "oracle", "--finetune", timeout=120)
+    assert refused.returncode == 2 and "--finetune needs an encoder" in refused.stderr
 
 
 def test_the_oracle_reads_each_state_field_over_its_typical_magnitude(tmp_path):

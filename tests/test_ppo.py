@@ -57,3 +57,35 @@ def test_ppo_learns_cartpole_from_its_state():
     assert after >= 200 and after > before + 100, (before, after)  # untrained: about 10-90
     losses = [m for m in logs if "ppo/entropy" in m]
     assert losses[-1]["ppo/entropy"] < losses[0]["ppo/entropy"]  # the policy became more decided
+
+
+@pytest.mark.parametrize("augment", ["shift", "none"])
+def test_an_encoder_ppo_trains_sees_shifted_frames_in_its_updates_only(augment):
+    """RAD: each minibatch of frames through a trained encoder is randomly shifted (ppo.augment=shift); acting
+    reads the frames as they are, and heads over features (frozen, oracle) are never shifted."""
+    from tarp_core.nets import ConvEncoder
+
+    torch.manual_seed(0)
+    encoder = ConvEncoder(image_size=64, in_channels=4, frame_stack=4)
+    config = ppo_config("doom", "small", {"ppo.buffer_size": 32, "ppo.batch_size": 16, "ppo.epochs": 1,
+                                          "ppo.augment": augment})
+    ppo = PPO(encoder.latent, 3, config, encoder=encoder)
+    rollout = Rollout(32, (4, 64, 64), np.uint8)
+    frames = torch.randint(0, 255, (32, 4, 64, 64), dtype=torch.uint8)
+    for i in range(32):
+        rollout.add(frames[i], i % 3, -1.1, 0.0, float(i % 2), i == 31)
+    rollout.finish(0.0, 0.99, 0.95)
+    seen = []
+    hook = encoder.register_forward_hook(lambda module, args, out: seen.append(args[0].clone()))
+    ppo.act(frames[0])
+    ppo.update(rollout, torch.Generator().manual_seed(1))
+    hook.remove()
+    assert torch.equal(seen[0][0], frames[0])  # acting: the frame as it is
+    rows = {tuple(frames[i].flatten()[:4096:97].tolist()) for i in range(32)}
+    batches = torch.cat(seen[1:])
+    as_stored = sum(tuple(b.flatten()[:4096:97].tolist()) in rows for b in batches)
+    if augment == "none":
+        assert as_stored == len(batches) == 32
+    else:  # a sample is left in place with probability 1/81 (a shift of 0 rows and 0 columns)
+        assert as_stored <= 2
+    assert PPO(8, 3, config).shift == 0  # no encoder: features, never shifted

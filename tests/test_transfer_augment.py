@@ -62,3 +62,10 @@ def test_frozen_and_oracle_transfers_see_no_shift(tmp_path, store):
         learner_config(spec(tmp_path, "oracle", **{"sac.augment": "shift"}))
     with pytest.raises(BadInput, match="unknown sac.augment 'crop'; accepted: shift, none"):
         learner_config(spec(tmp_path, **{"sac.augment": "crop"}))
+
+
+def test_ppo_records_no_shift_for_frozen_features_and_the_oracle_and_refuses_one():
+    assert learner_config(TransferSpec("doom", encoder="scratch"))["ppo.augment"] == "shift"
+    assert learner_config(TransferSpec("doom", encoder="oracle"))["ppo.augment"] == "none"
+    with pytest.raises(BadInput, match="ppo.augment=shift shifts the frames of an encoder trained by RL"):
+        learner_config(TransferSpec("doom", encoder="oracle", overrides={"ppo.augment": "shift"}))

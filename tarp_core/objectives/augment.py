@@ -1,10 +1,12 @@
 """Batch augmentation on uint8 frames (kept uint8: the encoder converts to float).
 
 The one random shift of tarp: pretraining objectives (tarp_core.objectives.trainer) and the RL learners
-that train an encoder (tarp_core.rl.offpolicy: scratch, finetune) both use it.
+that train an encoder (scratch, finetune, policy-transfer: tarp_core.rl.offpolicy's SAC, tarp_core.rl.ppo) use it.
 """
 
 import torch
+
+RL_SHIFT_PAD = 4  # "sac.augment" / "ppo.augment" = "shift": DrQ's 4 px (the paper's code crops 64 of 70 px, +-3)
 
 
 def random_shift(frames: torch.Tensor, pad: int, generator: torch.Generator, probability: float = 1.0) -> torch.Tensor:

@@ -44,14 +44,13 @@ from tarp_core.encoders import atomic_save, load_weights
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.env_roles import EVAL
-from tarp_core.objectives.augment import shift_frames
+from tarp_core.objectives.augment import RL_SHIFT_PAD, shift_frames
 from tarp_core.rl.evaluate import evaluation_metrics
 from tarp_core.rl.member_envs import lockstep_episodes
 from tarp_core.rl.replay import FeatureReplay, FrameReplay, cat_members
 from tarp_core.rl.representation import Representation
 from tarp_core.rl.sac import SAC
 
-AUGMENT_PAD = 4  # config "sac.augment" = "shift": DrQ's 4 px (the paper's code crops 64 of 70 px, +-3)
 RESUME_FILE, AGENT_FILE = "resume.pt", "agent.pt"
 FORMAT = 1
 
@@ -349,7 +348,7 @@ def _train(members, sac, envs, agent, rep, config, clock, repeat, has_success, i
     batch, update_every = sac_args.batch_size, sac_args.update_every
     gamma, algo = sac_args.gamma, config["algo"]
     log_every = loop.log_every
-    shift = AUGMENT_PAD if rep.kind == "trained" and SACTransferArgs.of(config).augment == "shift" else 0
+    shift = RL_SHIFT_PAD if rep.kind == "trained" and SACTransferArgs.of(config).augment == "shift" else 0
     device = agent.device
     if clock.env_steps == 0 and stop_after(0, _evaluate(members, sac, envs, agent, config, 0, has_success)):
         return

@@ -4,8 +4,10 @@
 The representation is resolved by the run layer (tarp_core.runs.transfer.representation): a pretrained
 encoder, frozen (each observation encoded once, when it is collected; the rollout holds 256-d
 features) or finetuned by the PPO loss (`finetune=True`), `scratch` (the same encoder, randomly
-initialised and trained by the PPO loss), or `oracle` (the env's info["state"]; the paper has no
-Doom oracle, it is here because it costs nothing). Step counts are environment steps (agent steps
+initialised and trained by the PPO loss), policy-transfer (a policy-bc run's encoder and categorical
+policy, both trained further by the PPO loss; the value head starts from scratch), or `oracle` (the env's
+info["state"], over the suite's state scale; the paper has no Doom oracle, it is here because it costs
+nothing). Step counts are environment steps (agent steps
 x action repeat); the learning curve goes to the run as metric "eval/return" at env steps 0,
 eval_every, 2 eval_every, ..., steps, and the agent is saved as agent.pt in the run's folder.
 The run layer (tarp_core.runs.transfer.learners) builds the envs and opens and ends the run:
@@ -22,6 +24,7 @@ import numpy as np
 import torch
 
 from tarp_core.config import PPOArgs, TransferArgs
+from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.evaluate import evaluate_policy
 from tarp_core.rl.ppo import PPO, Rollout, train
@@ -48,6 +51,8 @@ class _Agent:
         else:
             self.ppo = PPO(rep.encoder.latent, n, config, encoder=rep.encoder)
             self.rollout = Rollout(size, env.observation_space.shape, np.uint8)
+        if rep.actor is not None:  # policy-transfer: PPO's policy starts as the pretrained one
+            _load_policy(self.ppo.policy, rep.actor, rep.parent_run)
         self.deterministic_eval = args.deterministic_eval
 
     @torch.no_grad()
@@ -63,6 +68,19 @@ class _Agent:
         generator = torch.Generator().manual_seed(int(seed))  # sampled evaluation stays reproducible
         return lambda obs, info: self.ppo.act(self.observe(obs, info), deterministic=self.deterministic_eval,
                                               generator=generator)[0]
+
+
+def _load_policy(policy: torch.nn.Module, actor: Dict, run_id) -> None:
+    """Copy a policy-bc run's categorical policy into PPO's; BadInput naming the first part that does not fit."""
+    own = policy.state_dict()
+    for name in own:
+        value = actor.get(name)
+        if value is None or tuple(value.shape) != tuple(own[name].shape):
+            raise BadInput(f"the policy of run {run_id} does not fit this PPO policy: its {name} is "
+                           f"{'missing' if value is None else tuple(value.shape)}, PPO's {tuple(own[name].shape)} "
+                           f"(was its data of another action count than the env's, or its policy.hidden or "
+                           f"policy.layers not ppo.hidden and ppo.layers?)")
+    policy.load_state_dict({name: actor[name] for name in own})
 
 
 class PPOTransfer:

@@ -4,7 +4,8 @@ A categorical policy head and a value head, each an MLP (`ppo.hidden` units, `pp
 hidden layers, ReLU), read the same input: precomputed features (a frozen encoder, or the
 true state), or uint8 images through an encoder that the PPO loss trains (finetune,
 scratch). Rollouts of `ppo.buffer_size` steps are scored with GAE(lambda) and used for
-`ppo.epochs` epochs of minibatches of `ppo.batch_size`; the loss is the clipped surrogate
+`ppo.epochs` epochs of minibatches of `ppo.batch_size` (frames randomly shifted, `ppo.augment`, when
+the encoder trains); the loss is the clipped surrogate
 plus `ppo.value_coef` x value error minus `ppo.entropy_coef` x entropy, gradients clipped
 to `ppo.max_grad_norm` (hyperparameters declared in tarp_core.config.PPO).
 
@@ -23,6 +24,7 @@ from torch.distributions import Categorical
 
 from tarp_core.config import PPOArgs
 from tarp_core.nets.mlp import mlp
+from tarp_core.objectives.augment import RL_SHIFT_PAD, random_shift
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, dones: np.ndarray, last_value: float, gamma: float,
@@ -101,6 +103,8 @@ class PPO(nn.Module):
         self.max_grad_norm = args.max_grad_norm
         self.normalize_advantage = args.normalize_advantage
         self.encoder = encoder
+        # an encoder PPO trains sees each minibatch randomly shifted (RAD); acting sees the frames as they are
+        self.shift = RL_SHIFT_PAD if encoder is not None and args.augment == "shift" else 0
         self.policy = mlp(input_dim, hidden, num_actions, layers=layers)
         self.value = mlp(input_dim, hidden, 1, layers=layers)
         _init_linear(self.policy, 0.01)
@@ -144,7 +148,8 @@ class PPO(nn.Module):
             order = torch.randperm(n, generator=generator)
             for start in range(0, n, self.batch_size):
                 idx = order[start:start + self.batch_size]
-                dist, value = self.heads(rollout.x[idx])
+                x = rollout.x[idx]
+                dist, value = self.heads(random_shift(x, self.shift, generator) if self.shift else x)
                 log_prob = dist.log_prob(rollout.actions[idx])
                 log_ratio = log_prob - rollout.log_probs[idx]
                 ratio = log_ratio.exp()

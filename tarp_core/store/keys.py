@@ -55,7 +55,8 @@ LEGACY_VALUES = {
     "transfer": {"features": "raw",      # frozen features as the encoder gives them (before tarp_core.runs.transfer.features)
                  "sac.augment": "none",  # no random shift (before trained encoders had one)
                  "sac.encoder_tau": 0.05,  # the encoder target's rate, fixed in code before it was recorded
-                 "state": "raw"},  # the oracle's state as the env gives it (before Suite.state_scale)
+                 "state": "raw",
+                 "ppo.augment": "none"},  # PPO's encoder updates on the frames as seen (before issue 38)  # the oracle's state as the env gives it (before Suite.state_scale)
     # the objectives before they followed the paper (issue 33): one encoder for tarp-cql's policy and
     # critics, LayerNorm-ended bisim heads, the paper code's dual step on beta, teacher-forced prediction
     "pretrain": {"cql.critic_encoder": "shared", "bisim.head_norm": True, "pred.beta_update": "beta",

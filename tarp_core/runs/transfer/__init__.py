@@ -91,12 +91,13 @@ def learner_config(spec: TransferSpec) -> Dict:
     config = make(spec.suite, spec.size, hyperparameters)
     config.update(oracle_state_config(spec))
     config.update(identity(spec.encoder))  # an external encoder's checksum (a plug-in's version): in the key
-    if "sac.augment" in config and not trains_encoder(spec.encoder, spec.finetune):  # frozen features, the
-        # oracle's state: no frames
-        if hyperparameters.get("sac.augment", "none") != "none":
-            raise BadInput(f"sac.augment={hyperparameters['sac.augment']} shifts the frames of an encoder trained "
-                           f"by RL (scratch, --finetune, policy-transfer); {spec.encoder} trains none")
-        config["sac.augment"] = "none"
+    for augment in ("sac.augment", "ppo.augment"):
+        if augment in config and not trains_encoder(spec.encoder, spec.finetune):  # frozen features, the
+            # oracle's state: no frames
+            if hyperparameters.get(augment, "none") != "none":
+                raise BadInput(f"{augment}={hyperparameters[augment]} shifts the frames of an encoder trained "
+                               f"by RL (scratch, --finetune, policy-transfer); {spec.encoder} trains none")
+            config[augment] = "none"
     return {**config, **env, **features}
 
 
@@ -193,8 +194,6 @@ def check(spec: TransferSpec, store) -> Checked:
     if spec.demos and algo != "sqil":
         raise BadInput("--demos is for --algo sqil")
     config = learner_config(spec)
-    if algo == "ppo" and is_policy_transfer(spec.encoder):
-        raise BadInput(f"policy-transfer finetunes a SAC policy; suite {spec.suite} has discrete actions (PPO)")
     # A bad encoder is refused here (policy-transfer: its policy is pretrained later if the store has none).
     rep = resolve_representation(spec.encoder, spec.suite, spec.finetune, store, config=config)
     if config.get("features") == "standardised":  # the frames its statistics need are there and fit
@@ -259,7 +258,7 @@ def _run(spec, store, progress, checked: Checked) -> List[Outcome]:
 
 def ensure_policy(spec: TransferSpec, config: Dict, store, progress: ProgressFn = no_progress) -> int:
     """The policy-bc run a policy-transfer starts from: the one it names, or the store's newest that fits
-    this SAC actor, or one pretrained now (the suite's default datasets under the workspace)."""
+    the learner's actor, or one pretrained now (the suite's default datasets under the workspace)."""
     import torch
 
     from tarp_core.runs.transfer.policy_source import POLICY_METHOD, policy_overrides, policy_run

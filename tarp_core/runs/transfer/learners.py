@@ -70,6 +70,7 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     from tarp_core.envs.members import EnvSpec, MemberEnvs
     from tarp_core.data.offline import register_datasets
     from tarp_core.rl.offpolicy import SACTransfer
+    from tarp_core.runs.transfer import policy_source
     from tarp_core.runs.transfer.features import standardise
     from tarp_core.runs.transfer.representation import resolve_representation
 
@@ -83,9 +84,7 @@ def train_seeds(suite: str, task: str, source: str, config: Dict, seeds: Sequenc
     rep = representation or resolve_representation(source, suite, finetune, store, config=config)
     rep = standardise(rep, config, store, s, progress)  # a frozen encoder's features, as its protocol says
     if rep.kind == "trained" and rep.encoder is None:  # policy-transfer before its policy was pretrained
-        raise BadInput(f"no completed policy-bc run in the store fits this SAC actor; pretrain one with `tarp pretrain "
-                       f"--method policy-bc --env {suite} --set policy.hidden={config['sac.hidden']} --set "
-                       f"policy.layers={config['sac.layers']}`")
+        raise policy_source.no_policy(suite, config)
     if imitation is not None:
         if rep.actor is not None:
             raise BadInput("SQIL learns its own policy; policy-transfer (a pretrained SAC actor) is for --algo sac")
@@ -179,6 +178,7 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
     from tarp_core.envs.members import make_transfer_env
     from tarp_core.rl.onpolicy import KINDS, PPOTransfer
     from tarp_core.rl.representation import Representation
+    from tarp_core.runs.transfer import policy_source
     from tarp_core.runs.transfer.features import standardise
     from tarp_core.runs.transfer.representation import resolve_representation
 
@@ -186,9 +186,6 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
         raise TypeError("a transfer needs the experiment store")
     s = get_suite(suite)
     s.check_task(task)
-    if isinstance(source, str) and is_policy_transfer(source):
-        raise BadInput("policy-transfer finetunes a pretrained SAC actor (continuous actions); PPO transfer takes "
-                       "an encoder (frozen or --finetune), scratch or oracle")
     if resolve_device(device).type != "cpu" and str(device) != "auto":
         raise BadInput(f"PPO transfers (discrete actions) run on the CPU in this version; --device {device} "
                        "is for SAC and SQIL transfers")
@@ -196,8 +193,8 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
     rep = source if isinstance(source, Representation) else resolve_representation(str(source), suite, finetune,
                                                                                     store, config=config)
     rep = standardise(rep, config, store, s, progress)  # a frozen encoder's features, as its protocol says
-    if getattr(rep, "actor", None) is not None:
-        raise BadInput("PPO transfer cannot start from a pretrained SAC actor (policy-transfer)")
+    if rep.kind == "trained" and rep.encoder is None:  # policy-transfer before its policy was pretrained
+        raise policy_source.no_policy(suite, config)
     if rep.kind not in KINDS:
         raise BadInput(f"PPO transfer cannot use a {rep.kind!r} representation ({rep.label}); "
                        f"accepted: an encoder (frozen or --finetune), scratch or oracle")

@@ -1,14 +1,15 @@
 """Where a policy-transfer starts: the policy-bc pretrain run a `--encoder policy-transfer[:<run id>]` means.
 
-The policy-transfer baseline is a BC policy pretrained on all pretraining tasks, finetuned by SAC.
+The policy-transfer baseline is a BC policy pretrained on all pretraining tasks, finetuned by SAC (or, on
+suites with discrete actions, by PPO).
 
 `--encoder policy-transfer` uses the latest completed `policy-bc` pretrain run of the
-suite whose policy head fits the downstream SAC actor (`sac.hidden`, `sac.layers`);
-tarp_core.runs.transfer pretrains one on the suite's default datasets when the store
+suite whose policy head fits the downstream actor (`sac.hidden` and `sac.layers`, or `ppo.hidden` and
+`ppo.layers`); tarp_core.runs.transfer pretrains one on the suite's default datasets when the store
 holds none;
-`--encoder policy-transfer:<run id>` names the run. SAC then starts from the whole
-pretrained policy: the encoder (trained further by the critic, as with --finetune)
-and the actor's weights; only the critics start from scratch.
+`--encoder policy-transfer:<run id>` names the run. The learner then starts from the whole
+pretrained policy: the encoder (trained further by the learner's loss, as with --finetune)
+and the actor's weights; only SAC's critics, or PPO's value head, start from scratch.
 """
 
 from typing import Dict, Optional, Tuple
@@ -19,9 +20,16 @@ from tarp_core.errors import BadInput
 POLICY_METHOD = "policy-bc"
 
 
+def actor_shape(config: Dict) -> Tuple[str, int, int]:
+    """(learner prefix, hidden units, hidden layers) of the downstream actor a learner `config` builds."""
+    prefix = "ppo." if "ppo.hidden" in config else "sac."
+    return prefix, int(config[f"{prefix}hidden"]), int(config[f"{prefix}layers"])
+
+
 def _head_fits(policy_config: Dict, config: Dict) -> bool:
-    return (int(policy_config.get("policy.hidden", -1)) == int(config["sac.hidden"])
-            and int(policy_config.get("policy.layers", -1)) == int(config["sac.layers"]))
+    _, hidden, layers = actor_shape(config)
+    return (int(policy_config.get("policy.hidden", -1)) == hidden
+            and int(policy_config.get("policy.layers", -1)) == layers)
 
 
 def _explicit_run(source: str) -> Optional[int]:
@@ -35,7 +43,7 @@ def _explicit_run(source: str) -> Optional[int]:
 
 def policy_run(source: str, suite: str, config: Dict, store) -> Optional[int]:
     """The id of the policy-bc pretrain run that `source` means: the one it names, else the store's newest
-    completed one whose policy fits this SAC actor, else None (tarp_core.runs.transfer pretrains one)."""
+    completed one whose policy fits this learner's actor, else None (tarp_core.runs.transfer pretrains one)."""
     explicit = _explicit_run(source)
     if explicit is not None:
         run = store.get_run(explicit)
@@ -45,10 +53,11 @@ def policy_run(source: str, suite: str, config: Dict, store) -> Optional[int]:
         if run.status != "completed":
             raise BadInput(f"{POLICY_METHOD} run {explicit} is {run.status}, not completed")
         if not _head_fits(run.config, config):
+            prefix, hidden, layers = actor_shape(config)
             raise BadInput(f"the policy of run {explicit} has {run.config.get('policy.layers')} hidden layers of "
-                           f"{run.config.get('policy.hidden')} units, but this SAC actor has {config['sac.layers']} of "
-                           f"{config['sac.hidden']}; pretrain it with --set policy.hidden={config['sac.hidden']} "
-                           f"--set policy.layers={config['sac.layers']}")
+                           f"{run.config.get('policy.hidden')} units, but this {prefix.rstrip('.').upper()} actor has "
+                           f"{layers} of {hidden}; pretrain it with --set policy.hidden={hidden} "
+                           f"--set policy.layers={layers}")
         return explicit
     for run in reversed(store.list_runs(kind="pretrain", method=POLICY_METHOD, suite=suite, status="completed")):
         if _head_fits(run.config, config):
@@ -56,9 +65,18 @@ def policy_run(source: str, suite: str, config: Dict, store) -> Optional[int]:
     return None
 
 
+def no_policy(suite: str, config: Dict) -> BadInput:
+    """The error of a policy-transfer whose store holds no policy-bc run that fits the learner's actor."""
+    prefix, hidden, layers = actor_shape(config)
+    return BadInput(f"no completed {POLICY_METHOD} run in the store fits this {prefix.rstrip('.').upper()} actor; "
+                    f"pretrain one with `tarp pretrain --method {POLICY_METHOD} --env {suite} --set policy.hidden={hidden} "
+                    f"--set policy.layers={layers}`")
+
+
 def policy_overrides(config: Dict) -> Dict:
-    """The policy-bc hyperparameters that make its policy fit the SAC actor of `config`."""
-    return {"policy.hidden": int(config["sac.hidden"]), "policy.layers": int(config["sac.layers"])}
+    """The policy-bc hyperparameters that make its policy fit the actor of the learner `config`."""
+    _, hidden, layers = actor_shape(config)
+    return {"policy.hidden": hidden, "policy.layers": layers}
 
 
 def load_policy(run_id: int, store, expect: Dict, suite: str) -> Tuple[object, Dict, Dict]:

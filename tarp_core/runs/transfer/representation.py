@@ -25,7 +25,7 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
     """`scratch`, `oracle`, `policy-transfer[:<run id>]`, a pretrain run id, an encoder checkpoint path,
     or an external encoder (`file:PATH` or a TorchScript file, `plugin:NAME`).
 
-    policy-transfer needs the SAC `config` (its actor must fit the pretrained policy) and the
+    policy-transfer needs the learner `config` (its actor must fit the pretrained policy) and the
     store; while the store holds no policy that fits, its representation has no encoder yet (a check,
     not a result: tarp_core.runs.transfer pretrains the policy first).
 
@@ -46,7 +46,7 @@ def resolve_representation(source: str, suite: str, finetune: bool, store=None, 
     expect = {"image_size": options["image_size"], "channels": s.channels, "frame_stack": options["frame_stack"]}
     if is_policy_transfer(source):
         if store is None or config is None:
-            raise BadInput("policy-transfer needs the experiment store and the SAC config")
+            raise BadInput("policy-transfer needs the experiment store and the learner config")
         run_id = policy_source.policy_run(source, suite, config, store)
         if run_id is None:
             return Representation("trained", policy_source.NAME, env_options=options)
