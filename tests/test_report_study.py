@@ -395,3 +395,28 @@ def test_cli_bad_input_is_one_line_and_exit_2(store_url, tmp_path, args, message
     assert done.returncode == 2
     assert done.stderr.strip().startswith(message) and len(done.stderr.strip().splitlines()) == 1
     assert done.stdout == ""
+
+
+def test_one_evaluations_spread_is_the_mean_logged_sd_in_each_window(tmp_path):
+    """Runs that log eval/return_std (every transfer since issue 38) get an sd column per --at step: the mean
+    over the window's evaluations of every seed; runs that log none get none."""
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+    steps = [0, 90_000, 100_000, 110_000, 200_000]
+    for seed, sds in enumerate(([9.0, 1.0, 2.0, 3.0, 4.0], [9.0, 5.0, 6.0, 7.0, 8.0])):
+        with store.run(kind="transfer", method="scratch", suite="doom", task="balanced", seed=seed,
+                       config={"size": "small"}) as run:
+            for step, sd in zip(steps, sds):
+                run.log(step, {EVAL_KEY: 1.0 + seed, "eval/return_std": sd})
+    _transfer(store, "oracle", 0, steps, [2.0] * 5)  # a run from before eval/return_std
+    report = transfer_report(store, at_steps=[100_000, 200_000])
+    rows = _rows(report)
+    assert _at(rows["scratch"], 100_000).spread == pytest.approx((1 + 2 + 3 + 5 + 6 + 7) / 6)
+    assert _at(rows["scratch"], 200_000).spread == pytest.approx(6.0)
+    assert _at(rows["oracle"], 100_000).spread is None
+    titles, body = table_cells(report.rows)
+    cells = {row[2]: dict(zip(titles, row)) for row in body}
+    assert cells["scratch"]["one evaluation's sd @ 100,000"] == "4.0"
+    assert cells["oracle"]["one evaluation's sd @ 200,000"] == "-"
+    doc = {r["method"]: r for r in json.loads(format_json(report.rows))["rows"]}
+    assert doc["scratch"]["eval_sd_at_200000"] == pytest.approx(6.0) and doc["oracle"]["eval_sd_at_200000"] is None
+    store.close()

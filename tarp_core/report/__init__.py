@@ -26,7 +26,7 @@ from tarp_core.errors import BadInput
 from tarp_core.report.aggregate_table import (AggregateRow, aggregate_cells, build_aggregate_rows,
                                               format_aggregate_csv, format_aggregate_json,
                                               format_aggregate_markdown)
-from tarp_core.report.curves import (EVAL_KEY, CurveGroup, align, collect_transfer_curves,
+from tarp_core.report.curves import (EVAL_KEY, SPREAD_KEY, CurveGroup, align, collect_transfer_curves,
                                      describe_filters, parse_run_ids, run_label)
 from tarp_core.report.milestones import WINDOW_PERCENT, add_study_columns, parse_steps
 from tarp_core.report.normalise import average_over_tasks, reference_kind, references
@@ -107,7 +107,10 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
         groups = groups + average_over_tasks(groups)
     rows = build_rows(groups, **stats_kwargs)
     if at_steps or reference is not None:
-        add_study_columns(rows, groups, at_steps, reference, **stats_kwargs)
+        spreads = None  # one evaluation's spread, for returns as logged (a normalised curve has none)
+        if at_steps and metric == EVAL_KEY and not normalise:
+            spreads = store.metric_series([i for g in groups for i in g.run_ids], SPREAD_KEY)
+        add_study_columns(rows, groups, at_steps, reference, spreads=spreads, **stats_kwargs)
     statuses = status_counts(groups)
     if all(r.last_step is None for r in rows):
         hint = "" if include_incomplete else "; --include-incomplete includes unfinished runs"

@@ -24,6 +24,7 @@ from tarp_core.errors import BadInput
 from tarp_core.report.style import (label_key, variant_label, with_data_variant)
 
 EVAL_KEY = "eval/return"
+SPREAD_KEY = "eval/return_std"  # the standard deviation of one evaluation's episodes, logged beside it
 TRANSFER_KIND = "transfer"
 COMPLETED = "completed"
 
@@ -87,7 +88,7 @@ def shift_protocol(config: Optional[dict]) -> Optional[str]:
     config = config if isinstance(config, dict) else {}
     if config.get("representation") != "trained":
         return None
-    return str(config.get("sac.augment", "none"))
+    return str(config.get("ppo.augment" if config.get("learner") == "ppo" else "sac.augment", "none"))
 
 
 def features_protocol(config: Optional[dict]) -> Optional[str]:

@@ -13,6 +13,9 @@ compares with a reference method such as scratch (--reference).
   transfer table's "return @ last step" of the reference). The mean curve spans the steps all the row's
   seeds cover, so "not reached by N" names where that ends. Like the aggregate table's steps to X%,
   that step is read off the mean curve and has no interval.
+- One evaluation's spread at a step (`spreads`, the runs' `eval/return_std`: the standard deviation of
+  one evaluation's episodes): its mean over every evaluation of every seed in the step's window, so a
+  reader sees how far one evaluation's mean may lie from the policy's (about sd / sqrt(episodes)).
 """
 
 from dataclasses import dataclass
@@ -43,6 +46,7 @@ class AtStep:
     ratio: Optional[float] = None  # mean / the reference's mean (None: no reference, or its mean is <= 0)
     ratio_ci_lo: Optional[float] = None
     ratio_ci_hi: Optional[float] = None
+    spread: Optional[float] = None  # mean std of one evaluation's episodes in the window (None: not logged)
 
 
 def parse_steps(text: Optional[str], option: str = "--at") -> list:
@@ -88,13 +92,26 @@ def _num(x) -> Optional[float]:
     return None if x is None or not np.isfinite(x) else float(x)
 
 
+def window_spread(group: CurveGroup, step: float, spreads: dict) -> Optional[float]:
+    """The mean of `spreads` (run id -> (steps, eval/return_std)) over the group's evaluations in window(step)."""
+    first, last = window(step)
+    found = []
+    for curve in group.curves:
+        steps, values = spreads.get(curve.run_id, ((), ()))
+        steps, values = np.asarray(steps, np.float64), np.asarray(values, np.float64)
+        found.extend(values[(steps >= first) & (steps <= last) & np.isfinite(values)])
+    return float(np.mean(found)) if found else None
+
+
 def at_steps(group: CurveGroup, steps: Sequence[int], reference: Optional[CurveGroup] = None,
-             confidence: float = 0.95) -> list:
-    """One AtStep per step; ratios only when `reference` (another group on the same task) is given."""
+             confidence: float = 0.95, spreads: Optional[dict] = None) -> list:
+    """One AtStep per step; ratios only when `reference` (another group on the same task) is given, spreads
+    only with `spreads`."""
     out = []
     for step in steps:
         values = seed_values(group, step)
-        at = AtStep(int(step), seeds=int(values.size), seeds_total=len(group.curves))
+        at = AtStep(int(step), seeds=int(values.size), seeds_total=len(group.curves),
+                    spread=window_spread(group, step, spreads) if spreads else None)
         if values.size:
             at.mean, at.ci_lo, at.ci_hi = map(_num, mean_ci(values, confidence))
         if reference is not None and reference is not group and values.size:
@@ -115,16 +132,18 @@ def steps_to_reach(group: CurveGroup, target: Optional[float]) -> tuple:
 
 
 def add_study_columns(rows: Sequence, groups: Sequence[CurveGroup], steps: Sequence[int] = (),
-                      reference: Optional[str] = None, confidence: float = 0.95) -> None:
+                      reference: Optional[str] = None, confidence: float = 0.95,
+                      spreads: Optional[dict] = None) -> None:
     """Fill the --at and --reference fields of the report rows (tables.ReportRow), which correspond
     one to one to `groups`. The reference is looked up per (suite, task); a task without it leaves
-    the reference fields of its rows empty."""
+    the reference fields of its rows empty. `spreads` (run id -> (steps, eval/return_std)) adds each
+    step's spread of one evaluation."""
     if reference is not None:
         check_reference(groups, reference)
     refs = {(g.suite, g.task): g for g in groups if reference is not None and g.label == reference and g.curves}
     for row, group in zip(rows, groups):
         ref = refs.get((group.suite, group.task))
-        row.at = at_steps(group, steps, ref, confidence)
+        row.at = at_steps(group, steps, ref, confidence, spreads)
         if reference is None:
             continue
         row.reference_method = reference

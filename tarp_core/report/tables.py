@@ -149,10 +149,12 @@ def study_titles(rows: Sequence[ReportRow], metric: str = "eval/return") -> list
     what = "success rate" if metric.endswith("success") else "return"
     reference = next((r.reference_method for r in rows if r.reference_method), None)
     titles = []
-    for step in _at_steps(rows):
+    for i, step in enumerate(_at_steps(rows)):
         titles.append(f"{what} @ {step:,} (mean [95% CI], seeds reached)")
         if reference:
             titles.append(f"{what} @ {step:,} / {reference}'s [95% CI]")
+        if _has_spread(rows, i):
+            titles.append(f"one evaluation's sd @ {step:,}")
     if reference:
         titles.append(f"env steps to {reference}'s final {what}")
     return titles
@@ -174,12 +176,20 @@ def _fmt_reached(r: ReportRow) -> str:
     return f"not reached by {fmt_steps(r.last_step)}"  # the end of the span all its seeds cover
 
 
-def study_cells(r: ReportRow, reference: bool, digits: int = 1) -> list:
+def _has_spread(rows: Sequence[ReportRow], i: int) -> bool:
+    """Whether any row has one evaluation's spread at its i-th --at step (runs that log eval/return_std)."""
+    return any(len(r.at) > i and r.at[i].spread is not None for r in rows)
+
+
+def study_cells(r: ReportRow, reference: bool, digits: int = 1, spreads: Sequence[bool] = ()) -> list:
+    """The --at and --reference cells of a row; `spreads[i]`: the i-th step has a spread column."""
     cells = []
-    for a in r.at:
+    for i, a in enumerate(r.at):
         cells.append(f"{fmt_ci(a.mean, a.ci_lo, a.ci_hi, digits)} ({a.seeds}/{a.seeds_total})")
         if reference:
             cells.append(_fmt_ratio(a))
+        if i < len(spreads) and spreads[i]:
+            cells.append("-" if a.spread is None else f"{a.spread:.{digits}f}")
     return cells + ([_fmt_reached(r)] if reference else [])
 
 
@@ -190,12 +200,13 @@ def table_cells(rows: Sequence[ReportRow], metric: str = "eval/return") -> tuple
     reference = _has_reference(rows)
     titles = list(table_titles(metric)) + study_titles(rows, metric) + ([LEFT_OUT_TITLE] if extra else [])
     digits = digits_for([v for r in rows for v in (r.return_last_mean, r.auc_mean_return, *(a.mean for a in r.at))])
+    spreads = [_has_spread(rows, i) for i in range(len(_at_steps(rows)))]
     body = []
     for r in rows:
         cells = [r.suite or "-", r.task or "-", r.method or "-", str(r.seeds),
                  fmt_ci(r.return_last_mean, r.return_last_ci_lo, r.return_last_ci_hi, digits),
                  fmt_ci(r.auc_mean_return, r.auc_mean_return_ci_lo, r.auc_mean_return_ci_hi, digits),
-                 fmt_steps(r.last_step)] + study_cells(r, reference, digits)
+                 fmt_steps(r.last_step)] + study_cells(r, reference, digits, spreads)
         if extra:
             cells.append(_fmt_left_out(r.left_out))
         body.append(cells)
@@ -232,10 +243,12 @@ def _at_steps(rows: Sequence[ReportRow]) -> list:
 def study_fields(rows: Sequence[ReportRow]) -> list:
     """The --at and --reference field names these rows carry, in order (return_at_100000_mean, ...)."""
     names = []
-    for step in _at_steps(rows):
+    for i, step in enumerate(_at_steps(rows)):
         names += [f"return_at_{step}_{k}" for k in ("mean", "ci_lo", "ci_hi", "seeds", "seeds_total")]
         if _has_reference(rows):
             names += [f"ratio_at_{step}", f"ratio_at_{step}_ci_lo", f"ratio_at_{step}_ci_hi"]
+        if _has_spread(rows, i):
+            names.append(f"eval_sd_at_{step}")
     return names + (list(REFERENCE_FIELDS) if _has_reference(rows) else [])
 
 
@@ -245,7 +258,8 @@ def _study_record(row: ReportRow) -> dict:
         out.update({f"return_at_{a.step}_mean": a.mean, f"return_at_{a.step}_ci_lo": a.ci_lo,
                     f"return_at_{a.step}_ci_hi": a.ci_hi, f"return_at_{a.step}_seeds": a.seeds,
                     f"return_at_{a.step}_seeds_total": a.seeds_total, f"ratio_at_{a.step}": a.ratio,
-                    f"ratio_at_{a.step}_ci_lo": a.ratio_ci_lo, f"ratio_at_{a.step}_ci_hi": a.ratio_ci_hi})
+                    f"ratio_at_{a.step}_ci_lo": a.ratio_ci_lo, f"ratio_at_{a.step}_ci_hi": a.ratio_ci_hi,
+                    f"eval_sd_at_{a.step}": a.spread})
     out.update({k: getattr(row, k) for k in REFERENCE_FIELDS})
     return out
 
