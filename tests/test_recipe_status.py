@@ -86,6 +86,9 @@ def test_transfers_that_replay_frames_batch_only_the_seeds_memory_holds(monkeypa
     assert sizes(_units(jobs, 1), "tarp-bc") == [5, 5]  # features: every seed in one batch (each protocol)
     small = [j for j in plan(load_recipe("walker-study-v2"), "tiny") if j.stage == "transfer"]
     assert sizes(_units(small, 1), "scratch") == [1]  # one seed at tiny scale
+    doom = [j for j in plan(load_recipe("doom-study"), "medium") if j.stage == "transfer"]
+    assert sizes(_units(doom, 2), "tarp-bc") == [1] * 5  # PPO trains seeds one after another: a job each
+    assert sizes(_units(doom, 1), "scratch") == [1] * 5
 
 
 def test_an_unfinished_run_is_shown_with_the_step_it_reached(tmp_path):

@@ -42,7 +42,7 @@ def test_transfer_recipes_cover_every_method_and_baseline():
     assert sources == methods | {"scratch", "oracle", "policy-transfer"}
     assert Counter(j.params["seed"] for j in jobs if j.stage == "transfer") == {0: 12, 1: 12, 2: 12}
     doom = {j.params["source"] for j in plan(load_recipe("transfer-doom"), "small") if j.stage == "transfer"}
-    assert doom == methods | {"scratch", "oracle"}  # policy-transfer needs a SAC policy
+    assert doom == methods | {"scratch", "oracle", "policy-transfer"}  # PPO starts from a categorical BC policy
     metaworld = plan(load_recipe("transfer-metaworld"), "paper")
     assert len({j.params["task"] for j in metaworld if j.stage == "transfer"}) == 6
     small = [j for j in plan(load_recipe("transfer-metaworld"), "small") if j.stage == "transfer"]

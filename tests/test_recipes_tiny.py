@@ -17,6 +17,7 @@ ORDER = ["transfer-dmc", "distractors-dmc", "finetune-dmc", "probing-dmc", "walk
          "imitation-dmc", "data-quality-dmc",
          "multi-source-dmc",
          "transfer-driving", "finetune-driving", "multi-source-driving", "transfer-doom", "finetune-doom",
+         "doom-study",
          "transfer-metaworld", "finetune-metaworld", "num-tasks-metaworld"]
 
 

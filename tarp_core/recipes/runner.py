@@ -202,7 +202,8 @@ def _units(jobs: List[Job], workers: int = 1) -> List[List[Job]]:
     """What runs as one call: the transfer jobs that differ only in their seed train as one batch
     (one SAC member per seed), split into `workers` batches so that every worker has one (on a CPU the
     update is compute-bound: two single-seed processes beat one batch of all seeds, docs/results.md);
-    every other job alone."""
+    every other job alone, and so each seed of a PPO transfer (discrete actions: PPO trains one seed after
+    another, so a batch would only delay the later seeds' starts and lose more to a kill)."""
     groups: Dict[str, List[Job]] = {}
     for job in jobs:
         if job.stage != "transfer":
@@ -215,8 +216,17 @@ def _units(jobs: List[Job], workers: int = 1) -> List[List[Job]]:
     for group in groups.values():
         size = -(-len(group) // max(1, min(workers, len(group))))  # ceil: `workers` batches at most
         size = min(size, _seeds_that_fit(group[0], workers))
+        if group[0].stage == "transfer" and _one_seed_at_a_time(group[0]):
+            size = 1
         units += [group[i:i + size] for i in range(0, len(group), size)]
     return units
+
+
+def _one_seed_at_a_time(job: Job) -> bool:
+    """Whether the transfer's learner trains its seeds one after another (PPO, on suites with discrete actions)."""
+    from tarp_core.envs import get_suite
+
+    return get_suite(job.params["suite"]).discrete
 
 
 def _seeds_that_fit(job: Job, workers: int) -> int:
