@@ -148,8 +148,7 @@ class PPO(nn.Module):
             order = torch.randperm(n, generator=generator)
             for start in range(0, n, self.batch_size):
                 idx = order[start:start + self.batch_size]
-                x = rollout.x[idx]
-                dist, value = self.heads(random_shift(x, self.shift, generator) if self.shift else x)
+                dist, value = self.heads(random_shift(rollout.x[idx], self.shift, generator))  # pad 0: as stored
                 log_prob = dist.log_prob(rollout.actions[idx])
                 log_ratio = log_prob - rollout.log_probs[idx]
                 ratio = log_ratio.exp()
