@@ -145,8 +145,10 @@ def test_batches_are_half_demos_with_reward_one(demo_store):
         demos.prepare("dmc", "run", dict(DMC_ENV, image_size=32), channels=3)
     demos.prepare("dmc", "run", DMC_ENV, channels=3)
 
+    from tarp_core.rl.representation import Representation
+
     class Agent:  # the oracle agent's view: states, actions already in [-1, 1]
-        rep = type("Rep", (), {"kind": "oracle"})()
+        rep = Representation("oracle", "oracle")
         state_dim = demos.data.states.shape[1]
         low, high = -np.ones(6, np.float32), np.ones(6, np.float32)
 
