@@ -14,6 +14,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a check
 
 import numpy as np  # noqa: E402
 
+from tarp_core.report.curves import run_label  # noqa: E402
 from tarp_core.store import Store  # noqa: E402
 
 DIAGNOSTICS = ("ppo/approx_kl", "ppo/clip_fraction", "ppo/entropy")
@@ -43,7 +44,7 @@ def main() -> None:
     runs = store.list_runs(kind="transfer")
     if not runs:
         sys.exit(f"no transfer runs in {args.db}")
-    names = [f"{r.method} (run {r.id})" for r in runs]
+    names = [f"{run_label(r.method, r.config, mark_raw=True)} seed {r.seed} (run {r.id})" for r in runs]
     ids = [r.id for r in runs]
     keys = ("eval/return", "eval/return_std", "train/return") + DIAGNOSTICS
     series = {key: store.metric_series(ids, key) for key in keys}  # each key read once, sliced per block
