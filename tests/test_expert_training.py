@@ -8,7 +8,7 @@ import torch
 from tarp_core.config import expert_config
 from tarp_core.errors import BadInput
 from tarp_core.policies.expert import StateActorPolicy, load_expert_file
-from tarp_core.rl.offpolicy import RESUME_FILE
+from tarp_core.rl.resume_state import RESUME_FILE
 from tarp_core.runs import expert
 from tarp_core.store import Store
 

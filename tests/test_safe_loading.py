@@ -19,7 +19,7 @@ class _RunsCode:
 def _loaders():
     from tarp_core.encoders import load_checkpoint
     from tarp_core.policies.expert import load_expert_file
-    from tarp_core.rl.offpolicy import load_resume_state
+    from tarp_core.rl.resume_state import load_resume_state
 
     return {"encoder": load_checkpoint, "expert": load_expert_file, "resume state": load_resume_state}  # of transfers and experts alike
 

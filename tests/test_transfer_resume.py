@@ -15,7 +15,7 @@ import torch
 
 from helpers import REPO, one_thread  # noqa: F401 - fixture
 from tarp_core.errors import BadInput
-from tarp_core.rl.offpolicy import RESUME_FILE
+from tarp_core.rl.resume_state import RESUME_FILE
 from tarp_core.runs.transfer import TransferSpec, resume, run
 from tarp_core.runs.transfer.learners import checkpoint_folder
 from tarp_core.store import Store

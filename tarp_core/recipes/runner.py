@@ -203,7 +203,7 @@ def _units(jobs: List[Job], workers: int = 1) -> List[List[Job]]:
     (one SAC member per seed), split into `workers` batches so that every worker has one (on a CPU the
     update is compute-bound: two single-seed processes beat one batch of all seeds, docs/results.md);
     every other job alone, and so each seed of a PPO transfer (discrete actions: PPO trains one seed after
-    another, so a batch would only delay the later seeds' starts and lose more to a kill)."""
+    another, so a batch would only delay the later seeds' starts)."""
     groups: Dict[str, List[Job]] = {}
     for job in jobs:
         if job.stage != "transfer":

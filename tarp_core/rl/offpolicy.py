@@ -28,7 +28,6 @@ from (seed, episode index), so an env's state is a function of what the checkpoi
 """
 
 import copy
-import hashlib
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,7 +39,7 @@ import torch
 from tarp_core.data.datasets import episode_seed
 from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, run_identity
 from tarp_core.config import SACArgs, SACTransferArgs, TransferArgs
-from tarp_core.encoders import atomic_save, load_weights
+from tarp_core.encoders import atomic_save
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.env_roles import EVAL
@@ -49,19 +48,14 @@ from tarp_core.rl.evaluate import evaluation_metrics
 from tarp_core.rl.member_envs import lockstep_episodes
 from tarp_core.rl.replay import FeatureReplay, FrameReplay, cat_members
 from tarp_core.rl.representation import Representation
+from tarp_core.rl.resume_state import AGENT_FILE, FORMAT, RESUME_FILE, load_resume_state, obs_digest
 from tarp_core.rl.sac import SAC
 
-RESUME_FILE, AGENT_FILE = "resume.pt", "agent.pt"
-FORMAT = 1
 
 
 def encoder_seed(seed: int) -> int:
     """The seed a scratch encoder (and a member's SAC networks) are drawn from."""
     return int(np.random.SeedSequence([int(seed), 1]).generate_state(1)[0])
-
-
-def _obs_digest(obs) -> str:
-    return hashlib.sha256(np.ascontiguousarray(obs).tobytes()).hexdigest()[:16]
 
 
 class _Agent:
@@ -222,18 +216,6 @@ def _identity(member: _Member) -> Dict:
     return run_identity(member.run, member.run.config)  # runtime keys do not enter it
 
 
-def load_resume_state(path: Path) -> Dict:
-    """A transfer's resume checkpoint, or BadInput in one line when it is unreadable or truncated."""
-    try:
-        state = load_weights(path)
-    except Exception as exc:  # noqa: BLE001 - torch raises several kinds for a damaged file
-        raise BadInput(f"{path} is not a readable transfer checkpoint ({type(exc).__name__}: "
-                       f"{str(exc).splitlines()[0] if str(exc) else 'truncated?'})") from None
-    if not isinstance(state, dict) or state.get("format") != FORMAT or "sac" not in state:
-        raise BadInput(f"{path} is not a transfer checkpoint of this tarp (format {FORMAT})")
-    return state
-
-
 def _restore(members, sac, envs, agent, rep, config) -> _Progress:
     """Start every member at step 0, or load each resumed member's checkpoint and rebuild its env."""
     saved = {}
@@ -274,7 +256,7 @@ def _restore(members, sac, envs, agent, rep, config) -> _Progress:
             current[m] = (obs, info)
     for m, member in enumerate(members):
         obs, info = current[m]
-        if _obs_digest(obs) != saved[m]["obs_digest"]:
+        if obs_digest(obs) != saved[m]["obs_digest"]:
             raise BadInput(f"run {member.run.id}: the env did not come back to its checkpointed state (it is not "
                            "deterministic given its seed and actions); it cannot be resumed")
         member.obs, member.x = obs, agent.observe(obs, info)
@@ -408,7 +390,7 @@ def _save_resume(member: _Member, sac: SAC, m: int, clock: _Progress) -> None:
                  "agent_steps": clock.agent_steps, "sac": sac.member_state(m), "replay": member.replay.state_dict(),
                  "rng": member.rng.bit_generator.state, "episode": member.episode,
                  "episode_return": member.episode_return, "episode_actions": list(member.episode_actions),
-                 "obs_digest": _obs_digest(member.obs), "last_eval": member.last_eval},
+                 "obs_digest": obs_digest(member.obs), "last_eval": member.last_eval},
                 member.folder / RESUME_FILE)
 
 

@@ -10,10 +10,14 @@ info["state"], over the suite's state scale; the paper has no Doom oracle, it is
 nothing). Step counts are environment steps (agent steps
 x action repeat); the learning curve goes to the run as metric "eval/return" at env steps 0,
 eval_every, 2 eval_every, ..., steps, and the agent is saved as agent.pt in the run's folder.
+A run is resumable as SAC's are (tarp_core.rl.offpolicy): at every `checkpoint_every` env steps (default:
+each evaluation) the loop's whole state goes to resume.pt in that folder (tarp_core.rl.resume_state); a
+resumed run drops its rows after it, replays the unfinished episode's actions from its seeded reset and
+continues, its rows equal to an uninterrupted run's (tests/test_ppo_resume.py).
 The run layer (tarp_core.runs.transfer.learners) builds the envs and opens and ends the run:
 
     learner = PPOTransfer(rep, env, eval_env, config, seed)    # before the run opens
-    agent_file = learner.train(run, folder, task=task, progress=progress)
+    agent_file = learner.train(run, folder, task=task, progress=progress, resumed=False)
 """
 
 import time
@@ -23,12 +27,15 @@ from typing import Dict
 import numpy as np
 import torch
 
+from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, run_identity
 from tarp_core.config import PPOArgs, TransferArgs
+from tarp_core.encoders import atomic_save
 from tarp_core.errors import BadInput
 from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.evaluate import evaluate_policy
-from tarp_core.rl.ppo import PPO, Rollout, train
+from tarp_core.rl.ppo import PPO, Loop, Rollout
 from tarp_core.rl.representation import Representation
+from tarp_core.rl.resume_state import AGENT_FILE, FORMAT, RESUME_FILE, load_resume_state
 
 KINDS = ("oracle", "frozen", "trained")
 
@@ -95,15 +102,19 @@ class PPOTransfer:
         state_dim = self.first_info["state"].shape[0]
         self.agent = _Agent(rep, env, state_dim, config)
 
-    def train(self, run, folder: Path, *, task: str, progress: ProgressFn = no_progress) -> Path:
+    def train(self, run, folder: Path, *, task: str, progress: ProgressFn = no_progress, resumed: bool = False) -> Path:
         """Train, logging to the opened `run` (tarp_core.store.ActiveRun); returns the agent file written
-        in `folder`. The run is the caller's to end."""
+        in `folder`, where the resume state is kept meanwhile. A `resumed` run (reopened) continues from
+        that state when there is one (its rows after it dropped), else starts again at step 0 (its rows
+        dropped). The run is the caller's to end."""
         config, agent, seed, rep = self.config, self.agent, self.seed, self.rep
         repeat = rep.env_options["action_repeat"]
-        loop = TransferArgs.of(config)
-        total, eval_every, episodes = loop.steps, loop.eval_every, loop.eval_episodes
-        last_eval = None
-        started = time.time()
+        loop_args = TransferArgs.of(config)
+        total, eval_every, episodes = loop_args.steps, loop_args.eval_every, loop_args.eval_episodes
+        folder, identity = Path(folder), run_identity(run, run.config)
+        loop = Loop(self.env, agent.ppo, agent.observe, agent.rollout, seed=seed, action_repeat=repeat)
+        last_eval = self._restore(loop, run, folder, identity, resumed)
+        first_step, started = loop.env_steps, time.time()
 
         def evaluate(env_steps):
             nonlocal last_eval
@@ -117,14 +128,39 @@ class PPOTransfer:
             if env_steps % eval_every < repeat:
                 evaluate(env_steps)
             progress(f"transfer {rep.label} {task} seed {seed}", env_steps, total, ret=last_eval,
-                     sps=env_steps / max(time.time() - started, 1e-9))
+                     sps=(env_steps - first_step) / max(time.time() - started, 1e-9))
 
-        evaluate(0)
-        env_steps = train(self.env, agent.ppo, agent.observe, total, agent.rollout, seed=seed, action_repeat=repeat,
-                          on_step=on_step, log=run.log)
+        def save(state):
+            run.flush()  # the rows up to the checkpoint are in the store before it is
+            atomic_save({"format": FORMAT, IDENTITY_KEY: identity, "env_steps": state["env_steps"], "ppo": state,
+                         "last_eval": last_eval}, folder / RESUME_FILE)
+
+        if loop.env_steps == 0:
+            evaluate(0)
+        env_steps = loop.run(total, on_step, run.log, checkpoint=save,
+                             checkpoint_every=loop_args.checkpoint_every or eval_every)
         if total % eval_every >= repeat:
             evaluate(env_steps)
-        out = Path(folder)
-        out.mkdir(parents=True, exist_ok=True)
-        torch.save({"ppo": agent.ppo.state_dict(), "config": config}, out / "agent.pt")
-        return out / "agent.pt"
+        return atomic_save({"ppo": agent.ppo.state_dict(), "config": config, IDENTITY_KEY: identity},
+                           folder / AGENT_FILE)
+
+    @staticmethod
+    def _restore(loop: Loop, run, folder: Path, identity: Dict, resumed: bool):
+        """Load a resumed run's checkpoint into `loop` (its rows after it dropped); returns the last
+        evaluated return it recorded (None when it starts at step 0)."""
+        path = folder / RESUME_FILE
+        if not resumed:
+            if folder.exists() and any(folder.iterdir()):
+                raise BadInput(f"{folder} holds another run's files; move it aside or use another folder")
+            return None
+        if not path.exists():
+            run.truncate_metrics(-1)  # killed before its first checkpoint: it starts again
+            return None
+        state = load_resume_state(path)
+        check_identity(state.get(IDENTITY_KEY), identity, path)
+        run.truncate_metrics(int(state["env_steps"]))
+        try:
+            loop.restore(state["ppo"])
+        except BadInput as exc:
+            raise BadInput(f"run {run.id}: {exc}") from None
+        return state.get("last_eval")

@@ -9,13 +9,14 @@ the encoder trains); the loss is the clipped surrogate
 plus `ppo.value_coef` x value error minus `ppo.entropy_coef` x entropy, gradients clipped
 to `ppo.max_grad_norm` (hyperparameters declared in tarp_core.config.PPO).
 
-`train(env, ppo, observe, steps, ...)` is the one environment loop: tarp_core.rl.onpolicy
-calls it with the representation's `observe`, the tests call it on a gymnasium task.
+`Loop` is the one environment loop, resumable (its state_dict, restore): tarp_core.rl.onpolicy runs it
+with the representation's `observe` and checkpoints it; `train(env, ppo, observe, steps, ...)` runs one
+from the start, as the tests do on a gymnasium task.
 Episodes cut by a time limit are bootstrapped: the value of the observation at the cut is
 added, discounted, to the last reward, so truncation is not mistaken for an ending.
 """
 
-from typing import Callable, Dict, Optional
+from typing import Callable, Dict, List, Optional
 
 import numpy as np
 import torch
@@ -23,8 +24,11 @@ from torch import nn
 from torch.distributions import Categorical
 
 from tarp_core.config import PPOArgs
+from tarp_core.data.datasets import episode_seed
+from tarp_core.errors import BadInput
 from tarp_core.nets.mlp import mlp
 from tarp_core.objectives.augment import RL_SHIFT_PAD, random_shift
+from tarp_core.rl.resume_state import obs_digest
 
 
 def gae(rewards: np.ndarray, values: np.ndarray, dones: np.ndarray, last_value: float, gamma: float,
@@ -77,6 +81,19 @@ class Rollout:
 
     def clear(self) -> None:
         self.n = 0
+
+    def state_dict(self) -> Dict:
+        """The steps added since the last clear (copies: a slice would save the whole buffer)."""
+        n = self.n
+        return {"n": n, "x": self.x[:n].clone(), "actions": self.actions[:n].clone(),
+                "log_probs": self.log_probs[:n].clone(), "values": torch.from_numpy(self.values[:n].copy()),
+                "rewards": torch.from_numpy(self.rewards[:n].copy()), "dones": torch.from_numpy(self.dones[:n].copy())}
+
+    def load_state_dict(self, state: Dict) -> None:
+        n = int(state["n"])
+        self.x[:n], self.actions[:n], self.log_probs[:n] = state["x"], state["actions"], state["log_probs"]
+        self.values[:n], self.rewards[:n], self.dones[:n] = (state[k].numpy() for k in ("values", "rewards", "dones"))
+        self.n = n
 
 
 def _init_linear(module: nn.Sequential, out_gain: float) -> None:
@@ -172,37 +189,95 @@ class PPO(nn.Module):
         return {k: v / max(batches, 1) for k, v in totals.items()}
 
 
+class Loop:
+    """PPO's one environment loop: `ppo` acting on `env` through `observe(obs, info)` (the policy's input),
+    rollouts of `rollout`'s size, `action_repeat` env steps per agent step. Episode i resets the env from
+    episode_seed(seed, i), so what the env does is a function of the seed and the actions taken.
+
+    `state_dict()`, between two steps, is all it needs to continue (the PPO module, its optimiser, the
+    unfinished rollout, the generator, the counters and the actions of the unfinished episode); a new Loop
+    over a fresh env `restore(state)`s it, bringing the env back by replaying those actions after the
+    episode's seeded reset, and then runs as the uninterrupted loop would have.
+    """
+
+    def __init__(self, env, ppo: PPO, observe: Callable, rollout: Rollout, seed: int = 0, action_repeat: int = 1):
+        self.env, self.ppo, self.observe, self.rollout = env, ppo, observe, rollout
+        self.seed, self.action_repeat = int(seed), int(action_repeat)
+        self.generator = torch.Generator().manual_seed(self.seed)
+        self.env_steps, self.episode, self.episode_return = 0, 0, 0.0
+        self.episode_actions: List[int] = []
+        self.obs = self.x = None  # set by the first episode's reset (run) or by restore
+
+    def _start_episode(self) -> None:
+        obs, info = self.env.reset(seed=episode_seed(self.seed, self.episode))
+        self.obs, self.x = obs, self.observe(obs, info)
+        self.episode_return, self.episode_actions = 0.0, []
+
+    def run(self, steps: int, on_step: Callable = lambda env_steps: None,
+            log: Callable = lambda step, metrics: None, checkpoint: Optional[Callable] = None,
+            checkpoint_every: int = 0) -> int:
+        """Run to `steps` environment steps; returns them. `on_step(env_steps)` is called after every step
+        (evaluation, progress), then, every `checkpoint_every` env steps before the last,
+        `checkpoint(self.state_dict())`; `log(env_steps, metrics)` gets episode returns ("train/return")
+        and each update's losses. The rollout is reused, so its memory is allocated once."""
+        ppo, rollout, repeat = self.ppo, self.rollout, self.action_repeat
+        if self.x is None:
+            rollout.clear()
+            self._start_episode()
+        while self.env_steps < steps:
+            action, log_prob, value = ppo.act(self.x, generator=self.generator)
+            obs, reward, terminated, truncated, info = self.env.step(action)
+            self.env_steps += repeat
+            self.episode_return += reward
+            self.episode_actions.append(action)
+            next_x = self.observe(obs, info)
+            if truncated and not terminated:  # a time limit, not an ending: bootstrap from the cut
+                reward += ppo.gamma * ppo.value_of(next_x)
+            rollout.add(self.x, action, log_prob, value, reward, terminated or truncated)
+            self.obs, self.x = obs, next_x
+            if terminated or truncated:
+                log(self.env_steps, {"train/return": self.episode_return})
+                self.episode += 1
+                self._start_episode()
+            if rollout.full:
+                rollout.finish(ppo.value_of(self.x), ppo.gamma, ppo.lam)
+                log(self.env_steps, ppo.update(rollout, self.generator))
+                rollout.clear()
+            on_step(self.env_steps)
+            if checkpoint is not None and checkpoint_every and self.env_steps % checkpoint_every < repeat \
+                    and self.env_steps < steps:
+                checkpoint(self.state_dict())
+        return self.env_steps
+
+    def state_dict(self) -> Dict:
+        """Everything the loop needs to continue from here (tensors, numbers and lists only)."""
+        return {"env_steps": self.env_steps, "episode": self.episode, "episode_return": float(self.episode_return),
+                "episode_actions": [int(a) for a in self.episode_actions], "obs_digest": obs_digest(self.obs),
+                "generator": self.generator.get_state(), "module": self.ppo.state_dict(),
+                "optimizer": self.ppo.optimizer.state_dict(), "updates": self.ppo.updates,
+                "rollout": self.rollout.state_dict()}
+
+    def restore(self, state: Dict) -> None:
+        """Continue from `state` (a state_dict() of the same run): load it, then bring the env back."""
+        self.ppo.load_state_dict(state["module"])
+        self.ppo.optimizer.load_state_dict(state["optimizer"])
+        self.ppo.updates = int(state["updates"])
+        self.rollout.load_state_dict(state["rollout"])
+        self.generator.set_state(state["generator"])
+        self.env_steps, self.episode = int(state["env_steps"]), int(state["episode"])
+        actions = [int(a) for a in state["episode_actions"]]
+        self._start_episode()
+        for action in actions:  # the unfinished episode, replayed from its seeded reset
+            obs, _, _, _, info = self.env.step(action)
+            self.obs, self.x = obs, self.observe(obs, info)
+        self.episode_return, self.episode_actions = float(state["episode_return"]), actions
+        if obs_digest(self.obs) != state["obs_digest"]:
+            raise BadInput("the env did not come back to its checkpointed state (it is not deterministic "
+                           "given its seed and actions); this run cannot be resumed")
+
+
 def train(env, ppo: PPO, observe: Callable, steps: int, rollout: Rollout, seed: int = 0, action_repeat: int = 1,
           on_step: Callable = lambda env_steps: None, log: Callable = lambda step, metrics: None) -> int:
-    """Run PPO on `env` for `steps` environment steps (agent steps x `action_repeat`); returns them.
-
-    `observe(obs, info)` gives the policy's input; `on_step(env_steps)` is called after every
-    step (evaluation, progress); `log(env_steps, metrics)` gets episode returns ("train/return")
-    and each update's losses. The rollout is reused, so its memory is allocated once.
-    """
-    generator = torch.Generator().manual_seed(seed)
-    obs, info = env.reset(seed=seed)
-    x = observe(obs, info)
-    env_steps, episode_return = 0, 0.0
-    rollout.clear()
-    while env_steps < steps:
-        action, log_prob, value = ppo.act(x, generator=generator)
-        obs, reward, terminated, truncated, info = env.step(action)
-        env_steps += action_repeat
-        episode_return += reward
-        next_x = observe(obs, info)
-        if truncated and not terminated:  # a time limit, not an ending: bootstrap from the cut
-            reward += ppo.gamma * ppo.value_of(next_x)
-        rollout.add(x, action, log_prob, value, reward, terminated or truncated)
-        if terminated or truncated:
-            log(env_steps, {"train/return": episode_return})
-            episode_return = 0.0
-            obs, info = env.reset()
-            next_x = observe(obs, info)
-        x = next_x
-        if rollout.full:
-            rollout.finish(ppo.value_of(x), ppo.gamma, ppo.lam)
-            log(env_steps, ppo.update(rollout, generator))
-            rollout.clear()
-        on_step(env_steps)
-    return env_steps
+    """Run PPO on `env` for `steps` environment steps from the start, without checkpoints (see Loop);
+    returns them."""
+    return Loop(env, ppo, observe, rollout, seed, action_repeat).run(steps, on_step, log)

@@ -73,7 +73,7 @@ def run(spec: ExpertSpec, store, progress: ProgressFn = no_progress) -> Outcome:
     from tarp_core.envs import get_suite
     from tarp_core.envs.members import EnvSpec, MemberEnvs
     from tarp_core.rl.expert_training import member_seeds, train_experts
-    from tarp_core.rl.offpolicy import RESUME_FILE
+    from tarp_core.rl.resume_state import RESUME_FILE
 
     device = resolve_device(spec.device)  # a missing GPU is refused before anything starts
     suite = get_suite(spec.suite)
@@ -212,7 +212,7 @@ def saved_identity(state) -> Optional[Dict]:
     """None when the state folder holds no task's resume checkpoint, else the identity its first one
     carries ({} for none); an unreadable checkpoint is BadInput."""
     from tarp_core.checkpoint_identity import IDENTITY_KEY
-    from tarp_core.rl.offpolicy import RESUME_FILE, load_resume_state
+    from tarp_core.rl.resume_state import RESUME_FILE, load_resume_state
 
     found = sorted(Path(state).glob(f"*/{RESUME_FILE}")) if Path(state).is_dir() else []
     if not found:

@@ -6,9 +6,9 @@ The learner is chosen here and nowhere else (`learner`): PPO on suites with disc
 SAC, or SQIL (SAC on expert demonstrations) with algo "sqil". The seeds train together as members
 of one batched SAC, at most `seed_batch` per process. Checkpoints go to <workspace>/checkpoints/.
 With `reuse`, a seed whose completed run (this spec's key at that seed) still has its agent file is
-reused, and an unfinished SAC/SQIL run of it (interrupted, failed, abandoned) continues from its
-checkpoint in the same run. A batch shares one clock, so resumed seeds continue in batches of those
-checkpointed at the same step, and the fresh seeds then train as one batch of their own.
+reused, and an unfinished run of it (interrupted, failed, abandoned) continues from its checkpoint in
+the same run. A SAC batch shares one clock, so resumed seeds continue in batches of those checkpointed at
+the same step, and the fresh seeds then train as one batch of their own; PPO seeds continue one by one.
 
 This module and tarp_core.runs.transfer.learners are the only ones of a transfer that read the env
 registry and open store runs: here the spec is checked, its learner and config resolved and its seeds
@@ -230,7 +230,7 @@ def _run(spec, store, progress, checked: Checked) -> List[Outcome]:
             found = finished_run(store, this)
             if found is not None:
                 outcomes[seed] = Outcome(found, "reused")
-            elif algo != "ppo" and (unfinished := store.find_by_key(this, RESUMABLE_STATUSES)) is not None:
+            elif (unfinished := store.find_by_key(this, RESUMABLE_STATUSES)) is not None:
                 resume[seed] = unfinished.id
     fresh = [seed for seed in spec.seeds if seed not in outcomes and seed not in resume]
     checkpoints = spec.path("checkpoints")
@@ -273,7 +273,7 @@ def ensure_policy(spec: TransferSpec, config: Dict, store, progress: ProgressFn 
 
 
 def _train(spec, task, algo, config, demos, seeds, store, progress, checkpoints, rep) -> List[int]:
-    if algo == "ppo":  # one seed at a time, no resumption; each resolves its own representation: a scratch
+    if algo == "ppo":  # one seed at a time; each resolves its own representation: a scratch
         # encoder is drawn after its seed is set, and a finetuned one is trained in place
         return [train_ppo(spec.suite, task, spec.encoder, config, seed=seed, finetune=spec.finetune,
                           distractors=spec.distractors, store=store, progress=progress,
@@ -290,7 +290,7 @@ def _train(spec, task, algo, config, demos, seeds, store, progress, checkpoints,
 
 def resume(run_ids: List[int], store, workspace: str, progress: ProgressFn = no_progress,
            device: str = "cpu") -> List[int]:
-    """Continue killed or interrupted SAC/SQIL transfer runs from their checkpoints under
+    """Continue killed or interrupted transfer runs (SAC, SQIL, PPO) from their checkpoints under
     <workspace>/checkpoints/, in the same runs."""
     from tarp_core.runs.spec import workspace_path
 

@@ -2,9 +2,9 @@
 resolves it from a TransferSpec; benchmarks call these directly):
 
     train_seeds(...)   SAC or SQIL, one batch member per seed, each seed's run opened (or reopened) here
-    train_ppo(...)     PPO, one seed
-    resume_runs(...)   interrupted SAC/SQIL runs, in the batches plan_resume(...) groups them into (one config,
-                       step and batch size); resume_batch(...) continues one
+    train_ppo(...)     PPO, one seed (a new run, or one it continues)
+    resume_runs(...)   interrupted transfer runs, in the batches plan_resume(...) groups them into (one config,
+                       step and batch size; a PPO run is a batch of its own); resume_batch(...) continues one
 
 Each resolves the representation and its env options (tarp_core.runs.transfer.representation) unless handed
 one, builds the envs (tarp_core.envs.members), opens the runs, hands both to the learner
@@ -151,7 +151,7 @@ def _open_runs(store, rep, config, seeds, resume, dataset_ids, suite, task) -> L
 
 def _finish(run, folder: Path, agent: Path) -> None:
     """The trained agent file as the run's checkpoint; the resume state goes; the run is completed."""
-    from tarp_core.rl.offpolicy import RESUME_FILE
+    from tarp_core.rl.resume_state import RESUME_FILE
 
     run.set_checkpoint(str(agent))
     run.add_artifact("checkpoint", str(agent))
@@ -161,9 +161,10 @@ def _finish(run, folder: Path, agent: Path) -> None:
 
 def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetune: bool = False,
               distractors: str = "none", store=None, progress: ProgressFn = no_progress, *,
-              checkpoint_root: Path, device: str = "cpu") -> int:
+              checkpoint_root: Path, device: str = "cpu", resume: Optional[int] = None) -> int:
     """Train PPO on `task` with the representation named by `source` (or already resolved, a
-    tarp_core.rl.representation.Representation); returns the run id.
+    tarp_core.rl.representation.Representation); returns the run id. `resume` is the id of the run of
+    this seed it continues (from its checkpoint, in the same run), else a new run opens.
 
     `config` is tarp_core.config.ppo_config(...). The learning curve goes to the store as
     metric "eval/return" at step = env steps, in a run of kind "transfer", and the agent is saved as
@@ -210,14 +211,11 @@ def train_ppo(suite: str, task: str, source, config: Dict, seed: int = 0, finetu
                             rep)
         config.update(threads=torch.get_num_threads(), **describe_device(torch.device("cpu")))
         learner = PPOTransfer(rep, env, eval_env, config, seed)  # torch seeded, the env reset, the agent built
-        with store.run(kind="transfer", method=rep.label, suite=suite, task=task, seed=seed, config=config,
-                       parent_id=rep.parent_run) as run:
-            for dataset_id in _features_data_ids(store, config):
-                run.use_dataset(dataset_id)
-            agent = learner.train(run, checkpoint_folder(checkpoint_root, store, run.id), task=task,
-                                  progress=progress)
-            run.set_checkpoint(str(agent))
-            run.add_artifact("checkpoint", str(agent))
+        resumed = {seed: resume} if resume is not None else {}
+        run = _open_runs(store, rep, config, [seed], resumed, _features_data_ids(store, config), suite, task)[0]
+        with run:
+            folder = checkpoint_folder(checkpoint_root, store, run.id)
+            _finish(run, folder, learner.train(run, folder, task=task, progress=progress, resumed=bool(resumed)))
             return run.id
     finally:
         env.close()
@@ -237,7 +235,7 @@ class ResumeBatch:
 
 def plan_resume(run_ids: Sequence[int], store, checkpoint_root: Path) -> List[ResumeBatch]:
     """The batches `run_ids` continue in, everything checked before any run is touched: unknown, completed
-    or live runs, PPO runs, and damaged or foreign checkpoints are refused in one line.
+    or live runs and damaged or foreign checkpoints are refused in one line.
 
     Runs of one (suite, task, representation, config) that stopped at the same step continue together,
     in batches of the size they trained in (their `seed_batch`), in seed order: a seed's numbers depend on
@@ -249,7 +247,7 @@ def plan_resume(run_ids: Sequence[int], store, checkpoint_root: Path) -> List[Re
 
     from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity
     from tarp_core.devices import RUNTIME_KEYS
-    from tarp_core.rl.offpolicy import RESUME_FILE, load_resume_state
+    from tarp_core.rl.resume_state import RESUME_FILE, load_resume_state
     from tarp_core.store.keys import with_legacy_values
 
     groups: Dict[tuple, Dict[int, int]] = {}
@@ -261,8 +259,8 @@ def plan_resume(run_ids: Sequence[int], store, checkpoint_root: Path) -> List[Re
         if run.status not in ("interrupted", "failed", "abandoned"):
             raise BadInput(f"run {run.id} is {run.status}; only interrupted, failed or abandoned transfers resume")
         config = dict(run.config)
-        if config.get("algo") not in ("sac", "sqil"):
-            raise BadInput(f"run {run.id} is a {config.get('algo')} transfer; only SAC and SQIL transfers resume")
+        if config.get("algo") not in ("sac", "sqil", "ppo"):
+            raise BadInput(f"run {run.id} is a {config.get('algo')} transfer; only SAC, SQIL and PPO transfers resume")
         path = checkpoint_folder(checkpoint_root, store, run.id) / RESUME_FILE
         step = 0
         if path.exists():
@@ -293,13 +291,18 @@ def plan_resume(run_ids: Sequence[int], store, checkpoint_root: Path) -> List[Re
 def resume_batch(batch: ResumeBatch, store, progress: ProgressFn = no_progress, *, checkpoint_root: Path,
                  device: str = "cpu", env_workers: Optional[bool] = None) -> List[int]:
     """Continue one planned batch (see `plan_resume`) from its checkpoints, in the same runs."""
+    finetune = bool(batch.config.get("finetune")) and not is_policy_transfer(batch.source)  # its recorded
+    # finetune is policy-transfer's own (encoder_sources.finetunes); the representation takes the one asked
+    if batch.config.get("algo") == "ppo":
+        return [train_ppo(batch.suite, batch.task, batch.source, batch.config, seed=seed, finetune=finetune,
+                          distractors=batch.config.get("distractors", "none"), store=store, progress=progress,
+                          checkpoint_root=checkpoint_root, device=device, resume=run_id)
+                for seed, run_id in sorted(batch.runs.items())]
     imitation = None
     if batch.config.get("algo") == "sqil":
         from tarp_core.rl.sqil import SQILDemos
 
         imitation = SQILDemos(batch.config["demos"], batch.config)
-    finetune = bool(batch.config.get("finetune")) and not is_policy_transfer(batch.source)  # its recorded
-    # finetune is policy-transfer's own (encoder_sources.finetunes); the representation takes the one asked
     return train_seeds(batch.suite, batch.task, batch.source, batch.config, sorted(batch.runs), finetune=finetune,
                        distractors=batch.config.get("distractors", "images"), store=store, progress=progress,
                        checkpoint_root=checkpoint_root, imitation=imitation, device=device,
