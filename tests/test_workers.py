@@ -174,3 +174,45 @@ def test_the_grace_to_record_an_interruption_outlasts_two_waits_on_a_busy_store(
     from tarp_core.workers import GRACE_S
 
     assert GRACE_S > 2 * BUSY_TIMEOUT_S
+
+
+def test_a_recipe_sent_sigterm_interrupts_its_workers_and_ends(tmp_path):
+    """SIGTERM to a recipe's process alone (`kill <pid>`, a scheduler's stop) reaches its pool's workers as
+    an interruption: their runs are recorded interrupted (the next `experiment run` continues them) and
+    the command ends, instead of waiting for jobs that may have an hour to go."""
+    from helpers import walker_recipe
+    from tarp_core.store import Store
+
+    recipe = tmp_path / "long.toml"
+    recipe.write_text(walker_recipe(["tarp-bc", "atc"], ["pretrained"], "[scales.tiny]\npretrain_steps = 1000000"))
+    repo = Path(__file__).resolve().parents[1]
+    env = dict(os.environ, TARP_DB=f"sqlite:///{tmp_path / 'runs.db'}", MUJOCO_GL="egl", PYTHONFAULTHANDLER="1",
+               PYTHONPATH=str(repo) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    command = [sys.executable, "-m", "tarp_cli", "experiment", "run", str(recipe), "--scale", "tiny",
+               "--workers", "2", "--root", str(tmp_path)]
+    stderr_path = tmp_path / "stderr.txt"
+    with open(stderr_path, "w") as stderr:
+        process = subprocess.Popen(command, cwd=tmp_path, env=env, stdout=subprocess.DEVNULL, stderr=stderr,
+                                   start_new_session=True)  # its own group: a hang dumps every process's stacks
+    store = Store(f"sqlite:///{tmp_path / 'runs.db'}")
+
+    def both_pretraining():
+        return process.poll() is not None or (
+            (tmp_path / "runs.db").exists()
+            and [r.status for r in store.list_runs(kind="pretrain")] == ["running", "running"])
+
+    try:
+        assert _wait_for(both_pretraining, 300) and process.poll() is None, stderr_path.read_text()[-2000:]
+        process.send_signal(signal.SIGTERM)
+        try:
+            code = process.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            os.killpg(process.pid, signal.SIGABRT)  # PYTHONFAULTHANDLER: the parent's and the workers' stacks
+            process.wait(timeout=30)
+            time.sleep(2)
+            pytest.fail("the recipe did not end within 120 s of SIGTERM:\n" + stderr_path.read_text()[-12000:])
+        assert code == 130, stderr_path.read_text()[-2000:]
+    finally:
+        if process.poll() is None:
+            os.killpg(process.pid, signal.SIGKILL)
+    assert [r.status for r in store.list_runs(kind="pretrain")] == ["interrupted", "interrupted"]

@@ -6,6 +6,8 @@ executor a run's context names (tarp_core.executors.ray_cluster for Ray).
 from __future__ import annotations
 
 import multiprocessing
+import os
+import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import List
 
@@ -40,6 +42,29 @@ class InProcess:
         self._queue.clear()
 
 
+# A recipe closed with jobs running asks their workers to stop this often, this many times: a SIGINT that
+# lands while Python runs a garbage-collection callback is swallowed there (seen: sqlalchemy's), so one
+# may not be enough; the gap leaves an interrupted job time to record itself before the next.
+INTERRUPT_EVERY_S, INTERRUPT_TRIES = 15.0, 8
+
+
+def _start_worker() -> None:
+    """A pool worker's initializer: it ends with its parent, and ignores SIGINT while it waits for a job
+    (a KeyboardInterrupt there would kill it and break the pool)."""
+    exit_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _run_interruptibly(unit, inputs, context) -> List[JobResult]:
+    """run_jobs, with SIGINT its KeyboardInterrupt while it runs: the run in progress records itself
+    interrupted."""
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return run_jobs(unit, inputs, context)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 class Pool:
     """`workers` spawned processes (no forked torch or renderer state) that end with this one."""
 
@@ -47,7 +72,7 @@ class Pool:
 
     def __init__(self, workers: int):
         spawn = multiprocessing.get_context("spawn")
-        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=spawn, initializer=exit_with_parent)
+        self._pool = ProcessPoolExecutor(max_workers=workers, mp_context=spawn, initializer=_start_worker)
         self._workers = workers
         self._futures = set()
 
@@ -60,7 +85,7 @@ class Pool:
         return self._workers - len(self._futures)
 
     def submit(self, unit, inputs, context, progress) -> None:
-        self._futures.add(self._pool.submit(run_jobs, unit, inputs, context))  # progress stays in the workers
+        self._futures.add(self._pool.submit(_run_interruptibly, unit, inputs, context))  # progress stays there
 
     def wait_one(self) -> List[JobResult]:
         finished, _ = wait(self._futures, return_when=FIRST_COMPLETED)
@@ -69,6 +94,20 @@ class Pool:
         return future.result()
 
     def close(self) -> None:
+        """Wait for the workers to end. Closed with jobs still running (the recipe was interrupted: Ctrl-C,
+        or a SIGTERM that reached this process alone), their workers are interrupted first, so that their
+        runs record themselves interrupted and continue on the next `experiment run`, instead of this
+        process waiting until they finish."""
+        running = [future for future in self._futures if not future.done()]
+        for _ in range(INTERRUPT_TRIES if running else 0):
+            # ProcessPoolExecutor names its processes only in this attribute; idle workers ignore SIGINT.
+            for process in list((getattr(self._pool, "_processes", None) or {}).values()):
+                if process.is_alive():
+                    os.kill(process.pid, signal.SIGINT)
+            wait(running, timeout=INTERRUPT_EVERY_S)
+            running = [future for future in running if not future.done()]
+            if not running:
+                break
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
