@@ -91,3 +91,23 @@ encoders = {list(encoders)!r}
 tasks = "target"
 {scales}
 """.replace("'", '"')
+
+
+def kill_after_checkpoints(command, cwd, env, count: int = 1, jitter_s: float = 1.5, timeout_s: float = 300) -> None:
+    """Start `command` in `cwd` and SIGKILL it at a random moment after `count` transfer resume
+    checkpoints (checkpoints/*/resume.pt) exist; fails with its stderr when it ends before."""
+    import random
+    import signal
+    import time
+
+    from tarp_core.rl.resume_state import RESUME_FILE
+
+    process = subprocess.Popen(command, cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.time() + timeout_s
+    while len(list(Path(cwd).glob(f"checkpoints/*/{RESUME_FILE}"))) < count:
+        assert process.poll() is None, process.stderr.read().decode()[-2000:]
+        assert time.time() < deadline
+        time.sleep(0.05)
+    time.sleep(random.uniform(0.0, jitter_s))  # somewhere after the checkpoint
+    process.send_signal(signal.SIGKILL)
+    process.wait()

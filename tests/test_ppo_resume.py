@@ -4,11 +4,8 @@ after a checkpoint resumes (`tarp transfer --resume`) to the rows of an uninterr
 
 import json
 import os
-import random
-import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import gymnasium as gym
@@ -16,7 +13,7 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import REPO, one_thread  # noqa: F401 - fixture
+from helpers import REPO, kill_after_checkpoints, one_thread  # noqa: F401 - fixture
 from tarp_core.config import ppo_config
 from tarp_core.encoders import atomic_save, load_weights
 from tarp_core.errors import BadInput
@@ -101,15 +98,7 @@ def test_a_killed_doom_transfer_resumes_to_the_rows_of_an_uninterrupted_one(tmp_
     assert done.returncode == 0, done.stderr[-2000:]
 
     command, env = _cli(killed, *args)
-    process = subprocess.Popen(command, cwd=killed, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.time() + 300
-    while not list(killed.glob(f"checkpoints/*/{RESUME_FILE}")):
-        assert process.poll() is None, process.stderr.read().decode()[-2000:]
-        assert time.time() < deadline
-        time.sleep(0.05)
-    time.sleep(random.uniform(0.0, 1.0))  # somewhere after the first checkpoint
-    process.send_signal(signal.SIGKILL)
-    process.wait()
+    kill_after_checkpoints(command, killed, env, count=1, jitter_s=1.0)
 
     [run] = Store(f"sqlite:///{killed}/runs.db", abandoned_after_s=0.0).list_runs(kind="transfer")
     assert run.status == "abandoned"

@@ -3,8 +3,6 @@ continues from its last checkpoint to exactly the rows of an uninterrupted run."
 
 import json
 import os
-import random
-import signal
 import subprocess
 import sys
 import time
@@ -13,7 +11,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from helpers import REPO, one_thread  # noqa: F401 - fixture
+from helpers import REPO, kill_after_checkpoints, one_thread  # noqa: F401 - fixture
 from tarp_core.errors import BadInput
 from tarp_core.rl.resume_state import RESUME_FILE
 from tarp_core.runs.transfer import TransferSpec, resume, run
@@ -86,15 +84,7 @@ def test_a_transfer_killed_with_sigkill_resumes_to_the_rows_of_an_uninterrupted_
     subprocess.run(command, cwd=whole, env=env, check=True, capture_output=True, timeout=600)
 
     command, env = _cli(killed, *args)
-    process = subprocess.Popen(command, cwd=killed, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    deadline = time.time() + 300
-    while len(list(killed.glob(f"checkpoints/*/{RESUME_FILE}"))) < 2:
-        assert process.poll() is None, process.stderr.read().decode()[-2000:]
-        assert time.time() < deadline
-        time.sleep(0.05)
-    time.sleep(random.uniform(0.0, 1.5))  # somewhere after the first checkpoint
-    process.send_signal(signal.SIGKILL)
-    process.wait()
+    kill_after_checkpoints(command, killed, env, count=2, jitter_s=1.5)
 
     store = Store(f"sqlite:///{killed}/runs.db")
     # The lanes notice their parent gone within a poll and record themselves interrupted; one caught where it
