@@ -37,7 +37,7 @@ import numpy as np
 import torch
 
 from tarp_core.data.datasets import episode_seed
-from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, run_identity
+from tarp_core.checkpoint_identity import IDENTITY_KEY, run_identity
 from tarp_core.config import SACArgs, SACTransferArgs, TransferArgs
 from tarp_core.encoders import atomic_save
 from tarp_core.errors import BadInput
@@ -48,7 +48,7 @@ from tarp_core.rl.evaluate import evaluation_metrics
 from tarp_core.rl.member_envs import lockstep_episodes
 from tarp_core.rl.replay import FeatureReplay, FrameReplay, cat_members
 from tarp_core.rl.representation import Representation
-from tarp_core.rl.resume_state import AGENT_FILE, FORMAT, RESUME_FILE, load_resume_state, obs_digest
+from tarp_core.rl.resume_state import AGENT_FILE, FORMAT, RESUME_FILE, obs_digest, refuse_foreign_files, saved_state
 from tarp_core.rl.sac import SAC
 
 
@@ -220,21 +220,19 @@ def _restore(members, sac, envs, agent, rep, config) -> _Progress:
     """Start every member at step 0, or load each resumed member's checkpoint and rebuild its env."""
     saved = {}
     for m, member in enumerate(members):
-        path = member.folder / RESUME_FILE
-        if member.resumed and path.exists():
-            state = load_resume_state(path)
-            check_identity(state.get(IDENTITY_KEY), _identity(member), path)
+        state = saved_state(member.folder, _identity(member)) if member.resumed else None
+        if state is not None:
             saved[m] = state
     steps = {state["env_steps"] for state in saved.values()}
     if len(steps) > 1 or (saved and len(saved) != len(members)):
         raise BadInput("the seeds of one batch must resume from the same step: resume them one at a time")
     for member in members:
-        if not member.resumed and member.folder.exists() and any(member.folder.iterdir()):
-            raise BadInput(f"{member.folder} holds another run's files; move it aside or use another folder")
+        if not member.resumed:
+            refuse_foreign_files(member.folder)
     if not saved:
         for member in members:
             if member.resumed:
-                member.run.truncate_metrics(-1)  # killed before its first checkpoint: it starts again
+                member.run.truncate_metrics(-1)  # stopped before its first checkpoint: it starts again
         _start_episodes(members, envs, agent)
         return _Progress()
     clock = _Progress(saved[0]["env_steps"], saved[0]["agent_steps"])

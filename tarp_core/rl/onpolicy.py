@@ -27,7 +27,7 @@ from typing import Dict
 import numpy as np
 import torch
 
-from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, run_identity
+from tarp_core.checkpoint_identity import IDENTITY_KEY, run_identity
 from tarp_core.config import PPOArgs, TransferArgs
 from tarp_core.encoders import atomic_save
 from tarp_core.errors import BadInput
@@ -35,7 +35,7 @@ from tarp_core.progress import ProgressFn, no_progress
 from tarp_core.rl.evaluate import evaluate_policy
 from tarp_core.rl.ppo import PPO, Loop, Rollout
 from tarp_core.rl.representation import Representation
-from tarp_core.rl.resume_state import AGENT_FILE, FORMAT, RESUME_FILE, load_resume_state
+from tarp_core.rl.resume_state import AGENT_FILE, FORMAT, RESUME_FILE, refuse_foreign_files, saved_state
 
 KINDS = ("oracle", "frozen", "trained")
 
@@ -148,16 +148,13 @@ class PPOTransfer:
     def _restore(loop: Loop, run, folder: Path, identity: Dict, resumed: bool):
         """Load a resumed run's checkpoint into `loop` (its rows after it dropped); returns the last
         evaluated return it recorded (None when it starts at step 0)."""
-        path = folder / RESUME_FILE
         if not resumed:
-            if folder.exists() and any(folder.iterdir()):
-                raise BadInput(f"{folder} holds another run's files; move it aside or use another folder")
+            refuse_foreign_files(folder)
             return None
-        if not path.exists():
-            run.truncate_metrics(-1)  # killed before its first checkpoint: it starts again
+        state = saved_state(folder, identity)
+        if state is None:
+            run.truncate_metrics(-1)  # stopped before its first checkpoint: it starts again
             return None
-        state = load_resume_state(path)
-        check_identity(state.get(IDENTITY_KEY), identity, path)
         run.truncate_metrics(int(state["env_steps"]))
         try:
             loop.restore(state["ppo"])

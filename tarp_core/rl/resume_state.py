@@ -9,10 +9,11 @@ resumed run checks after it has brought its env back (a seeded reset, then the u
 
 import hashlib
 from pathlib import Path
-from typing import Dict
+from typing import Dict, Mapping, Optional
 
 import numpy as np
 
+from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity
 from tarp_core.encoders import load_weights
 from tarp_core.errors import BadInput
 
@@ -35,4 +36,21 @@ def load_resume_state(path: Path) -> Dict:
                        f"{str(exc).splitlines()[0] if str(exc) else 'truncated?'})") from None
     if not isinstance(state, dict) or state.get("format") != FORMAT or not any(k in state for k in LEARNERS):
         raise BadInput(f"{path} is not a transfer checkpoint of this tarp (format {FORMAT})")
+    return state
+
+
+def refuse_foreign_files(folder: Path) -> None:
+    """BadInput when a run that starts afresh finds files in its checkpoint folder (another run's)."""
+    if folder.exists() and any(folder.iterdir()):
+        raise BadInput(f"{folder} holds another run's files; move it aside or use another folder")
+
+
+def saved_state(folder: Path, identity: Mapping) -> Optional[Dict]:
+    """The checkpoint a resumed run goes on from, checked to be this run's (its identity); None when the run
+    was stopped before its first checkpoint (it then starts again from step 0)."""
+    path = folder / RESUME_FILE
+    if not path.exists():
+        return None
+    state = load_resume_state(path)
+    check_identity(state.get(IDENTITY_KEY), identity, path)
     return state

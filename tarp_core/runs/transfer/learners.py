@@ -245,9 +245,9 @@ def plan_resume(run_ids: Sequence[int], store, checkpoint_root: Path) -> List[Re
     """
     import json
 
-    from tarp_core.checkpoint_identity import IDENTITY_KEY, check_identity, identity
+    from tarp_core.checkpoint_identity import identity
     from tarp_core.devices import RUNTIME_KEYS
-    from tarp_core.rl.resume_state import RESUME_FILE, load_resume_state
+    from tarp_core.rl.resume_state import saved_state
     from tarp_core.store.keys import with_legacy_values
 
     groups: Dict[tuple, Dict[int, int]] = {}
@@ -261,12 +261,8 @@ def plan_resume(run_ids: Sequence[int], store, checkpoint_root: Path) -> List[Re
         config = dict(run.config)
         if config.get("algo") not in ("sac", "sqil", "ppo"):
             raise BadInput(f"run {run.id} is a {config.get('algo')} transfer; only SAC, SQIL and PPO transfers resume")
-        path = checkpoint_folder(checkpoint_root, store, run.id) / RESUME_FILE
-        step = 0
-        if path.exists():
-            state = load_resume_state(path)
-            check_identity(state.get(IDENTITY_KEY), identity(store, run.id, config), path)
-            step = int(state["env_steps"])
+        state = saved_state(checkpoint_folder(checkpoint_root, store, run.id), identity(store, run.id, config))
+        step = 0 if state is None else int(state["env_steps"])
         source = str(config["encoder"])
         if is_policy_transfer(source) and run.parent_id is not None:
             source = policy_transfer_of(run.parent_id)
