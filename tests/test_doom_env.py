@@ -287,3 +287,64 @@ def test_a_start_the_engine_never_finishes_ends_the_process_instead_of_waiting_f
     assert done.returncode != 0 and "started" not in done.stdout
     assert "the ViZDoom engine has not answered init for 3 s; killing it" in done.stderr
     assert "most recent call first" in done.stderr  # the stacks, printed before the engine was killed
+
+
+
+def _processes_running(command: str) -> bool:
+    return command in subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+
+
+@needs_vizdoom
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="the watchdog reads /proc (Linux)")
+def test_a_start_whose_engine_never_comes_up_has_what_it_started_listed_and_killed(tmp_path):
+    # The CI of bc14648 waited 600 s in init() beside a running watchdog that found no engine to kill. Here
+    # the "engine" ViZDoom launches becomes `sleep` without the engine's token: no engine of this env runs.
+    sleeper = f"sleep {os.getpid() % 1000 + 7000}.5"
+    fake = tmp_path / "engine.sh"
+    fake.write_text(f"#!/bin/sh\nexec env -u TARP_DOOM_GUARD {sleeper}\n")
+    fake.chmod(0o755)
+    code = ("import vizdoom\n"
+            "from tarp_core.envs import doom_engine\n"
+            "doom_engine.POLL_S, doom_engine.START_LIMIT_S = 0.2, 3.0\n"
+            "def build():\n"
+            "    game = vizdoom.DoomGame()\n"
+            f"    game.set_vizdoom_path({str(fake)!r})\n"
+            "    game.set_window_visible(False)\n"
+            "    return game\n"
+            "doom_engine.Engine(build).start()\n"
+            "print('started', flush=True)\n")
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=90,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert time.monotonic() - started < 45
+    assert done.returncode != 0 and "started" not in done.stdout
+    assert "has not answered init for 3 s" in done.stderr and "no engine of this env is running" in done.stderr
+    assert sleeper in done.stderr  # listed, then killed (ViZDoom's controller then crashes, as measured)
+    assert not _processes_running(sleeper)
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc"), reason="the watchdog reads /proc (Linux)")
+def test_a_start_still_waiting_after_its_engine_is_gone_has_its_process_ended(tmp_path):
+    # A controller whose init() goes on waiting once nothing is left to kill: the watchdog ends it (in
+    # START_GRACE_S) instead of leaving it waiting forever. The controller here is a stand-in that writes
+    # the clock as doom_engine does and waits.
+    from tarp_core.envs import doom_watchdog
+
+    clock = tmp_path / "clock"
+    code = ("import subprocess, sys, time\n"
+            "from tarp_core.envs.doom_watchdog import CALL, CALLS, CLOCK\n"
+            f"path = {str(clock)!r}\n"
+            "open(path, 'wb').write(bytes(CLOCK.size))\n"
+            f"subprocess.Popen([sys.executable, '-I', '-S', {doom_watchdog.__file__!r}, str(__import__('os').getpid()), "
+            "'token-of-nothing', path, '0.2', '0'], start_new_session=True)\n"
+            "with open(path, 'r+b') as f:\n"
+            "    f.write(CALL.pack(time.time(), 2.0, CALLS['init']))\n"
+            "time.sleep(60)\n"
+            "print('waited', flush=True)\n")
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=90,
+                          cwd=Path(__file__).resolve().parents[1])
+    assert time.monotonic() - started < 2 + doom_watchdog.START_GRACE_S + 15
+    assert done.returncode == -9 and "waited" not in done.stdout
+    assert "no engine of this env is running" in done.stderr and "(none)" in done.stderr
+    assert "ending process" in done.stderr and "a study resumes it" in done.stderr
