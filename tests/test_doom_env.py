@@ -265,6 +265,14 @@ def test_a_close_the_engine_never_finishes_returns_once_the_engine_is_killed(qui
     assert _engines_of(os.getpid()) == []
 
 
+def _python(code: str):
+    """Run `code` in a Python process of its own from the repository root: (the finished process, its seconds)."""
+    started = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parents[1])
+    return done, time.monotonic() - started
+
+
 @needs_vizdoom
 @pytest.mark.skipif(not os.path.isdir("/proc"), reason="the watchdog reads /proc (Linux)")
 def test_a_start_the_engine_never_finishes_ends_the_process_instead_of_waiting_forever():
@@ -280,14 +288,11 @@ def test_a_start_the_engine_never_finishes_ends_the_process_instead_of_waiting_f
             "threading.Thread(target=stop, daemon=True).start()\n"
             "make('doom', 'frags')\n"
             "print('started', flush=True)\n")
-    started = time.monotonic()
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60,
-                          cwd=Path(__file__).resolve().parents[1])
-    assert time.monotonic() - started < 40
+    done, seconds = _python(code)
+    assert seconds < 40
     assert done.returncode != 0 and "started" not in done.stdout
     assert "the ViZDoom engine has not answered init for 3 s; killing it" in done.stderr
     assert "most recent call first" in done.stderr  # the stacks, printed before the engine was killed
-
 
 
 def _processes_running(command: str) -> bool:
@@ -313,10 +318,8 @@ def test_a_start_whose_engine_never_comes_up_has_what_it_started_listed_and_kill
             "    return game\n"
             "doom_engine.Engine(build).start()\n"
             "print('started', flush=True)\n")
-    started = time.monotonic()
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=90,
-                          cwd=Path(__file__).resolve().parents[1])
-    assert time.monotonic() - started < 45
+    done, seconds = _python(code)
+    assert seconds < 45
     assert done.returncode != 0 and "started" not in done.stdout
     assert "has not answered init for 3 s" in done.stderr and "no engine of this env is running" in done.stderr
     assert sleeper in done.stderr  # listed, then killed (ViZDoom's controller then crashes, as measured)
@@ -341,10 +344,8 @@ def test_a_start_still_waiting_after_its_engine_is_gone_has_its_process_ended(tm
             "    f.write(CALL.pack(time.time(), 2.0, CALLS['init']))\n"
             "time.sleep(60)\n"
             "print('waited', flush=True)\n")
-    started = time.monotonic()
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=90,
-                          cwd=Path(__file__).resolve().parents[1])
-    assert time.monotonic() - started < 2 + doom_watchdog.START_GRACE_S + 15
+    done, seconds = _python(code)
+    assert seconds < 2 + doom_watchdog.START_GRACE_S + 15
     assert done.returncode == -9 and "waited" not in done.stdout
     assert "no engine of this env is running" in done.stderr and "(none)" in done.stderr
     assert "ending process" in done.stderr and "a study resumes it" in done.stderr
