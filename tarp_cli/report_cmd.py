@@ -2,6 +2,7 @@
 PNGs (--plot transfer|finetune) and the one-page HTML report (--html DIR)."""
 
 import json
+import math
 from typing import Optional
 
 import typer
@@ -69,6 +70,12 @@ def register(app: typer.Typer) -> None:
                  "its return / METHOD's at each step (ratio of means, 95% t interval on the log-ratio over "
                  "both's seeds; none when a mean is <= 0). With --table aggregate: the env steps to METHOD's "
                  "final normalised score."),
+        ratio_above: Optional[float] = typer.Option(
+            None, "--ratio-above", metavar="RETURN",
+            help="For --table transfer with --at and --reference, where returns go below 0: the ratios are of "
+                 "the gains above RETURN, (return - RETURN) / (METHOD's return - RETURN), e.g. a random "
+                 "policy's return (-2.25 on doom balanced, docs/results.md). Default 0: the ratio of the "
+                 "returns."),
         fraction: float = typer.Option(
             0.8, "--fraction", metavar="X",
             help="For --table aggregate: learning efficiency is the first env step at which a method's "
@@ -146,6 +153,12 @@ def register(app: typer.Typer) -> None:
                            "--at 100000,200000")
         if at_steps and table not in ("transfer", "protocols"):
             raise BadInput("--at adds columns to --table transfer; leave it out of --table aggregate")
+        if ratio_above is not None and not (table == "transfer" and at_steps and reference is not None
+                                            and html_dir is None):
+            raise BadInput("--ratio-above sets the floor of --table transfer's ratios to --reference at --at "
+                           "steps: give it with both (and without --html)")
+        if ratio_above is not None and not math.isfinite(ratio_above):
+            raise BadInput(f"--ratio-above must be a finite return, got {ratio_above:g}")
         if (at_steps or reference is not None) and plot in ("probe", "saliency"):
             raise BadInput(f"--at and --reference compare transfer curves; --plot {plot} has none")
         if metric not in METRICS:
@@ -204,7 +217,8 @@ def register(app: typer.Typer) -> None:
                                  include_incomplete=include_incomplete, metric=METRICS[metric],
                                  normalise=curves_normalised, variants=variants, normalise_by=by,
                                  strict_reference=strict, at_steps=at_steps,
-                                 reference=reference if table == "transfer" else None)
+                                 reference=reference if table == "transfer" else None,
+                                 ratio_above=ratio_above or 0.0)
         if plot == "finetune":
             written = write_finetune_plots(result, out=out)
         else:

@@ -190,6 +190,26 @@ def test_ratio_to_the_reference_and_its_interval(report):
     assert oracle.ratio == pytest.approx(150.0 / 30.0) and oracle.ratio_ci_lo is None
 
 
+def test_a_ratio_above_a_floor_is_the_ratio_of_the_gains_above_it(store_url):
+    # Returns that go below 0 (Doom's random policy scores -2.25) have no ratio of means; the ratio of the
+    # gains above a floor has one. Here the floor -40 puts every mean above it.
+    store = Store(store_url)
+    try:
+        floored = transfer_report(store, suite="dmc", task="run", at_steps=[100_000], reference="scratch",
+                                  ratio_above=-40.0)
+    finally:
+        store.close()
+    tarp = _at(_rows(floored)["tarp-bc"], 100_000)
+    assert tarp.ratio == pytest.approx((140.0 + 40.0) / (30.0 + 40.0))
+    want = ratio_ci(np.array(TARP_BC) + 40.0, np.array(SCRATCH) / 2 + 40.0)
+    assert (tarp.ratio_ci_lo, tarp.ratio_ci_hi) == (pytest.approx(want.lo), pytest.approx(want.hi))
+    assert tarp.mean == pytest.approx(140.0)  # the returns themselves are as logged
+    assert _at(_rows(floored)["scratch"], 100_000).ratio == 1.0
+    titles, _ = table_cells(floored.rows)
+    assert "return above -40 @ 100,000 / scratch's [95% CI]" in titles
+    assert json.loads(format_json(floored.rows))["rows"][0]["ratio_above"] == -40.0
+
+
 def test_ratio_ci_on_plain_arrays():
     rng = np.random.default_rng(0)
     num, den = rng.normal(200.0, 10.0, size=20), rng.normal(100.0, 5.0, size=20)
@@ -351,6 +371,12 @@ def test_cli_transfer_at_and_reference_json_and_table(store_url, tmp_path):
     assert ("--at columns: each seed's window mean of evaluations within ±10% of each step (100,000: "
             "90,000-110,000), then the mean over those seeds with a 95% Student-t interval, ratios a t "
             "interval on the log-ratio") in text.stdout
+    floored = _tarp("--db", store_url, "report", "--task", "run", "--at", "100k", "--reference", "scratch",
+                    "--ratio-above", "-40", "--json", cwd=tmp_path)
+    assert floored.returncode == 0, floored.stderr
+    doc = json.loads(floored.stdout)
+    tarp = next(r for r in doc["rows"] if r["method"] == "tarp-bc")
+    assert doc["filters"]["ratio_above"] == -40.0 and tarp["ratio_at_100000"] == pytest.approx(180 / 70)
 
 
 def test_cli_aggregate_reference_and_html(store_url, tmp_path):
@@ -389,6 +415,8 @@ def test_cli_cost_json_and_table(store_url, tmp_path):
     (("--at=-100000",), "error: bad env step '-100000' in --at '-100000'"),
     (("--table", "aggregate", "--at", "100000"), "error: --at adds columns to --table transfer"),
     (("--table", "cost", "--reference", "scratch"), "error: --table cost takes no --plot, --html, --at or --reference"),
+    (("--at", "100000", "--ratio-above", "-2"), "error: --ratio-above sets the floor of --table transfer's ratios"),
+    (("--at", "100000", "--reference", "scratch", "--ratio-above", "nan"), "error: --ratio-above must be a finite"),
 ])
 def test_cli_bad_input_is_one_line_and_exit_2(store_url, tmp_path, args, message):
     done = _tarp("--db", store_url, "report", *args, cwd=tmp_path)

@@ -81,7 +81,7 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
                     metric: str = EVAL_KEY, normalise: bool = False, variants: Optional[dict] = None,
                     normalise_by: str = "expert", strict_reference: bool = False,
                     at_steps: Sequence[int] = (), reference: Optional[str] = None,
-                    **stats_kwargs) -> TransferReport:
+                    ratio_above: float = 0.0, **stats_kwargs) -> TransferReport:
     """Collect, group and summarise transfer runs' `metric` curves. BadInput when no run matches the
     filters, or when runs match but none of the included ones has a curve. `variants` (run id -> a
     recipe's data variant, see recipe_variants) splits a method's runs by the data they came from.
@@ -94,6 +94,7 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
     `at_steps` (env steps) and `reference` (a method label, e.g. "scratch") add the study columns of
     milestones.py to the rows: the value at each step, its ratio to the reference's, and the steps to
     reach the reference's final value. BadInput when no reported run has the reference's label.
+    `ratio_above` sets the ratios' floor: (value - ratio_above) / (the reference's - ratio_above).
     """
     groups = collect_transfer_curves(store, suite=suite, task=task, run_ids=run_ids,
                                      include_incomplete=include_incomplete, key=metric, variants=variants)
@@ -110,7 +111,8 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
         spreads = None  # one evaluation's spread, for returns as logged (a normalised curve has none)
         if at_steps and metric == EVAL_KEY and not normalise:
             spreads = store.metric_series([i for g in groups for i in g.run_ids], SPREAD_KEY)
-        add_study_columns(rows, groups, at_steps, reference, spreads=spreads, **stats_kwargs)
+        add_study_columns(rows, groups, at_steps, reference, spreads=spreads, ratio_above=ratio_above,
+                          **stats_kwargs)
     statuses = status_counts(groups)
     if all(r.last_step is None for r in rows):
         hint = "" if include_incomplete else "; --include-incomplete includes unfinished runs"
@@ -122,6 +124,7 @@ def transfer_report(store, suite: Optional[str] = None, task: Optional[str] = No
                                    "normalised": bool(normalise),
                                    "normalised_by": reference_kind(refs.values()) if normalise else None,
                                    "at": list(at_steps), "reference": reference,
+                                   "ratio_above": float(ratio_above) if reference is not None else None,
                                    "at_window_percent": WINDOW_PERCENT if at_steps else None},
                           best={f"{s}/{t}": r.value for (s, t), r in refs.items()},
                           references={f"{s}/{t}": r for (s, t), r in refs.items()})

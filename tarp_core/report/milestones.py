@@ -104,9 +104,10 @@ def window_spread(group: CurveGroup, step: float, spreads: dict) -> Optional[flo
 
 
 def at_steps(group: CurveGroup, steps: Sequence[int], reference: Optional[CurveGroup] = None,
-             confidence: float = 0.95, spreads: Optional[dict] = None) -> list:
+             confidence: float = 0.95, spreads: Optional[dict] = None, ratio_above: float = 0.0) -> list:
     """One AtStep per step; ratios only when `reference` (another group on the same task) is given, spreads
-    only with `spreads`."""
+    only with `spreads`. The ratio is of the gains above `ratio_above`: (mean - ratio_above) / (the
+    reference's mean - ratio_above), for returns that go below 0 (a random policy's return as the floor)."""
     out = []
     for step in steps:
         values = seed_values(group, step)
@@ -117,7 +118,8 @@ def at_steps(group: CurveGroup, steps: Sequence[int], reference: Optional[CurveG
         if reference is not None and reference is not group and values.size:
             base = seed_values(reference, step)
             if base.size:
-                at.ratio, at.ratio_ci_lo, at.ratio_ci_hi = map(_num, ratio_ci(values, base, confidence))
+                at.ratio, at.ratio_ci_lo, at.ratio_ci_hi = map(
+                    _num, ratio_ci(values - ratio_above, base - ratio_above, confidence))
         elif reference is group and values.size:
             at.ratio = 1.0  # the reference against itself: exactly 1, no interval
         out.append(at)
@@ -133,20 +135,21 @@ def steps_to_reach(group: CurveGroup, target: Optional[float]) -> tuple:
 
 def add_study_columns(rows: Sequence, groups: Sequence[CurveGroup], steps: Sequence[int] = (),
                       reference: Optional[str] = None, confidence: float = 0.95,
-                      spreads: Optional[dict] = None) -> None:
+                      spreads: Optional[dict] = None, ratio_above: float = 0.0) -> None:
     """Fill the --at and --reference fields of the report rows (tables.ReportRow), which correspond
     one to one to `groups`. The reference is looked up per (suite, task); a task without it leaves
     the reference fields of its rows empty. `spreads` (run id -> (steps, eval/return_std)) adds each
-    step's spread of one evaluation."""
+    step's spread of one evaluation; `ratio_above` is the floor of the ratios (at_steps)."""
     if reference is not None:
         check_reference(groups, reference)
     refs = {(g.suite, g.task): g for g in groups if reference is not None and g.label == reference and g.curves}
     for row, group in zip(rows, groups):
         ref = refs.get((group.suite, group.task))
-        row.at = at_steps(group, steps, ref, confidence, spreads)
+        row.at = at_steps(group, steps, ref, confidence, spreads, ratio_above)
         if reference is None:
             continue
         row.reference_method = reference
+        row.ratio_above = float(ratio_above)
         if ref is None:
             continue
         ref_curve = mean_curve(ref.curves)
@@ -175,7 +178,10 @@ def describe_at(rows: Sequence) -> Optional[str]:
     if not steps:
         return None
     spans = "; ".join(f"{s:,}: " + "-".join(fmt_steps(b) for b in window(s)) for s in steps)
-    ratio = (", ratios a t interval on the log-ratio (Welch df; none where a mean is <= 0)"
+    floor = next((r.ratio_above for r in rows if r.reference_method), 0.0)
+    gains = (f" of the gains above {floor:g}, (mean - ({floor:g})) / (the reference's mean - ({floor:g})), with"
+             if floor else "")
+    ratio = (f", ratios{gains} a t interval on the log-ratio (Welch df; none where a mean is <= {floor:g})"
              if any(r.reference_method for r in rows) else "")
     return (f"--at columns: each seed's window mean of evaluations within ±{WINDOW_PERCENT}% of each step "
             f"({spans}), then the mean over those seeds with a 95% Student-t interval{ratio}")

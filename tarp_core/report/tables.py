@@ -59,6 +59,7 @@ class ReportRow:
     # --at and --reference (milestones.py); empty unless asked for
     at: list = field(default_factory=list)  # milestones.AtStep, one per requested step
     reference_method: Optional[str] = None
+    ratio_above: float = 0.0  # the ratios to the reference are of the returns above this floor
     reference_final_step: Optional[int] = None
     reference_final_return: Optional[float] = None
     steps_to_reference: Optional[int] = None  # None: not reached (reached_reference False) or not measured
@@ -148,11 +149,13 @@ def study_titles(rows: Sequence[ReportRow], metric: str = "eval/return") -> list
     """Titles of the --at and --reference columns."""
     what = "success rate" if metric.endswith("success") else "return"
     reference = next((r.reference_method for r in rows if r.reference_method), None)
+    floor = next((r.ratio_above for r in rows if r.reference_method), 0.0)
+    gain = f"{what} above {floor:g}" if floor else what
     titles = []
     for i, step in enumerate(_at_steps(rows)):
         titles.append(f"{what} @ {step:,} (mean [95% CI], seeds reached)")
         if reference:
-            titles.append(f"{what} @ {step:,} / {reference}'s [95% CI]")
+            titles.append(f"{gain} @ {step:,} / {reference}'s [95% CI]")
         if _has_spread(rows, i):
             titles.append(f"one evaluation's sd @ {step:,}")
     if reference:
@@ -228,7 +231,7 @@ def probe_cells(rows) -> tuple:
 
 # --- machine-readable forms ---
 
-REFERENCE_FIELDS = ("reference_method", "reference_final_step", "reference_final_return",
+REFERENCE_FIELDS = ("reference_method", "ratio_above", "reference_final_step", "reference_final_return",
                     "steps_to_reference", "reached_reference")
 
 
