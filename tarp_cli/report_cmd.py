@@ -74,8 +74,8 @@ def register(app: typer.Typer) -> None:
             None, "--ratio-above", metavar="RETURN",
             help="For --table transfer with --at and --reference, where returns go below 0: the ratios are of "
                  "the gains above RETURN, (return - RETURN) / (METHOD's return - RETURN), e.g. a random "
-                 "policy's return (-2.25 on doom balanced, docs/results.md). Default 0: the ratio of the "
-                 "returns."),
+                 "policy's return (tarp collect --policy random records it; docs/results.md has Doom "
+                 "balanced's). Default 0: the ratio of the returns."),
         fraction: float = typer.Option(
             0.8, "--fraction", metavar="X",
             help="For --table aggregate: learning efficiency is the first env step at which a method's "
